@@ -1,0 +1,1 @@
+"""PnS adapters for the bundled backbones, registered through the ``pns_plugin`` entry-point group."""

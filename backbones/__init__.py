@@ -1,0 +1,1 @@
+"""Trajectory-prediction backbones (GATraj, LAformer) usable with or without PnS."""

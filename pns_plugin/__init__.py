@@ -1,0 +1,34 @@
+"""pns_plugin: Predecessor-and-Successor (PnS) predecessor tracing for any MDN trajectory predictor.
+
+``model = pns_plugin.attach(model)`` adds the predecessor-tracing module of Liu, Cheng & Yang,
+"Tracing the Influence of Predecessors on Trajectory Prediction" (ICCV 2023 workshops) to a
+backbone that a registered adapter claims; ``pns_plugin.detach(model)`` removes it again.
+"""
+
+from .adapter import AdapterInfo, ForwardContext, PnSAdapter
+from .attach import AttachError, attach, detach, is_attached, pns_loss_of, pns_output, pns_state_dict
+from .config import PnSConfig
+from .edges import CandidateEdges
+from .hookspecs import hookimpl, hookspec
+from .labels import filter_candidates, predecessor_labels
+from .loss import pns_loss, tracing_accuracy
+from .module import PnSInputs, PnSModule, PnSOutput
+from .registry import (
+    UnknownModelError,
+    find_adapter,
+    get_plugin_manager,
+    list_adapters,
+    register,
+    reload_plugins,
+    unregister,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AdapterInfo", "AttachError", "CandidateEdges", "ForwardContext", "PnSAdapter", "PnSConfig", "PnSInputs",
+    "PnSModule", "PnSOutput", "UnknownModelError", "attach", "detach", "filter_candidates", "find_adapter",
+    "get_plugin_manager", "hookimpl", "hookspec", "is_attached", "list_adapters", "pns_loss", "pns_loss_of",
+    "pns_output", "pns_state_dict", "predecessor_labels", "register", "reload_plugins", "tracing_accuracy",
+    "unregister",
+]

@@ -1,0 +1,170 @@
+"""``PnSModule``: filter → trace → select → aggregate → fuse, plus labels and loss, in one module."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from .aggregate import PredecessorAggregator, PredecessorFusion, select_top_k
+from .config import PnSConfig
+from .edges import CandidateEdges
+from .labels import filter_candidates, heading_from_trace, predecessor_labels
+from .loss import pns_loss, tracing_accuracy
+from .tracer import PredecessorTracer
+
+__all__ = ["PnSInputs", "PnSOutput", "PnSModule"]
+
+
+def _check_shape(name: str, t: Tensor | None, shape: tuple, where: str = "PnSInputs") -> None:
+    """``shape`` entries: int (exact), None (any); raises naming the field and both shapes."""
+    if t is None:
+        return
+    ok = t.dim() == len(shape) and all(s is None or t.shape[i] == s for i, s in enumerate(shape))
+    if not ok:
+        want = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
+        raise ValueError(f"{where}.{name}: expected shape {want}, got {list(t.shape)}")
+
+
+@dataclass
+class PnSInputs:
+    """What an adapter hands the PnS module for one forward pass.
+
+    Attributes:
+        successor: ``[S, D]`` successor encodings ``h^i`` (after interaction modelling).
+        candidates: ``[C, D]`` candidate-predecessor encodings ``h^p`` (the candidate pool).
+        edges: successor→candidate pairs over those two index spaces.
+        successor_trace: ``[S, T_h, 2]`` successor's observed positions (last step = now).
+        candidate_trace: ``[C, T_h', 2]`` candidates' observed positions, same frame.
+        successor_tokens: ``[S, L, D]`` optional key/value tokens for Eq. 1 (default ``successor``).
+        token_mask: ``[S, L]`` bool, optional.
+        successor_trace_mask: ``[S, T_h]`` bool, optional.
+        candidate_trace_mask: ``[C, T_h']`` bool, optional.
+        successor_future: ``[S, T_f, 2]`` ground truth, when known (training / evaluation).
+        future_mask: ``[S, T_f]`` bool, optional.
+    """
+
+    successor: Tensor
+    candidates: Tensor
+    edges: CandidateEdges
+    successor_trace: Tensor
+    candidate_trace: Tensor
+    successor_tokens: Tensor | None = None
+    token_mask: Tensor | None = None
+    successor_trace_mask: Tensor | None = None
+    candidate_trace_mask: Tensor | None = None
+    successor_future: Tensor | None = None
+    future_mask: Tensor | None = None
+
+    def validate(self, dim: int, num_steps: int) -> None:
+        s, c = self.edges.num_successors, self.edges.num_candidates
+        _check_shape("successor", self.successor, (s, dim))
+        _check_shape("candidates", self.candidates, (c, dim))
+        _check_shape("successor_trace", self.successor_trace, (s, None, 2))
+        _check_shape("candidate_trace", self.candidate_trace, (c, None, 2))
+        if self.successor_tokens is not None:
+            _check_shape("successor_tokens", self.successor_tokens, (s, None, dim))
+            _check_shape("token_mask", self.token_mask, (s, self.successor_tokens.shape[1]))
+        _check_shape("successor_trace_mask", self.successor_trace_mask, (s, self.successor_trace.shape[1]))
+        _check_shape("candidate_trace_mask", self.candidate_trace_mask, (c, self.candidate_trace.shape[1]))
+        _check_shape("successor_future", self.successor_future, (s, num_steps, 2))
+        _check_shape("future_mask", self.future_mask, (s, num_steps))
+
+
+@dataclass
+class PnSOutput:
+    """Everything PnS computed in the last forward pass (for the loss, metrics and plots).
+
+    Attributes:
+        fused: ``[S, D]`` successor encodings with the predecessor context, for the decoder.
+        edges: the pairs actually scored (after the optional filter).
+        logits: ``[E, T_f]``; ``probs``/``log_probs``: the same after the per-successor softmax.
+        top_edges: ``[S, T_f, K]`` selected edge ids (``-1`` = none); ``top_probs``: their probs.
+        labels: ``[S, T_f]`` true-predecessor edge ids (``-1`` masked), when the future was given.
+        loss: ``L_PnS`` (unweighted), when labels exist; ``weighted_loss``: ``λ·L_PnS``.
+        hits, labelled: top-1 tracing accuracy counts (``hits / labelled``).
+    """
+
+    fused: Tensor
+    edges: CandidateEdges
+    logits: Tensor
+    log_probs: Tensor
+    top_edges: Tensor
+    top_probs: Tensor
+    labels: Tensor | None = None
+    loss: Tensor | None = None
+    weighted_loss: Tensor | None = None
+    hits: int = 0
+    labelled: int = 0
+
+    @property
+    def probs(self) -> Tensor:
+        return self.log_probs.exp()
+
+    @property
+    def accuracy(self) -> float:
+        return self.hits / self.labelled if self.labelled else float("nan")
+
+    def top_candidates(self) -> Tensor:
+        """``[S, T_f, K]`` candidate-pool indices of the selected predecessors (``-1`` = none)."""
+        cand = self.edges.candidate_index[self.top_edges.clamp(min=0)] if self.edges.num_edges else self.top_edges
+        return torch.where(self.top_edges >= 0, cand, torch.full_like(self.top_edges, -1))
+
+
+class PnSModule(nn.Module):
+    """The predecessor-tracing plug-in: one ``nn.Module`` that an adapter calls at the fusion site.
+
+    Args:
+        dim: the backbone's encoding width ``D``.
+        num_steps: future steps ``T_f``.
+        config: :class:`PnSConfig` (paper defaults).
+    """
+
+    def __init__(self, dim: int, num_steps: int, config: PnSConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or PnSConfig()
+        self.dim, self.num_steps = dim, num_steps
+        cfg = self.config
+        self.tracer = PredecessorTracer(dim, num_steps, cfg.num_heads, cfg.hidden_dim, cfg.dropout)
+        self.aggregator = PredecessorAggregator(
+            dim, num_steps, cfg.top_k, cfg.num_heads, cfg.hidden_dim, cfg.step_embedding, cfg.dropout
+        )
+        self.fusion = PredecessorFusion(dim, cfg.zero_init_fusion)
+
+    def reset_parameters(self) -> None:
+        self.tracer.reset_parameters()
+        self.aggregator.reset_parameters()
+        self.fusion.reset_parameters()
+
+    def filtered_edges(self, inputs: PnSInputs) -> CandidateEdges:
+        cfg = self.config
+        if cfg.max_distance is None and cfg.field_of_view is None:
+            return inputs.edges
+        heading = heading_from_trace(inputs.successor_trace, inputs.successor_trace_mask)
+        return filter_candidates(
+            inputs.edges, inputs.successor_trace[:, -1], inputs.candidate_trace[:, -1], heading,
+            cfg.max_distance, cfg.field_of_view,
+        )
+
+    def forward(self, inputs: PnSInputs) -> PnSOutput:
+        inputs.validate(self.dim, self.num_steps)
+        edges = self.filtered_edges(inputs)
+        logits, log_probs = self.tracer(
+            inputs.successor, inputs.candidates, edges, inputs.successor_tokens, inputs.token_mask
+        )
+        top_edges, top_probs = select_top_k(log_probs.exp(), edges, self.config.top_k)
+        context = self.aggregator(inputs.successor, inputs.candidates, top_edges, top_probs, edges)
+        out = PnSOutput(self.fusion(inputs.successor, context), edges, logits, log_probs, top_edges, top_probs)
+        if inputs.successor_future is not None:
+            out.labels = predecessor_labels(
+                edges, inputs.successor_future, inputs.candidate_trace, inputs.candidate_trace_mask,
+                inputs.future_mask, self.config.distance, self.config.label_max_distance,
+            )
+            out.loss = pns_loss(log_probs, out.labels)
+            out.weighted_loss = self.config.loss_weight * out.loss
+            out.hits, out.labelled = tracing_accuracy(log_probs.detach(), out.labels, edges)
+        return out
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}, steps={self.num_steps}, top_k={self.config.top_k}, λ={self.config.loss_weight}"
