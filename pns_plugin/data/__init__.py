@@ -1,0 +1,1 @@
+"""Datasets, readers and batch containers for pns_plugin."""
