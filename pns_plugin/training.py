@@ -1,0 +1,375 @@
+"""The training loop and evaluator shared by every backbone, dataset and command.
+
+Models follow one output contract: ``model(batch)`` returns a dict with ``loc [N, M, T, 2]``,
+``pi [N, M]`` (mode logits), ``target [N, T, 2]``, ``target_mask [N, T]`` or ``None``, ``scene
+[N]``, and ``loss`` (with ``reg``/``cls``/``pns_loss`` parts when present).
+
+Determinism and resumption: every step re-seeds torch from ``(seed, global_step)`` and every epoch's
+batch order comes from ``(seed, epoch)``, so a run resumed from any checkpoint (epoch end or
+mid-epoch) takes exactly the steps an uninterrupted run takes. Under ``torchrun`` the loop uses
+DistributedDataParallel (gloo on CPU, NCCL on CUDA); rank 0 alone writes logs and checkpoints, and
+evaluation reduces sums of errors and counts across ranks.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import random
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from .attach import is_attached, pns_output
+from .checkpoint import CheckpointError, atomic_write_bytes, load_checkpoint_file, save_checkpoint
+from .metrics import MetricAccumulator, displacement_errors, top_k_modes
+
+__all__ = ["TrainConfig", "Trainer", "evaluate", "resolve_device", "seed_everything", "unwrap"]
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings (defaults: GATraj's published run; LAformer's are set by its CLI preset).
+
+    Args:
+        epochs: number of epochs.
+        lr: initial learning rate (Adam).
+        eta_min: final learning rate of the cosine schedule.
+        scheduler: ``"cosine"`` (stepped per epoch, T_max = epochs), ``"multistep"`` or ``"none"``.
+        milestones: epochs at which ``multistep`` multiplies the rate by ``gamma``.
+        gamma: multistep factor.
+        weight_decay: Adam weight decay.
+        clip: gradient-norm clip (``None`` = off).
+        seed: seed of everything.
+        device: ``"auto"`` (CUDA when present), ``"cpu"``, ``"cuda"``, ``"cuda:1"``...
+        max_steps_per_epoch: cap on batches per epoch (short CPU budgets).
+        eval_every: evaluate every this many epochs (0 = only after the last epoch).
+        checkpoint_every_steps: also checkpoint every this many steps inside an epoch (0 = off).
+        progress: tqdm progress bars.
+    """
+
+    epochs: int = 1000
+    lr: float = 5e-4
+    eta_min: float = 1e-5
+    scheduler: str = "cosine"
+    milestones: tuple[int, ...] = ()
+    gamma: float = 0.3
+    weight_decay: float = 0.0
+    clip: float | None = 1.0
+    seed: int = 0
+    device: str = "auto"
+    max_steps_per_epoch: int | None = None
+    eval_every: int = 0
+    checkpoint_every_steps: int = 0
+    progress: bool = True
+
+    def to_dict(self) -> dict[str, Any]:
+        values = asdict(self)
+        values["milestones"] = list(self.milestones)
+        return values
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
+        values = dict(values)
+        values["milestones"] = tuple(values.get("milestones", ()))
+        return cls(**values)
+
+
+def resolve_device(device: str = "auto") -> torch.device:
+    """``"auto"`` → the local CUDA device when available (``LOCAL_RANK`` aware), else CPU."""
+    if device == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+        return torch.device("cpu")
+    return torch.device(device)
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def _step_seed(seed: int, step: int) -> int:
+    return (seed * 1_000_003 + step * 7919 + 12345) % (2**63 - 1)
+
+
+def unwrap(model: nn.Module) -> nn.Module:
+    """The user's model inside a DistributedDataParallel wrapper (or the model itself)."""
+    return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
+
+
+def _dist():
+    import torch.distributed as dist
+
+    return dist if dist.is_available() and dist.is_initialized() else None
+
+
+def init_distributed(device: torch.device) -> tuple[int, int]:
+    """Initialise ``torch.distributed`` from torchrun's environment; ``(rank, world_size)``."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+    return dist.get_rank(), dist.get_world_size()
+
+
+def _set_epoch(loader: Iterable, epoch: int) -> None:
+    for obj in (getattr(loader, "batch_sampler", None), getattr(loader, "sampler", None), loader):
+        if obj is not None and hasattr(obj, "set_epoch"):
+            obj.set_epoch(epoch)
+            return
+
+
+@torch.no_grad()
+def evaluate(
+    model: nn.Module,
+    loader: Iterable,
+    ks: tuple[int, ...] = (20, 1),
+    rule: str = "per_agent",
+    device: torch.device | str = "cpu",
+    progress: bool = False,
+    miss_threshold: float = 2.0,
+) -> dict[str, float]:
+    """minADE_K / minFDE_K / miss rates over a loader, plus PnS tracing accuracy when attached.
+
+    For ``K`` smaller than the number of modes, the ``K`` most probable modes (softmax of ``pi``) are
+    used; ``K = 1`` is the most probable mode. Under ``torch.distributed`` the sums are reduced.
+
+    Returns:
+        ``{"minADE_20": ..., "minFDE_20": ..., "MR_20": ..., "MRmax_20": ..., "num_agents": ...,
+        "pns_top1_acc": ..., "world_pred_acc": ...}`` (PnS keys only with PnS attached).
+    """
+    from tqdm.auto import tqdm
+
+    device = torch.device(device)
+    was_training = model.training
+    model.eval()
+    inner = unwrap(model)
+    acc = MetricAccumulator()
+    for batch in tqdm(loader, desc="eval", disable=not progress, leave=False):
+        batch = batch.to(device)
+        out = model(batch)
+        modes, probs = out["loc"], out["pi"].softmax(-1)
+        for k in ks:
+            sel, _ = top_k_modes(modes, probs, k) if k < modes.shape[1] else (modes, probs)
+            err = displacement_errors(sel, out["target"], out.get("target_mask"), rule, out.get("scene"),
+                                      miss_threshold)
+            acc.update(f"minADE_{k}", err["ade"])
+            acc.update(f"minFDE_{k}", err["fde"])
+            acc.update(f"MR_{k}", err["miss_fde"])
+            acc.update(f"MRmax_{k}", err["miss_max"])
+        acc.add("num_agents", out["target"].shape[0], 1)
+        if is_attached(inner) and pns_output(inner) is not None:
+            trace = pns_output(inner)
+            acc.add("pns_top1_acc", trace.hits, trace.labelled)
+            world = getattr(batch, "predecessor_ids", None)
+            if world is not None and trace.top_edges.shape[0] == world.shape[0]:
+                top1 = trace.top_candidates()[..., 0]
+                valid = world >= 0
+                acc.add("world_pred_acc", int(((top1 == world) & valid).sum()), int(valid.sum()))
+    acc.all_reduce()
+    result = acc.compute()
+    result["num_agents"] = acc.sums.get("num_agents", 0)
+    model.train(was_training)
+    return result
+
+
+@dataclass
+class Trainer:
+    """Adam + schedule + clipping over a loader of batches, with atomic checkpoints and CSV/JSON logs.
+
+    Args:
+        model: the model (± PnS); wrapped in DDP automatically under ``torchrun``.
+        config: :class:`TrainConfig`.
+        out_dir: where ``metrics.csv``, ``metrics.json``, ``last.pt`` go (``None`` = nothing written).
+        extra_state: JSON-serialisable metadata stored in checkpoints (model spec, data settings).
+        transform: applied to each training batch on the device (e.g. random rotation).
+        eval_fn: ``eval_fn(model) -> dict`` run every ``eval_every`` epochs and after the last.
+    """
+
+    model: nn.Module
+    config: TrainConfig
+    out_dir: str | os.PathLike | None = None
+    extra_state: dict[str, Any] = field(default_factory=dict)
+    transform: Callable[[Any], Any] | None = None
+    eval_fn: Callable[[nn.Module], dict[str, float]] | None = None
+
+    def __post_init__(self) -> None:
+        self.device = resolve_device(self.config.device)
+        self.rank, self.world_size = init_distributed(self.device)
+        self.model.to(self.device)
+        seed_everything(self.config.seed)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr,
+                                          weight_decay=self.config.weight_decay)
+        cfg = self.config
+        if cfg.scheduler == "cosine":
+            self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(self.optimizer, max(cfg.epochs, 1), cfg.eta_min)
+        elif cfg.scheduler == "multistep":
+            self.scheduler = torch.optim.lr_scheduler.MultiStepLR(self.optimizer, list(cfg.milestones), cfg.gamma)
+        elif cfg.scheduler == "none":
+            self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda _: 1.0)
+        else:
+            raise ValueError(f"unknown scheduler {cfg.scheduler!r}; use 'cosine', 'multistep' or 'none'")
+        self.net = self.model
+        if self.world_size > 1:
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.net = nn.parallel.DistributedDataParallel(self.model, device_ids=ids, find_unused_parameters=True)
+        self.epoch, self.step, self.step_in_epoch = 0, 0, 0
+        self.history: list[dict[str, Any]] = []
+        self.out_path = Path(self.out_dir) if self.out_dir is not None else None
+
+    # ------------------------------------------------------------------ checkpoints
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "epoch": self.epoch,
+            "step": self.step,
+            "step_in_epoch": self.step_in_epoch,
+            "train_config": self.config.to_dict(),
+            "history": self.history,
+            "world_size": self.world_size,
+            **self.extra_state,
+        }
+
+    def save(self, name: str = "last.pt") -> Path | None:
+        if self.out_path is None or not self.is_main:
+            return None
+        return save_checkpoint(self.out_path / name, self.state())
+
+    def resume(self, path: str | os.PathLike | None = None) -> bool:
+        """Restore from ``path`` (default ``out_dir/last.pt``); False when there is nothing to resume."""
+        path = Path(path) if path is not None else (self.out_path / "last.pt" if self.out_path else None)
+        if path is None or not path.exists():
+            return False
+        payload = load_checkpoint_file(path, map_location=self.device)
+        for key in ("model_spec",):
+            if key in self.extra_state and payload.get(key) != self.extra_state[key]:
+                raise CheckpointError(
+                    f"{path} was written for {key}={payload.get(key)}, but this run uses {self.extra_state[key]}"
+                )
+        try:
+            self.model.load_state_dict(payload["model"])
+        except RuntimeError as exc:
+            raise CheckpointError(f"{path} does not fit this model: {exc}") from exc
+        self.optimizer.load_state_dict(payload["optimizer"])
+        self.scheduler.load_state_dict(payload["scheduler"])
+        self.epoch, self.step = payload["epoch"], payload["step"]
+        self.step_in_epoch = payload.get("step_in_epoch", 0)
+        self.history = list(payload.get("history", []))
+        return True
+
+    def _write_logs(self) -> None:
+        if self.out_path is None or not self.is_main:
+            return
+        self.out_path.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(self.out_path / "metrics.json", json.dumps(self.history, indent=2).encode())
+        keys: list[str] = []
+        for row in self.history:
+            keys += [k for k in row if k not in keys]
+        lines = [",".join(keys)]
+        for row in self.history:
+            lines.append(",".join("" if row.get(k) is None else str(row.get(k)) for k in keys))
+        atomic_write_bytes(self.out_path / "metrics.csv", ("\n".join(lines) + "\n").encode())
+
+    # ------------------------------------------------------------------ training
+    def train_step(self, batch: Any) -> dict[str, float]:
+        torch.manual_seed(_step_seed(self.config.seed, self.step))
+        if self.transform is not None:
+            batch = self.transform(batch)
+        out = self.net(batch)
+        loss = out["loss"]
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite training loss {float(loss)} at epoch {self.epoch} step {self.step}")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.config.clip:
+            nn.utils.clip_grad_norm_(self.model.parameters(), self.config.clip)
+        self.optimizer.step()
+        row = {k: float(out[k]) for k in ("loss", "reg", "cls", "pns_loss", "lane_loss") if k in out}
+        row["agents"] = int(out["target"].shape[0])
+        return row
+
+    def fit(self, train_loader: Iterable, resume: bool = False) -> list[dict[str, Any]]:
+        """Train for ``config.epochs`` epochs (continuing from ``last.pt`` when ``resume``)."""
+        from tqdm.auto import tqdm
+
+        if resume:
+            self.resume()
+        cfg = self.config
+        while self.epoch < cfg.epochs:
+            _set_epoch(train_loader, self.epoch)
+            self.net.train()
+            sums: dict[str, float] = {}
+            n_steps, data_time, step_time, t_epoch = 0, 0.0, 0.0, time.perf_counter()
+            skip = self.step_in_epoch
+            bar = tqdm(total=cfg.max_steps_per_epoch or _len(train_loader), desc=f"epoch {self.epoch + 1}/{cfg.epochs}",
+                       disable=not (cfg.progress and self.is_main), leave=False)
+            t_data = time.perf_counter()
+            for i, batch in enumerate(train_loader):
+                if cfg.max_steps_per_epoch is not None and i >= cfg.max_steps_per_epoch:
+                    break
+                if i < skip:
+                    continue
+                batch = batch.to(self.device)
+                t0 = time.perf_counter()
+                data_time += t0 - t_data
+                row = self.train_step(batch)
+                step_time += time.perf_counter() - t0
+                for k, v in row.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                n_steps += 1
+                self.step += 1
+                self.step_in_epoch = i + 1
+                bar.update(1 if i >= skip else 0)
+                bar.set_postfix(loss=f"{row['loss']:.3f}")
+                if cfg.checkpoint_every_steps and self.step % cfg.checkpoint_every_steps == 0:
+                    self.save()
+                t_data = time.perf_counter()
+            bar.close()
+            self.scheduler.step()
+            self.epoch += 1
+            self.step_in_epoch = 0
+            elapsed = time.perf_counter() - t_epoch
+            record: dict[str, Any] = {"epoch": self.epoch, "step": self.step, "lr": self.optimizer.param_groups[0]["lr"]}
+            agents = sums.pop("agents", 0.0)
+            record.update({k: v / max(n_steps, 1) for k, v in sums.items()})
+            record.update(epoch_time_s=round(elapsed, 4), data_time_s=round(data_time, 4),
+                          step_time_s=round(step_time, 4), samples_per_s=round(agents / max(step_time + data_time, 1e-9), 2))
+            last = self.epoch == cfg.epochs
+            if self.eval_fn is not None and (last or (cfg.eval_every and self.epoch % cfg.eval_every == 0)):
+                record.update({f"eval_{k}": v for k, v in self.eval_fn(self.net).items()})
+            self.history.append(record)
+            self._write_logs()
+            self.save()
+        return self.history
+
+
+def _len(loader: Iterable) -> int | None:
+    try:
+        return len(loader)  # type: ignore[arg-type]
+    except TypeError:
+        return None
+
+
+def format_metrics(metrics: dict[str, float], keys: Iterable[str] | None = None) -> str:
+    keys = list(keys) if keys is not None else sorted(metrics)
+    return "  ".join(f"{k}={metrics[k]:.4f}" if isinstance(metrics[k], float) and not math.isnan(metrics[k])
+                     else f"{k}={metrics[k]}" for k in keys if k in metrics)
