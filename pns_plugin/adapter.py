@@ -97,10 +97,15 @@ class PnSAdapter(ABC):
     def inject(self, model: nn.Module, fused: Tensor, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
         """Return the fusion site's arguments with the successor encodings replaced by ``fused``."""
 
-    def combine_loss(self, model: nn.Module, output: Any, weighted_loss: Tensor) -> Any:
-        """Add ``λ·L_PnS`` to the loss inside the model's output (no-op when there is none)."""
+    def combine_loss(self, model: nn.Module, output: Any, pns: PnSOutput) -> Any:
+        """Add ``λ·L_PnS`` (``pns.weighted_loss``) to the loss inside the model's output.
+
+        The default handles a dict with a scalar ``"loss"`` (it also adds ``"pns_loss"``, the
+        unweighted ``L_PnS``) and a tuple whose first item is a scalar loss; other outputs are left
+        unchanged (the loss is still available through :func:`pns_plugin.pns_output`).
+        """
         if isinstance(output, dict) and isinstance(output.get("loss"), Tensor):
-            return {**output, "loss": output["loss"] + weighted_loss}
+            return {**output, "loss": output["loss"] + pns.weighted_loss, "pns_loss": pns.loss}
         if isinstance(output, tuple) and output and isinstance(output[0], Tensor) and output[0].dim() == 0:
-            return (output[0] + weighted_loss, *output[1:])
+            return (output[0] + pns.weighted_loss, *output[1:])
         return output

@@ -67,7 +67,7 @@ class _AttachState:
             self.last = result
             config = model.get_submodule(PREFIX).config
             if config.add_loss_to_output and result.weighted_loss is not None:
-                output = self.adapter.combine_loss(model, output, result.weighted_loss)
+                output = self.adapter.combine_loss(model, output, result)
         return output
 
     def run_site(self, patch: _PatchedForward, args: tuple, kwargs: dict) -> Any:

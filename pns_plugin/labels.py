@@ -7,7 +7,7 @@ from torch import Tensor
 
 from .edges import CandidateEdges
 
-__all__ = ["trace_distances", "predecessor_labels", "filter_candidates", "heading_from_trace"]
+__all__ = ["trace_distances", "predecessor_labels", "filter_candidates", "heading_from_trace", "last_valid"]
 
 
 def _pairwise(diff: Tensor, distance: str) -> Tensor:
@@ -97,6 +97,19 @@ def predecessor_labels(
     return labels
 
 
+def last_valid(trace: Tensor, trace_mask: Tensor | None = None) -> Tensor:
+    """``[S, 2]`` the last *valid* observed position of each trace (the last step when unmasked).
+
+    A trace with no valid step at all gets NaN, so no distance rule can accept it.
+    """
+    if trace_mask is None:
+        return trace[:, -1]
+    steps = torch.arange(trace.shape[1], device=trace.device).expand(trace.shape[0], -1)
+    last = torch.where(trace_mask, steps, torch.full_like(steps, -1)).amax(dim=1)
+    pos = trace[torch.arange(trace.shape[0], device=trace.device), last.clamp(min=0)]
+    return torch.where((last >= 0)[:, None], pos, torch.full_like(pos, float("nan")))
+
+
 def heading_from_trace(trace: Tensor, trace_mask: Tensor | None = None, min_speed: float = 1e-3) -> Tensor:
     """``[S]`` heading (radians) from the last valid observed displacement; NaN when static."""
     if trace_mask is None:
@@ -136,7 +149,7 @@ def filter_candidates(
     if max_distance is None and field_of_view is None:
         return edges
     rel = candidate_position[edges.candidate_index] - successor_position[edges.successor_index]
-    keep = torch.ones(edges.num_edges, dtype=torch.bool, device=rel.device)
+    keep = ~torch.isnan(rel).any(dim=-1)  # a candidate never observed has no position
     if max_distance is not None:
         keep &= rel.norm(dim=-1) <= max_distance
     if field_of_view is not None:

@@ -10,7 +10,7 @@ from torch import Tensor, nn
 from .aggregate import PredecessorAggregator, PredecessorFusion, select_top_k
 from .config import PnSConfig
 from .edges import CandidateEdges
-from .labels import filter_candidates, heading_from_trace, predecessor_labels
+from .labels import filter_candidates, heading_from_trace, last_valid, predecessor_labels
 from .loss import pns_loss, tracing_accuracy
 from .tracer import PredecessorTracer
 
@@ -143,7 +143,8 @@ class PnSModule(nn.Module):
             return inputs.edges
         heading = heading_from_trace(inputs.successor_trace, inputs.successor_trace_mask)
         return filter_candidates(
-            inputs.edges, inputs.successor_trace[:, -1], inputs.candidate_trace[:, -1], heading,
+            inputs.edges, last_valid(inputs.successor_trace, inputs.successor_trace_mask),
+            last_valid(inputs.candidate_trace, inputs.candidate_trace_mask), heading,
             cfg.max_distance, cfg.field_of_view,
         )
 

@@ -122,3 +122,20 @@ def test_heading_from_trace_uses_last_valid_step():
     assert h[0] == pytest.approx(math.pi / 2) and math.isnan(float(h[1]))
     mask[0, 2] = False
     assert heading_from_trace(trace, mask)[0] == pytest.approx(0.0)
+
+
+def test_filter_uses_last_valid_observation_not_padding():
+    """A neighbour not observed at the last step must be judged where it was last seen."""
+    from pns_plugin import PnSConfig, PnSInputs, PnSModule
+
+    edges = CandidateEdges(torch.tensor([0, 0]), torch.tensor([1, 2]), 3, 3)
+    trace = torch.zeros(3, 4, 2)
+    trace[0] = torch.tensor([[0.0, -3.0], [0.0, -2.0], [0.0, -1.0], [0.0, 0.0]])  # successor heading +y
+    trace[1, :2] = torch.tensor([[0.0, 500.0], [0.0, 501.0]])  # far away, then unobserved (padding 0, 0)
+    trace[2] = torch.tensor([[0.0, 5.0], [0.0, 6.0], [0.0, 7.0], [0.0, 8.0]])  # near, ahead
+    mask = torch.ones(3, 4, dtype=torch.bool)
+    mask[1, 2:] = False
+    module = PnSModule(8, 2, PnSConfig(max_distance=20.0))
+    h = torch.randn(3, 8)
+    out = module(PnSInputs(h, h, edges, trace, trace, successor_trace_mask=mask, candidate_trace_mask=mask))
+    assert out.edges.candidate_index.tolist() == [2]

@@ -1,0 +1,218 @@
+"""PnS adapter for ``backbones.laformer.LAformer`` (entry point ``laformer`` of the ``pns_plugin`` group).
+
+Loading the plugin imports only the PnS core (no backbone): models are claimed by class name and module.
+
+Where PnS plugs into LAformer:
+
+- **successor** ``h^i`` = the target's global embedding ``g`` (row 0 after the global graph), i.e. the
+  ``global_embed [B, D]`` argument of ``model.decoder`` (the fusion site);
+- **candidates** ``h^p`` = every other agent row of the same sample after the global graph: the pool is
+  ``agent_states.reshape(B · A, D)`` (captured from ``model.global_graph``) and the pairs come from
+  :meth:`CandidateEdges.from_dense_mask` over ``valid agents ∧ not the target`` (padding and the target
+  itself are never candidates);
+- **successor tokens** (keys/values of Eq. 1) = the target's per-step top-layer GRU outputs over the
+  observed steps ``[B, T_h, D]`` with their mask (captured from ``model.encoder.agent_subgraph``);
+- **geometry** (target frame): successor trace = the target's observed positions ``[B, T_h, 2]``,
+  candidate traces = ``batch.agents.reshape(B · A, T_h, 2)`` with their masks (missing steps filled
+  with the nearest earlier observation, :func:`fill_missing_steps`, so the optional distance / field-of-
+  view filter sees each neighbour's last *observed* position), ground truth = ``batch.future`` /
+  ``batch.future_mask``;
+- **inject**: ``global_embed ← fuse(g, context)`` (same width ``D``; with the map the decoder still
+  concatenates the lane context ``g_att`` after it);
+- **loss**: the core default: ``loss += λ · L_PnS`` and ``pns_loss = L_PnS`` (unweighted).
+
+``python -m adapters.laformer`` prints the parameter counts of the paper's four configurations.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from pns_plugin import hookimpl
+from pns_plugin.adapter import AdapterInfo, ForwardContext, PnSAdapter
+from pns_plugin.edges import CandidateEdges
+from pns_plugin.module import PnSInputs
+
+__all__ = [
+    "LAformerAdapter", "pns_get_adapter", "pns_adapter_info", "is_laformer", "fill_missing_steps",
+    "parameter_counts", "print_parameter_counts",
+]
+
+_BACKBONE_MODULE = "backbones.laformer"
+
+
+def is_laformer(model: Any) -> bool:
+    """Whether ``model`` is a ``backbones.laformer.LAformer`` (checked by name: no import needed)."""
+    cls = type(model)
+    return cls.__name__ == "LAformer" and (
+        cls.__module__ == _BACKBONE_MODULE or cls.__module__.startswith(_BACKBONE_MODULE + ".")
+    )
+
+
+def _batch_of(args: tuple, kwargs: dict) -> Any:
+    if "batch" in kwargs:
+        return kwargs["batch"]
+    if args:
+        return args[0]
+    raise TypeError("LAformer.forward was called without a batch; the PnS adapter needs the VehicleBatch")
+
+
+def fill_missing_steps(trace, mask):
+    """``[N, T, 2]`` positions with every invalid step replaced by the nearest earlier valid one.
+
+    Leading invalid steps take the first valid position; rows without any valid step are unchanged.
+    The core's candidate filter (``PnSConfig.max_distance`` / ``field_of_view``) reads the *last* step
+    of ``candidate_trace`` without its mask, so a neighbour that is not observed "now" would otherwise
+    be filtered by the padding value (0, 0), i.e. the target's own position.
+    """
+    t = trace.shape[1]
+    idx = torch.arange(t, device=trace.device).expand(mask.shape)
+    last = torch.where(mask, idx, torch.full_like(idx, -1)).cummax(dim=1).values
+    first = torch.where(mask, idx, torch.full_like(idx, t)).flip(1).cummin(dim=1).values.flip(1)
+    src = torch.where(last >= 0, last, first).clamp(max=t - 1)
+    src = torch.where(mask.any(dim=1, keepdim=True), src, idx)
+    return torch.gather(trace, 1, src.unsqueeze(-1).expand_as(trace))
+
+
+class LAformerAdapter(PnSAdapter):
+    """Tells the PnS core where LAformer keeps the successor, the candidates and the decoder input."""
+
+    name = "laformer"
+
+    #: ``ForwardContext.captures`` keys.
+    GLOBAL_GRAPH = "global_graph"
+    AGENT_SUBGRAPH = "agent_subgraph"
+
+    def encoding_dim(self, model) -> int:
+        return model.hidden_dim
+
+    def num_future_steps(self, model) -> int:
+        return model.pred_len
+
+    def fusion_site(self, model):
+        return model.decoder
+
+    def capture_sites(self, model) -> dict:
+        return {self.GLOBAL_GRAPH: model.global_graph, self.AGENT_SUBGRAPH: model.encoder.agent_subgraph}
+
+    def read_batch(self, model, args: tuple, kwargs: dict) -> Any:
+        return _batch_of(args, kwargs)
+
+    @staticmethod
+    def _global_embed(args: tuple, kwargs: dict):
+        if "global_embed" in kwargs:
+            return kwargs["global_embed"]
+        if len(args) >= 2:
+            return args[1]
+        raise TypeError("LAformerAdapter: the decoder was called without global_embed")
+
+    def build_inputs(self, model, ctx: ForwardContext, args: tuple, kwargs: dict) -> PnSInputs:
+        batch = ctx.batch
+        successor = self._global_embed(args, kwargs)  # [B, D]
+        b, a, t_h, _ = batch.agents.shape
+        d = successor.shape[-1]
+        interacted = ctx.captures[self.GLOBAL_GRAPH][-1]  # [B, A (+ M), D]
+        candidates = interacted[:, :a].reshape(b * a, d)
+        _, step_states = ctx.captures[self.AGENT_SUBGRAPH][-1]  # [B·A, T_h, D]
+        tokens = step_states.reshape(b, a, t_h, d)[:, 0]
+        agent_mask = batch.agent_mask.bool()
+        token_mask = agent_mask[:, 0].clone()
+        token_mask[:, -1] = True  # the encoder always treats the target as observed now
+        is_candidate = agent_mask.any(dim=-1)
+        is_candidate[:, 0] = False  # the successor is never its own predecessor
+        return PnSInputs(
+            successor=successor,
+            candidates=candidates,
+            edges=CandidateEdges.from_dense_mask(is_candidate),
+            successor_trace=fill_missing_steps(batch.agents[:, 0], agent_mask[:, 0]),
+            candidate_trace=fill_missing_steps(batch.agents.reshape(b * a, t_h, 2), agent_mask.reshape(b * a, t_h)),
+            successor_tokens=tokens,
+            token_mask=token_mask,
+            successor_trace_mask=token_mask,
+            candidate_trace_mask=agent_mask.reshape(b * a, t_h),
+            successor_future=batch.future,
+            future_mask=batch.future_mask.bool() if batch.future_mask is not None else torch.ones(
+                batch.future.shape[:2], dtype=torch.bool, device=batch.future.device),
+        )
+
+    def inject(self, model, fused, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
+        if "global_embed" in kwargs:
+            return args, {**kwargs, "global_embed": fused}
+        if len(args) >= 2:
+            return (args[0], fused, *args[2:]), kwargs
+        raise TypeError("LAformerAdapter: the decoder was called without global_embed")
+
+
+@hookimpl
+def pns_get_adapter(model: Any) -> PnSAdapter | None:
+    """Claim ``backbones.laformer.LAformer`` models."""
+    return LAformerAdapter() if is_laformer(model) else None
+
+
+@hookimpl
+def pns_adapter_info() -> AdapterInfo:
+    return AdapterInfo(
+        "laformer",
+        "LAformer (map-free or +HD): the target's global embedding is the successor, the other agents after "
+        "the global graph are the candidates, PnS fuses into the decoder input.",
+        factory=LAformerAdapter,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameter counts of the paper's four configurations (Table 2 / appendix Table 9)
+# ---------------------------------------------------------------------------------------------
+
+
+def parameter_counts(
+    hidden_dim: int = 64,
+    num_modes: int = 5,
+    obs_len: int = 5,
+    pred_len: int = 12,
+    lane_top_k: int = 2,
+    refinement: bool = False,
+    **pns_config: Any,
+) -> dict[str, dict[str, int]]:
+    """Per-block counts (:func:`backbones.laformer.count_parameters`) of the four configurations.
+
+    Defaults are the nuScenes setting (``D = 64``, 5 modes, 5 + 12 steps, top-2 lanes). ``pns_config``
+    goes to :func:`pns_plugin.attach` for the +PnS configurations.
+    """
+    from backbones.laformer import LAformer, count_parameters
+    from pns_plugin import attach
+
+    out: dict[str, dict[str, int]] = {}
+    for name, use_map, with_pns in (
+        ("LAformer", False, False),
+        ("LAformer+PnS", False, True),
+        ("LAformer+HD", True, False),
+        ("LAformer+HD+PnS", True, True),
+    ):
+        model = LAformer(hidden_dim, num_modes, obs_len, pred_len, use_map=use_map, lane_top_k=lane_top_k,
+                         refinement=refinement)
+        if with_pns:
+            attach(model, adapter=LAformerAdapter(), **pns_config)
+        out[name] = count_parameters(model)
+    return out
+
+
+def print_parameter_counts(**kwargs: Any) -> str:
+    """Print (and return) the four configurations' totals, stage one and with the stage-two refinement."""
+    paper = {"LAformer+PnS": "377K", "LAformer+HD": "482K"}
+    stage_one = parameter_counts(refinement=False, **kwargs)
+    stage_two = parameter_counts(refinement=True, **kwargs)
+    lines = [f"{'configuration':<18}{'stage one':>12}{'+refinement':>14}{'PnS part':>10}{'paper':>8}"]
+    for name, counts in stage_one.items():
+        lines.append(
+            f"{name:<18}{counts['total']:>12,}{stage_two[name]['total']:>14,}{counts.get('pns', 0):>10,}"
+            f"{paper.get(name, '-'):>8}"
+        )
+    text = "\n".join(lines)
+    print(text)
+    return text
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print_parameter_counts()
