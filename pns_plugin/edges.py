@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 __all__ = ["CandidateEdges"]
+
+#: ``PNS_DEBUG=1`` also range-checks edges that live on an accelerator (costs a device sync).
+_DEBUG = os.environ.get("PNS_DEBUG", "") not in ("", "0")
 
 
 @dataclass
@@ -46,7 +50,7 @@ class CandidateEdges:
             )
         if s.dtype != torch.long or c.dtype != torch.long:
             raise ValueError(f"CandidateEdges: indices must be torch.long, got {s.dtype} and {c.dtype}")
-        if s.numel():
+        if s.numel() and (s.device.type == "cpu" or _DEBUG):  # range checks would sync a GPU each step
             if int(s.min()) < 0 or int(s.max()) >= self.num_successors:
                 raise ValueError(
                     f"CandidateEdges: successor_index must lie in [0, {self.num_successors}), "

@@ -1,0 +1,252 @@
+"""GATraj backbone: exact parameter count, shapes, loss, both attention modes worked by hand, invariances."""
+
+import pytest
+import torch
+
+from backbones.common import mdn_loss
+from backbones.gatraj import (
+    PUBLISHED_NUM_PARAMETERS,
+    GATraj,
+    GATrajInteraction,
+    LaplaceMDNDecoder,
+    StateRefinementLayer,
+    count_parameters,
+)
+from pns_plugin.data.types import SceneBatch
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny tensors: one intra-op thread is as fast and immune to other processes on the cores."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def scene_batch(counts=(1, 3, 5, 2), seed=0, spread=6.0, future=True):
+    """Random-walk pedestrians, ``counts[b]`` agents in scene ``b``, 8 (+12) steps of 0.4 s."""
+    g = torch.Generator().manual_seed(seed)
+    n = sum(counts)
+    steps = 20 if future else 8
+    start = torch.randn(n, 1, 2, generator=g) * spread + 100.0
+    velocity = torch.randn(n, 1, 2, generator=g) * 0.5 + torch.randn(n, steps, 2, generator=g) * 0.05
+    positions = start + velocity.cumsum(1)
+    batch = torch.repeat_interleave(torch.arange(len(counts)), torch.tensor(counts))
+    return SceneBatch(positions, batch, len(counts), obs_len=8)
+
+
+# ---------------------------------------------------------------------------------------------- size
+def test_published_parameter_count_is_exact():
+    model = GATraj(published_attention=True)
+    counts = count_parameters(model)
+    assert counts["total"] == PUBLISHED_NUM_PARAMETERS == 293_131
+    assert counts == {"encoder": 117_952, "interaction": 34_566, "decoder": 140_613, "total": 293_131}
+    assert len(model.state_dict()) == 112  # tensors in the official checkpoints
+
+
+def test_default_variant_drops_the_dead_layernorm_only():
+    counts = count_parameters(GATraj())
+    assert counts["total"] == 293_127  # WAr: Linear(192 -> 1) without LayerNorm(1), 2 passes x 2 params
+    assert counts["interaction"] == 34_562
+    layer = StateRefinementLayer(64, published_attention=False)
+    assert sum(p.numel() for p in layer.parameters()) == 17_281
+    assert sum(p.numel() for p in StateRefinementLayer(64, published_attention=True).parameters()) == 17_283
+
+
+def test_block_sizes_match_the_official_layers():
+    model = GATraj(published_attention=True)
+    size = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    enc, dec, inter = model.encoder, model.decoder, model.interaction.layers[0]
+    assert size(enc.conv) == 448 and size(enc.lstm) == 33_280 and size(enc.transformer) == 75_648
+    assert size(enc.input_mlp) == size(enc.output_mlp) == 4_288
+    assert size(dec.lstm) == 33_280 and size(dec.loc) == size(dec.scale) == 4_418
+    assert size(dec.pi) == 12_737 and size(dec.mode_proj) == 85_760
+    assert (size(inter.gate), size(inter.relative), size(inter.attention), size(inter.update_mlp)) == (
+        12_480, 320, 195, 4_288,
+    )
+
+
+# ---------------------------------------------------------------------------------------------- forward
+@pytest.mark.parametrize("published", [False, True])
+def test_forward_shapes_loss_and_targets(published):
+    torch.manual_seed(0)
+    model = GATraj(published_attention=published)
+    batch = scene_batch()
+    out = model(batch)
+    n = batch.num_agents
+    assert out["loc"].shape == (n, 20, 12, 2) and out["scale"].shape == (n, 20, 12, 2)
+    assert out["pi"].shape == (n, 20)
+    assert out["target_mask"] is None
+    assert torch.equal(out["scene"], batch.batch)
+    assert torch.allclose(out["target"], batch.future - batch.current[:, None])
+    assert (out["scale"] > 1e-3).all()
+    for key in ("loss", "reg", "cls"):
+        assert out[key].dim() == 0 and torch.isfinite(out[key])
+    expected = mdn_loss(out["loc"], out["scale"], out["pi"], out["target"])
+    assert torch.allclose(out["loss"], expected["loss"]) and torch.allclose(out["loss"], out["reg"] + out["cls"])
+    out["loss"].backward()
+    grads = [p.grad for name, p in model.named_parameters() if "interaction" not in name or not published]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+
+
+def test_batch_without_future_has_no_loss():
+    model = GATraj().eval()
+    out = model(scene_batch(future=False))
+    assert out["target"] is None and "loss" not in out
+    assert out["loc"].shape[2] == 12
+
+
+def test_wrong_window_lengths_are_rejected():
+    with pytest.raises(ValueError, match="obs_len"):
+        GATraj(obs_len=6)(scene_batch())
+    with pytest.raises(ValueError, match="pred_len"):
+        GATraj(pred_len=8)(scene_batch())
+
+
+def test_single_agent_scenes_are_finite():
+    for published in (False, True):
+        model = GATraj(published_attention=published).eval()
+        out = model(scene_batch(counts=(1, 1)))
+        assert all(torch.isfinite(out[k]).all() for k in ("loc", "scale", "pi", "loss"))
+
+
+def test_deterministic_given_the_seed():
+    outs = []
+    for _ in range(2):
+        torch.manual_seed(123)
+        model = GATraj()
+        outs.append(model(scene_batch())["loss"])  # train mode: dropout draws from the same seed
+    assert torch.equal(outs[0], outs[1])
+
+
+def test_scenes_do_not_interact_and_translation_does_not_matter():
+    model = GATraj().eval()
+    batch = scene_batch(counts=(4, 3), spread=3.0)
+    with torch.no_grad():
+        ref = model(batch)
+        moved = batch.positions.clone()
+        moved[5] += torch.tensor([0.8, -0.5])  # move one agent of scene 1: scene 1 changes, scene 0 not
+        other = model(SceneBatch(moved, batch.batch, 2))
+        shifted = model(SceneBatch(batch.positions + torch.tensor([250.0, -40.0]), batch.batch, 2))
+    first = batch.batch == 0
+    assert torch.equal(ref["loc"][first], other["loc"][first])
+    assert not torch.allclose(ref["loc"][~first], other["loc"][~first])
+    assert torch.allclose(ref["loc"], shifted["loc"], atol=1e-4)
+
+
+def test_decoder_forward_called_directly_equals_call():
+    dec = LaplaceMDNDecoder(64, 20, 12)
+    h, c, x = torch.randn(3, 5, 64).unbind(0)
+    a, b = dec(h, c, x), dec.forward(h, c, x)
+    assert all(torch.equal(u, v) for u, v in zip(a, b))
+    # every mode starts from the same (h, c): modes differ only through their embedding
+    assert a[0].shape == (5, 20, 12, 2)
+
+
+# ---------------------------------------------------------------------------------------------- attention
+def tiny_scene():
+    """Scene 0: agents 0-3 (0<->1, 1<->2 on the 10 m boundary, 3 isolated); scene 1: one agent;
+    scene 2: two agents 20 m apart (no edge)."""
+    pos = torch.tensor(
+        [[0.0, 0.0], [3.0, 4.0], [13.0, 4.0], [50.0, 50.0], [0.0, 0.0], [0.0, 0.0], [20.0, 0.0]]
+    )
+    batch = torch.tensor([0, 0, 0, 0, 1, 2, 2])
+    return pos, batch
+
+
+def randomized_layer(published):
+    torch.manual_seed(1)
+    layer = StateRefinementLayer(8, published_attention=published)
+    with torch.no_grad():
+        layer.update_mlp.net[1].bias.uniform_(-1.0, 1.0)  # make MLP(0) visibly non-zero
+    return layer
+
+
+def hand_message(layer, h, pos, i, j):
+    z = torch.cat([layer.relative(pos[i] - pos[j]), h[i], h[j]])
+    return torch.sigmoid(layer.gate(z)) * h[j]
+
+
+def test_published_attention_is_uniform_over_the_scene_size():
+    from backbones.gatraj import SceneGraph
+
+    pos, batch = tiny_scene()
+    edge_index = SceneGraph(10.0)(pos, batch)
+    assert sorted(zip(*edge_index.tolist())) == [(0, 1), (1, 0), (1, 2), (2, 1)]
+    layer = randomized_layer(published=True)
+    module = GATrajInteraction(8, pass_time=1, published_attention=True)
+    module.layers[0] = layer
+    g = torch.Generator().manual_seed(2)
+    h, c = torch.randn(7, 8, generator=g), torch.randn(7, 8, generator=g)
+    new_h, new_c, (alpha,) = module(h, c, pos, edge_index, batch, 3, return_attention=True)
+    assert torch.equal(alpha, torch.full_like(alpha, 0.25))  # 1 / N_scene, not 1 / degree
+    with torch.no_grad():
+        expect = {
+            0: hand_message(layer, h, pos, 0, 1) / 4,
+            1: (hand_message(layer, h, pos, 1, 0) + hand_message(layer, h, pos, 1, 2)) / 4,
+            2: hand_message(layer, h, pos, 2, 1) / 4,
+            3: torch.zeros(8),  # isolated agent of a scene with edges: the constant MLP(0)
+        }
+        for i, m in expect.items():
+            big_c = layer.update_mlp(m[None])[0] + c[i]
+            assert torch.allclose(new_c[i], big_c, atol=1e-6)
+            assert torch.allclose(new_h[i], h[i] + torch.tanh(big_c), atol=1e-6)
+    assert not torch.allclose(new_h[3], h[3])
+    # the 1-agent scene and the scene without edges skip the module
+    assert torch.equal(new_h[4:], h[4:]) and torch.equal(new_c[4:], c[4:])
+
+
+def test_published_attention_logits_are_dead():
+    layer = StateRefinementLayer(8, published_attention=True)
+    pos, batch = tiny_scene()
+    from backbones.gatraj import SceneGraph
+
+    edge_index = SceneGraph(10.0)(pos, batch)
+    h, c = torch.randn(7, 8), torch.randn(7, 8)
+    scene_size = torch.bincount(batch)[batch].float()
+    new_h, new_c = layer(h, c, pos, edge_index, scene_size)
+    (new_h.sum() + new_c.sum()).backward()
+    for p in layer.attention.parameters():  # like the official WAr: zero gradient, never moves
+        assert p.grad is not None and torch.count_nonzero(p.grad) == 0
+    assert torch.count_nonzero(layer.gate.net[0].weight.grad) > 0
+
+
+def test_proper_attention_is_a_softmax_over_the_neighbours():
+    pos, batch = tiny_scene()
+    from backbones.gatraj import SceneGraph
+
+    edge_index = SceneGraph(10.0)(pos, batch)
+    layer = randomized_layer(published=False)
+    g = torch.Generator().manual_seed(3)
+    h, c = torch.randn(7, 8, generator=g), torch.randn(7, 8, generator=g)
+    new_h, new_c, alpha = layer(h, c, pos, edge_index, return_attention=True)
+    sums = torch.zeros(7).index_add_(0, edge_index[1], alpha)
+    assert torch.allclose(sums[:3], torch.ones(3)) and torch.equal(sums[3:], torch.zeros(4))
+    a10 = alpha[(edge_index[1] == 1) & (edge_index[0] == 0)]
+    a12 = alpha[(edge_index[1] == 1) & (edge_index[0] == 2)]
+    assert not torch.allclose(a10, a12)  # the logits are not constant
+    with torch.no_grad():
+        m1 = a10 * hand_message(layer, h, pos, 1, 0) + a12 * hand_message(layer, h, pos, 1, 2)
+        big_c = layer.update_mlp(m1[None])[0] + c[1]
+    assert torch.allclose(new_h[1], h[1] + torch.tanh(big_c), atol=1e-6)
+    # agents without neighbours (any scene) get the update with an empty message sum
+    with torch.no_grad():
+        iso_c = layer.update_mlp(torch.zeros(1, 8))[0] + c[3:]
+    assert torch.allclose(new_c[3:], iso_c, atol=1e-6)
+
+
+def test_model_uses_the_box_graph_at_the_last_observed_step():
+    model = GATraj(published_attention=True).eval()
+    batch = scene_batch(counts=(3,), spread=0.0)
+    positions = batch.positions.clone()
+    positions[2, :7] += 500.0  # far away during the first 7 steps, close at t = 7 and after
+    positions[2, 7:] = positions[1, 7:] + 1.0
+    with torch.no_grad():
+        far = positions.clone()
+        far[2, 7:] += 40.0  # same velocities, but now outside the box at t = 7
+        near_out = model(SceneBatch(positions, batch.batch, 1))
+        far_out = model(SceneBatch(far, batch.batch, 1))
+    edges = model.graph(positions[:, 7], batch.batch)
+    assert edges.shape[1] == 6
+    assert not torch.allclose(near_out["loc"][0], far_out["loc"][0])  # agent 2 was a neighbour of 0

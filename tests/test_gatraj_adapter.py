@@ -1,0 +1,187 @@
+"""GATraj + PnS through the real ``gatraj`` entry point: wiring, gradients, detach, and training on real data."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from torch import nn
+
+import pns_plugin
+from adapters.gatraj import GATrajAdapter, is_gatraj, pns_adapter_info, pns_get_adapter
+from backbones.gatraj import GATraj, count_parameters
+from pns_plugin.data.types import SceneBatch
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny tensors: one intra-op thread is as fast and immune to other processes on the cores."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def scene_batch(counts=(1, 3, 5, 2), seed=0, spread=5.0):
+    g = torch.Generator().manual_seed(seed)
+    n = sum(counts)
+    start = torch.randn(n, 1, 2, generator=g) * spread
+    velocity = torch.randn(n, 1, 2, generator=g) * 0.5 + torch.randn(n, 20, 2, generator=g) * 0.05
+    batch = torch.repeat_interleave(torch.arange(len(counts)), torch.tensor(counts))
+    return SceneBatch(start + velocity.cumsum(1), batch, len(counts), obs_len=8)
+
+
+def attached(published=False, seed=0, **config):
+    torch.manual_seed(seed)
+    return pns_plugin.attach(GATraj(published_attention=published), **config)
+
+
+# ---------------------------------------------------------------------------------------------- plugin
+def test_found_through_the_real_entry_point():
+    manager = pns_plugin.get_plugin_manager()
+    import adapters.gatraj
+
+    assert manager.get_plugin("gatraj") is adapters.gatraj  # registered by load_setuptools_entrypoints
+    assert "gatraj" in [info.name for info in pns_plugin.list_adapters()]
+    assert isinstance(pns_plugin.find_adapter(GATraj()), GATrajAdapter)
+    assert isinstance(pns_plugin.find_adapter(None, "gatraj"), GATrajAdapter)
+    assert pns_adapter_info().factory is GATrajAdapter
+
+
+def test_claims_only_gatraj():
+    assert pns_get_adapter(nn.Linear(2, 2)) is None
+    impostor = type("GATraj", (nn.Module,), {})()  # same name, other module
+    assert not is_gatraj(impostor) and pns_get_adapter(impostor) is None
+    assert isinstance(pns_get_adapter(GATraj()), GATrajAdapter)
+
+
+def test_plugin_import_is_light():
+    code = "import sys, adapters.gatraj; print('backbones.gatraj' in sys.modules, 'torch_geometric' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
+
+
+# ---------------------------------------------------------------------------------------------- wiring
+def test_forward_backward_and_every_pns_parameter_gets_a_gradient():
+    model = attached()
+    model.train()
+    out = model(scene_batch())
+    assert torch.allclose(out["loss"], out["reg"] + out["cls"] + 0.5 * out["pns_loss"])
+    assert torch.equal(out["pns_loss"], pns_plugin.pns_output(model).loss)
+    out["loss"].backward()
+    for name, p in model.pns.named_parameters():
+        assert p.grad is not None, name
+        assert torch.isfinite(p.grad).all() and torch.count_nonzero(p.grad) > 0, name
+    counts = count_parameters(model)
+    assert counts["total"] == 293_127 + counts["pns"]
+
+
+def test_inputs_are_the_refined_encodings_box_neighbours_and_absolute_geometry(monkeypatch):
+    import backbones.gatraj.interaction as interaction
+
+    calls = []
+    original = interaction.box_graph
+    monkeypatch.setattr(interaction, "box_graph", lambda *a, **k: calls.append(1) or original(*a, **k))
+    model = attached().eval()
+    seen = {}
+    model.interaction.register_forward_hook(lambda m, i, o: seen.update(refined=o[0]))  # hooks return None
+    model.encoder.register_forward_hook(lambda m, i, o: seen.update(tokens=o[0]))
+    real_forward = model.pns.forward
+
+    def spy(inputs):
+        seen["inputs"] = inputs
+        return real_forward(inputs)
+
+    monkeypatch.setattr(model.pns, "forward", spy)
+    batch = scene_batch()
+    with torch.no_grad():
+        model(batch)
+    assert len(calls) == 1  # the graph of the pass is reused, not recomputed
+    inputs = seen["inputs"]
+    h_refined = seen["refined"]
+    assert torch.equal(inputs.successor, h_refined) and inputs.candidates is inputs.successor
+    assert torch.equal(inputs.successor_tokens, seen["tokens"]) and inputs.successor_tokens.shape == (11, 7, 64)
+    assert torch.equal(inputs.successor_trace, batch.obs) and torch.equal(inputs.candidate_trace, batch.obs)
+    assert torch.equal(inputs.successor_future, batch.future)
+    edge_index = original(batch.current, batch.batch, 10.0)
+    edges = inputs.edges
+    assert torch.equal(edges.successor_index, edge_index[1]) and torch.equal(edges.candidate_index, edge_index[0])
+    assert bool((edges.successor_index != edges.candidate_index).all())
+    assert bool((batch.batch[edges.successor_index] == batch.batch[edges.candidate_index]).all())
+
+
+def test_detach_restores_the_original_outputs_exactly():
+    torch.manual_seed(0)
+    model = GATraj().eval()
+    batch = scene_batch()
+    keys = set(model.state_dict())
+    with torch.no_grad():
+        before = model(batch)
+    pns_plugin.attach(model)
+    new_keys = set(model.state_dict()) - keys
+    assert new_keys and all(k.startswith("pns.") for k in new_keys)
+    assert set(pns_plugin.pns_state_dict(model)) == new_keys
+    with torch.no_grad():
+        with_pns = model(batch)
+    assert not torch.allclose(with_pns["loc"], before["loc"])  # PnS changes the decoder input
+    pns_plugin.detach(model)
+    assert set(model.state_dict()) == keys
+    with torch.no_grad():
+        after = model(batch)
+    for key in ("loc", "scale", "pi", "loss", "reg", "cls"):
+        assert torch.equal(before[key], after[key]), key
+    assert "pns_loss" not in after
+
+
+@pytest.mark.parametrize("published", [False, True])
+def test_single_agent_scenes_are_finite(published):
+    model = attached(published)
+    for counts in ((1,), (1, 1, 3)):
+        out = model(scene_batch(counts))
+        for key in ("loc", "scale", "pi", "loss", "pns_loss"):
+            assert torch.isfinite(out[key]).all(), (counts, key)
+        out["loss"].backward()
+
+
+def test_decoder_keyword_call_is_fused_too():
+    adapter = GATrajAdapter()
+    fused = torch.zeros(2, 4)
+    args, kwargs = adapter.inject(None, fused, (), {"h": torch.ones(2, 4), "c": torch.ones(2, 4)})
+    assert args == () and kwargs["h"] is fused
+    args, kwargs = adapter.inject(None, fused, (torch.ones(2, 4), "c", "x"), {})
+    assert args[0] is fused and args[1:] == ("c", "x")
+
+
+# ---------------------------------------------------------------------------------------------- real data
+def real_batch(num_scenes=8, min_agents=3):
+    if not os.environ.get("PNS_DATA_ROOT"):
+        pytest.skip("PNS_DATA_ROOT is not set: it must name the folder holding eth_ucy_srlstm/ (the real ETH/UCY data)")
+    from pns_plugin.data.eth_ucy import SceneDataset, collate_scenes, load_eth_ucy
+
+    windows = load_eth_ucy("zara1", "test", protocol="gatraj", use_cache=False, progress=False)
+    dataset = SceneDataset(windows, "zara1")
+    sizes = windows.offsets[1:] - windows.offsets[:-1]
+    chosen = [i for i in range(len(dataset)) if sizes[i] >= min_agents][::40][:num_scenes]
+    return collate_scenes([dataset[i] for i in chosen])
+
+
+def test_training_on_real_eth_ucy_windows_lowers_the_loss():
+    batch = real_batch()
+    assert batch.num_scenes == 8 and batch.num_agents >= 24
+    model = attached(seed=0)
+    model.train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses, pns_losses, backbone = [], [], []
+    for _ in range(30):
+        out = model(batch)
+        optimizer.zero_grad()
+        out["loss"].backward()
+        optimizer.step()
+        losses.append(out["loss"].item())
+        pns_losses.append(out["pns_loss"].item())
+        backbone.append((out["reg"] + out["cls"]).item())
+    first, last = losses[0], sum(losses[-5:]) / 5
+    assert last < 0.8 * first, losses
+    assert sum(backbone[-5:]) / 5 < 0.8 * backbone[0], backbone
+    assert sum(pns_losses[-5:]) / 5 < 0.95 * pns_losses[0], pns_losses
