@@ -77,7 +77,7 @@ class PredecessorAggregator(nn.Module):
         self.attend._reset_parameters()
 
     def forward(self, successor: Tensor, candidates: Tensor, top_edges: Tensor, top_probs: Tensor,
-                edges: CandidateEdges) -> Tensor:
+                edges: CandidateEdges, edge_features: Tensor | None = None) -> Tensor:
         """Context ``[S, D]`` from the selected predecessors.
 
         Args:
@@ -86,14 +86,17 @@ class PredecessorAggregator(nn.Module):
             top_edges: ``[S, T_f, K]`` selected edge ids (``-1`` = none).
             top_probs: ``[S, T_f, K]`` their probabilities.
             edges: the pairs the edge ids refer to.
+            edge_features: ``[E, D]`` optional per-pair features added to ``h^p`` (as in the tracer).
         """
         num_succ, num_steps, k = top_edges.shape
         valid = top_edges >= 0
-        cand = edges.candidate_index[top_edges.clamp(min=0)] if edges.num_edges else top_edges.clamp(min=0)
-        if candidates.shape[0] == 0:  # no candidate anywhere: every token is padding
+        if edges.num_edges == 0:  # no candidate anywhere: every token is padding
             h_p = successor.new_zeros(num_succ, num_steps, k, self.dim)
         else:
-            h_p = candidates[cand.clamp(max=candidates.shape[0] - 1)]
+            safe = top_edges.clamp(min=0)
+            h_p = candidates[edges.candidate_index[safe]]
+            if edge_features is not None:
+                h_p = h_p + edge_features[safe]
         tokens = self.token(torch.cat([h_p, top_probs.unsqueeze(-1)], dim=-1))  # [S, T_f, K, D]
         if self.step is not None:
             tokens = tokens + self.step.weight[:num_steps, None, :]

@@ -38,6 +38,11 @@ class PnSConfig:
             models that compute their loss inside ``forward``). The PnS loss is always available
             through :func:`pns_plugin.pns_output` as well.
         dropout: dropout inside the PnS MLPs.
+        relative_trace: add an embedding of each candidate's observed trace *as seen from the
+            successor* (its frame: origin at the successor, heading along +x) to ``h^p`` in the
+            tracer and the aggregation. An extension of the paper: backbones with
+            translation-normalised encodings (GATraj) otherwise cannot tell where a predecessor's
+            trace lies. ``False`` gives the paper's exact formulation (``h^p`` only).
     """
 
     top_k: int = 2
@@ -52,6 +57,7 @@ class PnSConfig:
     zero_init_fusion: bool = False
     add_loss_to_output: bool = True
     dropout: float = 0.0
+    relative_trace: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.top_k, int) or self.top_k < 1:

@@ -10,6 +10,7 @@ from torch import Tensor, nn
 from .aggregate import PredecessorAggregator, PredecessorFusion, select_top_k
 from .config import PnSConfig
 from .edges import CandidateEdges
+from .geometry import RelativeTraceEncoder
 from .labels import filter_candidates, heading_from_trace, last_valid, predecessor_labels
 from .loss import pns_loss, tracing_accuracy
 from .tracer import PredecessorTracer
@@ -131,8 +132,11 @@ class PnSModule(nn.Module):
             dim, num_steps, cfg.top_k, cfg.num_heads, cfg.hidden_dim, cfg.step_embedding, cfg.dropout
         )
         self.fusion = PredecessorFusion(dim, cfg.zero_init_fusion)
+        self.trace_encoder = RelativeTraceEncoder(dim) if cfg.relative_trace else None
 
     def reset_parameters(self) -> None:
+        if self.trace_encoder is not None:
+            self.trace_encoder.reset_parameters()
         self.tracer.reset_parameters()
         self.aggregator.reset_parameters()
         self.fusion.reset_parameters()
@@ -151,11 +155,15 @@ class PnSModule(nn.Module):
     def forward(self, inputs: PnSInputs) -> PnSOutput:
         inputs.validate(self.dim, self.num_steps)
         edges = self.filtered_edges(inputs)
+        edge_features = None
+        if self.trace_encoder is not None:
+            edge_features = self.trace_encoder(edges, inputs.successor_trace, inputs.candidate_trace,
+                                               inputs.successor_trace_mask, inputs.candidate_trace_mask)
         logits, log_probs = self.tracer(
-            inputs.successor, inputs.candidates, edges, inputs.successor_tokens, inputs.token_mask
+            inputs.successor, inputs.candidates, edges, inputs.successor_tokens, inputs.token_mask, edge_features
         )
         top_edges, top_probs = select_top_k(log_probs.exp(), edges, self.config.top_k)
-        context = self.aggregator(inputs.successor, inputs.candidates, top_edges, top_probs, edges)
+        context = self.aggregator(inputs.successor, inputs.candidates, top_edges, top_probs, edges, edge_features)
         out = PnSOutput(self.fusion(inputs.successor, context), edges, logits, log_probs, top_edges, top_probs)
         if inputs.successor_future is not None:
             out.labels = predecessor_labels(

@@ -80,13 +80,13 @@ class PredecessorTracer(nn.Module):
     def attention(
         self,
         successor_tokens: Tensor,
-        candidates: Tensor,
+        edge_candidates: Tensor,
         edges: CandidateEdges,
         token_mask: Tensor | None = None,
     ) -> Tensor:
-        """Eq. 1 for every edge: ``[S, L, D]``, ``[C, D]`` → ``s [E, D]``."""
+        """Eq. 1 for every edge: ``[S, L, D]``, ``h^p`` per edge ``[E, D]`` → ``s [E, D]``."""
         heads, head_dim = self.num_heads, self.dim // self.num_heads
-        q = self.query(candidates)[edges.candidate_index].view(-1, heads, head_dim)  # [E, H, d]
+        q = self.query(edge_candidates).view(-1, heads, head_dim)  # [E, H, d]
         k = self.key(successor_tokens).view(*successor_tokens.shape[:2], heads, head_dim)  # [S, L, H, d]
         v = self.value(successor_tokens).view(*successor_tokens.shape[:2], heads, head_dim)
         k, v = k[edges.successor_index], v[edges.successor_index]  # [E, L, H, d]
@@ -107,6 +107,7 @@ class PredecessorTracer(nn.Module):
         edges: CandidateEdges,
         successor_tokens: Tensor | None = None,
         token_mask: Tensor | None = None,
+        edge_features: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Predecessor logits and log-probabilities.
 
@@ -117,6 +118,8 @@ class PredecessorTracer(nn.Module):
             successor_tokens: ``[S, L, D]`` key/value tokens of each successor (default ``successor``
                 as a single token).
             token_mask: ``[S, L]`` bool valid tokens, or ``None``.
+            edge_features: ``[E, D]`` optional per-pair features added to ``h^p`` (for example the
+                candidate's trace seen from the successor, see :class:`RelativeTraceEncoder`).
 
         Returns:
             ``(logits [E, T_f], log_probs [E, T_f])``; ``log_probs.exp()`` sums to 1 over the edges of
@@ -124,8 +127,11 @@ class PredecessorTracer(nn.Module):
         """
         if successor_tokens is None:
             successor_tokens = successor[:, None]
-        s = self.attention(successor_tokens, candidates, edges, token_mask)
-        pair = torch.cat([successor[edges.successor_index], candidates[edges.candidate_index], s], dim=-1)
+        h_p = candidates[edges.candidate_index]
+        if edge_features is not None:
+            h_p = h_p + edge_features
+        s = self.attention(successor_tokens, h_p, edges, token_mask)
+        pair = torch.cat([successor[edges.successor_index], h_p, s], dim=-1)
         logits = self.score(pair)  # [E, T_f]
         return logits, segment_log_softmax(logits, edges.successor_index, edges.num_successors)
 

@@ -84,12 +84,16 @@ class TrainConfig:
 
 
 def resolve_device(device: str = "auto") -> torch.device:
-    """``"auto"`` → the local CUDA device when available (``LOCAL_RANK`` aware), else CPU."""
+    """``"auto"`` → the local CUDA device when available, else CPU. ``"auto"`` and a bare ``"cuda"``
+    are ``LOCAL_RANK`` aware (under torchrun each process takes its own GPU)."""
     if device == "auto":
-        if torch.cuda.is_available():
-            return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
-        return torch.device("cpu")
-    return torch.device(device)
+        if not torch.cuda.is_available():
+            return torch.device("cpu")
+        device = "cuda"
+    dev = torch.device(device)
+    if dev.type == "cuda" and dev.index is None:
+        dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+    return dev
 
 
 def seed_everything(seed: int) -> None:
@@ -98,8 +102,10 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def _step_seed(seed: int, step: int) -> int:
-    return (seed * 1_000_003 + step * 7919 + 12345) % (2**63 - 1)
+def _step_seed(seed: int, step: int, rank: int = 0) -> int:
+    """Seed of global step ``step``; ranks of a DDP run draw different augmentations (rank 0 = the
+    single-process seed)."""
+    return (seed * 1_000_003 + step * 7919 + 12345 + rank * 1_000_000_007) % (2**63 - 1)
 
 
 def unwrap(model: nn.Module) -> nn.Module:
@@ -114,15 +120,71 @@ def _dist():
 
 
 def init_distributed(device: torch.device) -> tuple[int, int]:
-    """Initialise ``torch.distributed`` from torchrun's environment; ``(rank, world_size)``."""
+    """Initialise ``torch.distributed`` from torchrun's environment (NCCL for a CUDA ``device``, gloo
+    otherwise); ``(rank, world_size)``. A group that is already initialised is reused."""
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1:
         return 0, 1
-    import torch.distributed as dist
-
-    if not dist.is_initialized():
-        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+    if device.type == "cuda":
+        torch.cuda.set_device(device)  # NCCL collectives (and object broadcasts) use the current device
+    dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
     return dist.get_rank(), dist.get_world_size()
+
+
+def cleanup_distributed() -> None:
+    """Wait for every rank, then destroy the process group (no-op outside ``torch.distributed``)."""
+    dist = _dist()
+    if dist is not None:
+        dist.barrier()
+        dist.destroy_process_group()
+
+
+def _barrier() -> None:
+    dist = _dist()
+    if dist is not None and dist.get_world_size() > 1:
+        dist.barrier()
+
+
+def _reduce_device() -> torch.device:
+    dist = _dist()
+    if dist is not None and dist.get_backend() == "nccl":
+        return torch.device("cuda", torch.cuda.current_device())
+    return torch.device("cpu")
+
+
+def _reduce_sums(sums: dict[str, float], count: int) -> tuple[dict[str, float], int]:
+    """Sum ``sums`` (over the union of the ranks' keys) and ``count`` across ranks."""
+    dist = _dist()
+    if dist is None or dist.get_world_size() == 1:
+        return dict(sums), count
+    gathered: list[Any] = [None] * dist.get_world_size()
+    dist.all_gather_object(gathered, sorted(sums))
+    names = sorted({k for keys in gathered for k in keys})
+    packed = torch.tensor([sums.get(k, 0.0) for k in names] + [float(count)], dtype=torch.float64,
+                          device=_reduce_device())
+    dist.all_reduce(packed)
+    values = packed.tolist()
+    return dict(zip(names, values[:-1])), int(round(values[-1]))
+
+
+def _agreed_num_batches(loader: Iterable, cap: int | None) -> int | None:
+    """Batches every rank takes this epoch: ``min(len(loader), cap)``, then the minimum over ranks
+    (so no rank waits in a collective for a step the others never take)."""
+    n = _len(loader)
+    if cap is not None:
+        n = cap if n is None else min(n, cap)
+    dist = _dist()
+    if dist is None or dist.get_world_size() == 1:
+        return n
+    if n is None:
+        raise ValueError("distributed training needs a loader with a length (or --max-steps-per-epoch)")
+    t = torch.tensor([n], dtype=torch.int64, device=_reduce_device())
+    dist.all_reduce(t, op=dist.ReduceOp.MIN)
+    return int(t.item())
 
 
 def _set_epoch(loader: Iterable, epoch: int) -> None:
@@ -160,7 +222,9 @@ def evaluate(
     acc = MetricAccumulator()
     for batch in tqdm(loader, desc="eval", disable=not progress, leave=False):
         batch = batch.to(device)
-        out = model(batch)
+        # The unwrapped module: a DDP forward would sync buffers, a collective that deadlocks when the
+        # ranks' evaluation shards have different numbers of batches.
+        out = inner(batch)
         modes, probs = out["loc"], out["pi"].softmax(-1)
         for k in ks:
             sel, _ = top_k_modes(modes, probs, k) if k < modes.shape[1] else (modes, probs)
@@ -303,7 +367,7 @@ class Trainer:
         if self.config.clip:
             nn.utils.clip_grad_norm_(self.model.parameters(), self.config.clip)
         self.optimizer.step()
-        row = {k: float(out[k]) for k in ("loss", "reg", "cls", "pns_loss", "lane_loss") if k in out}
+        row = {k: float(out[k].detach()) for k in ("loss", "reg", "cls", "pns_loss", "lane_loss") if k in out}
         row["agents"] = int(out["target"].shape[0])
         return row
 

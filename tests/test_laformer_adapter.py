@@ -156,11 +156,12 @@ def test_training_on_a_fixed_batch_lowers_the_loss(use_map):
 def test_parameter_counts_of_the_four_configurations():
     counts = parameter_counts()
     totals = {name: c["total"] for name, c in counts.items()}
-    assert totals == {"LAformer": 139_845, "LAformer+PnS": 208_273, "LAformer+HD": 403_089,
-                      "LAformer+HD+PnS": 471_517}
-    assert counts["LAformer+PnS"]["pns"] == counts["LAformer+HD+PnS"]["pns"] == 68_428
+    assert totals == {"LAformer": 139_845, "LAformer+PnS": 213_201, "LAformer+HD": 403_089,
+                      "LAformer+HD+PnS": 476_445}
+    # 68,428 for the paper's formulation + 4,928 for the relative-trace encoder (PnSConfig.relative_trace)
+    assert counts["LAformer+PnS"]["pns"] == counts["LAformer+HD+PnS"]["pns"] == 73_356
     model = pns_plugin.attach(LAformer(obs_len=5, pred_len=12, refinement=True))
-    assert count_parameters(model)["total"] == 258_835
+    assert count_parameters(model)["total"] == 263_763
 
 
 # ---------------------------------------------------------------------------------------------

@@ -173,3 +173,28 @@ def test_config_validation():
     cfg = PnSConfig.paper_thresholds()
     assert cfg.max_distance == 20.0 and cfg.field_of_view == pytest.approx(math.pi)
     assert PnSConfig().top_k == 2 and PnSConfig().loss_weight == 0.5 and PnSConfig().distance == "l2"
+
+
+def test_relative_trace_features_hand_worked():
+    from pns_plugin.geometry import relative_trace_features
+
+    # successor walks along +y and stands at (0, 0); candidate trace from (1, 2) to (1, 5)
+    succ = torch.tensor([[[0.0, -2.0], [0.0, -1.0], [0.0, 0.0]]])
+    cand = torch.tensor([[[1.0, 2.0], [1.0, 3.5], [1.0, 5.0]]])
+    trace = torch.cat([succ, cand])
+    edges = CandidateEdges(torch.tensor([0]), torch.tensor([1]), 2, 2)
+    f = relative_trace_features(edges, trace, trace, num_points=3, scale=1.0)
+    # in the successor's frame (+x = heading = world +y): forward distance, then left offset
+    assert f[0].tolist() == pytest.approx([2.0, -1.0, 3.5, -1.0, 5.0, -1.0, 1.0], abs=1e-5)
+    mask = torch.ones(2, 3, dtype=torch.bool)
+    mask[1] = False
+    g = relative_trace_features(edges, trace, trace, mask, mask, num_points=3, scale=1.0)
+    assert g[0].tolist() == [0.0] * 7  # never observed: zeros and the flag off
+
+
+def test_paper_formulation_without_relative_trace():
+    edges, h, tokens, trace, future = scene()
+    module = PnSModule(D, T_F, PnSConfig(relative_trace=False))
+    assert module.trace_encoder is None
+    out = module(PnSInputs(h, h, edges, trace, trace, successor_tokens=tokens, successor_future=future))
+    assert torch.isfinite(out.fused).all()
