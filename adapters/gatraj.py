@@ -97,9 +97,19 @@ class GATrajAdapter(PnSAdapter):
         )
 
     def inject(self, model: nn.Module, fused: Tensor, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
-        if args:
-            return (fused, *args[1:]), kwargs
-        return args, {**kwargs, "h": fused}
+        """Replace ``h`` by the fused encoding and add the same predecessor context to ``x_encoded``.
+
+        GATraj's 20 mode embeddings are projected from ``x_encoded`` (the decoder's LSTM only
+        starts from ``h``); as in LAformer, where the PnS context enters the embedding that the
+        mode projection reads, the context ``fused − h`` is added to ``x_encoded`` too, so the
+        predecessors can steer the modes themselves.
+        """
+        names = ("h", "c", "x_encoded")
+        values = {**dict(zip(names, args)), **kwargs}
+        delta = fused - values["h"]
+        values["h"] = fused
+        values["x_encoded"] = values["x_encoded"] + delta
+        return (), values
 
 
 @hookimpl

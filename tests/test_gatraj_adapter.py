@@ -144,13 +144,16 @@ def test_single_agent_scenes_are_finite(published):
         out["loss"].backward()
 
 
-def test_decoder_keyword_call_is_fused_too():
+def test_decoder_positional_and_keyword_calls_are_fused():
+    """``h`` becomes the fused encoding and ``x_encoded`` (the mode embeddings' input) gets the same
+    predecessor context ``fused − h``; ``c`` is untouched."""
     adapter = GATrajAdapter()
+    h, c, x = torch.ones(2, 4), torch.full((2, 4), 2.0), torch.full((2, 4), 5.0)
     fused = torch.zeros(2, 4)
-    args, kwargs = adapter.inject(None, fused, (), {"h": torch.ones(2, 4), "c": torch.ones(2, 4)})
-    assert args == () and kwargs["h"] is fused
-    args, kwargs = adapter.inject(None, fused, (torch.ones(2, 4), "c", "x"), {})
-    assert args[0] is fused and args[1:] == ("c", "x")
+    for args, kwargs in (((), {"h": h, "c": c, "x_encoded": x}), ((h, c, x), {}), ((h,), {"c": c, "x_encoded": x})):
+        new_args, new_kwargs = adapter.inject(None, fused, args, kwargs)
+        assert new_args == () and new_kwargs["h"] is fused and new_kwargs["c"] is c
+        assert torch.equal(new_kwargs["x_encoded"], x + (fused - h))
 
 
 # ---------------------------------------------------------------------------------------------- real data

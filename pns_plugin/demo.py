@@ -1,0 +1,218 @@
+"""``pns demo``: GATraj vs GATraj+PnS on the built-in predecessor world, with a table and figures.
+
+The world (:mod:`pns_plugin.data.world`) hides the bend of each corridor from a successor's own
+past, while its predecessors have already turned within their observed traces. Both models are
+trained with the same seed, data and budget; the demo prints minADE/minFDE at K = 20 and K = 1,
+the relative improvement, the predecessor-tracing accuracy, and writes metrics, checkpoints and
+PNG figures to the output folder.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = ["DemoConfig", "run_demo", "run_demo_cli"]
+
+
+@dataclass
+class DemoConfig:
+    """Settings of the demo (defaults: about 5 minutes on a 2-core laptop CPU).
+
+    Args:
+        out: output folder.
+        backbone: ``"gatraj"`` (LAformer runs on vehicle data; use ``pns train`` for it).
+        epochs: training epochs of each model.
+        scenes: training scenes of the generated world (test: a fifth of it).
+        batch_size: scenes per batch.
+        lr: Adam learning rate (cosine to ``lr / 50``).
+        seed: seed of the world and of both runs.
+        device: ``"auto"``, ``"cpu"``, ``"cuda"``.
+        progress: tqdm progress bars.
+    """
+
+    out: str = "demo_out"
+    backbone: str = "gatraj"
+    epochs: int = 12
+    scenes: int = 1200
+    batch_size: int = 32
+    lr: float = 2e-3
+    seed: int = 0
+    device: str = "auto"
+    progress: bool = True
+
+    @classmethod
+    def quick(cls, **overrides: Any) -> DemoConfig:
+        return cls(**{"epochs": 2, "scenes": 160, **overrides})
+
+
+def _runs(cfg: DemoConfig):
+    from .config import PnSConfig
+    from .datasets import DataSpec
+    from .models import ModelSpec
+    from .training import TrainConfig
+
+    data = DataSpec("world", None, batch_size=cfg.batch_size, world={"num_scenes": cfg.scenes}, seed=cfg.seed)
+    train = TrainConfig(epochs=cfg.epochs, lr=cfg.lr, eta_min=cfg.lr / 50, clip=1.0, seed=cfg.seed,
+                        device=cfg.device, progress=cfg.progress)
+    kwargs = {"obs_len": 8, "pred_len": 12, "num_modes": 20}
+    return data, train, {
+        "GATraj": ModelSpec("gatraj", kwargs, None),
+        "GATraj+PnS": ModelSpec("gatraj", kwargs, PnSConfig().to_dict()),
+    }
+
+
+def _pick_scene(loader) -> tuple[Any, int]:
+    """A test batch and a successor in it that turns in its future and has a predecessor."""
+    world = loader.dataset.windows
+    candidates = [i for i in range(world.num_windows) if world.has_predecessor[i]]
+    for scene in candidates:
+        a, b = int(world.offsets[scene]), int(world.offsets[scene + 1])
+        turning = [i for i in range(a, b) if world.turn_in_future[i] and (world.predecessor_ids[i] >= 0).all()]
+        if turning and b - a >= 4:
+            batch = loader.collate_fn([loader.dataset[scene]]) if hasattr(loader, "collate_fn") else None
+            return batch, turning[0] - a
+    return loader.collate_fn([loader.dataset[0]]), 0
+
+
+@torch.no_grad()
+def _figures(models: dict, histories: dict, test_loader, out: Path) -> list[str]:
+    from . import viz
+    from .attach import is_attached, pns_output
+
+    batch, succ = _pick_scene(test_loader)
+    written = []
+    fig, axes = viz.new_figure(ncols=len(models), size=(6.5, 6.5))
+    heat = None
+    for ax, (name, model) in zip(axes, models.items()):
+        model.eval()
+        device = next(model.parameters()).device
+        out_ = model(batch.to(device))
+        origin = batch.current[succ]
+        modes = out_["loc"][succ].cpu() + origin
+        probs = out_["pi"][succ].softmax(-1).cpu()
+        preds = None
+        if is_attached(model):
+            trace = pns_output(model)
+            top = trace.top_candidates()[succ].cpu()  # [T_f, K]
+            top_p = trace.top_probs[succ].cpu()
+            best: dict[int, float] = {}
+            for t in range(top.shape[0]):
+                for k in range(top.shape[1]):
+                    c = int(top[t, k])
+                    if c >= 0:
+                        best[c] = max(best.get(c, 0.0), float(top_p[t, k]))
+            preds = sorted(best.items(), key=lambda x: -x[1])[:3]
+            mask = trace.edges.successor_index == succ
+            cand = trace.edges.candidate_index[mask].cpu()
+            labels = trace.labels[succ].cpu() if trace.labels is not None else None
+            rows = {int(e): r for r, e in enumerate(mask.nonzero().flatten().tolist())}
+            true_rows = [rows.get(int(e), -1) if int(e) >= 0 else -1 for e in labels] if labels is not None else None
+            heat = (trace.probs[mask].cpu(), [f"#{int(c)}" for c in cand], true_rows)
+        err = (modes - batch.future[succ]).norm(dim=-1)
+        viz.plot_scene(ax, batch.obs.cpu(), batch.future.cpu(), succ, modes, probs, preds,
+                       title=f"{name}: minFDE20 {float(err[:, -1].min()):.2f} m")
+    written.append(viz.save_figure(fig, out / "scene_predictions.png"))
+    if heat is not None:
+        fig, ax = viz.new_figure(size=(8, 4.5))
+        viz.plot_predecessor_heatmap(ax, heat[0], heat[1], heat[2],
+                                     title=f"GATraj+PnS: predecessor probability of agent #{succ} per future step")
+        written.append(viz.save_figure(fig, out / "predecessor_heatmap.png"))
+    fig, axes = viz.new_figure(ncols=2, size=(6, 4.2))
+    viz.plot_training_curves(axes[0], histories, key="loss", title="training loss (incl. λ·L_PnS)")
+    viz.plot_training_curves(axes[1], histories, key="reg", title="Laplace NLL of the best mode")
+    written.append(viz.save_figure(fig, out / "training_curves.png"))
+    return written
+
+
+def run_demo(cfg: DemoConfig) -> dict[str, Any]:
+    """Train both models, evaluate, write ``metrics.json``, checkpoints and figures; return the results."""
+    from .cli import run_training
+    from .datasets import build_loader
+    from .models import build_model
+    from .training import resolve_device
+
+    if cfg.backbone != "gatraj":
+        raise SystemExit("pns demo: the predecessor world is a pedestrian world; use --backbone gatraj "
+                         "(LAformer runs on vehicle data: pns train --backbone laformer --dataset argoverse1)")
+    out = Path(cfg.out)
+    data, train, specs = _runs(cfg)
+    results: dict[str, Any] = {}
+    models, histories = {}, {}
+    t_all = time.perf_counter()
+    for name, spec in specs.items():
+        print(f"training {name} on the predecessor world ({cfg.scenes} scenes, {cfg.epochs} epochs) ...", flush=True)
+        t0 = time.perf_counter()
+        res = run_training(data, spec, train, out / name.replace("+", "_"), ks=(20, 1))
+        res["wall_time_s"] = round(time.perf_counter() - t0, 1)
+        results[name] = res
+        histories[name] = res["history"]
+        payload = torch.load(res["checkpoint"], map_location="cpu", weights_only=False) if False else None
+        del payload
+        from .checkpoint import load_checkpoint_file
+
+        model = build_model(spec)
+        model.load_state_dict(load_checkpoint_file(res["checkpoint"])["model"])
+        models[name] = model.to(resolve_device(cfg.device))
+    test_loader = build_loader(data, "test", train=False, progress=False)
+    figures = _figures(models, histories, test_loader, out)
+
+    base, pns = results["GATraj"]["eval"], results["GATraj+PnS"]["eval"]
+    keys = ["minADE_20", "minFDE_20", "minADE_1", "minFDE_1"]
+    improvement = {k: 100.0 * (base[k] - pns[k]) / base[k] for k in keys}
+    summary = {
+        "world": {"train_scenes": cfg.scenes, "test_scenes": len(test_loader.dataset),
+                  "test_agents": int(test_loader.dataset.windows.num_agents), "seed": cfg.seed},
+        "budget": {"epochs": cfg.epochs, "batch_size": cfg.batch_size, "lr": cfg.lr,
+                   "steps": results["GATraj"]["history"][-1]["step"], "device": str(resolve_device(cfg.device)),
+                   "wall_time_s": {k: v["wall_time_s"] for k, v in results.items()},
+                   "total_wall_time_s": round(time.perf_counter() - t_all, 1)},
+        "metrics": {k: v["eval"] for k, v in results.items()},
+        "improvement_percent": improvement,
+        "figures": figures,
+        "checkpoints": {k: v["checkpoint"] for k, v in results.items()},
+    }
+    from .checkpoint import atomic_write_bytes
+
+    atomic_write_bytes(out / "metrics.json", json.dumps(summary, indent=2, default=str).encode())
+    _print_summary(summary, keys, out)
+    return summary
+
+
+def _print_summary(summary: dict[str, Any], keys: list[str], out: Path) -> None:
+    m, imp = summary["metrics"], summary["improvement_percent"]
+    print()
+    print("| model | " + " | ".join(keys) + " | tracing acc. (Eq. 8 labels) | tracing acc. (world truth) |")
+    print("|---|" + "---|" * (len(keys) + 2))
+    for name, row in m.items():
+        acc = row.get("pns_top1_acc")
+        wacc = row.get("world_pred_acc")
+        cells = [f"{row[k]:.3f}" for k in keys]
+        cells += [f"{100 * acc:.1f} %" if acc is not None else "-", f"{100 * wacc:.1f} %" if wacc is not None else "-"]
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    print("| improvement | " + " | ".join(f"{imp[k]:+.1f} %" for k in keys) + " | | |")
+    b = summary["budget"]
+    print(f"\nbudget: {b['epochs']} epochs x {b['steps'] // max(b['epochs'], 1)} steps of {b['batch_size']} scenes, "
+          f"{b['device']}, wall time {b['total_wall_time_s']:.0f} s "
+          f"(GATraj {b['wall_time_s']['GATraj']:.0f} s, GATraj+PnS {b['wall_time_s']['GATraj+PnS']:.0f} s)")
+    print(f"outputs: {out}/metrics.json, figures {', '.join(Path(f).name for f in summary['figures'])}, "
+          f"checkpoints in {out}/GATraj and {out}/GATraj_PnS")
+    print("the same on real data: pns train --backbone gatraj --dataset eth_ucy --subset zara2 --epochs 20 "
+          "--out runs/zara2_pns   (and --no-pns for the baseline; then pns eval runs/zara2_pns/last.pt)")
+
+
+def run_demo_cli(args) -> int:
+    overrides = {"out": args.out, "backbone": args.backbone, "seed": args.seed, "device": args.device,
+                 "progress": args.progress}
+    if args.epochs is not None:
+        overrides["epochs"] = args.epochs
+    if args.scenes is not None:
+        overrides["scenes"] = args.scenes
+    cfg = DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
+    run_demo(cfg)
+    return 0
