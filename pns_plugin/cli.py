@@ -22,7 +22,8 @@ LAFORMER_DEFAULTS = dict(lr=1e-3, eta_min=0.0, clip=None, epochs=50, batch_size=
 
 def _add_data_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("data (DataSpec)")
-    g.add_argument("--dataset", default="eth_ucy", choices=["eth_ucy", "world", "argoverse1", "argoverse2", "nuscenes"])
+    # No argparse ``choices``: an unknown name is a one-line ``pns: error:`` (InvalidChoiceError from DataSpec).
+    g.add_argument("--dataset", default="eth_ucy", help="eth_ucy, world, argoverse1, argoverse2 or nuscenes")
     g.add_argument("--subset", default="zara2", help="ETH/UCY held-out scene: eth, hotel, zara1, zara2, univ")
     g.add_argument("--protocol", default="gatraj", choices=["gatraj", "sgan"], help="ETH/UCY protocol")
     g.add_argument("--data-root", default=None, help="data folder (default: $PNS_DATA_ROOT)")
@@ -117,9 +118,10 @@ def _specs(args: argparse.Namespace):
     from .training import TrainConfig
 
     preset = GATRAJ_DEFAULTS if args.backbone == "gatraj" else LAFORMER_DEFAULTS
-    world = {"num_scenes": args.world_scenes} if args.world_scenes else {}
+    world = {"num_scenes": args.world_scenes} if args.world_scenes is not None else {}
+    batch_size = args.batch_size if args.batch_size is not None else preset["batch_size"]
     data = DataSpec(args.dataset, args.subset, args.protocol, args.data_root,
-                    args.batch_size or preset["batch_size"], args.min_agents, args.rate_hz, args.limit, world,
+                    batch_size, args.min_agents, args.rate_hz, args.limit, world,
                     num_workers=args.num_workers, seed=args.seed)
     obs_len, pred_len = backbone_horizon(data)
     if args.backbone == "gatraj":
@@ -158,16 +160,40 @@ def default_ks(spec) -> tuple[int, ...]:
 
 def run_training(data, model_spec, train_cfg, out: str | Path, resume: bool = False, eval_split: str = "test",
                  rule: str = "per_agent", ks: tuple[int, ...] | None = None) -> dict[str, Any]:
-    """Train and evaluate one configuration; returns ``{"history", "eval", "card", "checkpoint"}``."""
-    from .datasets import build_loader, protocol_card, train_transform
-    from .models import build_model
-    from .training import Trainer, init_distributed, resolve_device, seed_everything
+    """Train and evaluate one configuration; returns ``{"history", "eval", "card", "checkpoint"}``.
+
+    Under ``torchrun`` this initialises the process group (unless the caller already did) and
+    destroys it at the end; rank 0 alone writes the run folder."""
+    import torch.distributed as torch_dist
+
+    from .training import init_distributed, resolve_device
 
     device = resolve_device(train_cfg.device)
+    owns_group = not (torch_dist.is_available() and torch_dist.is_initialized())
     rank, world = init_distributed(device)
+    try:
+        result = _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, rule, ks, device, rank,
+                                     world)
+    except BaseException:
+        if owns_group and torch_dist.is_available() and torch_dist.is_initialized():
+            torch_dist.destroy_process_group()  # no barrier: the other ranks may never get there
+        raise
+    if owns_group:
+        from .training import cleanup_distributed
+
+        cleanup_distributed()  # barrier (rank 0 has written everything), then destroy_process_group
+    return result
+
+
+def _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, rule, ks, device, rank, world):
+    from .datasets import build_loader, protocol_card, train_transform
+    from .models import build_model
+    from .training import Trainer, seed_everything
+
     seed_everything(train_cfg.seed)
     model = build_model(model_spec)
-    train_loader = build_loader(data, "train", train=True, rank=rank, world_size=world, progress=train_cfg.progress)
+    train_loader = build_loader(data, "train", train=True, rank=rank, world_size=world,
+                                progress=train_cfg.progress and rank == 0)
     eval_loader = build_loader(data, eval_split, train=False, rank=rank, world_size=world, progress=False)
     ks = ks or default_ks(model_spec)
     from .training import evaluate
@@ -182,7 +208,8 @@ def run_training(data, model_spec, train_cfg, out: str | Path, resume: bool = Fa
     card = protocol_card(data, eval_loader, eval_split, rule, ks)
     card.update(model=model_spec.label, epochs=train_cfg.epochs, seed=train_cfg.seed, device=str(device),
                 world_size=world)
-    result = {"history": history, "eval": metrics, "card": card, "checkpoint": str(Path(out) / "last.pt")}
+    result = {"history": history, "eval": metrics, "card": card, "checkpoint": str(Path(out) / "last.pt"),
+              "rank": rank}
     if rank == 0:
         from .checkpoint import atomic_write_bytes
 
@@ -195,6 +222,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     data, model_spec, train_cfg = _specs(args)
     result = run_training(data, model_spec, train_cfg, args.out, resume=args.resume)
     from .training import format_metrics
+
+    if result.get("rank", 0) != 0:
+        return 0  # under torchrun rank 0 alone reports
 
     if result["history"]:
         last = result["history"][-1]
@@ -218,8 +248,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
     data = DataSpec.from_dict(payload["data_spec"])
     if args.data_root:
         data.data_root = args.data_root
-    model = build_model(spec)
-    model.load_state_dict(payload["model"])
+    from .checkpoint import CheckpointError
+
+    try:
+        model = build_model(spec)
+        model.load_state_dict(payload["model"])
+    except (ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{args.checkpoint}: cannot rebuild its model {spec.label}: {exc}") from exc
     device = resolve_device(args.device)
     model.to(device)
     ks = tuple(args.k) if args.k else default_ks(spec)
@@ -269,7 +304,22 @@ def cmd_adapters(_: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The ``pns`` entry point. Bad data, checkpoints and models end in one line,
+    ``pns: error: <message>`` on stderr, and exit status 2 (no traceback)."""
+    from .checkpoint import CheckpointError
+    from .data.errors import DataError
+    from .registry import UnknownModelError
+
     args = build_parser().parse_args(argv)
+    try:
+        return _dispatch(args)
+    except (DataError, CheckpointError, UnknownModelError) as exc:
+        message = " ".join(str(exc).split())  # one line, whatever the message holds
+        print(f"pns: error: {message}", file=sys.stderr)
+        return 2
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "train":
         return cmd_train(args)
     if args.command == "eval":

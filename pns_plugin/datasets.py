@@ -55,7 +55,13 @@ class DataSpec:
 
     def __post_init__(self) -> None:
         if self.dataset not in DATASETS:
-            raise ValueError(f"unknown dataset {self.dataset!r}; available: {sorted(DATASETS)}")
+            from .data.errors import InvalidChoiceError  # a DataError, hence also a ValueError
+
+            raise InvalidChoiceError("dataset", self.dataset, sorted(DATASETS))
+        if int(self.batch_size) < 1:
+            from .data.errors import DataError
+
+            raise DataError(f"batch size must be >= 1, got {self.batch_size}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -89,29 +95,49 @@ def _scene_windows(spec: DataSpec, split: str, progress: bool):
                             progress=progress)
     from .data.world import WorldConfig, make_world_splits
 
-    cfg = WorldConfig(**{"seed": spec.seed, **spec.world})
+    try:
+        cfg = WorldConfig(**{"seed": spec.seed, **spec.world})
+    except (TypeError, ValueError) as exc:
+        from .data.errors import DataError
+
+        raise DataError(f"generated world: {exc}") from exc
     if split not in ("train", "val", "test"):
-        raise ValueError(f"the generated world has splits ['test', 'train', 'val'], not {split!r}")
+        from .data.errors import InvalidChoiceError
+
+        raise InvalidChoiceError("split", split, ("train", "val", "test"), "the generated world")
     size = cfg.num_scenes if split == "train" else max(1, cfg.num_scenes // 5)
     return make_world_splits(cfg, sizes={split: size})[split]
 
 
 def _vehicle_samples(spec: DataSpec, split: str, progress: bool) -> list:
+    """The split's samples; skipped inputs are announced with their counts (a warning), and a split
+    left with no sample at all is an :class:`~pns_plugin.data.errors.EmptySplitError`."""
+    import warnings
+
+    from .data.errors import EmptySplitError
+
+    report = None
     if spec.dataset == "argoverse1":
         from .data.argoverse1 import load_argoverse1
 
-        samples, _ = load_argoverse1(split, spec.data_root, rate_hz=spec.rate_hz, progress=progress,
-                                     limit=spec.limit)
-        return samples
-    if spec.dataset == "argoverse2":
+        samples, report = load_argoverse1(split, spec.data_root, rate_hz=spec.rate_hz, progress=progress,
+                                          limit=spec.limit)
+    elif spec.dataset == "argoverse2":
         from .data.argoverse2 import load_argoverse2
 
-        return load_argoverse2(spec.data_root)
-    from .data.nuscenes import load_nuscenes
-    from .data.roots import resolve_data_root
+        samples = load_argoverse2(spec.data_root)
+    else:
+        from .data.nuscenes import load_nuscenes
+        from .data.roots import resolve_data_root
 
-    samples, _ = load_nuscenes(split, resolve_data_root(spec.data_root), version=spec.nuscenes_version,
-                               limit=spec.limit, progress=progress)
+        samples, report = load_nuscenes(split, resolve_data_root(spec.data_root), version=spec.nuscenes_version,
+                                        limit=spec.limit, progress=progress)
+    if report is not None and report.num_skipped:
+        first = next(iter(report.examples.values()), [""])[0]
+        warnings.warn(f"{report.summary()}; first: {first}", stacklevel=3)
+    if not samples:
+        detail = f"no usable sample ({report.summary()})" if report is not None else "no usable sample"
+        raise EmptySplitError(detail, split=split)
     return samples
 
 

@@ -122,7 +122,14 @@ class MetricAccumulator:
 
         if not (dist.is_available() and dist.is_initialized()):
             return
-        names = sorted(self.sums)
+        # The union of every rank's names: a rank whose shard is empty (or never saw a key) still
+        # takes part with zeros instead of sending a tensor of another shape.
+        gathered: list = [None] * dist.get_world_size()
+        dist.all_gather_object(gathered, sorted(self.sums))
+        names = sorted({k for keys in gathered for k in keys})
+        for k in names:
+            self.sums.setdefault(k, 0.0)
+            self.counts.setdefault(k, 0)
         backend = dist.get_backend()
         device = torch.device("cuda", torch.cuda.current_device()) if backend == "nccl" else torch.device("cpu")
         packed = torch.tensor([[self.sums[k], self.counts[k]] for k in names], dtype=torch.float64, device=device)

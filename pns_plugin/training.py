@@ -292,6 +292,11 @@ class Trainer:
             self.net = nn.parallel.DistributedDataParallel(self.model, device_ids=ids, find_unused_parameters=True)
         self.epoch, self.step, self.step_in_epoch = 0, 0, 0
         self.history: list[dict[str, Any]] = []
+        # Running sums of the current epoch's logged step values on this rank, and the (already
+        # reduced over ranks) sums of its steps taken before a mid-epoch resume.
+        self._sums: dict[str, float] = {}
+        self._n_steps = 0
+        self._carry: tuple[dict[str, float], int] = ({}, 0)
         self.out_path = Path(self.out_dir) if self.out_dir is not None else None
 
     # ------------------------------------------------------------------ checkpoints
@@ -310,25 +315,80 @@ class Trainer:
             "train_config": self.config.to_dict(),
             "history": self.history,
             "world_size": self.world_size,
+            # The RNG-derived state is (seed, step, epoch): every step re-seeds from (seed, step, rank)
+            # and every epoch's order comes from (seed, epoch), so nothing else needs storing.
+            "epoch_partial": self._epoch_partial(reduce=False),
             **self.extra_state,
         }
 
+    def _epoch_partial(self, reduce: bool) -> dict[str, Any]:
+        """Sums and step count of the current epoch so far (over every rank when ``reduce``)."""
+        sums, n = _reduce_sums(self._sums, self._n_steps) if reduce else (dict(self._sums), self._n_steps)
+        carry, n_carry = self._carry
+        for k, v in carry.items():
+            sums[k] = sums.get(k, 0.0) + v
+        return {"sums": sums, "steps": n + n_carry}
+
     def save(self, name: str = "last.pt") -> Path | None:
-        if self.out_path is None or not self.is_main:
-            return None
-        return save_checkpoint(self.out_path / name, self.state())
+        """Write ``out_dir/name`` from rank 0 (atomically). Every rank must call it: the epoch's partial
+        sums are reduced over the ranks first, and a barrier after the write keeps the other ranks
+        from racing ahead (e.g. into a resume or the end of the run) before the file is complete."""
+        partial = self._epoch_partial(reduce=True)
+        path = None
+        if self.out_path is not None and self.is_main:
+            path = save_checkpoint(self.out_path / name, {**self.state(), "epoch_partial": partial})
+        _barrier()
+        return path
+
+    def check_compatible(self, path: str | os.PathLike, payload: dict[str, Any]) -> None:
+        """Raise :class:`CheckpointError` when ``payload`` comes from another configuration than this
+        run (model spec: backbone, its settings, PnS on/off and settings; data spec; world size of a
+        mid-epoch checkpoint), naming both sides."""
+        problems = []
+        if "model_spec" in self.extra_state and "model_spec" in payload:
+            ours, theirs = self.extra_state["model_spec"], payload["model_spec"]
+            diffs = _differences(theirs, ours)
+            if diffs:
+                problems.append(f"model {_model_label(theirs)} (checkpoint) vs {_model_label(ours)} (this run): "
+                                + "; ".join(diffs))
+        if "data_spec" in self.extra_state and "data_spec" in payload:
+            ignore = {"data_root", "num_workers"}
+            ours = {k: v for k, v in self.extra_state["data_spec"].items() if k not in ignore}
+            theirs = {k: v for k, v in payload["data_spec"].items() if k not in ignore}
+            diffs = _differences(theirs, ours)
+            if diffs:
+                problems.append("data: " + "; ".join(diffs))
+        ckpt_world = int(payload.get("world_size", 1))
+        if payload.get("step_in_epoch", 0) and ckpt_world != self.world_size:
+            problems.append(f"it was written mid-epoch by {ckpt_world} process(es), this run has {self.world_size} "
+                            "(a mid-epoch checkpoint resumes only with the same number of processes)")
+        if problems:
+            raise CheckpointError(f"{path} is from another configuration: " + " | ".join(problems))
 
     def resume(self, path: str | os.PathLike | None = None) -> bool:
-        """Restore from ``path`` (default ``out_dir/last.pt``); False when there is nothing to resume."""
+        """Restore from ``path`` (default ``out_dir/last.pt``); False when there is nothing to resume.
+
+        Under ``torch.distributed`` rank 0 reads and verifies the file and broadcasts it, so the other
+        ranks (other machines included) need no access to it and every rank restores the same state.
+        """
         path = Path(path) if path is not None else (self.out_path / "last.pt" if self.out_path else None)
-        if path is None or not path.exists():
+        dist = _dist() if self.world_size > 1 else None
+        payload, error = None, None
+        if dist is None or self.is_main:
+            if path is not None and path.exists():
+                try:
+                    payload = load_checkpoint_file(path, map_location="cpu")
+                    self.check_compatible(path, payload)
+                except CheckpointError as exc:
+                    payload, error = None, str(exc)
+        if dist is not None:
+            box = [(payload, error)]
+            dist.broadcast_object_list(box, src=0)
+            payload, error = box[0]
+        if error is not None:
+            raise CheckpointError(error)
+        if payload is None:
             return False
-        payload = load_checkpoint_file(path, map_location=self.device)
-        for key in ("model_spec",):
-            if key in self.extra_state and payload.get(key) != self.extra_state[key]:
-                raise CheckpointError(
-                    f"{path} was written for {key}={payload.get(key)}, but this run uses {self.extra_state[key]}"
-                )
         try:
             self.model.load_state_dict(payload["model"])
         except RuntimeError as exc:
@@ -338,6 +398,9 @@ class Trainer:
         self.epoch, self.step = payload["epoch"], payload["step"]
         self.step_in_epoch = payload.get("step_in_epoch", 0)
         self.history = list(payload.get("history", []))
+        partial = payload.get("epoch_partial") or {}
+        self._carry = (dict(partial.get("sums", {})), int(partial.get("steps", 0))) if self.step_in_epoch else ({}, 0)
+        self._sums, self._n_steps = {}, 0
         return True
 
     def _write_logs(self) -> None:
@@ -355,7 +418,7 @@ class Trainer:
 
     # ------------------------------------------------------------------ training
     def train_step(self, batch: Any) -> dict[str, float]:
-        torch.manual_seed(_step_seed(self.config.seed, self.step))
+        torch.manual_seed(_step_seed(self.config.seed, self.step, self.rank))
         if self.transform is not None:
             batch = self.transform(batch)
         out = self.net(batch)
@@ -381,14 +444,14 @@ class Trainer:
         while self.epoch < cfg.epochs:
             _set_epoch(train_loader, self.epoch)
             self.net.train()
-            sums: dict[str, float] = {}
-            n_steps, data_time, step_time, t_epoch = 0, 0.0, 0.0, time.perf_counter()
+            data_time, step_time, t_epoch = 0.0, 0.0, time.perf_counter()
             skip = self.step_in_epoch
-            bar = tqdm(total=cfg.max_steps_per_epoch or _len(train_loader), desc=f"epoch {self.epoch + 1}/{cfg.epochs}",
+            limit = _agreed_num_batches(train_loader, cfg.max_steps_per_epoch)
+            bar = tqdm(total=limit, desc=f"epoch {self.epoch + 1}/{cfg.epochs}",
                        disable=not (cfg.progress and self.is_main), leave=False)
             t_data = time.perf_counter()
             for i, batch in enumerate(train_loader):
-                if cfg.max_steps_per_epoch is not None and i >= cfg.max_steps_per_epoch:
+                if limit is not None and i >= limit:
                     break
                 if i < skip:
                     continue
@@ -398,8 +461,8 @@ class Trainer:
                 row = self.train_step(batch)
                 step_time += time.perf_counter() - t0
                 for k, v in row.items():
-                    sums[k] = sums.get(k, 0.0) + v
-                n_steps += 1
+                    self._sums[k] = self._sums.get(k, 0.0) + v
+                self._n_steps += 1
                 self.step += 1
                 self.step_in_epoch = i + 1
                 bar.update(1 if i >= skip else 0)
@@ -413,6 +476,9 @@ class Trainer:
             self.step_in_epoch = 0
             elapsed = time.perf_counter() - t_epoch
             record: dict[str, Any] = {"epoch": self.epoch, "step": self.step, "lr": self.optimizer.param_groups[0]["lr"]}
+            partial = self._epoch_partial(reduce=True)  # every rank's steps: sums and counts, not means
+            self._sums, self._n_steps, self._carry = {}, 0, ({}, 0)
+            sums, n_steps = partial["sums"], partial["steps"]
             agents = sums.pop("agents", 0.0)
             record.update({k: v / max(n_steps, 1) for k, v in sums.items()})
             record.update(epoch_time_s=round(elapsed, 4), data_time_s=round(data_time, 4),
@@ -424,6 +490,31 @@ class Trainer:
             self._write_logs()
             self.save()
         return self.history
+
+
+def _model_label(spec: dict[str, Any]) -> str:
+    try:
+        from .models import ModelSpec
+
+        return ModelSpec.from_dict(spec).label
+    except Exception:  # noqa: BLE001 - a label is only for the message
+        return str(spec.get("backbone", "?"))
+
+
+def _differences(theirs: Any, ours: Any, prefix: str = "") -> list[str]:
+    """``"key: <checkpoint> vs <this run>"`` for every differing (nested) entry."""
+    if isinstance(theirs, dict) and isinstance(ours, dict):
+        out = []
+        for k in sorted(set(theirs) | set(ours), key=str):
+            out += _differences(theirs.get(k), ours.get(k), f"{prefix}{k}.")
+        return out
+    if theirs == ours or (isinstance(theirs, (list, tuple)) and isinstance(ours, (list, tuple))
+                          and list(theirs) == list(ours)):
+        return []
+    name = prefix[:-1]
+    if name == "pns" and (theirs is None or ours is None):
+        return [f"PnS {'off' if theirs is None else 'on'} (checkpoint) vs {'off' if ours is None else 'on'} (this run)"]
+    return [f"{name}: {theirs!r} (checkpoint) vs {ours!r} (this run)"]
 
 
 def _len(loader: Iterable) -> int | None:

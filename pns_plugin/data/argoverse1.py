@@ -24,7 +24,9 @@ goes by ``int(sha256(name.encode()).hexdigest(), 16) % 10``: 0–6 → ``train``
 
 **Bad input.** :func:`read_argoverse1_csv` / :func:`load_argoverse1_file` raise
 :class:`~pns_plugin.data.errors.DataFormatError` naming the file and line/column: missing column
-(line 1), non-numeric cell, empty/NaN cell, wrong number of cells; :class:`UnusableSequenceError`
+(line 1), non-numeric cell, empty/NaN/infinite cell, a coordinate beyond
+:data:`~pns_plugin.data.vehicle.MAX_ABS_COORDINATE`, wrong number of cells, a duplicated
+(``TIMESTAMP``, ``TRACK_ID``) pair (both lines named); rows may come in any order; :class:`UnusableSequenceError`
 (a ``DataFormatError`` with a ``reason``) for no ``AGENT`` track (``"no_agent"``), several ``AGENT``
 track ids (``"multiple_agents"``) and an ``AGENT`` track without every one of the 50 steps
 (``"incomplete_agent"``). A sequence with no other track is valid (zero neighbours).
@@ -58,6 +60,7 @@ from .roots import resolve_data_root
 from .types import AGENT_TYPES
 from .vehicle import (
     DEFAULT_EXTENT,
+    MAX_ABS_COORDINATE,
     Extent,
     LoadReport,
     UnusableSampleError,
@@ -261,6 +264,15 @@ def _parse_table(path: str, data: bytes):
                 column=columns.index(name) + 1,
                 field=name,
             )
+        if name in ("X", "Y") and (np.abs(arr) > MAX_ABS_COORDINATE).any():
+            row = int(np.flatnonzero(np.abs(arr) > MAX_ABS_COORDINATE)[0])
+            raise DataFormatError(
+                path,
+                f"value {arr[row]:g} in column {name} is beyond {MAX_ABS_COORDINATE:g} m; not a position",
+                line=row + 2,
+                column=columns.index(name) + 1,
+                field=name,
+            )
         cols[name] = arr
     return table, cols
 
@@ -288,6 +300,19 @@ def read_argoverse1_csv(path: str | os.PathLike, data: bytes | None = None) -> A
     otype = table.column("OBJECT_TYPE").to_numpy(zero_copy_only=False).astype(str)
     timestamps, time_idx = np.unique(cols["TIMESTAMP"], return_inverse=True)
     n, t = len(track_ids), len(timestamps)
+    cell = track_idx * t + time_idx
+    order = np.argsort(cell, kind="stable")  # equal cells stay in file order
+    dup = np.flatnonzero(cell[order][1:] == cell[order][:-1])
+    if dup.size:
+        first, second = order[dup], order[dup + 1]
+        j = int(np.argmin(second))
+        a, b = int(first[j]), int(second[j])
+        raise DataFormatError(
+            path,
+            f"duplicated (TIMESTAMP, TRACK_ID) pair ({float(timestamps[time_idx[b]])!r}, {track_ids[track_idx[b]]}), "
+            f"also on line {a + 2}; expected one row per track and timestamp",
+            line=b + 2,
+        )
     positions = np.zeros((n, t, 2), dtype=np.float64)
     mask = np.zeros((n, t), dtype=bool)
     positions[track_idx, time_idx, 0] = cols["X"]

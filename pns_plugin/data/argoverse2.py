@@ -30,7 +30,9 @@ left/straight/right from the centre line's total heading change (±30° threshol
 ``has_traffic_control`` = 0 (AV2 maps do not record it). **Empty map fallback:** when no lane point
 lies in the extent box (or the map has no lane segment) the sample still has a map, with ``M = 0``
 (``lanes`` ``[0, P, 2]``); :func:`~pns_plugin.data.vehicle.collate_vehicle` pads it with an all-False
-lane mask. A missing map file is an error unless ``with_map=False`` (map-free sample, ``lanes=None``).
+lane mask. A lane segment whose centre line has fewer than 2 points or a NaN/inf coordinate is left
+out and counted (``Av2Map.skipped_lanes``).
+A missing map file is an error unless ``with_map=False`` (map-free sample, ``lanes=None``).
 
 **More targets** (:func:`multi_target_samples`, for latency benchmarks at batch 12/32): one sample
 per (track, window) for every track of ``target_types`` that has *every* step of a
@@ -39,6 +41,11 @@ per (track, window) for every track of ``target_types`` that has *every* step of
 …, 79 for the defaults. Windows after timestep 49 use the recorded future as their "history"; these
 samples are for timing/shape checks, not for evaluation. On the bundled scenario this gives
 :data:`SAMPLE_MULTI_TARGET_COUNT` samples (the 7 vehicle tracks that span all 110 steps give 49).
+
+**Bad input.** :func:`read_av2_scenario` raises :class:`~pns_plugin.data.errors.DataFormatError`
+(naming the file, the column and the row) for an unreadable parquet, a missing column, a null/NaN/inf
+number, a coordinate beyond :data:`~pns_plugin.data.vehicle.MAX_ABS_COORDINATE`, a non-integer or
+out-of-range timestep and a duplicated (``track_id``, ``timestep``) pair; rows may come in any order.
 
 **Data root.** :func:`load_argoverse2` reads every scenario folder (a folder holding a
 ``scenario_*.parquet``) under ``<data_root>/av2_motion_forecasting_sample`` (``data_root`` or
@@ -61,6 +68,7 @@ from .types import AGENT_TYPES
 from .vehicle import (
     DEFAULT_EXTENT,
     LANE_ATTRS,
+    MAX_ABS_COORDINATE,
     Extent,
     LoadReport,
     UnusableSampleError,
@@ -100,6 +108,8 @@ REQUIRED_COLUMNS = (
 )
 #: Number of :func:`multi_target_samples` of the bundled scenario with the default settings.
 SAMPLE_MULTI_TARGET_COUNT = 74
+#: Largest accepted ``timestep`` + 1 (a scenario has 110; the arrays are ``[tracks, timesteps]``).
+MAX_TIMESTEPS = 10_000
 
 _TYPE_CODES = {
     "vehicle": AGENT_TYPES["vehicle"],
@@ -142,13 +152,18 @@ class Av2Scenario:
 
 @dataclass
 class Av2Map:
-    """Lane centre lines of a map: ``centerlines[i]`` ``[N_i, 2]`` with ``attrs[i]`` (``LANE_ATTRS``)."""
+    """Lane centre lines of a map: ``centerlines[i]`` ``[N_i, 2]`` with ``attrs[i]`` (``LANE_ATTRS``).
+
+    ``skipped_lanes`` counts the lane segments left out because their centre line has fewer than 2
+    points or a non-finite coordinate.
+    """
 
     path: str
     lane_ids: list[str]
     lane_types: list[str]
     centerlines: list[np.ndarray]
     attrs: np.ndarray
+    skipped_lanes: int = 0
 
     def select(self, lane_types: tuple[str, ...] | None) -> tuple[list[np.ndarray], np.ndarray]:
         if lane_types is None:
@@ -204,11 +219,25 @@ def read_av2_scenario(path: str | os.PathLike) -> Av2Scenario:
         bad = ~np.isfinite(arr)
         if bad.any():
             row = int(np.flatnonzero(bad)[0])
-            raise DataFormatError(path, f"null/NaN value in column {c} at row {row}", field=c)
+            raise DataFormatError(path, f"null, NaN or infinite value in column {c} at row {row}", field=c)
+        if c in ("position_x", "position_y") and (np.abs(arr) > MAX_ABS_COORDINATE).any():
+            row = int(np.flatnonzero(np.abs(arr) > MAX_ABS_COORDINATE)[0])
+            raise DataFormatError(
+                path, f"value {arr[row]:g} in column {c} at row {row} is beyond {MAX_ABS_COORDINATE:g} m", field=c
+            )
         d[c] = arr
-    steps = d["timestep"].astype(np.int64)
-    if steps.min() < 0:
-        raise DataFormatError(path, f"negative timestep {steps.min()}", field="timestep")
+    raw_steps = d["timestep"]
+    if (raw_steps != np.round(raw_steps)).any():
+        row = int(np.flatnonzero(raw_steps != np.round(raw_steps))[0])
+        raise DataFormatError(path, f"timestep {float(raw_steps[row])!r} at row {row} is not an integer",
+                              field="timestep")
+    if raw_steps.min() < 0 or raw_steps.max() >= MAX_TIMESTEPS:
+        bad_step = raw_steps.min() if raw_steps.min() < 0 else raw_steps.max()
+        raise DataFormatError(
+            path, f"timestep {int(bad_step)} out of range; expected 0 <= timestep < {MAX_TIMESTEPS} (a scenario has "
+            "110)", field="timestep"
+        )
+    steps = raw_steps.astype(np.int64)
     track = d["track_id"].astype(str)
     track_ids, first, track_idx = np.unique(track, return_index=True, return_inverse=True)
     order = np.argsort(first, kind="stable")  # file order
@@ -217,6 +246,19 @@ def read_av2_scenario(path: str | os.PathLike) -> Av2Scenario:
     track_idx = rank[track_idx]
     track_ids = track_ids[order]
     n, t = len(track_ids), int(steps.max()) + 1
+    cell = track_idx * t + steps
+    order = np.argsort(cell, kind="stable")
+    dup = np.flatnonzero(cell[order][1:] == cell[order][:-1])
+    if dup.size:
+        first, second = order[dup], order[dup + 1]
+        j = int(np.argmin(second))
+        a, b = int(first[j]), int(second[j])
+        raise DataFormatError(
+            path,
+            f"duplicated (track_id, timestep) pair ({track_ids[track_idx[b]]}, {int(steps[b])}) at rows {a} and {b}; "
+            "expected one row per track and timestep",
+            field="timestep",
+        )
     positions = np.zeros((n, t, 2))
     headings = np.zeros((n, t))
     mask = np.zeros((n, t), dtype=bool)
@@ -265,14 +307,18 @@ def read_av2_map(path: str | os.PathLike) -> Av2Map:
     segs = obj["lane_segments"]
     if isinstance(segs, dict):
         segs = list(segs.values())
+    if not isinstance(segs, list):
+        raise DataFormatError(path, f"'lane_segments' is a {type(segs).__name__}; expected an object or a list")
     ids, types, lines, attrs = [], [], [], []
+    skipped = 0
     for seg in segs:
         try:
             pts = np.array([[p["x"], p["y"]] for p in seg["centerline"]], dtype=np.float64)
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             sid = seg.get("id", "?") if isinstance(seg, dict) else "?"
             raise DataFormatError(path, f"lane segment {sid}: bad centerline ({exc})") from exc
         if len(pts) < 2 or not np.isfinite(pts).all():
+            skipped += 1
             continue
         ids.append(str(seg.get("id", len(ids))))
         types.append(str(seg.get("lane_type", "")))
@@ -287,7 +333,7 @@ def read_av2_map(path: str | os.PathLike) -> Av2Map:
             ]
         )
     arr = np.array(attrs, dtype=np.float32).reshape(len(attrs), len(LANE_ATTRS))
-    return Av2Map(path, ids, types, lines, arr)
+    return Av2Map(path, ids, types, lines, arr, skipped)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -87,6 +87,10 @@ SGAN_DIR = "eth_ucy_sgan"
 SGAN_SKIP = 10
 #: Bumped when the window rule itself changes (part of the cache key).
 WINDOW_RULE = "gatraj-complete-tracks-v1"
+#: Largest accepted ``|x|`` / ``|y|`` (metres). Windows store float32 positions, whose resolution at
+#: 1e5 m is 8 mm; at 1e7 m it is 1 m, which would silently quantise every step of a pedestrian, so
+#: larger coordinates are rejected (shift such data to a local origin first).
+MAX_ABS_COORDINATE = 1e5
 
 
 @dataclass(frozen=True)
@@ -171,6 +175,16 @@ def _check_values(path: pathlib.Path, table: np.ndarray, locate, locate_obs, des
     if bad.any():
         r, c = (int(v) for v in np.argwhere(bad)[0])
         raise DataFormatError(path, f"found {_fmt(table[r, c])}; expected a finite number", **locate(r, c))
+    huge = np.abs(table[:, 2:4]) > MAX_ABS_COORDINATE
+    if huge.any():
+        r, c = (int(v) for v in np.argwhere(huge)[0])
+        raise DataFormatError(
+            path,
+            f"found {_fmt(table[r, c + 2])} m; expected |{FIELDS[c + 2]}| <= {MAX_ABS_COORDINATE:g} m (positions are "
+            "stored as float32, which cannot resolve pedestrian steps that far from the origin: shift the "
+            "coordinates to a local origin)",
+            **locate(r, c + 2),
+        )
     for c in (0, 1):
         col = table[:, c]
         nonint = np.flatnonzero(col != np.round(col))
@@ -230,7 +244,9 @@ def read_sgan_txt(path: str | os.PathLike, *, split: str | None = None) -> np.nd
     Raises:
         EmptySplitError: the file holds no data row.
         DataFormatError: wrong column count (first bad line), non-numeric cell, NaN/inf,
-            non-integer frame or ped id, duplicated (frame, ped) pair (both line numbers).
+            ``|x|`` or ``|y|`` above :data:`MAX_ABS_COORDINATE`, non-integer frame or ped id,
+            duplicated (frame, ped) pair (both line numbers). Rows may come in any frame order
+            (window extraction sorts them).
     """
     path = pathlib.Path(path)
     data = _read_bytes(path)
@@ -311,7 +327,8 @@ def read_srlstm_csv(path: str | os.PathLike, *, split: str | None = None) -> np.
     Raises:
         EmptySplitError: the file holds no data.
         DataFormatError: not exactly 4 rows, rows of different length, non-numeric cell, NaN/inf,
-            non-integer frame/ped id, duplicated (frame, ped) pair. Cells are located by line (= row)
+            ``|x|`` or ``|y|`` above :data:`MAX_ABS_COORDINATE`, non-integer frame/ped id,
+            duplicated (frame, ped) pair. Cells are located by line (= row)
             and column, both 1-based.
     """
     path = pathlib.Path(path)

@@ -25,7 +25,10 @@ points (0.5 … 6 s). Records are placed on the slots of the keyframes before/af
 (``sample.prev`` / ``sample.next`` chain), so a missing keyframe leaves a masked slot. Unlike LAformer
 (which repeats the oldest record), a history shorter than 4 records is *masked* at the front; a
 target with **no** past record is skipped and counted (``"too_little_history"``) in the
-:class:`~pns_plugin.data.vehicle.LoadReport`, as is an annotation missing from the database. Missing
+:class:`~pns_plugin.data.vehicle.LoadReport`, as is an annotation missing from the database and a
+sample that would use a NaN/inf or out-of-range translation (``"bad_translation"``). An unreadable
+table, challenge file or map expansion is a :class:`~pns_plugin.data.errors.DataFormatError` naming
+the file (and line/column for invalid JSON); a missing one a ``DataRootError``. Missing
 future slots are masked (``future_mask`` False).
 Heading: circular mean of the target's yaws (from the annotation quaternions) over its history.
 Neighbours: every annotation of the current keyframe whose ``category_name`` starts with ``vehicle``
@@ -45,6 +48,7 @@ we keep them).
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
@@ -52,11 +56,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DataRootError, InvalidChoiceError
+from .errors import DataFormatError, DataRootError, InvalidChoiceError
 from .types import AGENT_TYPES
 from .vehicle import (
     DEFAULT_EXTENT,
     LANE_ATTRS,
+    MAX_ABS_COORDINATE,
     Extent,
     LoadReport,
     VehicleSample,
@@ -76,10 +81,44 @@ __all__ = [
 ]
 
 SPLITS = ("train", "train_val", "val", "mini_train", "mini_val")
+#: The tables ``NuScenes`` reads from ``<dataroot>/<version>/``.
+TABLES = ("category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose", "log",
+          "scene", "sample", "sample_data", "sample_annotation", "map")
 PAST_SECONDS = 2.0
 FUTURE_SECONDS = 6.0
 RATE_HZ = 2
 DT = 0.5
+
+
+class MapFileError(DataFormatError):
+    """A map expansion file is unreadable: a setup problem that stops the loader (never a per-sample skip)."""
+
+
+def _json_error(path: Path, exc: json.JSONDecodeError) -> DataFormatError:
+    return DataFormatError(path, f"invalid JSON: {exc.msg}", line=exc.lineno, column=exc.colno)
+
+
+def _locate_bad_table(tables: Path, exc: Exception) -> DataFormatError:
+    """Slow path after the devkit failed on the tables: find the unreadable file."""
+    for name in TABLES:
+        path = tables / f"{name}.json"
+        try:
+            with open(path, encoding="utf-8") as fh:
+                json.load(fh)
+        except json.JSONDecodeError as bad:
+            return _json_error(path, bad)
+    return DataFormatError(tables, f"the devkit could not load these tables ({type(exc).__name__}: {exc})")
+
+
+def _check_translation(sid: str, rec: dict) -> None:
+    xy = np.asarray(rec["translation"][:2], dtype=np.float64)
+    if not (np.isfinite(xy).all() and (np.abs(xy) <= MAX_ABS_COORDINATE).all()):
+        from .vehicle import UnusableSampleError
+
+        raise UnusableSampleError(
+            sid, f"annotation {rec.get('token', '?')} has translation {list(rec['translation'])}; expected finite "
+            f"metres within {MAX_ABS_COORDINATE:g}", "bad_translation"
+        )
 
 
 def _require_devkit():
@@ -132,7 +171,12 @@ class NuScenesLaneSource:
                     f"map expansion file {path} not found: install the nuScenes 'Map expansion' pack "
                     "under <dataroot>/maps/expansion/, or pass with_map=False"
                 )
-            self._maps[location] = NuScenesMap(dataroot=self.dataroot, map_name=location)
+            try:
+                self._maps[location] = NuScenesMap(dataroot=self.dataroot, map_name=location)
+            except json.JSONDecodeError as exc:
+                raise MapFileError(path, f"invalid JSON: {exc.msg}", line=exc.lineno, column=exc.colno) from exc
+            except (KeyError, TypeError, ValueError, IndexError) as exc:
+                raise MapFileError(path, f"not a nuScenes map expansion ({type(exc).__name__}: {exc})") from exc
         return self._maps[location]
 
     def _polygon(self, location: str, map_api, polygon_token: str):
@@ -222,6 +266,7 @@ class NuScenesSampleBuilder:
             k = slots.get(rec["sample_token"])
             if k is None:
                 continue
+            _check_translation(f"{instance}_{sample_token}", rec)
             xy[k] = rec["translation"][:2]
             yaw[k] = quaternion_to_yaw(rec["rotation"])
             mask[k] = True
@@ -257,6 +302,7 @@ class NuScenesSampleBuilder:
         ):
             k = fslots.get(rec["sample_token"])
             if k is not None:
+                _check_translation(sid, rec)
                 fut[k] = rec["translation"][:2]
                 fmask[k] = True
 
@@ -348,11 +394,22 @@ def load_nuscenes(
             f"{scenes_file} not found: install the nuScenes prediction challenge file under "
             "<dataroot>/maps/prediction/"
         )
-    tokens = get_prediction_challenge_split(split, dataroot=str(root))
+    try:
+        tokens = get_prediction_challenge_split(split, dataroot=str(root))
+    except json.JSONDecodeError as exc:
+        raise _json_error(scenes_file, exc) from exc
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise DataFormatError(scenes_file, f"no {split!r} token list ({type(exc).__name__}: {exc})") from exc
     if limit is not None:
         tokens = tokens[: max(int(limit), 0)]
     if nusc is None:
-        nusc = NuScenes(version=version, dataroot=str(root), verbose=False)
+        missing = [name for name in TABLES if not (tables / f"{name}.json").is_file()]
+        if missing:
+            raise DataRootError(f"nuScenes table(s) {', '.join(f'{m}.json' for m in missing)} missing in {tables}")
+        try:
+            nusc = NuScenes(version=version, dataroot=str(root), verbose=False)
+        except (ValueError, KeyError, TypeError, AssertionError, IndexError) as exc:
+            raise _locate_bad_table(tables, exc) from exc
     lanes = NuScenesLaneSource(root, radius=lane_radius) if with_map else None
     builder = NuScenesSampleBuilder(nusc, lanes, extent=extent, points_per_segment=points_per_segment)
     report = LoadReport(dataset="nuscenes", split=split, num_inputs=len(tokens))
@@ -361,8 +418,8 @@ def load_nuscenes(
         instance, _, sample_token = token.partition("_")
         try:
             sample, dropped = builder.build(instance, sample_token)
-        except DataRootError:
-            raise  # a missing map file is a setup problem, not a bad sample
+        except (DataRootError, MapFileError):
+            raise  # a missing or unreadable map file is a setup problem, not a bad sample
         except DataError as exc:
             if strict:
                 raise

@@ -54,6 +54,7 @@ from .types import AGENT_TYPES, VehicleBatch
 
 __all__ = [
     "LANE_ATTRS",
+    "MAX_ABS_COORDINATE",
     "DEFAULT_EXTENT",
     "Extent",
     "UnusableSampleError",
@@ -88,6 +89,11 @@ LANE_ATTRS = ("is_intersection", "turn", "has_traffic_control")
 
 #: Displacements shorter than this (metres) are ignored when the heading is estimated from motion.
 DEFAULT_MIN_DISPLACEMENT = 0.1
+
+#: Largest accepted ``|x|`` / ``|y|`` of a global position (metres). Samples are computed in float64
+#: and moved to the target frame, so city-scale or UTM coordinates (1e7 m) keep sub-micrometre
+#: precision; beyond 1e9 m (25 times the Earth's circumference) a value is corrupt, not a place.
+MAX_ABS_COORDINATE = 1e9
 
 
 class UnusableSampleError(DataFormatError):
