@@ -1,0 +1,186 @@
+"""``pns reproduce TABLE|all [args]``: run one table's script, or all ten and write ``summary.md`` / ``summary.json``.
+
+``summary`` only rebuilds the summary from the results files already written. ``all`` passes the same
+arguments to every script (a flag one script does not know, e.g. Table 1's
+``--subsets`` for Table 9, is ignored by that script and listed in its JSON); the tables run in the
+order 1, 3 (reuses Table 1), 9, 5, 2, 4, 6, 7, 8, 10, so the shared vehicle runs are trained once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import time
+import traceback
+from pathlib import Path
+
+__all__ = ["main", "TABLES", "run_all"]
+
+TABLES = tuple(range(1, 11))
+ORDER = (1, 3, 9, 5, 2, 4, 6, 7, 8, 10)
+
+
+def _module(number: int):
+    return importlib.import_module(f"reproductions.table{number}")
+
+
+def _out_dir(rest: list[str]) -> Path:
+    from .common import DEFAULT_RESULTS, DEFAULT_WORK
+
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--out", default=None)
+    p.add_argument("--smoke", action="store_true")
+    known, _ = p.parse_known_args(rest)
+    if known.out:
+        return Path(known.out)
+    return DEFAULT_WORK / "smoke" if known.smoke else DEFAULT_RESULTS
+
+
+def run_all(rest: list[str], tables=ORDER) -> int:
+    """Every table in ``tables`` with the same arguments; a failure is recorded and the others still run."""
+    out = _out_dir(rest)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    t_all = time.perf_counter()
+    for number in tables:
+        t0 = time.perf_counter()
+        print(f"\n=== Table {number} ===", flush=True)
+        try:
+            rc = _module(number).main(list(rest), allow_unknown=True)
+            error = None
+        except SystemExit as exc:  # argparse errors
+            rc, error = int(exc.code or 0) or 2, f"SystemExit({exc.code})"
+        except Exception as exc:  # noqa: BLE001 - reported in the summary, the other tables still run
+            rc, error = 1, f"{type(exc).__name__}: {exc}"
+            traceback.print_exc()
+        results.append({"table": number, "rc": rc, "error": error, "wall_s": round(time.perf_counter() - t0, 1)})
+    summary = write_summary(out, results, rest, time.perf_counter() - t_all)
+    print(f"\nsummary: {summary}")
+    return 0 if all(r["rc"] == 0 for r in results) else 1
+
+
+def write_summary(out: Path, results: list[dict], rest: list[str], wall: float) -> Path:
+    """``summary.md`` + ``summary.json``: per table its status, wall time, row counts and headline effects."""
+    from .common import git_commit
+    from .paper_numbers import table
+
+    entries = []
+    for r in sorted(results, key=lambda r: r["table"]):
+        entry = dict(r)
+        path = out / f"table{r['table']}.json"
+        if r["rc"] == 0 and path.is_file():
+            data = json.loads(path.read_text())
+            statuses = [row["status"] for row in data["rows"]]
+            entry.update(
+                title=data["title"], measured=sum(s == "measured" or s.startswith("params measured") for s in statuses),
+                quoted=sum(s == "quoted" for s in statuses), not_run=sum(s.startswith("not run") for s in statuses),
+                effects=data.get("effects", []), dataset=data["setup"].get("dataset"),
+                budget=data["setup"].get("budget"), markdown=f"table{r['table']}.md",
+                command=data["setup"].get("command"), seeds=data["setup"].get("seeds"),
+            )
+        else:
+            entry["title"] = table(r["table"]).caption
+        entries.append(entry)
+    commit = git_commit()
+    train_s = _unique_run_seconds(out, [e["table"] for e in entries])
+    separate = rest == ["(summary of separate runs)"]
+    command = "pns reproduce summary" if separate else "pns reproduce all " + " ".join(rest)
+    payload = {"command": command, "git_commit": commit, "wall_s": round(wall, 1),
+               "distinct_runs_train_eval_s": round(train_s, 1), "tables": entries}
+    (out / "summary.json").write_text(json.dumps(payload, indent=2, default=str) + "\n")
+    lines = ["# Reproduction summary", "", f"- built by: `{command}`" + (
+                 " from the per-table results files (each table's own command is in its row below)"
+                 if separate else ""),
+             f"- git commit: {commit}", f"- wall time of the scripts behind these files: {wall / 60:.1f} min",
+             f"- training + evaluation time of the distinct measured runs (each trained once, reused across "
+             f"tables): {train_s / 60:.1f} min", "",
+             "| table | title | status | measured / quoted / not run rows | dataset | budget | seeds | wall | "
+             "command |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for e in entries:
+        status = "ok" if e["rc"] == 0 else f"FAILED ({e['error']})"
+        counts = f"{e.get('measured', 0)} / {e.get('quoted', 0)} / {e.get('not_run', 0)}" if "measured" in e else "-"
+        link = f"[Table {e['table']}]({e['markdown']})" if e.get("markdown") else f"Table {e['table']}"
+        cmd = f"`{e['command']}`" if e.get("command") else "-"
+        lines.append(f"| {link} | {e['title']} | {status} | {counts} | {e.get('dataset') or '-'} | "
+                     f"{e.get('budget') or '-'} | {e.get('seeds') or '-'} | {e['wall_s']:.0f} s | {cmd} |")
+    lines += ["", "## Headline effects (relative change, paper vs ours)", "",
+              "| table | comparison | metric | paper | ours | same direction |", "|---|---|---|---|---|---|"]
+    for e in entries:
+        for eff in e.get("effects", []):
+            p = "-" if eff["paper_percent"] is None else f"{eff['paper_percent']:+.1f} %"
+            o = "-" if eff["ours_percent"] is None else f"{eff['ours_percent']:+.1f} %"
+            lines.append(f"| {e['table']} | {eff['label']} | {eff['metric']} | {p} | {o} | "
+                         f"{eff['same_direction'] if eff['same_direction'] is not None else 'n/a'} |")
+    lines.append("")
+    path = out / "summary.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _unique_run_seconds(out: Path, tables) -> float:
+    """Sum of ``run_wall_s`` over the distinct cached runs the results files cite (plus Table 9's timing)."""
+    seen: dict[str, float] = {}
+    extra = 0.0
+    for number in tables:
+        path = out / f"table{number}.json"
+        if not path.is_file():
+            continue
+        data = json.loads(path.read_text())
+        if number == 9:
+            extra += float(data.get("wall_s", 0.0))
+            continue
+        for row in data.get("rows", []):
+            for run in (row.get("protocol_card") or {}).get("runs", []) or []:
+                if run.get("run_id") and run.get("run_wall_s") is not None:
+                    seen[run["run_id"]] = float(run["run_wall_s"])
+    return sum(seen.values()) + extra
+
+
+def summarize(rest: list[str]) -> int:
+    """``pns reproduce summary [--out DIR]``: rebuild ``summary.md`` from the ``table<N>.json`` files already in
+    DIR (for results produced by separate per-table commands)."""
+    out = _out_dir(rest)
+    results = []
+    for number in TABLES:
+        path = out / f"table{number}.json"
+        if path.is_file():
+            data = json.loads(path.read_text())
+            results.append({"table": number, "rc": 0, "error": None, "wall_s": data.get("wall_s", 0.0),
+                            "command": data.get("setup", {}).get("command")})
+        else:
+            results.append({"table": number, "rc": 1, "error": f"{path.name} missing", "wall_s": 0.0})
+    path = write_summary(out, results, ["(summary of separate runs)"], sum(r["wall_s"] for r in results))
+    print(f"summary: {path}")
+    return 0 if all(r["rc"] == 0 for r in results) else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: pns reproduce TABLE|all|summary [args]   (TABLE = 1..10; `pns reproduce 2 --help` lists a "
+              "table's flags; `summary --out DIR` rebuilds summary.md from DIR's table<N>.json)")
+        return 0 if argv else 2
+    which, rest = argv[0], argv[1:]
+    if which == "all" and ("-h" in rest or "--help" in rest):
+        print("usage: pns reproduce all [flags]: runs tables 1-10 with the same flags (each table ignores the "
+              "flags it does not know) and writes summary.md; `pns reproduce N --help` lists table N's flags")
+        return 0
+    if which == "all":
+        return run_all(rest)
+    if which == "summary":
+        return summarize(rest)
+    try:
+        number = int(which.removeprefix("table"))
+    except ValueError:
+        number = -1
+    if number not in TABLES:
+        print(f"pns reproduce: unknown table {which!r}; use 1..10 or 'all'", file=sys.stderr)
+        return 2
+    return int(_module(number).main(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,33 @@
+"""Table 10 (appendix): candidate thresholds, none vs 20 m + [-90°, 90°] field of view (LAformer+PnS, K = 10).
+
+``PnSConfig.paper_thresholds()`` keeps only candidates within 20 m (L2, at the current step) and
+within ±90° of the successor's heading; a successor left without candidates falls back to the
+empty-predecessor token. Vehicle data (default: Argoverse 1 at 2 Hz, see the protocol card).
+"""
+
+from __future__ import annotations
+
+import sys
+
+from .common import Effect, Variant, simple_vehicle_table
+
+NUMBER = 10
+
+
+def variants():
+    from pns_plugin.config import PnSConfig
+
+    return [Variant("no threshold", "no threshold", PnSConfig()),
+            Variant("threshold", "threshold", PnSConfig.paper_thresholds())]
+
+
+def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
+    effects = [Effect("threshold vs none", m, "no threshold", "threshold") for m in ("minADE_10", "minFDE_10")]
+    return simple_vehicle_table(
+        NUMBER, "Distance / angle thresholds for candidate predecessors", variants(), effects, argv, allow_unknown,
+        ours="LAformer+PnS (map-free), K = 2, λ = 0.5, φ = L2, without / with the 20 m and ±90° candidate filter",
+        description=__doc__.splitlines()[0])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

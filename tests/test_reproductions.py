@@ -1,0 +1,198 @@
+"""The reproduction scripts: paper numbers as cited data, report format, and every script in ``--smoke`` mode."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from reproductions import paper_numbers
+from reproductions.common import Effect, Measurement, Report, Row, git_commit, relative_change
+
+REPO = Path(__file__).resolve().parents[1]
+DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
+needs_data = pytest.mark.skipif(not DATA_ROOT or not Path(DATA_ROOT).is_dir(),
+                                reason="PNS_DATA_ROOT is not set to the data folder")
+
+
+# ------------------------------------------------------------------------------------------- paper numbers
+def test_every_table_has_its_numbers():
+    assert sorted(paper_numbers.TABLES) == list(range(1, 11))
+    assert paper_numbers.paper(2, "LAformer+PnS", "minADE_5").value == 1.49
+    assert paper_numbers.paper(1, "GATraj+PnS", "zara2:minADE_20").value == 0.11
+    assert paper_numbers.paper(9, "LAformer+HD, batch 32", "time_ms").value == 215.0
+    assert paper_numbers.paper(10, "threshold", "minFDE_10").value == 2.34
+    assert paper_numbers.paper(4, "AgentFormer", "minFDE_1").value is None  # "-" in the paper
+    cell = paper_numbers.paper(5, "PT off", "minFDE_10")
+    assert cell.value == 2.63 and cell.source == "Table 5, row PT off, column mFDE_10"
+
+
+def test_unknown_cells_raise():
+    with pytest.raises(KeyError):
+        paper_numbers.paper(11, "x", "y")
+    with pytest.raises(KeyError):
+        paper_numbers.paper(6, "k=4", "minADE_10")
+    with pytest.raises(KeyError):
+        paper_numbers.paper(6, "k=1", "minADE_5")
+
+
+def test_scripts_hold_no_paper_numbers():
+    """The paper's distinctive values appear only in paper_numbers.py, never in a script's logic."""
+    distinctive = ["1.57", "1.49", "1.19", "2.24", "2.63", "3.28", "2.36", "2.43", "2.45", "2.53", "2.34",
+                   "0.93", "8.08", "377", "482", "215", "0.42", "0.38"]
+    for path in sorted((REPO / "reproductions").glob("*.py")):
+        if path.name == "paper_numbers.py":
+            continue
+        text = path.read_text()
+        for value in distinctive:
+            assert value not in text, f"{path.name} contains the paper value {value}"
+
+
+# ------------------------------------------------------------------------------------------- report format
+def _measurement(values, seeds=(0,)):
+    per_seed = {k: list(v) for k, v in values.items()}
+    mean = {k: sum(v) / len(v) for k, v in per_seed.items()}
+    std = {k: (None if len(v) == 1 else 0.1) for k, v in per_seed.items()}
+    card = {"dataset": "argoverse1", "split": "test", "num_samples": 3, "ks": [10, 5, 1]}
+    return Measurement(mean, std, per_seed, list(seeds), [card] * len(seeds), 1.0, [False] * len(seeds), "argoverse1")
+
+
+def test_report_marks_not_run_and_differences(tmp_path):
+    rows = [Row("PT on", 5, "PT on", "measured", _measurement({"minADE_5": [1.0, 1.2], "minFDE_5": [2.0, 2.0],
+                                                               "minADE_10": [1.1, 1.1], "minFDE_10": [2.0, 2.2]},
+                                                              seeds=(0, 1))),
+            Row("PT off", 5, "PT off", "not run: nuScenes not available under the data root")]
+    report = Report(5, "test", ["minADE_5", "minFDE_5", "minADE_10", "minFDE_10"], rows,
+                    {"card": {"git_commit": "abc", "seeds": [0, 1]}, "budget": "tiny"},
+                    effects=[Effect("PT off vs PT on", "minADE_5", "PT on", "PT off")])
+    md, js = report.write(tmp_path)
+    data = json.loads(js.read_text())
+    on, off = data["rows"]
+    cell = on["metrics"]["minADE_5"]
+    assert cell["paper"] == 1.49 and cell["paper_source"] == "Table 5, row PT on, column mADE_5"
+    assert cell["measured"] == pytest.approx(1.1) and cell["diff"] == pytest.approx(1.1 - 1.49)
+    assert cell["per_seed"] == [1.0, 1.2]
+    assert on["protocol_card"]["git_commit"] == "abc" and on["protocol_card"]["seeds"] == [0, 1]
+    # a row that was not run never carries a measured value (in particular not the paper's)
+    assert off["status"].startswith("not run")
+    assert all(c["measured"] is None and c["diff"] is None for c in off["metrics"].values())
+    text = md.read_text()
+    assert "1.100 ± 0.100 (n=2)" in text
+    assert "not run: nuScenes not available under the data root" in text
+    assert data["effects"][0]["ours_percent"] is None  # the other row was not run
+
+
+def test_relative_change():
+    assert relative_change(2.0, 1.5) == pytest.approx(-25.0)
+    assert relative_change(None, 1.0) is None and relative_change(0.0, 1.0) is None
+
+
+def test_git_commit_is_a_hash_or_unknown():
+    commit = git_commit()
+    assert commit == "unknown" or len(commit.split("+")[0]) == 40
+
+
+# ------------------------------------------------------------------------------------------- smoke runs
+@needs_data
+def test_every_script_runs_in_smoke_mode(tmp_path):
+    """``pns reproduce all --smoke``: every table's code path on tiny data, results files + summary."""
+    from reproductions.runner import main
+
+    out = tmp_path / "results"
+    t0 = time.perf_counter()
+    rc = main(["all", "--smoke", "--out", str(out), "--work-dir", str(tmp_path / "runs")])
+    elapsed = time.perf_counter() - t0
+    assert rc == 0
+    for n in range(1, 11):
+        data = json.loads((out / f"table{n}.json").read_text())
+        assert data["table"] == n and data["rows"]
+        assert (out / f"table{n}.md").read_text().startswith(f"# Table {n}:")
+        for row in data["rows"]:
+            status = row["status"]
+            assert status in ("measured", "quoted") or status.startswith(("not run:", "params measured"))
+            if status == "measured" and not row["row"].startswith("Improvement"):  # derived rows have no run
+                card = row["protocol_card"]
+                assert card["git_commit"] and card["seeds"] == [0] and card["device"]
+            if status != "measured":  # never a silently copied paper number
+                key = "standin" if row["standin"] else "measured"
+                assert all(c.get(key) is None for m, c in row["metrics"].items() if m != "params")
+    summary = json.loads((out / "summary.json").read_text())
+    assert [t["table"] for t in summary["tables"]] == list(range(1, 11))
+    assert all(t["rc"] == 0 for t in summary["tables"])
+    assert (out / "summary.md").is_file()
+    # measured rows exist where this repository's data allows them
+    t2 = json.loads((out / "table2.json").read_text())
+    status = {r["row"]: r["status"] for r in t2["rows"]}
+    assert status["LAformer+PnS"] == "measured" and status["LAformer+HD"].startswith("not run: no HD map")
+    t3 = json.loads((out / "table3.json").read_text())
+    assert sum(r["status"] == "quoted" for r in t3["rows"]) == 11
+    t4 = json.loads((out / "table4.json").read_text())
+    stand = [r for r in t4["rows"] if r["standin"]]
+    assert stand and all("measured" not in c and c["standin"] is not None for c in stand[0]["metrics"].values())
+    assert all(r["status"].startswith("not run: nuScenes") for r in t4["rows"] if r["row"].startswith("LAformer")
+               and not r["standin"])
+    print(f"smoke: all ten tables in {elapsed:.1f} s")
+    assert elapsed < 110, f"smoke runs took {elapsed:.0f} s"
+
+
+@needs_data
+def test_table_module_runs_as_a_script(tmp_path):
+    """``python -m reproductions.table9 --smoke`` (the module entry point) writes its files."""
+    env = {**os.environ, "PNS_PLUGIN_DISABLE_AUTOLOAD": os.environ.get("PNS_PLUGIN_DISABLE_AUTOLOAD", "")}
+    proc = subprocess.run([sys.executable, "-m", "reproductions.table9", "--smoke", "--out", str(tmp_path)],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    data = json.loads((tmp_path / "table9.json").read_text())
+    assert {r["row"] for r in data["rows"]} >= {"LAformer+PnS, batch 12", "LAformer+HD, batch 12"}
+
+
+def test_unknown_table_is_an_error(capsys):
+    from reproductions.runner import main
+
+    assert main(["11"]) == 2
+    assert "unknown table" in capsys.readouterr().err
+
+
+def test_missing_data_root_marks_rows_not_run(tmp_path, monkeypatch):
+    """Without any data, vehicle rows say why they were not run (and nothing is trained)."""
+    from reproductions import table5
+
+    monkeypatch.delenv("PNS_DATA_ROOT", raising=False)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert table5.main(["--smoke", "--data-root", str(empty), "--out", str(tmp_path), "--work-dir",
+                        str(tmp_path / "runs")]) == 0
+    data = json.loads((tmp_path / "table5.json").read_text())
+    assert all(r["status"].startswith("not run: Argoverse 1") for r in data["rows"])
+
+
+def test_nuscenes_path_runs_every_row_on_the_val_split(tmp_path, monkeypatch):
+    """With ``<root>/v1.0-trainval`` present, Table 2 trains all four rows (the +HD ones with lanes) on nuScenes'
+    train split and evaluates on ``val`` (run_training itself is replaced: no devkit data is needed)."""
+    from reproductions import common, table2
+
+    calls = []
+
+    def fake_run_once(data, spec, cfg, ks, work_dir, reuse=True, rule="per_agent", eval_split="test"):
+        calls.append((data.dataset, data.nuscenes_version, spec.kwargs.get("use_map"), spec.pns is not None,
+                      spec.kwargs["obs_len"], spec.kwargs["pred_len"], eval_split))
+        metrics = {f"{m}_{k}": 1.0 + 0.1 * spec.kwargs.get("use_map", False) for m in ("minADE", "minFDE")
+                   for k in ks}
+        return {"eval": metrics, "card": {"dataset": data.dataset, "split": eval_split}, "wall_s": 0.0,
+                "reused": False, "run_dir": str(tmp_path / "x"), "git_commit": "abc"}
+
+    monkeypatch.setattr(common, "run_once", fake_run_once)
+    (tmp_path / "v1.0-trainval").mkdir()
+    assert table2.main(["--smoke", "--dataset", "nuscenes", "--data-root", str(tmp_path), "--out",
+                        str(tmp_path / "out")]) == 0
+    data = json.loads((tmp_path / "out" / "table2.json").read_text())
+    status = {r["row"]: r for r in data["rows"]}
+    for name in ("LAformer", "LAformer+PnS", "LAformer+HD", "LAformer+HD+PnS"):
+        assert status[name]["status"] == "measured" and not status[name]["standin"]
+    assert sorted(c[2:4] for c in calls) == [(False, False), (False, True), (True, False), (True, True)]
+    assert all(c[0] == "nuscenes" and c[1] == "v1.0-trainval" and c[4:] == (5, 12, "val") for c in calls)
