@@ -66,6 +66,7 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--max-steps-per-epoch", type=int, default=None)
     g.add_argument("--eval-every", type=int, default=0, help="evaluate every N epochs (0: at the end)")
     g.add_argument("--checkpoint-every-steps", type=int, default=0)
+    g.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
     g.add_argument("--out", default="runs/latest", help="run folder: metrics.csv/json, last.pt, eval.json")
     g.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
     g.add_argument("--no-progress", dest="progress", action="store_false")
@@ -131,7 +132,9 @@ def _specs(args: argparse.Namespace):
                                       obs_len=obs_len, pred_len=pred_len, published_attention=args.published_attention)
     else:
         if data.kind != "vehicle":
-            raise SystemExit(f"pns: LAformer runs on vehicle data (argoverse1, argoverse2, nuscenes), not {args.dataset}")
+            raise SystemExit(
+                f"pns: LAformer runs on vehicle data (argoverse1, argoverse2, nuscenes), not {args.dataset}"
+            )
         kwargs = dict(hidden_dim=args.hidden_dim, num_modes=args.num_modes or 5, obs_len=obs_len, pred_len=pred_len,
                       use_map=args.use_map, refinement=args.refinement)
     pns = None
@@ -148,14 +151,16 @@ def _specs(args: argparse.Namespace):
         gamma=preset.get("gamma", 0.3), weight_decay=args.weight_decay,
         clip=args.clip if args.clip is not None else preset["clip"], seed=args.seed, device=args.device,
         max_steps_per_epoch=args.max_steps_per_epoch, eval_every=args.eval_every,
-        checkpoint_every_steps=args.checkpoint_every_steps, progress=args.progress,
+        checkpoint_every_steps=args.checkpoint_every_steps, progress=args.progress, threads=args.threads,
     )
     return data, model, train
 
 
 def default_ks(spec) -> tuple[int, ...]:
     modes = spec.kwargs.get("num_modes", 20)
-    return (20, 1) if spec.backbone == "gatraj" else tuple(sorted({modes, 5, 1} & set(range(1, modes + 1)), reverse=True))
+    if spec.backbone == "gatraj":
+        return (20, 1)
+    return tuple(sorted({modes, 5, 1} & set(range(1, modes + 1)), reverse=True))
 
 
 def run_training(data, model_spec, train_cfg, out: str | Path, resume: bool = False, eval_split: str = "test",
@@ -283,7 +288,8 @@ def cmd_params(args: argparse.Namespace) -> int:
     if args.backbone in ("all", "laformer"):
         for use_map in (False, True):
             for pns in (None, {}):
-                spec = ModelSpec("laformer", {"use_map": use_map}, pns)
+                # the paper's nuScenes setting: 5 observed + 12 predicted points, 5 modes
+                spec = ModelSpec("laformer", {"use_map": use_map, "obs_len": 5, "pred_len": 12}, pns)
                 rows.append((spec.label, sum(p.numel() for p in build_model(spec).parameters())))
     width = max(len(r[0]) for r in rows)
     for name, n in rows:

@@ -21,7 +21,7 @@ from torch import Tensor
 __all__ = ["displacement_errors", "top_k_modes", "MetricAccumulator", "BEST_OF_K_RULES"]
 
 BEST_OF_K_RULES = {
-    "per_agent": "per agent, ADE and FDE minimised independently over the K modes (GATraj protocol)",
+    "per_agent": "per agent, ADE and FDE minimised independently over the K modes (GATraj and LAformer rule)",
     "per_agent_fde": "per agent, the mode with the lowest FDE; its ADE reported (HiVT/QCNet)",
     "per_scene": "per scene, one mode index minimising the scene's summed error (Social-GAN)",
 }

@@ -13,7 +13,6 @@ evaluation reduces sums of errors and counts across ranks.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -54,6 +53,8 @@ class TrainConfig:
         eval_every: evaluate every this many epochs (0 = only after the last epoch).
         checkpoint_every_steps: also checkpoint every this many steps inside an epoch (0 = off).
         progress: tqdm progress bars.
+        threads: torch intra-op threads (``None`` keeps torch's default). On a shared or
+            oversubscribed CPU, 1 thread per process is often many times faster.
     """
 
     epochs: int = 1000
@@ -70,6 +71,7 @@ class TrainConfig:
     eval_every: int = 0
     checkpoint_every_steps: int = 0
     progress: bool = True
+    threads: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         values = asdict(self)
@@ -271,6 +273,8 @@ class Trainer:
     eval_fn: Callable[[nn.Module], dict[str, float]] | None = None
 
     def __post_init__(self) -> None:
+        if self.config.threads:
+            torch.set_num_threads(self.config.threads)
         self.device = resolve_device(self.config.device)
         self.rank, self.world_size = init_distributed(self.device)
         self.model.to(self.device)
@@ -475,14 +479,16 @@ class Trainer:
             self.epoch += 1
             self.step_in_epoch = 0
             elapsed = time.perf_counter() - t_epoch
-            record: dict[str, Any] = {"epoch": self.epoch, "step": self.step, "lr": self.optimizer.param_groups[0]["lr"]}
+            lr = self.optimizer.param_groups[0]["lr"]
+            record: dict[str, Any] = {"epoch": self.epoch, "step": self.step, "lr": lr}
             partial = self._epoch_partial(reduce=True)  # every rank's steps: sums and counts, not means
             self._sums, self._n_steps, self._carry = {}, 0, ({}, 0)
             sums, n_steps = partial["sums"], partial["steps"]
             agents = sums.pop("agents", 0.0)
             record.update({k: v / max(n_steps, 1) for k, v in sums.items()})
+            throughput = agents / max(step_time + data_time, 1e-9)
             record.update(epoch_time_s=round(elapsed, 4), data_time_s=round(data_time, 4),
-                          step_time_s=round(step_time, 4), samples_per_s=round(agents / max(step_time + data_time, 1e-9), 2))
+                          step_time_s=round(step_time, 4), samples_per_s=round(throughput, 2))
             last = self.epoch == cfg.epochs
             if self.eval_fn is not None and (last or (cfg.eval_every and self.epoch % cfg.eval_every == 0)):
                 record.update({f"eval_{k}": v for k, v in self.eval_fn(self.net).items()})

@@ -35,22 +35,22 @@ a. The official subgraphs hold 3 × MLP(D → D/2) that are never called (6,432 
    input weights. b. The official key projection's bias is never used (64). c. ``Linear(2D → F·D)``
    mode projection; map-free it is ``Linear(D → F·D)`` (−20,480).
 
-So LAformer+HD with refinement is 482,003 − 25,408 (all dead weights) − 2,944 (narrower inputs) =
-453,651 here, and 403,089 for the stage-one model that is built by default. Map-free LAformer is
-139,845 (190,407 with refinement). The PnS module of the core adds 73,356 (``T_f = 12``, 4 heads,
-step embedding, relative-trace encoder 4,928; 68,428 with ``relative_trace=False``): LAformer+PnS =
-213,201 (263,763 with refinement), LAformer+HD+PnS = 476,445 (527,007). The paper's 377K for LAformer+PnS is reproduced exactly by *one* plausible reading of the
-official code: remove the map-specific encoder parts (lane subgraph + A2L + L2A = 146,848) from the
-482,003-parameter checkpoint, keep everything else (dead weights, refinement, the 2D-wide mode
-projection) with the lane-aware module re-used as the predecessor tracer (same shapes with agents in
-place of lanes), and add one 41,984-parameter transformer layer (agent self-attention, the paper's
-``h = h + SelfAtt(h)``): 482,003 − 146,848 + 41,984 = 377,139. That is an inference from the numbers,
-not something the paper states. Term by term, from this package's LAformer+PnS with refinement and
-``relative_trace=False`` (258,835): + 18,976 official dead weights (6,432 agent-subgraph MLPs + 12,480 point-level
-cross-attention + 64 key biases) + 1,408 (32-wide agent rows) + 35,456 (a lane-aware-shaped tracer,
-103,884, instead of the core's 68,428-parameter PnS module) + 20,480 (2D-wide mode projection instead
-of D, if the PnS context is concatenated like ``g_att``; the core fuses it into ``g`` instead) +
-41,984 (the agent self-attention layer) = 377,139.
+So LAformer+HD with refinement is 482,003 − 25,408 (all dead weights) − 2,944 (narrower inputs) = 453,651
+here, and 403,089 for the stage-one model that is built by default. Map-free LAformer is 139,845 (190,407
+with refinement). The PnS module of the core adds 73,356 (``T_f = 12``, 4 heads, step embedding,
+relative-trace encoder 4,928; 68,428 with ``relative_trace=False``): LAformer+PnS = 213,201 (263,763 with
+refinement), LAformer+HD+PnS = 476,445 (527,007). The paper's 377K for LAformer+PnS is reproduced exactly
+by *one* plausible reading of the official code: remove the map-specific encoder parts (lane subgraph +
+A2L + L2A = 146,848) from the 482,003-parameter checkpoint, keep everything else (dead weights,
+refinement, the 2D-wide mode projection) with the lane-aware module re-used as the predecessor tracer
+(same shapes with agents in place of lanes), and add one 41,984-parameter transformer layer (agent self-
+attention, the paper's ``h = h + SelfAtt(h)``): 482,003 − 146,848 + 41,984 = 377,139. That is an
+inference from the numbers, not something the paper states. Term by term, from this package's
+LAformer+PnS with refinement and ``relative_trace=False`` (258,835): + 18,976 official dead weights
+(6,432 agent-subgraph MLPs + 12,480 point-level cross-attention + 64 key biases) + 1,408 (32-wide agent
+rows) + 35,456 (a lane-aware-shaped tracer, 103,884, instead of the core's 68,428-parameter PnS module) +
+20,480 (2D-wide mode projection instead of D, if the PnS context is concatenated like ``g_att``; the core
+fuses it into ``g`` instead) + 41,984 (the agent self-attention layer) = 377,139.
 """
 
 from __future__ import annotations
