@@ -153,3 +153,32 @@ def test_map_free_and_errors(root, nusc, tmp_path):
         load_nuscenes("val", root)
     with pytest.raises(DataRootError, match="prediction_scenes.json"):
         load_nuscenes("mini_val", tmp_path, version=VERSION) if (tmp_path / VERSION).mkdir() is None else None
+
+
+@pytest.mark.parametrize("use_map", [False, True])
+def test_laformer_pns_trains_and_evaluates_on_the_fixture(train, val, use_map):
+    """A training step of LAformer(+HD)+PnS on the fixture's mini_train, then the evaluator on
+    mini_val: the nuScenes path end to end (2 s observed = 5 points, 6 s predicted = 12 at 2 Hz)."""
+    import torch
+
+    import pns_plugin
+    from backbones.laformer import LAformer
+    from pns_plugin.training import evaluate
+
+    torch.manual_seed(0)
+    train_batch, val_batch = collate_vehicle(train[0]), collate_vehicle(val[0])
+    assert train_batch.agents.shape[2] == 5 and train_batch.future.shape[1] == 12
+    model = pns_plugin.attach(LAformer(num_modes=10, obs_len=5, pred_len=12, use_map=use_map))
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    before = model(train_batch)["loss"].item()
+    for _ in range(3):
+        optimizer.zero_grad()
+        out = model(train_batch)
+        out["loss"].backward()
+        optimizer.step()
+    assert torch.isfinite(out["loss"]) and torch.isfinite(out["pns_loss"]) and out["loss"].item() < before
+    metrics = evaluate(model, [val_batch], ks=(10, 5, 1))
+    assert metrics["num_agents"] == val_batch.batch_size
+    for key in ("minADE_10", "minADE_5", "minFDE_1", "MRmax_10", "MR_10", "pns_top1_acc"):
+        assert np.isfinite(metrics[key]), key
+    assert metrics["minADE_10"] <= metrics["minADE_5"] <= metrics["minADE_1"] + 1e-6
