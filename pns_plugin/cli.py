@@ -103,6 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="auto")
     p.add_argument("--quick", action="store_true", help="a much shorter run (smoke test)")
+    p.add_argument("--sequential", action="store_true", help="train the two models one after the other")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per training process (default 1)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
 
     p = sub.add_parser("reproduce", help="run a reproduction of a paper table (1-10 or 'all')")

@@ -17,12 +17,26 @@ from typing import Any
 
 import torch
 
-__all__ = ["DemoConfig", "run_demo", "run_demo_cli"]
+__all__ = ["DemoConfig", "DEMO_WORLD", "compare", "run_demo", "run_demo_cli"]
+
+#: The demo's world: :class:`~pns_plugin.data.world.WorldConfig` defaults made predecessor-heavy —
+#: turns close ahead (long post-turn stretches), wider speed changes and turn angles, most extra
+#: walkers between the successor and its predecessor, few distractors, little lateral noise.
+DEMO_WORLD = {
+    "bend_ahead": (0.3, 3.0),
+    "branch_speed_factor": (0.5, 1.5),
+    "bend_angle": (30.0, 120.0),
+    "distractors": (0, 1),
+    "no_predecessor_prob": 0.1,
+    "agents_per_corridor": (4, 8),
+    "stream_mix": (0.15, 0.7, 0.15),
+    "lateral_offset_std": (0.05, 0.15),
+}
 
 
 @dataclass
 class DemoConfig:
-    """Settings of the demo (defaults: about 5 minutes on a 2-core laptop CPU).
+    """Settings of the demo (defaults: 750 Adam steps per model; minutes on a 2-core CPU).
 
     Args:
         out: output folder.
@@ -34,17 +48,27 @@ class DemoConfig:
         seed: seed of the world and of both runs.
         device: ``"auto"``, ``"cpu"``, ``"cuda"``.
         progress: tqdm progress bars.
+        hidden_dim: GATraj width (64 as published).
+        world: ``WorldConfig`` overrides (default :data:`DEMO_WORLD`).
+        parallel: train the two models at the same time in two processes (the wall time halves on
+            a machine with two or more cores).
+        threads: torch threads per training process. 1 by default: on a small or busy CPU, more
+            threads than free cores made steps 10-20x slower here (0.35 s vs 5.5 s per step).
     """
 
     out: str = "demo_out"
     backbone: str = "gatraj"
-    epochs: int = 12
+    epochs: int = 10
     scenes: int = 1200
-    batch_size: int = 32
+    batch_size: int = 16
     lr: float = 2e-3
     seed: int = 0
     device: str = "auto"
     progress: bool = True
+    hidden_dim: int = 64
+    world: dict[str, Any] | None = None
+    parallel: bool = True
+    threads: int = 1
 
     @classmethod
     def quick(cls, **overrides: Any) -> DemoConfig:
@@ -57,10 +81,11 @@ def _runs(cfg: DemoConfig):
     from .models import ModelSpec
     from .training import TrainConfig
 
-    data = DataSpec("world", None, batch_size=cfg.batch_size, world={"num_scenes": cfg.scenes}, seed=cfg.seed)
+    world = {**(DEMO_WORLD if cfg.world is None else cfg.world), "num_scenes": cfg.scenes}
+    data = DataSpec("world", None, batch_size=cfg.batch_size, world=world, seed=cfg.seed)
     train = TrainConfig(epochs=cfg.epochs, lr=cfg.lr, eta_min=cfg.lr / 50, clip=1.0, seed=cfg.seed,
-                        device=cfg.device, progress=cfg.progress)
-    kwargs = {"obs_len": 8, "pred_len": 12, "num_modes": 20}
+                        device=cfg.device, progress=cfg.progress, threads=cfg.threads)
+    kwargs = {"obs_len": 8, "pred_len": 12, "num_modes": 20, "hidden_dim": cfg.hidden_dim}
     return data, train, {
         "GATraj": ModelSpec("gatraj", kwargs, None),
         "GATraj+PnS": ModelSpec("gatraj", kwargs, PnSConfig().to_dict()),
@@ -130,35 +155,70 @@ def _figures(models: dict, histories: dict, test_loader, out: Path) -> list[str]
     return written
 
 
+def _train_one(name: str, data, spec, train, out: str) -> dict[str, Any]:
+    """One model of the comparison (a top-level function, so a worker process can run it)."""
+    from .cli import run_training
+
+    t0 = time.perf_counter()
+    res = run_training(data, spec, train, Path(out) / name.replace("+", "_"), ks=(20, 1))
+    res["wall_time_s"] = round(time.perf_counter() - t0, 1)
+    res["spec"] = spec
+    return res
+
+
+def compare(cfg: DemoConfig, verbose: bool = True) -> dict[str, Any]:
+    """Train GATraj and GATraj+PnS with the same seed, data and budget; their results by name.
+
+    With ``cfg.parallel`` the two trainings run at the same time in two worker processes (the
+    GATraj+PnS one shows the progress bar); each is seeded identically, so the results equal those
+    of two sequential runs.
+
+    Returns:
+        ``{"GATraj": res, "GATraj+PnS": res}`` with ``res`` from :func:`pns_plugin.cli.run_training`
+        plus ``wall_time_s``.
+    """
+    if cfg.backbone != "gatraj":
+        raise SystemExit("pns demo: the predecessor world is a pedestrian world; use --backbone gatraj "
+                         "(LAformer runs on vehicle data: pns train --backbone laformer --dataset argoverse1)")
+    data, train, specs = _runs(cfg)
+    if verbose:
+        mode = "in parallel" if cfg.parallel else "one after the other"
+        print(f"training {' and '.join(specs)} {mode} on the predecessor world ({cfg.scenes} scenes, "
+              f"{cfg.epochs} epochs of {cfg.scenes // cfg.batch_size} steps) ...", flush=True)
+    if not cfg.parallel:
+        return {name: _train_one(name, data, spec, train, cfg.out) for name, spec in specs.items()}
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from dataclasses import replace
+
+    quiet = replace(train, progress=False)
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {name: pool.submit(_train_one, name, data, spec, train if spec.pns is not None else quiet,
+                                     cfg.out) for name, spec in specs.items()}
+        results = {name: future.result() for name, future in futures.items()}
+    if verbose:
+        print("  " + ", ".join(f"{name}: {res['wall_time_s']:.0f} s" for name, res in results.items()), flush=True)
+    return results
+
+
 def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     """Train both models, evaluate, write ``metrics.json``, checkpoints and figures; return the results."""
-    from .cli import run_training
+    from .checkpoint import load_checkpoint_file
     from .datasets import build_loader
     from .models import build_model
     from .training import resolve_device
 
-    if cfg.backbone != "gatraj":
-        raise SystemExit("pns demo: the predecessor world is a pedestrian world; use --backbone gatraj "
-                         "(LAformer runs on vehicle data: pns train --backbone laformer --dataset argoverse1)")
     out = Path(cfg.out)
-    data, train, specs = _runs(cfg)
-    results: dict[str, Any] = {}
-    models, histories = {}, {}
     t_all = time.perf_counter()
-    for name, spec in specs.items():
-        print(f"training {name} on the predecessor world ({cfg.scenes} scenes, {cfg.epochs} epochs) ...", flush=True)
-        t0 = time.perf_counter()
-        res = run_training(data, spec, train, out / name.replace("+", "_"), ks=(20, 1))
-        res["wall_time_s"] = round(time.perf_counter() - t0, 1)
-        results[name] = res
+    results = compare(cfg)
+    models, histories = {}, {}
+    for name, res in results.items():
         histories[name] = res["history"]
-        payload = torch.load(res["checkpoint"], map_location="cpu", weights_only=False) if False else None
-        del payload
-        from .checkpoint import load_checkpoint_file
-
-        model = build_model(spec)
+        model = build_model(res["spec"])
         model.load_state_dict(load_checkpoint_file(res["checkpoint"])["model"])
         models[name] = model.to(resolve_device(cfg.device))
+    data, _, _ = _runs(cfg)
+    torch.set_num_threads(cfg.threads)
     test_loader = build_loader(data, "test", train=False, progress=False)
     figures = _figures(models, histories, test_loader, out)
 
@@ -171,11 +231,13 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
         "budget": {"epochs": cfg.epochs, "batch_size": cfg.batch_size, "lr": cfg.lr,
                    "steps": results["GATraj"]["history"][-1]["step"], "device": str(resolve_device(cfg.device)),
                    "wall_time_s": {k: v["wall_time_s"] for k, v in results.items()},
+                   "parallel": cfg.parallel, "threads_per_process": cfg.threads,
                    "total_wall_time_s": round(time.perf_counter() - t_all, 1)},
         "metrics": {k: v["eval"] for k, v in results.items()},
         "improvement_percent": improvement,
         "figures": figures,
         "checkpoints": {k: v["checkpoint"] for k, v in results.items()},
+        "world_overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in data.world.items()},
     }
     from .checkpoint import atomic_write_bytes
 
@@ -208,7 +270,7 @@ def _print_summary(summary: dict[str, Any], keys: list[str], out: Path) -> None:
 
 def run_demo_cli(args) -> int:
     overrides = {"out": args.out, "backbone": args.backbone, "seed": args.seed, "device": args.device,
-                 "progress": args.progress}
+                 "progress": args.progress, "parallel": not args.sequential, "threads": args.threads}
     if args.epochs is not None:
         overrides["epochs"] = args.epochs
     if args.scenes is not None:
