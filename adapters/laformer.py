@@ -122,12 +122,14 @@ class LAformerAdapter(PnSAdapter):
         token_mask[:, -1] = True  # the encoder always treats the target as observed now
         is_candidate = agent_mask.any(dim=-1)
         is_candidate[:, 0] = False  # the successor is never its own predecessor
+        # one gap-filling pass over every agent row; the successor's trace is row 0 of each sample
+        candidate_trace = fill_missing_steps(batch.agents.reshape(b * a, t_h, 2), agent_mask.reshape(b * a, t_h))
         return PnSInputs(
             successor=successor,
             candidates=candidates,
             edges=CandidateEdges.from_dense_mask(is_candidate),
-            successor_trace=fill_missing_steps(batch.agents[:, 0], agent_mask[:, 0]),
-            candidate_trace=fill_missing_steps(batch.agents.reshape(b * a, t_h, 2), agent_mask.reshape(b * a, t_h)),
+            successor_trace=candidate_trace.view(b, a, t_h, 2)[:, 0],
+            candidate_trace=candidate_trace,
             successor_tokens=tokens,
             token_mask=token_mask,
             successor_trace_mask=token_mask,

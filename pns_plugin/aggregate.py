@@ -2,28 +2,33 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .edges import CandidateEdges
-from .segment import segment_topk
+from .segment import SegmentLayout, segment_topk
 from .tracer import mlp
 
 __all__ = ["select_top_k", "PredecessorAggregator", "PredecessorFusion"]
 
 
-def select_top_k(probs: Tensor, edges: CandidateEdges, k: int) -> tuple[Tensor, Tensor]:
+def select_top_k(probs: Tensor, edges: CandidateEdges, k: int,
+                 layout: SegmentLayout | None = None) -> tuple[Tensor, Tensor]:
     """The ``k`` most probable predecessors of each successor at each future step (Eq. 5).
 
     Args:
         probs: ``[E, T_f]`` predecessor probabilities.
         edges: the pairs behind ``probs``.
         k: number per step; a successor with fewer candidates gets ``-1`` padding (K is clamped).
+        layout: the :class:`~pns_plugin.segment.SegmentLayout` of ``edges.successor_index`` (optional).
 
     Returns:
         ``(edge_index [S, T_f, k], prob [S, T_f, k])`` in descending order; padding has prob 0.
     """
-    top_edges, top_probs = segment_topk(probs, edges.successor_index, edges.num_successors, k)
+    top_edges, top_probs = segment_topk(probs, edges.successor_index, edges.num_successors, k, layout)
     return top_edges, torch.where(top_edges >= 0, top_probs, torch.zeros_like(top_probs))
 
 
@@ -87,7 +92,81 @@ class PredecessorAggregator(nn.Module):
             top_probs: ``[S, T_f, K]`` their probabilities.
             edges: the pairs the edge ids refer to.
             edge_features: ``[E, D]`` optional per-pair features added to ``h^p`` (as in the tracer).
+
+        The computation is :meth:`reference_forward` rearranged (same parameters, same function up
+        to float rounding): the first token layer runs once per *pair* and is gathered per token (the
+        same predecessors recur over the steps); the attention's key and value projections and the
+        token MLP's output layer are moved to the successor side (``q·W_k·W_2·r`` and
+        ``W_v·W_2·Σ a·r``), so each of the ``T_f·K`` tokens costs a LayerNorm and two dot products
+        instead of three ``D×D`` products.
         """
+        if not self._foldable():
+            return self.reference_forward(successor, candidates, top_edges, top_probs, edges, edge_features)
+        num_succ, num_steps, k = top_edges.shape
+        dim, hid = self.dim, self.token[0].out_features
+        valid = top_edges >= 0
+        first, out_layer = self.token[0], self.token[4]
+        w_h, w_p = first.weight[:, :dim], first.weight[:, dim].contiguous()
+        if edges.num_edges == 0:  # no candidate anywhere: h^p = 0 for every (padding) token
+            u = first.bias + top_probs.unsqueeze(-1) * w_p
+        else:
+            safe = top_edges.clamp(min=0)
+            if edges.num_edges <= safe.numel():  # project each pair once, gather per token
+                h_e = candidates[edges.candidate_index]
+                if edge_features is not None:
+                    h_e = h_e + edge_features
+                u = F.linear(h_e, w_h, first.bias)[safe]
+            else:
+                h_p = candidates[edges.candidate_index[safe]]
+                if edge_features is not None:
+                    h_p = h_p + edge_features[safe]
+                u = F.linear(h_p, w_h, first.bias)
+            u = torch.addcmul(u, top_probs.unsqueeze(-1), w_p)
+        r = u
+        for layer in self.token[1:4]:  # LayerNorm → ReLU → Dropout (the output layer is folded below)
+            r = layer(r)
+        m = num_steps * k
+        r = r.reshape(num_succ, m, hid)
+        mha = self.attend
+        heads = mha.num_heads
+        head_dim = dim // heads
+        w_q, w_k, w_v = mha.in_proj_weight.chunk(3)
+        b_q, _, b_v = mha.in_proj_bias.chunk(3) if mha.in_proj_bias is not None else (None, None, None)
+        # token_m = W2 r_m + b2 + step_t(m), plus the learned empty token. Per head h the score is
+        # q_h · (W_k,h token_m + b_k,h) / √d, where q_h · b_k,h is the same for every token (it cancels).
+        q = F.linear(successor, w_q, b_q) * (1.0 / math.sqrt(head_dim))
+        qk = torch.bmm(q.view(num_succ, heads, head_dim).transpose(0, 1), w_k.view(heads, head_dim, dim))  # [H,S,D]
+        step_bias = out_layer.bias.expand(num_steps, dim)
+        if self.step is not None:
+            step_bias = self.step.weight[:num_steps] + out_layer.bias  # [T, D]
+        qk_r = torch.matmul(qk, out_layer.weight).transpose(0, 1)  # [S, H, hid]
+        scores = torch.bmm(r, qk_r.transpose(1, 2)).view(num_succ, num_steps, k, heads)  # [S, T, K, H]
+        scores = scores + torch.matmul(qk, step_bias.t()).permute(1, 2, 0)[:, :, None, :]
+        empty = self.empty.reshape(dim)
+        scores = torch.cat([torch.matmul(qk, empty).t()[:, None, :], scores.view(num_succ, m, heads)], dim=1)
+        hidden = torch.cat([valid.new_zeros(num_succ, 1), ~valid.reshape(num_succ, m)], dim=1)
+        weights = scores.masked_fill(hidden[:, :, None], float("-inf")).softmax(dim=1)  # [S, 1 + T·K, H]
+        w_sel = weights[:, 1:].transpose(1, 2)  # [S, H, T·K]
+        # Σ_m a_m token_m = W2 (Σ a r) + Σ_t (Σ_k a)(b2 + step_t) + a_empty · empty
+        mean_token = F.linear(torch.bmm(w_sel, r), out_layer.weight)  # [S, H, D]
+        mean_token = mean_token + torch.matmul(w_sel.reshape(num_succ, heads, num_steps, k).sum(-1), step_bias)
+        mean_token = mean_token + weights[:, 0, :, None] * empty
+        context = torch.bmm(mean_token.transpose(0, 1), w_v.view(heads, head_dim, dim).transpose(1, 2))  # [H, S, d]
+        if b_v is not None:
+            context = context + b_v.view(heads, 1, head_dim)
+        return F.linear(context.transpose(0, 1).reshape(num_succ, dim), mha.out_proj.weight, mha.out_proj.bias)
+
+    def _foldable(self) -> bool:
+        mha, tok = self.attend, self.token
+        plain_mha = (mha._qkv_same_embed_dim and mha.bias_k is None and mha.bias_v is None and not mha.add_zero_attn
+                     and mha.batch_first and (mha.dropout == 0.0 or not mha.training))
+        plain_mlp = (isinstance(tok, nn.Sequential) and len(tok) == 5 and isinstance(tok[0], nn.Linear)
+                     and isinstance(tok[4], nn.Linear) and tok[4].bias is not None and tok[0].bias is not None)
+        return plain_mha and plain_mlp
+
+    def reference_forward(self, successor: Tensor, candidates: Tensor, top_edges: Tensor, top_probs: Tensor,
+                          edges: CandidateEdges, edge_features: Tensor | None = None) -> Tensor:
+        """The aggregation written out directly (token MLP, then ``nn.MultiheadAttention``)."""
         num_succ, num_steps, k = top_edges.shape
         valid = top_edges >= 0
         if edges.num_edges == 0:  # no candidate anywhere: every token is padding

@@ -6,6 +6,7 @@ import torch
 from torch import Tensor
 
 from .edges import CandidateEdges
+from .segment import SegmentLayout
 
 __all__ = ["trace_distances", "predecessor_labels", "filter_candidates", "heading_from_trace", "last_valid"]
 
@@ -16,6 +17,29 @@ def _pairwise(diff: Tensor, distance: str) -> Tensor:
     if distance == "l1":
         return diff.abs().sum(dim=-1)
     raise ValueError(f"distance must be 'l2' or 'l1', got {distance!r}")
+
+
+def _distances(succ: Tensor, cand: Tensor, successor_future: Tensor, candidate_trace: Tensor,
+               candidate_trace_mask: Tensor | None, distance: str) -> Tensor:
+    """``[n, T_f]`` nearest-trace-vertex distances of the pairs ``(succ[n], cand[n])``.
+
+    The coordinates are handled as separate planes (no reduction over a size-2 axis), and for L2 the
+    minimum is taken over squared distances with one square root at the end (same order, as the
+    root is monotone).
+    """
+    if distance not in ("l2", "l1"):
+        raise ValueError(f"distance must be 'l2' or 'l1', got {distance!r}")
+    y = successor_future[succ]  # [n, T_f, 2]
+    x = candidate_trace[cand]  # [n, T_h, 2]
+    dx = y[:, :, None, 0] - x[:, None, :, 0]  # [n, T_f, T_h]
+    dy = y[:, :, None, 1] - x[:, None, :, 1]
+    d = torch.addcmul(dx * dx, dy, dy) if distance == "l2" else dx.abs() + dy.abs()
+    if candidate_trace_mask is not None:
+        d = d.masked_fill_(~candidate_trace_mask[cand][:, None, :], float("inf"))
+    if not d.shape[-1]:
+        return d.new_full(d.shape[:2], float("inf"))
+    d = d.amin(dim=-1)
+    return d.sqrt() if distance == "l2" else d
 
 
 def trace_distances(
@@ -40,13 +64,12 @@ def trace_distances(
     Returns:
         ``[E, T_f]`` distances, ``+inf`` for a candidate with no valid observation.
     """
-    y = successor_future[edges.successor_index]  # [E, T_f, 2]
-    x = candidate_trace[edges.candidate_index]  # [E, T_h, 2]
-    d = _pairwise(y[:, :, None, :] - x[:, None, :, :], distance)  # [E, T_f, T_h]
-    if candidate_trace_mask is not None:
-        valid = candidate_trace_mask[edges.candidate_index][:, None, :]
-        d = d.masked_fill(~valid, float("inf"))
-    return d.amin(dim=-1) if d.shape[-1] else d.new_full(d.shape[:2], float("inf"))
+    return _distances(edges.successor_index, edges.candidate_index, successor_future, candidate_trace,
+                      candidate_trace_mask, distance)
+
+
+#: Elements of the ``[pairs, T_f, T_h]`` distance tensor computed at once by :func:`predecessor_labels`.
+LABEL_CHUNK_ELEMENTS = 1 << 20
 
 
 @torch.no_grad()
@@ -58,6 +81,7 @@ def predecessor_labels(
     future_mask: Tensor | None = None,
     distance: str = "l2",
     max_distance: float | None = None,
+    layout: SegmentLayout | None = None,
 ) -> Tensor:
     """The true predecessor of each successor at each future step (Eq. 8).
 
@@ -71,27 +95,47 @@ def predecessor_labels(
         future_mask: ``[S, T_f]`` bool valid future steps, or ``None``.
         distance: φ, ``"l2"`` or ``"l1"``.
         max_distance: optional: steps whose closest trace is farther than this get no label.
+        layout: the :class:`~pns_plugin.segment.SegmentLayout` of ``edges.successor_index`` (optional).
 
     Returns:
         ``[S, T_f]`` long: the *edge index* of the true predecessor, or ``-1`` where the step is
         masked (no candidate, invalid future step, or beyond ``max_distance``).
+
+    The distances are computed per chunk of successors (bounded memory) and reduced with one dense
+    ``min`` over each successor's candidates (first minimum = earliest edge, as the layout keeps the
+    edge order inside a successor).
     """
-    num_steps = successor_future.shape[1]
-    if edges.num_edges == 0:
-        return successor_future.new_full((edges.num_successors, num_steps), -1, dtype=torch.long)
-    d = trace_distances(edges, successor_future, candidate_trace, candidate_trace_mask, distance)  # [E, T_f]
-    succ = edges.successor_index[:, None].expand_as(d)
-    seg_min = d.new_full((edges.num_successors, num_steps), float("inf"))
-    seg_min = seg_min.scatter_reduce(0, succ, d, reduce="amin", include_self=True)  # [S, T_f]
-    edge_id = torch.arange(edges.num_edges, device=d.device)[:, None].expand_as(d)
-    is_min = (d == seg_min[edges.successor_index]) & torch.isfinite(d)
-    big = edges.num_edges
-    candidates = torch.where(is_min, edge_id, torch.full_like(edge_id, big))
-    labels = torch.full((edges.num_successors, num_steps), big, dtype=torch.long, device=d.device)
-    labels = labels.scatter_reduce(0, succ, candidates, reduce="amin", include_self=True)
-    labels = labels.masked_fill(labels == big, -1)
-    if max_distance is not None:
-        labels = labels.masked_fill(seg_min > max_distance, -1)
+    num_succ, num_steps = edges.num_successors, successor_future.shape[1]
+    labels = successor_future.new_full((num_succ, num_steps), -1, dtype=torch.long)
+    if edges.num_edges and distance not in ("l2", "l1"):
+        raise ValueError(f"distance must be 'l2' or 'l1', got {distance!r}")
+    if edges.num_edges and candidate_trace.shape[1]:
+        layout = layout or SegmentLayout(edges.successor_index, num_succ)
+        # Coordinate planes with the pairs innermost ([T, pairs]: every op is vectorised over the pairs).
+        # A masked observation is moved to +inf, so its distance is inf, exactly what masking gives
+        # (only the labels are read from these distances).
+        fx, fy = successor_future.permute(2, 1, 0).contiguous()  # [T_f, S] each
+        trace = candidate_trace
+        if candidate_trace_mask is not None:
+            trace = torch.where(candidate_trace_mask[..., None], trace, torch.full_like(trace, float("inf")))
+        tx, ty = trace.permute(2, 1, 0).contiguous()  # [T_h, C] each
+        per_edge = max(num_steps * candidate_trace.shape[1], 1)
+        for ch in layout.chunks(max(LABEL_CHUNK_ELEMENTS // per_edge, 1)):
+            succ, cand = ch.take(edges.successor_index), ch.take(edges.candidate_index)
+            dx = fx[:, succ][:, None, :] - tx[:, cand][None, :, :]  # [T_f, T_h, n]
+            dy = fy[:, succ][:, None, :] - ty[:, cand][None, :, :]
+            d = dx.mul_(dx).addcmul_(dy, dy) if distance == "l2" else dx.abs_().add_(dy.abs_())  # in place
+            d = d.amin(dim=1).t()  # [n, T_f]; for L2 the squared distance (same order, same infinities)
+            nearest, cell = ch.dense(d, float("inf")).min(dim=1)  # [s, T_f]
+            lab = ch.edge_of_cell.gather(1, cell)
+            keep = torch.isfinite(nearest)
+            if max_distance is not None:
+                keep &= (nearest.sqrt() if distance == "l2" else nearest) <= max_distance
+            lab = lab.masked_fill(~keep, -1)
+            if ch.num_segments == num_succ:
+                labels = lab
+            else:
+                labels[ch.s0 : ch.s1] = lab
     if future_mask is not None:
         labels = labels.masked_fill(~future_mask.bool(), -1)
     return labels

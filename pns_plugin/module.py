@@ -12,7 +12,8 @@ from .config import PnSConfig
 from .edges import CandidateEdges
 from .geometry import RelativeTraceEncoder
 from .labels import filter_candidates, heading_from_trace, last_valid, predecessor_labels
-from .loss import pns_loss, tracing_accuracy
+from .loss import pns_loss
+from .segment import CHUNK_CELLS, SegmentChunk, SegmentLayout, _assemble, segment_log_softmax, segment_topk
 from .tracer import PredecessorTracer
 
 __all__ = ["PnSInputs", "PnSOutput", "PnSModule"]
@@ -152,28 +153,70 @@ class PnSModule(nn.Module):
             cfg.max_distance, cfg.field_of_view,
         )
 
+    def _edge_features(self, inputs: PnSInputs, edges: CandidateEdges) -> Tensor:
+        return self.trace_encoder(edges, inputs.successor_trace, inputs.candidate_trace,
+                                  inputs.successor_trace_mask, inputs.candidate_trace_mask)
+
     def forward(self, inputs: PnSInputs) -> PnSOutput:
+        """Eq. 1–9 for every successor of ``inputs`` (labels, loss and accuracy when the future is given).
+
+        One :class:`~pns_plugin.segment.SegmentLayout` of the pairs is built per call and shared by the
+        tracer, the softmax, the top-K, the labels and the accuracy. A scene with more pairs than one
+        chunk holds (thousands of agents) is processed chunk by chunk of successors, the per-pair
+        features included, so the memory stays bounded; every realistic batch is a single chunk.
+        """
         inputs.validate(self.dim, self.num_steps)
         edges = self.filtered_edges(inputs)
+        layout = SegmentLayout(edges.successor_index, edges.num_successors)
+        chunks = layout.chunks(CHUNK_CELLS)
+        successor, candidates = inputs.successor, inputs.candidates
+        tokens = inputs.successor_tokens if inputs.successor_tokens is not None else successor[:, None]
         edge_features = None
-        if self.trace_encoder is not None:
-            edge_features = self.trace_encoder(edges, inputs.successor_trace, inputs.candidate_trace,
-                                               inputs.successor_trace_mask, inputs.candidate_trace_mask)
-        logits, log_probs = self.tracer(
-            inputs.successor, inputs.candidates, edges, inputs.successor_tokens, inputs.token_mask, edge_features
-        )
-        top_edges, top_probs = select_top_k(log_probs.exp(), edges, self.config.top_k)
-        context = self.aggregator(inputs.successor, inputs.candidates, top_edges, top_probs, edges, edge_features)
-        out = PnSOutput(self.fusion(inputs.successor, context), edges, logits, log_probs, top_edges, top_probs)
+        chunked_features = self.trace_encoder is not None and len(chunks) > 1
+        if not chunked_features:
+            if self.trace_encoder is not None:
+                edge_features = self._edge_features(inputs, edges)
+            logits = self.tracer.edge_logits(successor, candidates, edges, tokens, inputs.token_mask, edge_features,
+                                             layout)
+        else:
+            keys = self.tracer.successor_keys(tokens, inputs.token_mask)
+            parts = []
+            for ch in chunks:
+                features = self._edge_features(inputs, _chunk_edges(edges, ch))
+                parts.append((ch, self.tracer.chunk_logits(ch, successor, candidates, edges, keys, features)))
+            logits = _assemble(parts, successor, (edges.num_edges, self.num_steps))
+        log_probs = segment_log_softmax(logits, edges.successor_index, edges.num_successors, layout)
+        top_edges, top_probs = select_top_k(log_probs.exp(), edges, self.config.top_k, layout)
+        if chunked_features:  # the features of the selected pairs only
+            chosen = top_edges >= 0
+            picked, local = torch.unique(top_edges[chosen], return_inverse=True)
+            top_local = torch.full_like(top_edges, -1)
+            top_local[chosen] = local
+            sub = CandidateEdges(edges.successor_index[picked], edges.candidate_index[picked], edges.num_successors,
+                                 edges.num_candidates)
+            features = self._edge_features(inputs, sub)
+            context = self.aggregator(successor, candidates, top_local, top_probs, sub, features)
+        else:
+            context = self.aggregator(successor, candidates, top_edges, top_probs, edges, edge_features)
+        out = PnSOutput(self.fusion(successor, context), edges, logits, log_probs, top_edges, top_probs)
         if inputs.successor_future is not None:
             out.labels = predecessor_labels(
                 edges, inputs.successor_future, inputs.candidate_trace, inputs.candidate_trace_mask,
-                inputs.future_mask, self.config.distance, self.config.label_max_distance,
+                inputs.future_mask, self.config.distance, self.config.label_max_distance, layout=layout,
             )
             out.loss = pns_loss(log_probs, out.labels)
             out.weighted_loss = self.config.loss_weight * out.loss
-            out.hits, out.labelled = tracing_accuracy(log_probs.detach(), out.labels, edges)
+            # = loss.tracing_accuracy(log_probs, labels, edges), sharing the layout
+            top1 = segment_topk(log_probs.detach(), edges.successor_index, edges.num_successors, 1, layout)[0][..., 0]
+            valid = out.labels >= 0
+            out.hits, out.labelled = int(((top1 == out.labels) & valid).sum()), int(valid.sum())
         return out
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, steps={self.num_steps}, top_k={self.config.top_k}, λ={self.config.loss_weight}"
+
+
+def _chunk_edges(edges: CandidateEdges, chunk: SegmentChunk) -> CandidateEdges:
+    """The pairs of one chunk (in the chunk's order) as a :class:`CandidateEdges` over the same pools."""
+    return CandidateEdges(chunk.take(edges.successor_index), chunk.take(edges.candidate_index), edges.num_successors,
+                          edges.num_candidates)

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from .edges import CandidateEdges
-from .segment import segment_log_softmax
+from .segment import CHUNK_CELLS, SegmentChunk, SegmentLayout, _assemble, segment_log_softmax
 
 __all__ = ["PredecessorTracer", "mlp"]
 
@@ -77,28 +77,111 @@ class PredecessorTracer(nn.Module):
             elif isinstance(module, nn.LayerNorm):
                 module.reset_parameters()
 
+    def successor_keys(self, successor_tokens: Tensor, token_mask: Tensor | None = None) -> tuple:
+        """Per-successor keys and values of Eq. 1, computed once for all of its edges.
+
+        Returns ``(keys [S, H, L, d], values [S, H, d, L], bias [S, 1, L, 1] or None)``: the keys are
+        pre-scaled by ``1/sqrt(d)`` (and zeroed for a successor without any valid token, which then
+        attends uniformly instead of producing NaN, as before), ``bias`` is ``-inf`` on masked tokens.
+        """
+        heads, head_dim = self.num_heads, self.dim // self.num_heads
+        s, l = successor_tokens.shape[:2]
+        k = self.key(successor_tokens).view(s, l, heads, head_dim)
+        v = self.value(successor_tokens).view(s, l, heads, head_dim)
+        scale = 1.0 / math.sqrt(head_dim)
+        bias = None
+        if token_mask is None:
+            k = k * scale
+        else:
+            any_valid = token_mask.any(-1)
+            k = k * (any_valid.to(k.dtype) * scale)[:, None, None, None]
+            # a successor without any valid token attends to nothing in particular: uniform, not NaN
+            hidden = ~token_mask & any_valid[:, None]
+            bias = k.new_zeros(s, 1, l, 1).masked_fill(hidden[:, None, :, None], float("-inf"))
+        return k.transpose(1, 2).contiguous(), v.permute(0, 2, 3, 1).contiguous(), bias
+
+    def _attention_weights(self, chunk: SegmentChunk, edge_candidates: Tensor, keys: tuple) -> Tensor:
+        """Eq. 1's attention weights of one chunk's edges, ``[segments, H, L, width]``.
+
+        The queries of a successor's edges are laid out densely (``[segments, H, d, width]``), so the
+        scores against its ``L`` tokens are one batched matmul and the softmax runs over ``L`` along a
+        non-innermost axis (vectorised over the edges); no per-edge copy of the keys is made.
+        """
+        heads, head_dim = self.num_heads, self.dim // self.num_heads
+        k_all, _, bias = keys
+        q = self.query(edge_candidates).view(-1, heads, head_dim)
+        dense_q = q.new_zeros(chunk.num_segments, heads, head_dim, chunk.width)
+        dense_q[chunk.row, :, :, chunk.slot] = q
+        sl = slice(chunk.s0, chunk.s1)
+        logits = torch.matmul(k_all[sl], dense_q)  # [s, H, L, width]
+        if bias is not None:
+            logits = logits + bias[sl]
+        return logits.softmax(dim=2)
+
+    def _attend(self, chunk: SegmentChunk, edge_candidates: Tensor, keys: tuple) -> Tensor:
+        """Eq. 1 for the edges of one chunk: ``h^p [n, D]`` → ``s [n, D]``."""
+        weights = self._attention_weights(chunk, edge_candidates, keys)
+        context = torch.matmul(keys[1][chunk.s0 : chunk.s1], weights)  # [s, H, d, width]
+        return self.out(context[chunk.row, :, :, chunk.slot].reshape(-1, self.dim))  # [n, D]
+
     def attention(
         self,
         successor_tokens: Tensor,
         edge_candidates: Tensor,
         edges: CandidateEdges,
         token_mask: Tensor | None = None,
+        layout: SegmentLayout | None = None,
     ) -> Tensor:
         """Eq. 1 for every edge: ``[S, L, D]``, ``h^p`` per edge ``[E, D]`` → ``s [E, D]``."""
-        heads, head_dim = self.num_heads, self.dim // self.num_heads
-        q = self.query(edge_candidates).view(-1, heads, head_dim)  # [E, H, d]
-        k = self.key(successor_tokens).view(*successor_tokens.shape[:2], heads, head_dim)  # [S, L, H, d]
-        v = self.value(successor_tokens).view(*successor_tokens.shape[:2], heads, head_dim)
-        k, v = k[edges.successor_index], v[edges.successor_index]  # [E, L, H, d]
-        logits = torch.einsum("ehd,elhd->ehl", q, k) / math.sqrt(head_dim)  # [E, H, L]
-        if token_mask is not None:
-            mask = token_mask[edges.successor_index][:, None, :]  # [E, 1, L]
-            logits = logits.masked_fill(~mask, float("-inf"))
-            # a successor without any valid token attends to nothing: zero context, not NaN
-            logits = torch.where(mask.any(-1, keepdim=True), logits, torch.zeros_like(logits))
-        weights = logits.softmax(dim=-1)
-        s = torch.einsum("ehl,elhd->ehd", weights, v).reshape(-1, self.dim)
-        return self.out(s)
+        layout = layout or SegmentLayout(edges.successor_index, edges.num_successors)
+        keys = self.successor_keys(successor_tokens, token_mask)
+        parts = [(ch, self._attend(ch, ch.take(edge_candidates), keys)) for ch in layout.chunks(CHUNK_CELLS)]
+        if not parts:
+            return self.out(self.query(edge_candidates))
+        return _assemble(parts, edge_candidates, (edges.num_edges, self.dim))
+
+    def chunk_logits(
+        self,
+        chunk: SegmentChunk,
+        successor: Tensor,
+        candidates: Tensor,
+        edges: CandidateEdges,
+        keys: tuple,
+        edge_features: Tensor | None = None,
+    ) -> Tensor:
+        """Eq. 2 logits ``[n, T_f]`` of one chunk's edges (``edge_features``: the chunk's rows only;
+        ``keys``: :meth:`successor_keys`)."""
+        succ = chunk.take(edges.successor_index)
+        h_p = candidates[chunk.take(edges.candidate_index)]
+        if edge_features is not None:
+            h_p = h_p + edge_features
+        s = self._attend(chunk, h_p, keys)
+        return self.score(torch.cat([successor[succ], h_p, s], dim=-1))
+
+    def edge_logits(
+        self,
+        successor: Tensor,
+        candidates: Tensor,
+        edges: CandidateEdges,
+        successor_tokens: Tensor | None = None,
+        token_mask: Tensor | None = None,
+        edge_features: Tensor | None = None,
+        layout: SegmentLayout | None = None,
+    ) -> Tensor:
+        """The logits ``[E, T_f]`` of Eq. 2, chunk by chunk (memory bounded for any scene size)."""
+        if successor_tokens is None:
+            successor_tokens = successor[:, None]
+        layout = layout or SegmentLayout(edges.successor_index, edges.num_successors)
+        keys = self.successor_keys(successor_tokens, token_mask)
+        parts = []
+        for ch in layout.chunks(CHUNK_CELLS):
+            ef = None if edge_features is None else ch.take(edge_features)
+            parts.append((ch, self.chunk_logits(ch, successor, candidates, edges, keys, ef)))
+        if not parts:  # no pair at all: an empty [0, T_f], still attached to the parameters
+            none = edges.successor_index[:0]
+            h_p = candidates[none] if edge_features is None else candidates[none] + edge_features
+            return self.score(torch.cat([successor[none], h_p, self.out(self.query(h_p))], dim=-1))
+        return _assemble(parts, successor, (edges.num_edges, self.num_steps))
 
     def forward(
         self,
@@ -108,6 +191,7 @@ class PredecessorTracer(nn.Module):
         successor_tokens: Tensor | None = None,
         token_mask: Tensor | None = None,
         edge_features: Tensor | None = None,
+        layout: SegmentLayout | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Predecessor logits and log-probabilities.
 
@@ -120,20 +204,16 @@ class PredecessorTracer(nn.Module):
             token_mask: ``[S, L]`` bool valid tokens, or ``None``.
             edge_features: ``[E, D]`` optional per-pair features added to ``h^p`` (for example the
                 candidate's trace seen from the successor, see :class:`RelativeTraceEncoder`).
+            layout: the :class:`~pns_plugin.segment.SegmentLayout` of ``edges.successor_index``
+                (built here when not given; pass it to share it with the other segment ops).
 
         Returns:
             ``(logits [E, T_f], log_probs [E, T_f])``; ``log_probs.exp()`` sums to 1 over the edges of
             each successor at every step.
         """
-        if successor_tokens is None:
-            successor_tokens = successor[:, None]
-        h_p = candidates[edges.candidate_index]
-        if edge_features is not None:
-            h_p = h_p + edge_features
-        s = self.attention(successor_tokens, h_p, edges, token_mask)
-        pair = torch.cat([successor[edges.successor_index], h_p, s], dim=-1)
-        logits = self.score(pair)  # [E, T_f]
-        return logits, segment_log_softmax(logits, edges.successor_index, edges.num_successors)
+        layout = layout or SegmentLayout(edges.successor_index, edges.num_successors)
+        logits = self.edge_logits(successor, candidates, edges, successor_tokens, token_mask, edge_features, layout)
+        return logits, segment_log_softmax(logits, edges.successor_index, edges.num_successors, layout)
 
     def __repr__(self) -> str:
         return f"{self.__class__.__name__}({self.dim}, steps={self.num_steps}, heads={self.num_heads})"

@@ -1,0 +1,82 @@
+"""Every benchmark runs end to end in smoke mode and writes its result files with the expected keys.
+
+Timings are never asserted (they depend on the machine); only that the JSON/Markdown files exist and
+carry the documented structure. The benchmarks read the real datasets from ``PNS_DATA_ROOT``.
+"""
+
+import importlib
+import json
+import os
+
+import pytest
+
+pytestmark = pytest.mark.skipif(
+    not os.environ.get("PNS_DATA_ROOT"),
+    reason="PNS_DATA_ROOT is not set (the benchmarks run on the real ETH/UCY and Argoverse 2 data)",
+)
+
+COMMON_KEYS = {"benchmark", "environment", "config", "results", "targets", "wall_time_s"}
+ENV_KEYS = {"torch", "torch_threads", "cpu_model", "git_commit", "device", "timestamp_utc"}
+TARGET_KEYS = {"target", "threads", "threshold", "value", "met"}
+
+CASES = {
+    "latency": ([], {"parameters", "headline_threads"}),
+    "scaling": (["--memory-limit-gb", "0"], {"headline_threads"}),
+    "training_throughput": ([], {"headline_threads"}),
+    "label_building": ([], {"headline_threads"}),
+}
+
+
+def _check(out, name, extra_keys):
+    payload = json.loads((out / f"{name}.json").read_text())
+    assert COMMON_KEYS | extra_keys <= set(payload), set(payload)
+    assert payload["benchmark"] == name and payload["config"]["smoke"] is True
+    assert payload["environment"] and ENV_KEYS <= set(payload["environment"][0])
+    assert payload["results"] and set(payload["results"]) == {"threads=1"}
+    for t in payload["targets"]:
+        assert TARGET_KEYS <= set(t)
+    md = (out / f"{name}.md").read_text()
+    assert md.startswith("# ") and "| " in md
+    return payload
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_benchmark_smoke_writes_results(name, tmp_path):
+    args, extra = CASES[name]
+    module = importlib.import_module(f"benchmarks.{name}")
+    module.main(["--smoke", "--out", str(tmp_path), *args])
+    payload = _check(tmp_path, name, extra)
+    res = payload["results"]["threads=1"]
+    if name == "latency":
+        assert {"gatraj", "laformer"} <= set(res)
+        cell = res["laformer"]["B=12"]
+        assert {"models", "cpu_time", "ratios", "cpu_time_ratios", "pns_module_ms", "batch"} <= set(cell)
+        assert {"LAformer", "LAformer+PnS", "LAformer+HD", "LAformer+HD+PnS"} == set(cell["models"])
+        assert {"median_ms", "min_ms", "q1_ms", "q3_ms", "n"} <= set(cell["models"]["LAformer"])
+        assert "LAformer+HD / LAformer+PnS" in cell["ratios"]
+    elif name == "scaling":
+        assert [r["agents"] for r in res] == [10, 100]
+        for r in res:
+            assert {"pairs", "pns_module", "GATraj", "GATraj+PnS"} <= set(r)
+            assert {"time", "peak_mb", "delta_mb"} <= set(r["pns_module"])
+    elif name == "training_throughput":
+        assert set(res["models"]) == {"GATraj", "GATraj+PnS"}
+        pns = res["models"]["GATraj+PnS"]
+        assert {"step", "data", "scenes_per_s", "data_share", "epoch_time_s_extrapolated", "labels",
+                "label_share_of_step"} <= set(pns)
+        assert "step_ratio" in res and "profile" in res
+    else:
+        assert res and all(r["same_labels"] for r in res.values())
+        assert all({"vectorised", "python_loop", "speedup", "pairs"} <= set(r) for r in res.values())
+
+
+def test_run_all_summary_and_readme_snippet(tmp_path):
+    from benchmarks import label_building, run_all
+
+    label_building.main(["--smoke", "--out", str(tmp_path), "--no-torch-loop"])
+    run_all.main(["--summary-only", "--out", str(tmp_path)])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert {"runs", "targets", "environment"} <= set(summary)
+    assert all(t["benchmark"] == "label_building" for t in summary["targets"])
+    snippet = (tmp_path / "README_performance.md").read_text()
+    assert snippet.startswith("## Performance") and len(snippet.splitlines()) <= 15
