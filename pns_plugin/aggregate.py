@@ -10,7 +10,7 @@ from torch import Tensor, nn
 
 from .edges import CandidateEdges
 from .segment import SegmentLayout, segment_topk
-from .tracer import mlp
+from .tracer import mlp, reset_mlp
 
 __all__ = ["select_top_k", "PredecessorAggregator", "PredecessorFusion"]
 
@@ -70,12 +70,7 @@ class PredecessorAggregator(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        for module in self.token.modules():
-            if isinstance(module, nn.Linear):
-                nn.init.xavier_uniform_(module.weight)
-                nn.init.zeros_(module.bias)
-            elif isinstance(module, nn.LayerNorm):
-                module.reset_parameters()
+        reset_mlp(self.token)
         if self.step is not None:
             nn.init.normal_(self.step.weight, std=0.02)
         nn.init.normal_(self.empty, std=0.02)
@@ -205,12 +200,7 @@ class PredecessorFusion(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        for module in self.net.modules():
-            if isinstance(module, nn.Linear):
-                nn.init.xavier_uniform_(module.weight)
-                nn.init.zeros_(module.bias)
-            elif isinstance(module, nn.LayerNorm):
-                module.reset_parameters()
+        reset_mlp(self.net)
         if self.zero_init:
             nn.init.zeros_(self.net[-1].weight)
 

@@ -7,7 +7,7 @@ from torch import Tensor, nn
 
 from .edges import CandidateEdges
 from .labels import heading_from_trace, last_valid
-from .tracer import mlp
+from .tracer import mlp, reset_mlp
 
 __all__ = ["relative_trace_features", "RelativeTraceEncoder"]
 
@@ -84,12 +84,7 @@ class RelativeTraceEncoder(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        for module in self.net.modules():
-            if isinstance(module, nn.Linear):
-                nn.init.xavier_uniform_(module.weight)
-                nn.init.zeros_(module.bias)
-            elif isinstance(module, nn.LayerNorm):
-                module.reset_parameters()
+        reset_mlp(self.net)
 
     def forward(self, edges: CandidateEdges, successor_trace: Tensor, candidate_trace: Tensor,
                 successor_trace_mask: Tensor | None = None, candidate_trace_mask: Tensor | None = None) -> Tensor:

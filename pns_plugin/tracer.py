@@ -10,7 +10,7 @@ from torch import Tensor, nn
 from .edges import CandidateEdges
 from .segment import CHUNK_CELLS, SegmentChunk, SegmentLayout, _assemble, segment_log_softmax
 
-__all__ = ["PredecessorTracer", "mlp"]
+__all__ = ["PredecessorTracer", "mlp", "reset_mlp"]
 
 
 def mlp(in_dim: int, hidden_dim: int, out_dim: int, dropout: float = 0.0) -> nn.Sequential:
@@ -19,6 +19,16 @@ def mlp(in_dim: int, hidden_dim: int, out_dim: int, dropout: float = 0.0) -> nn.
         nn.Linear(in_dim, hidden_dim), nn.LayerNorm(hidden_dim), nn.ReLU(inplace=True), nn.Dropout(dropout),
         nn.Linear(hidden_dim, out_dim),
     )
+
+
+def reset_mlp(module: nn.Module) -> None:
+    """Xavier-uniform weights and zero biases for every Linear, unit LayerNorms (used by all PnS MLPs)."""
+    for layer in module.modules():
+        if isinstance(layer, nn.Linear):
+            nn.init.xavier_uniform_(layer.weight)
+            nn.init.zeros_(layer.bias)
+        elif isinstance(layer, nn.LayerNorm):
+            layer.reset_parameters()
 
 
 class PredecessorTracer(nn.Module):
@@ -70,12 +80,7 @@ class PredecessorTracer(nn.Module):
         for layer in (self.query, self.key, self.value, self.out):
             nn.init.xavier_uniform_(layer.weight)
             nn.init.zeros_(layer.bias)
-        for module in self.score.modules():
-            if isinstance(module, nn.Linear):
-                nn.init.xavier_uniform_(module.weight)
-                nn.init.zeros_(module.bias)
-            elif isinstance(module, nn.LayerNorm):
-                module.reset_parameters()
+        reset_mlp(self.score)
 
     def successor_keys(self, successor_tokens: Tensor, token_mask: Tensor | None = None) -> tuple:
         """Per-successor keys and values of Eq. 1, computed once for all of its edges.

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import tempfile
 from dataclasses import asdict, dataclass, field
 
 from .cache import FORMAT_VERSION
@@ -127,21 +126,10 @@ class ProtocolCard:
 
     def save(self, path: str | os.PathLike) -> pathlib.Path:
         """Write the card as JSON, atomically (temporary file in the same folder + ``os.replace``)."""
+        from ..checkpoint import atomic_write_bytes
+
         path = pathlib.Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(self.to_json() + "\n")
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
-            raise
+        atomic_write_bytes(path, (self.to_json() + "\n").encode("utf-8"))
         return path
 
     def to_markdown(self) -> str:
