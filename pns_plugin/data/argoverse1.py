@@ -55,6 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .checks import first_duplicate
 from .errors import DataError, DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
 from .roots import resolve_data_root
 from .types import AGENT_TYPES
@@ -301,12 +302,9 @@ def read_argoverse1_csv(path: str | os.PathLike, data: bytes | None = None) -> A
     timestamps, time_idx = np.unique(cols["TIMESTAMP"], return_inverse=True)
     n, t = len(track_ids), len(timestamps)
     cell = track_idx * t + time_idx
-    order = np.argsort(cell, kind="stable")  # equal cells stay in file order
-    dup = np.flatnonzero(cell[order][1:] == cell[order][:-1])
-    if dup.size:
-        first, second = order[dup], order[dup + 1]
-        j = int(np.argmin(second))
-        a, b = int(first[j]), int(second[j])
+    duplicate = first_duplicate(cell)
+    if duplicate is not None:
+        a, b = duplicate
         raise DataFormatError(
             path,
             f"duplicated (TIMESTAMP, TRACK_ID) pair ({float(timestamps[time_idx[b]])!r}, {track_ids[track_idx[b]]}), "

@@ -62,6 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .checks import first_duplicate
 from .errors import DataError, DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
 from .roots import resolve_data_root
 from .types import AGENT_TYPES
@@ -247,12 +248,9 @@ def read_av2_scenario(path: str | os.PathLike) -> Av2Scenario:
     track_ids = track_ids[order]
     n, t = len(track_ids), int(steps.max()) + 1
     cell = track_idx * t + steps
-    order = np.argsort(cell, kind="stable")
-    dup = np.flatnonzero(cell[order][1:] == cell[order][:-1])
-    if dup.size:
-        first, second = order[dup], order[dup + 1]
-        j = int(np.argmin(second))
-        a, b = int(first[j]), int(second[j])
+    duplicate = first_duplicate(cell)
+    if duplicate is not None:
+        a, b = duplicate
         raise DataFormatError(
             path,
             f"duplicated (track_id, timestep) pair ({track_ids[track_idx[b]]}, {int(steps[b])}) at rows {a} and {b}; "

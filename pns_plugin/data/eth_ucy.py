@@ -44,6 +44,7 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from .cache import cache_key, cached_windowset, default_cache_dir, file_sha256
+from .checks import first_duplicate
 from .errors import DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
 from .roots import dataset_dir, resolve_data_root
 from .types import SceneBatch
@@ -195,13 +196,9 @@ def _check_values(path: pathlib.Path, table: np.ndarray, locate, locate_obs, des
             )
     frames = table[:, 0].astype(np.int64)
     peds = table[:, 1].astype(np.int64)
-    order = np.lexsort((peds, frames))  # stable: equal pairs stay in file order
-    fo, po = frames[order], peds[order]
-    dup = np.flatnonzero((fo[1:] == fo[:-1]) & (po[1:] == po[:-1]))
-    if dup.size:
-        first, second = order[dup], order[dup + 1]
-        j = int(np.argmin(second))
-        a, b = int(first[j]), int(second[j])
+    duplicate = first_duplicate(frames, peds)
+    if duplicate is not None:
+        a, b = duplicate
         raise DataFormatError(
             path,
             f"duplicated (frame, ped) pair ({frames[b]}, {peds[b]}), also at {describe_obs(a)}; "
