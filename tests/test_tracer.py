@@ -198,3 +198,18 @@ def test_paper_formulation_without_relative_trace():
     assert module.trace_encoder is None
     out = module(PnSInputs(h, h, edges, trace, trace, successor_tokens=tokens, successor_future=future))
     assert torch.isfinite(out.fused).all()
+
+
+def test_folded_aggregation_equals_the_direct_computation():
+    """The aggregator's fast path (projections folded to the successor side) == token MLP + MHA."""
+    from pns_plugin.aggregate import PredecessorAggregator
+
+    edges, h, tokens, trace, _ = scene()
+    torch.manual_seed(0)
+    agg = PredecessorAggregator(D, T_F, top_k=2).eval()
+    _, lp = PredecessorTracer(D, T_F)(h, h, edges, tokens)
+    top, prob = select_top_k(lp.exp(), edges, 2)
+    feats = torch.randn(edges.num_edges, D)
+    fast = agg(h, h, top, prob, edges, feats)
+    direct = agg.reference_forward(h, h, top, prob, edges, feats)
+    assert agg._foldable() and torch.allclose(fast, direct, atol=1e-5)
