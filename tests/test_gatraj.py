@@ -15,15 +15,6 @@ from backbones.gatraj import (
 from pns_plugin.data.types import SceneBatch
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny tensors: one intra-op thread is as fast and immune to other processes on the cores."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def scene_batch(counts=(1, 3, 5, 2), seed=0, spread=6.0, future=True):
     """Random-walk pedestrians, ``counts[b]`` agents in scene ``b``, 8 (+12) steps of 0.4 s."""
     g = torch.Generator().manual_seed(seed)

@@ -14,15 +14,6 @@ from backbones.gatraj import GATraj, count_parameters
 from pns_plugin.data.types import SceneBatch
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny tensors: one intra-op thread is as fast and immune to other processes on the cores."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def scene_batch(counts=(1, 3, 5, 2), seed=0, spread=5.0):
     g = torch.Generator().manual_seed(seed)
     n = sum(counts)

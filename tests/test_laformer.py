@@ -15,15 +15,6 @@ from pns_plugin.data.types import VehicleBatch
 T_H, T_F = 5, 12  # nuScenes horizons (2 Hz)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    """These models are tiny: one intra-op thread is faster and does not thrash a busy 2-core runner."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 # ---------------------------------------------------------------------------------------------
 # Synthetic batches (also used by test_laformer_adapter.py)
 # ---------------------------------------------------------------------------------------------

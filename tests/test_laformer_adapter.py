@@ -26,15 +26,6 @@ from test_laformer import (  # noqa: E402  (the synthetic-batch helpers)
 )
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    """These models are tiny: one intra-op thread is faster and does not thrash a busy 2-core runner."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def attached(use_map=False, seed=0, **kwargs):
     model = small_model(use_map, seed=seed, **kwargs)
     return pns_plugin.attach(model)  # found through the `pns_plugin` entry point `laformer`

@@ -7,15 +7,6 @@ from backbones.common import neighbors
 from backbones.common.neighbors import box_graph, grid_candidate_pairs, radius_graph
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny tensors: one intra-op thread is as fast and immune to other processes on the cores."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def brute_force(pos, batch, keep, loop=False):
     """Set of (source j, target i) pairs of the same scene with keep(pos_i - pos_j) true."""
     diff = pos[:, None] - pos[None]  # [i, j]
