@@ -13,10 +13,9 @@ Where PnS plugs into LAformer:
 - **successor tokens** (keys/values of Eq. 1) = the target's per-step top-layer GRU outputs over the
   observed steps ``[B, T_h, D]`` with their mask (captured from ``model.encoder.agent_subgraph``);
 - **geometry** (target frame): successor trace = the target's observed positions ``[B, T_h, 2]``,
-  candidate traces = ``batch.agents.reshape(B · A, T_h, 2)`` with their masks (missing steps filled
-  with the nearest earlier observation, :func:`fill_missing_steps`, so the optional distance / field-of-
-  view filter sees each neighbour's last *observed* position), ground truth = ``batch.future`` /
-  ``batch.future_mask``;
+  candidate traces = ``batch.agents.reshape(B · A, T_h, 2)`` with their masks (the core judges the
+  optional distance / field-of-view filter at each neighbour's last *valid* observation), ground truth
+  = ``batch.future`` / ``batch.future_mask``;
 - **inject**: ``global_embed ← fuse(g, context)`` (same width ``D``; with the map the decoder still
   concatenates the lane context ``g_att`` after it);
 - **loss**: the core default: ``loss += λ · L_PnS`` and ``pns_loss = L_PnS`` (unweighted).
@@ -36,7 +35,7 @@ from pns_plugin.edges import CandidateEdges
 from pns_plugin.module import PnSInputs
 
 __all__ = [
-    "LAformerAdapter", "pns_get_adapter", "pns_adapter_info", "is_laformer", "fill_missing_steps",
+    "LAformerAdapter", "pns_get_adapter", "pns_adapter_info", "is_laformer",
     "parameter_counts", "print_parameter_counts",
 ]
 
@@ -57,23 +56,6 @@ def _batch_of(args: tuple, kwargs: dict) -> Any:
     if args:
         return args[0]
     raise TypeError("LAformer.forward was called without a batch; the PnS adapter needs the VehicleBatch")
-
-
-def fill_missing_steps(trace, mask):
-    """``[N, T, 2]`` positions with every invalid step replaced by the nearest earlier valid one.
-
-    Leading invalid steps take the first valid position; rows without any valid step are unchanged.
-    The core's candidate filter (``PnSConfig.max_distance`` / ``field_of_view``) reads the *last* step
-    of ``candidate_trace`` without its mask, so a neighbour that is not observed "now" would otherwise
-    be filtered by the padding value (0, 0), i.e. the target's own position.
-    """
-    t = trace.shape[1]
-    idx = torch.arange(t, device=trace.device).expand(mask.shape)
-    last = torch.where(mask, idx, torch.full_like(idx, -1)).cummax(dim=1).values
-    first = torch.where(mask, idx, torch.full_like(idx, t)).flip(1).cummin(dim=1).values.flip(1)
-    src = torch.where(last >= 0, last, first).clamp(max=t - 1)
-    src = torch.where(mask.any(dim=1, keepdim=True), src, idx)
-    return torch.gather(trace, 1, src.unsqueeze(-1).expand_as(trace))
 
 
 class LAformerAdapter(PnSAdapter):
@@ -122,8 +104,7 @@ class LAformerAdapter(PnSAdapter):
         token_mask[:, -1] = True  # the encoder always treats the target as observed now
         is_candidate = agent_mask.any(dim=-1)
         is_candidate[:, 0] = False  # the successor is never its own predecessor
-        # one gap-filling pass over every agent row; the successor's trace is row 0 of each sample
-        candidate_trace = fill_missing_steps(batch.agents.reshape(b * a, t_h, 2), agent_mask.reshape(b * a, t_h))
+        candidate_trace = batch.agents.reshape(b * a, t_h, 2)  # the successor's trace is row 0 of each sample
         return PnSInputs(
             successor=successor,
             candidates=candidates,

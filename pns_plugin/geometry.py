@@ -25,7 +25,8 @@ def relative_trace_features(
 
     The frame is centred on the successor's last valid position and rotated so that its heading
     (last observed displacement; no rotation when it is static) points along ``+x``. The points are
-    taken evenly between the candidate's first and last valid observation, and divided by ``scale``.
+    taken evenly over the candidate's *valid* observations (masked steps are never read), and divided
+    by ``scale``.
 
     Args:
         edges: pairs (``E``).
@@ -40,18 +41,15 @@ def relative_trace_features(
     origin = last_valid(successor_trace, successor_trace_mask)  # [S, 2]
     heading = torch.nan_to_num(heading_from_trace(successor_trace, successor_trace_mask), nan=0.0)
     c, t_h = candidate_trace.shape[:2]
-    steps = torch.arange(t_h, device=candidate_trace.device).expand(c, -1)
-    if candidate_trace_mask is None:
-        first = torch.zeros(c, dtype=torch.long, device=steps.device)
-        last = torch.full((c,), t_h - 1, dtype=torch.long, device=steps.device)
-        seen = torch.ones(c, dtype=torch.bool, device=steps.device)
-    else:
-        first = torch.where(candidate_trace_mask, steps, torch.full_like(steps, t_h)).amin(1)
-        last = torch.where(candidate_trace_mask, steps, torch.full_like(steps, -1)).amax(1)
-        seen = last >= 0
-        first, last = first.clamp(max=t_h - 1), last.clamp(min=0)
-    frac = torch.linspace(0, 1, num_points, device=steps.device)
-    idx = (first[:, None] + (last - first).clamp(min=0)[:, None] * frac).round().long()  # [C, P]
+    mask = candidate_trace_mask if candidate_trace_mask is not None else torch.ones(
+        c, t_h, dtype=torch.bool, device=candidate_trace.device)
+    rank = mask.long().cumsum(1) - 1  # rank of each valid step among the valid steps
+    count = mask.sum(1)
+    seen = count > 0
+    frac = torch.linspace(0, 1, num_points, device=candidate_trace.device)
+    want = (frac * (count.clamp(min=1) - 1)[:, None]).round().long()  # [C, P] ranks to sample
+    hit = mask[:, None, :] & (rank[:, None, :] == want[:, :, None])  # [C, P, T_h]
+    idx = hit.to(torch.uint8).argmax(-1)  # the valid step with that rank (never a masked step)
     points = candidate_trace.gather(1, idx[..., None].expand(-1, -1, 2))  # [C, P, 2]
     rel = points[edges.candidate_index] - origin[edges.successor_index][:, None]  # [E, P, 2]
     h = heading[edges.successor_index]

@@ -213,3 +213,15 @@ def test_folded_aggregation_equals_the_direct_computation():
     fast = agg(h, h, top, prob, edges, feats)
     direct = agg.reference_forward(h, h, top, prob, edges, feats)
     assert agg._foldable() and torch.allclose(fast, direct, atol=1e-5)
+
+
+def test_relative_trace_features_never_read_masked_steps():
+    from pns_plugin.geometry import relative_trace_features
+
+    edges, _, _, trace, _ = scene()
+    mask = torch.rand(trace.shape[:2], generator=torch.Generator().manual_seed(7)) > 0.4
+    mask[:, -1] = True
+    junk = torch.where(mask[..., None], trace, torch.full_like(trace, 1e4))
+    a = relative_trace_features(edges, trace, trace, mask, mask)
+    b = relative_trace_features(edges, junk, junk, mask, mask)
+    assert torch.allclose(a, b)
