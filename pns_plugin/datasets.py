@@ -35,6 +35,8 @@ class DataSpec:
         rate_hz: Argoverse 1 sampling rate, 10 (native) or 2 (nuScenes-like).
         limit: use at most this many sequences per split (vehicle data; quick runs).
         world: overrides of the generated world's ``WorldConfig``.
+        eval_scenes: scenes of the generated world's val and test splits (default: a fifth of the
+            training scenes; more scenes measure a short run's metrics with less noise).
         nuscenes_version: nuScenes table version (``v1.0-trainval`` / ``v1.0-mini``).
         num_workers: DataLoader workers.
         seed: shuffling seed.
@@ -49,6 +51,7 @@ class DataSpec:
     rate_hz: int = 10
     limit: int | None = None
     world: dict[str, Any] = field(default_factory=dict)
+    eval_scenes: int | None = None
     nuscenes_version: str = "v1.0-trainval"
     num_workers: int = 0
     seed: int = 0
@@ -62,6 +65,10 @@ class DataSpec:
             from .data.errors import DataError
 
             raise DataError(f"batch size must be >= 1, got {self.batch_size}")
+        if self.eval_scenes is not None and int(self.eval_scenes) < 1:
+            from .data.errors import DataError
+
+            raise DataError(f"eval_scenes must be >= 1, got {self.eval_scenes}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -105,7 +112,7 @@ def _scene_windows(spec: DataSpec, split: str, progress: bool):
         from .data.errors import InvalidChoiceError
 
         raise InvalidChoiceError("split", split, ("train", "val", "test"), "the generated world")
-    size = cfg.num_scenes if split == "train" else max(1, cfg.num_scenes // 5)
+    size = cfg.num_scenes if split == "train" else int(spec.eval_scenes or max(1, cfg.num_scenes // 5))
     return make_world_splits(cfg, sizes={split: size})[split]
 
 

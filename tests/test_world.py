@@ -236,3 +236,34 @@ def test_arrays_round_trip(tmp_path):
     with np.load(path) as data:
         back = World.from_arrays(data)
     assert back.equals(w) and back.config == w.config
+
+
+def test_heading_range_lays_corridors_along_x():
+    w = generate_world(WorldConfig(num_scenes=80, seed=2, heading_range=(-10.0, 10.0), position_noise=0.0,
+                                   lateral_offset_std=(0.0, 0.0)))
+    succ = w.role == ROLE_KEY_SUCCESSOR  # straight before the turn during the whole observation
+    d = w.positions[succ, w.obs_len - 1] - w.positions[succ, 0]
+    heading = np.degrees(np.arctan2(d[:, 1], d[:, 0]))
+    assert succ.sum() >= 80 and (np.abs(heading) <= 10.0 + 1e-3).all()
+    # the default draws every direction, and the narrow range does not change the other draws' count
+    wide = generate_world(WorldConfig(num_scenes=80, seed=2))
+    key = wide.role == ROLE_KEY_SUCCESSOR
+    d = wide.positions[key, w.obs_len - 1] - wide.positions[key, 0]
+    assert np.abs(np.degrees(np.arctan2(d[:, 1], d[:, 0]))).max() > 150
+    assert wide.num_agents == w.num_agents
+    with pytest.raises(ValueError, match="heading_range"):
+        WorldConfig(heading_range=(-200.0, 0.0))
+
+
+def test_eval_scenes_sets_the_size_of_the_val_and_test_splits():
+    from pns_plugin.data.errors import DataError
+    from pns_plugin.datasets import DataSpec, build_loader
+
+    spec = DataSpec("world", None, batch_size=4, world={"num_scenes": 20}, eval_scenes=7, seed=1)
+    assert len(build_loader(spec, "test", train=False, progress=False).dataset) == 7
+    assert len(build_loader(spec, "train", train=True, progress=False).dataset) == 20
+    default = DataSpec("world", None, batch_size=4, world={"num_scenes": 20}, seed=1)
+    assert len(build_loader(default, "val", train=False, progress=False).dataset) == 4
+    assert DataSpec.from_dict(spec.to_dict()) == spec
+    with pytest.raises(DataError, match="eval_scenes"):
+        DataSpec("world", None, eval_scenes=0)

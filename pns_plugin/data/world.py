@@ -113,6 +113,8 @@ class WorldConfig:
             the key predecessor. In scenes without predecessors every further walker is behind.
         distractors: inclusive range of straight-walking background agents per scene.
         scene_size: side of the square area (origin at its corner) in which turns and distractors lie.
+        heading_range: range of a corridor's heading before its turn (``(-180, 180)``: any direction;
+            a narrow range lays the corridors out roughly along ``+x``, which a model learns faster).
         no_predecessor_prob: probability that a scene has nobody past any of its turns.
         seed: seed of the generator; same config → bit-identical arrays.
     """
@@ -139,6 +141,7 @@ class WorldConfig:
     stream_mix: tuple[float, float, float] = (0.55, 0.15, 0.3)
     distractors: tuple[int, int] = (0, 3)
     scene_size: float = 30.0
+    heading_range: tuple[float, float] = (-180.0, 180.0)
     no_predecessor_prob: float = 0.15
     seed: int = 0
 
@@ -165,6 +168,9 @@ class WorldConfig:
         _pair(self.predecessor_start, "predecessor_start")
         _pair(self.headway, "headway", 0.0)
         _pair(self.distractors, "distractors", 0)
+        h_lo, h_hi = _pair(self.heading_range, "heading_range")
+        if h_lo < -180 or h_hi > 180:
+            raise ValueError(f"WorldConfig.heading_range must lie in [-180, 180] degrees, got {self.heading_range!r}")
         if not 0 <= self.fork_prob <= 1 or not 0 <= self.no_predecessor_prob <= 1:
             raise ValueError("WorldConfig.fork_prob and no_predecessor_prob must lie in [0, 1]")
         if not 0 <= self.fork_min_separation <= a_hi + a_lo:
@@ -523,7 +529,9 @@ def generate_world(config: WorldConfig | None = None, **overrides: Any) -> World
     c_scene = np.repeat(np.arange(W), n_corr)
     c_pred = has_pred[c_scene]
     start = rng.uniform(0.25, 0.75, size=(C, 2)) * cfg.scene_size  # start of the turn
-    theta0 = rng.uniform(-math.pi, math.pi, size=C)
+    h_lo, h_hi = cfg.heading_range
+    theta0 = rng.uniform(-math.pi, math.pi, size=C) if (h_lo, h_hi) == (-180.0, 180.0) else (
+        rng.uniform(h_lo * rad, h_hi * rad, size=C))
     radius = rng.uniform(*cfg.turn_radius, size=C)
     a_lo, a_hi = cfg.bend_angle
     delta0 = rng.uniform(a_lo, a_hi, size=C) * rng.choice([-1.0, 1.0], size=C)
