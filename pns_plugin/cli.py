@@ -100,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backbone", default="gatraj", choices=["gatraj", "laformer"])
     p.add_argument("--epochs", type=int, default=None)
     p.add_argument("--scenes", type=int, default=None, help="training scenes of the generated world")
+    p.add_argument("--hidden-dim", type=int, default=None, help="GATraj width D (default 32)")
+    p.add_argument("--loss-weight", type=float, default=None, help="λ of the PnS loss (default 0.01, see DemoConfig)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="auto")
     p.add_argument("--quick", action="store_true", help="a much shorter run (smoke test)")

@@ -11,45 +11,59 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
-__all__ = ["DemoConfig", "DEMO_WORLD", "compare", "run_demo", "run_demo_cli"]
+__all__ = ["DemoConfig", "DEMO_WORLD", "compare", "compare_seeds", "run_demo", "run_demo_cli"]
 
 #: The demo's world: :class:`~pns_plugin.data.world.WorldConfig` defaults made predecessor-heavy —
-#: turns close ahead (long post-turn stretches), wider speed changes and turn angles, most extra
-#: walkers between the successor and its predecessor, few distractors, little lateral noise.
+#: sharp turns of any angle from 30° to 150° either way, 0.3-1.5 m ahead of the successors (long
+#: post-turn stretches), 2-3 corridors per scene with most extra walkers between a successor and its
+#: predecessor, a few forks, mild speed changes after the turn, few distractors, little lateral noise.
+#: Two thirds of the walkers turn during their future; the rest tell where the turns go.
 DEMO_WORLD = {
-    "bend_ahead": (0.3, 3.0),
-    "branch_speed_factor": (0.5, 1.5),
-    "bend_angle": (30.0, 120.0),
+    "corridors_per_scene": (2, 3),
+    "agents_per_corridor": (3, 5),
+    "bend_angle": (30.0, 150.0),
+    "turn_radius": (0.5, 1.0),
+    "bend_ahead": (0.3, 1.5),
+    "fork_prob": 0.1,
+    "branch_speed_factor": (0.9, 1.1),
+    "stream_mix": (0.1, 0.8, 0.1),
+    "lateral_offset_std": (0.05, 0.15),
     "distractors": (0, 1),
     "no_predecessor_prob": 0.1,
-    "agents_per_corridor": (4, 8),
-    "stream_mix": (0.15, 0.7, 0.15),
-    "lateral_offset_std": (0.05, 0.15),
 }
 
 
 @dataclass
 class DemoConfig:
-    """Settings of the demo (defaults: 750 Adam steps per model; minutes on a 2-core CPU).
+    """Settings of the demo (defaults: 1,500 Adam steps per model; about 4 minutes on a 2-core CPU).
 
     Args:
         out: output folder.
         backbone: ``"gatraj"`` (LAformer runs on vehicle data; use ``pns train`` for it).
         epochs: training epochs of each model.
-        scenes: training scenes of the generated world (test: a fifth of it).
+        scenes: training scenes of the generated world.
+        test_scenes: scenes of its test split (default: a fifth of ``scenes``).
         batch_size: scenes per batch.
         lr: Adam learning rate (cosine to ``lr / 50``).
         seed: seed of the world and of both runs.
         device: ``"auto"``, ``"cpu"``, ``"cuda"``.
         progress: tqdm progress bars.
-        hidden_dim: GATraj width (64 as published).
+        hidden_dim: GATraj width (64 as published; 32 here, which halves the step time).
+        loss_weight: λ of ``L = λ·L_PnS + L_cls + L_NLL``. The paper's 0.5 balances its
+            per-step-summed ``L_PnS`` (12 cross-entropies) against GATraj's per-step-averaged NLL on
+            real data; on this world it let the tracing loss crowd out the trajectory loss: at 300
+            steps (D = 32, an earlier variant of this world) λ = 0.5 / 0.05 / 0.01 gave minFDE_20
+            0.749 / 0.664 / 0.651 against GATraj's 0.745, so the demo uses 0.01 (:class:`PnSConfig`
+            keeps 0.5).
         world: ``WorldConfig`` overrides (default :data:`DEMO_WORLD`).
+        pns: further :class:`~pns_plugin.PnSConfig` settings of the GATraj+PnS model.
         parallel: train the two models at the same time in two processes (the wall time halves on
             a machine with two or more cores).
         threads: torch threads per training process. 1 by default: on a small or busy CPU, more
@@ -58,15 +72,18 @@ class DemoConfig:
 
     out: str = "demo_out"
     backbone: str = "gatraj"
-    epochs: int = 10
+    epochs: int = 20
     scenes: int = 1200
+    test_scenes: int | None = None
     batch_size: int = 16
-    lr: float = 2e-3
+    lr: float = 3e-3
     seed: int = 0
     device: str = "auto"
     progress: bool = True
-    hidden_dim: int = 64
+    hidden_dim: int = 32
+    loss_weight: float = 0.01
     world: dict[str, Any] | None = None
+    pns: dict[str, Any] | None = None
     parallel: bool = True
     threads: int = 1
 
@@ -82,13 +99,15 @@ def _runs(cfg: DemoConfig):
     from .training import TrainConfig
 
     world = {**(DEMO_WORLD if cfg.world is None else cfg.world), "num_scenes": cfg.scenes}
-    data = DataSpec("world", None, batch_size=cfg.batch_size, world=world, seed=cfg.seed)
+    data = DataSpec("world", None, batch_size=cfg.batch_size, world=world, eval_scenes=cfg.test_scenes,
+                    seed=cfg.seed)
     train = TrainConfig(epochs=cfg.epochs, lr=cfg.lr, eta_min=cfg.lr / 50, clip=1.0, seed=cfg.seed,
                         device=cfg.device, progress=cfg.progress, threads=cfg.threads)
     kwargs = {"obs_len": 8, "pred_len": 12, "num_modes": 20, "hidden_dim": cfg.hidden_dim}
+    pns = PnSConfig(**{"loss_weight": cfg.loss_weight, **(cfg.pns or {})})
     return data, train, {
         "GATraj": ModelSpec("gatraj", kwargs, None),
-        "GATraj+PnS": ModelSpec("gatraj", kwargs, PnSConfig().to_dict()),
+        "GATraj+PnS": ModelSpec("gatraj", kwargs, pns.to_dict()),
     }
 
 
@@ -201,6 +220,40 @@ def compare(cfg: DemoConfig, verbose: bool = True) -> dict[str, Any]:
     return results
 
 
+def compare_seeds(cfg: DemoConfig, seeds: Sequence[int], workers: int = 2) -> dict[int, dict[str, Any]]:
+    """:func:`compare` for several seeds (world, initialisation and batch order all follow the seed).
+
+    The ``2 · len(seeds)`` trainings share one pool of ``workers`` spawned processes (one process
+    start for all of them); each run writes to ``<cfg.out>/seed<s>/<model>``. ``workers=0`` runs
+    them one after the other in this process.
+
+    Returns:
+        ``{seed: {"GATraj": res, "GATraj+PnS": res}}`` as :func:`compare` returns per seed.
+    """
+    from dataclasses import replace
+
+    jobs = []
+    for seed in seeds:
+        data, train, specs = _runs(replace(cfg, seed=seed))
+        train = replace(train, progress=False)
+        jobs += [(seed, name, data, spec, train, str(Path(cfg.out) / f"seed{seed}")) for name, spec in specs.items()]
+    results: dict[int, dict[str, Any]] = {seed: {} for seed in seeds}
+    if workers <= 0:
+        for seed, name, *args in jobs:
+            results[seed][name] = _train_one(name, *args)
+        return results
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # the slower GATraj+PnS runs first, so that the pool's two queues end at about the same time
+    jobs.sort(key=lambda job: job[3].pns is None)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [(seed, name, pool.submit(_train_one, name, *args)) for seed, name, *args in jobs]
+        for seed, name, future in futures:
+            results[seed][name] = future.result()
+    return results
+
+
 def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     """Train both models, evaluate, write ``metrics.json``, checkpoints and figures; return the results."""
     from .checkpoint import load_checkpoint_file
@@ -228,7 +281,8 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     summary = {
         "world": {"train_scenes": cfg.scenes, "test_scenes": len(test_loader.dataset),
                   "test_agents": int(test_loader.dataset.windows.num_agents), "seed": cfg.seed},
-        "budget": {"epochs": cfg.epochs, "batch_size": cfg.batch_size, "lr": cfg.lr,
+        "budget": {"epochs": cfg.epochs, "batch_size": cfg.batch_size, "lr": cfg.lr, "hidden_dim": cfg.hidden_dim,
+                   "loss_weight": cfg.loss_weight,
                    "steps": results["GATraj"]["history"][-1]["step"], "device": str(resolve_device(cfg.device)),
                    "wall_time_s": {k: v["wall_time_s"] for k, v in results.items()},
                    "parallel": cfg.parallel, "threads_per_process": cfg.threads,
@@ -260,7 +314,7 @@ def _print_summary(summary: dict[str, Any], keys: list[str], out: Path) -> None:
     print("| improvement | " + " | ".join(f"{imp[k]:+.1f} %" for k in keys) + " | | |")
     b = summary["budget"]
     print(f"\nbudget: {b['epochs']} epochs x {b['steps'] // max(b['epochs'], 1)} steps of {b['batch_size']} scenes, "
-          f"{b['device']}, wall time {b['total_wall_time_s']:.0f} s "
+          f"D = {b['hidden_dim']}, λ = {b['loss_weight']}, {b['device']}, wall time {b['total_wall_time_s']:.0f} s "
           f"(GATraj {b['wall_time_s']['GATraj']:.0f} s, GATraj+PnS {b['wall_time_s']['GATraj+PnS']:.0f} s)")
     print(f"outputs: {out}/metrics.json, figures {', '.join(Path(f).name for f in summary['figures'])}, "
           f"checkpoints in {out}/GATraj and {out}/GATraj_PnS")
@@ -273,8 +327,9 @@ def run_demo_cli(args) -> int:
                  "progress": args.progress, "parallel": not args.sequential, "threads": args.threads}
     if args.epochs is not None:
         overrides["epochs"] = args.epochs
-    if args.scenes is not None:
-        overrides["scenes"] = args.scenes
+    for name in ("scenes", "hidden_dim", "loss_weight"):
+        if getattr(args, name, None) is not None:
+            overrides[name] = getattr(args, name)
     cfg = DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
     run_demo(cfg)
     return 0

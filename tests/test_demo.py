@@ -1,13 +1,17 @@
-"""Functional test of the main job: on the predecessor world, GATraj+PnS beats GATraj.
+"""Functional test of the main job: on the predecessor world, GATraj+PnS beats GATraj on minFDE_20.
 
-Measured (CPU, same seed/data/budget for both models; see the issue note for the full table):
-with this test's budget (D = 32, 400 scenes, 12 epochs x 25 steps of 16 scenes) GATraj+PnS lowers
-minFDE_1 by 18.2 / 18.9 / 13.5 % on seeds 0 / 1 / 2 and minFDE_20 by 2.0 / 2.9 / -0.5 %; the demo's
-default budget (D = 64, 750 steps) lowers minFDE_20 by about 15 % and minFDE_1 by about 28 %. The
-minFDE_20 gain grows with training, so at this short budget the test asserts the robust minFDE_1
-margin (9 %, about half the smallest measured gain, for headroom), that minFDE_20 gets no worse than
-3 % on any seed and is lower on average, and that the tracer finds the true predecessor far above
-chance.
+The test trains both models on three seeds (world, initialisation and batch order all follow the
+seed) with :data:`TEST_BUDGET`: D = 24, 320 training scenes of a world like the demo's but with one
+or two corridors per scene and no forks, speed changes or distractors (cheaper steps, the same
+predecessor structure), 10 epochs x 20 steps of 16 scenes, Adam 8e-3, λ = 0.01, and a 240-scene test
+split. The six trainings share a pool of two 1-thread processes.
+
+Measured on the 2-core CPU (57 s for all six trainings, including the process start and the
+evaluations): GATraj+PnS lowered minFDE_20 by 10.1 / 11.9 / 6.2 % on seeds 0 / 1 / 2 (GATraj 0.924 /
+0.922 / 0.908 m -> 0.830 / 0.812 / 0.852 m), minFDE_1 by 47.8 / 29.7 / 37.5 %, and traced the
+Eq. 8 predecessor with 78-79 % top-1 accuracy. The asserted margins are about half the smallest
+measured gains: minFDE_20 at least 3 % lower on every seed (and 5 % on average), minFDE_1 at least
+15 % lower, tracing accuracy at least 60 %.
 """
 
 import json
@@ -15,34 +19,42 @@ import json
 import pytest
 import torch
 
-from pns_plugin.demo import DemoConfig, compare, run_demo
+from pns_plugin.demo import DEMO_WORLD, DemoConfig, compare_seeds, run_demo
 
 SEEDS = (0, 1, 2)
+TEST_WORLD = {**DEMO_WORLD, "corridors_per_scene": (1, 2), "bend_angle": (20.0, 170.0), "fork_prob": 0.0,
+              "branch_speed_factor": (1.0, 1.0), "distractors": (0, 0), "no_predecessor_prob": 0.05}
+TEST_BUDGET = dict(epochs=10, scenes=320, test_scenes=240, batch_size=16, lr=8e-3, hidden_dim=24, loss_weight=0.01,
+                   world=TEST_WORLD, progress=False)
 
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    out = {}
-    for seed in SEEDS:
-        cfg = DemoConfig(out=str(tmp_path_factory.mktemp(f"demo{seed}")), epochs=12, scenes=400, batch_size=16,
-                         lr=3e-3, seed=seed, progress=False, hidden_dim=32)
-        out[seed] = compare(cfg, verbose=False)
-    return out
+    return compare_seeds(DemoConfig(out=str(tmp_path_factory.mktemp("demo_seeds")), **TEST_BUDGET), SEEDS)
 
 
 @pytest.mark.slow
-def test_pns_beats_gatraj_on_the_predecessor_world(results):
-    fde20_gains = []
-    for seed, res in results.items():
-        base, pns = res["GATraj"]["eval"], res["GATraj+PnS"]["eval"]
+def test_pns_beats_gatraj_on_min_fde20_across_seeds(results):
+    gains = []
+    for seed in SEEDS:
+        base, pns = results[seed]["GATraj"]["eval"], results[seed]["GATraj+PnS"]["eval"]
+        gain20 = 1 - pns["minFDE_20"] / base["minFDE_20"]
         gain1 = 1 - pns["minFDE_1"] / base["minFDE_1"]
-        fde20_gains.append(1 - pns["minFDE_20"] / base["minFDE_20"])
-        print(f"seed {seed}: minFDE_20 {base['minFDE_20']:.3f} -> {pns['minFDE_20']:.3f}, "
+        gains.append(gain20)
+        print(f"seed {seed}: minFDE_20 {base['minFDE_20']:.3f} -> {pns['minFDE_20']:.3f} ({100 * gain20:+.1f} %), "
               f"minFDE_1 {base['minFDE_1']:.3f} -> {pns['minFDE_1']:.3f}, tracing {pns['pns_top1_acc']:.2f}")
-        assert gain1 >= 0.09, f"seed {seed}: PnS lowered minFDE_1 by only {100 * gain1:.1f} %"
-        assert fde20_gains[-1] > -0.03, f"seed {seed}: PnS raised minFDE_20 by {-100 * fde20_gains[-1]:.1f} %"
-        assert pns["pns_top1_acc"] >= 0.5  # chance is ~1/degree (about 0.1-0.2 here)
-    assert sum(fde20_gains) / len(fde20_gains) > 0.0
+        assert gain20 >= 0.03, f"seed {seed}: PnS lowered minFDE_20 by only {100 * gain20:.1f} % (want >= 3 %)"
+        assert gain1 >= 0.15, f"seed {seed}: PnS lowered minFDE_1 by only {100 * gain1:.1f} % (want >= 15 %)"
+        assert pns["pns_top1_acc"] >= 0.6  # chance is about 1 / (number of neighbours), 0.2-0.3 here
+        assert base["num_agents"] == pns["num_agents"] > 1000  # both evaluated on the same test split
+    assert sum(gains) / len(gains) >= 0.05
+
+
+def test_seeds_give_different_worlds_and_runs(results):
+    fde = {seed: results[seed]["GATraj"]["eval"]["minFDE_20"] for seed in SEEDS}
+    assert len(set(fde.values())) == len(SEEDS)
+    for seed in SEEDS:
+        assert results[seed]["GATraj+PnS"]["checkpoint"].endswith(f"seed{seed}/GATraj_PnS/last.pt")
 
 
 def test_quick_demo_writes_table_figures_and_checkpoints(tmp_path, capsys):
@@ -53,6 +65,7 @@ def test_quick_demo_writes_table_figures_and_checkpoints(tmp_path, capsys):
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert set(saved["metrics"]) == {"GATraj", "GATraj+PnS"}
     assert {"minFDE_20", "minFDE_1", "minADE_20", "minADE_1"} <= set(saved["improvement_percent"])
+    assert saved["budget"]["hidden_dim"] == 16 and saved["budget"]["loss_weight"] == 0.01
     for name in ("scene_predictions.png", "predecessor_heatmap.png", "training_curves.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     for run in ("GATraj", "GATraj_PnS"):
