@@ -23,7 +23,9 @@ LAFORMER_DEFAULTS = dict(lr=1e-3, eta_min=0.0, clip=None, epochs=50, batch_size=
 def _add_data_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("data (DataSpec)")
     # No argparse ``choices``: an unknown name is a one-line ``pns: error:`` (InvalidChoiceError from DataSpec).
-    g.add_argument("--dataset", default="eth_ucy", help="eth_ucy, world, argoverse1, argoverse2 or nuscenes")
+    g.add_argument("--dataset", default="eth_ucy",
+                   help="eth_ucy, world, world_targets (the world as one sample per agent, for LAformer), "
+                        "argoverse1, argoverse2 or nuscenes")
     g.add_argument("--subset", default="zara2", help="ETH/UCY held-out scene: eth, hotel, zara1, zara2, univ")
     g.add_argument("--protocol", default="gatraj", choices=["gatraj", "sgan"], help="ETH/UCY protocol")
     g.add_argument("--data-root", default=None, help="data folder (default: $PNS_DATA_ROOT)")
@@ -137,7 +139,8 @@ def _specs(args: argparse.Namespace):
     else:
         if data.kind != "vehicle":
             raise SystemExit(
-                f"pns: LAformer runs on vehicle data (argoverse1, argoverse2, nuscenes), not {args.dataset}"
+                f"pns: LAformer runs on target-centric data (argoverse1, argoverse2, nuscenes, world_targets), "
+                f"not {args.dataset}"
             )
         kwargs = dict(hidden_dim=args.hidden_dim, num_modes=args.num_modes or 5, obs_len=obs_len, pred_len=pred_len,
                       use_map=args.use_map, refinement=args.refinement)

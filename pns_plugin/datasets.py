@@ -15,6 +15,7 @@ __all__ = ["DataSpec", "DATASETS", "build_loader", "train_transform", "protocol_
 DATASETS = {
     "eth_ucy": "scene",
     "world": "scene",
+    "world_targets": "vehicle",
     "argoverse1": "vehicle",
     "argoverse2": "vehicle",
     "nuscenes": "vehicle",
@@ -34,7 +35,9 @@ class DataSpec:
         min_agents: ETH/UCY: 1 keeps single-agent windows (GATraj), 2 drops them.
         rate_hz: Argoverse 1 sampling rate, 10 (native) or 2 (nuScenes-like).
         limit: use at most this many sequences per split (vehicle data; quick runs).
-        world: overrides of the generated world's ``WorldConfig``.
+        world: overrides of the generated world's ``WorldConfig`` (``world``: scene batches for
+            GATraj; ``world_targets``: the same world as one target-centric sample per agent, for
+            LAformer).
         eval_scenes: scenes of the generated world's val and test splits (default: a fifth of the
             training scenes; more scenes measure a short run's metrics with less noise).
         nuscenes_version: nuScenes table version (``v1.0-trainval`` / ``v1.0-mini``).
@@ -84,7 +87,7 @@ class DataSpec:
 
 def backbone_horizon(spec: DataSpec) -> tuple[int, int]:
     """``(obs_len, pred_len)`` of the dataset's protocol."""
-    if spec.dataset in ("eth_ucy", "world"):
+    if spec.dataset in ("eth_ucy", "world", "world_targets"):
         return spec.world.get("obs_len", 8), spec.world.get("pred_len", 12)
     if spec.dataset == "nuscenes":
         return 5, 12
@@ -100,6 +103,11 @@ def _scene_windows(spec: DataSpec, split: str, progress: bool):
 
         return load_eth_ucy(spec.subset, split, spec.protocol, spec.data_root, min_agents=spec.min_agents,
                             progress=progress)
+    return _world_split(spec, split)
+
+
+def _world_split(spec: DataSpec, split: str):
+    """The generated world's split (``world`` and ``world_targets``)."""
     from .data.world import WorldConfig, make_world_splits
 
     try:
@@ -124,6 +132,10 @@ def _vehicle_samples(spec: DataSpec, split: str, progress: bool) -> list:
     from .data.errors import EmptySplitError
 
     report = None
+    if spec.dataset == "world_targets":
+        from .data.world_targets import world_target_samples
+
+        return world_target_samples(_world_split(spec, split))
     if spec.dataset == "argoverse1":
         from .data.argoverse1 import load_argoverse1
 
@@ -241,7 +253,7 @@ def train_transform(spec: DataSpec):
     """The training augmentation of the dataset's protocol (GATraj rotation / LAformer flip)."""
     if spec.dataset == "eth_ucy":
         return StepRotation(math.pi)
-    if spec.dataset == "world":
+    if spec.dataset in ("world", "world_targets"):
         return None  # the generated world has a frame; rotating it would only slow learning down
     return StepFlip()
 

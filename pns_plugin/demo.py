@@ -1,4 +1,4 @@
-"""``pns demo``: GATraj vs GATraj+PnS on the built-in predecessor world, with a table and figures.
+"""``pns demo``: GATraj (or LAformer) with and without PnS on the built-in predecessor world.
 
 The world (:mod:`pns_plugin.data.world`) hides the bend of each corridor from a successor's own
 past, while its predecessors have already turned within their observed traces. Both models are
@@ -46,16 +46,18 @@ class DemoConfig:
 
     Args:
         out: output folder.
-        backbone: ``"gatraj"`` (LAformer runs on vehicle data; use ``pns train`` for it).
-        epochs: training epochs of each model.
-        scenes: training scenes of the generated world.
+        backbone: ``"gatraj"`` (scene batches of the world) or ``"laformer"`` (map-free LAformer on
+            the same world as one target-centric sample per agent, ``world_targets``).
+        epochs: training epochs of each model (default: 20 for GATraj, 16 for LAformer).
+        scenes: training scenes of the generated world (default: 1,200 for GATraj, 600 for LAformer,
+            whose ~6,000 target samples make 190 steps per epoch).
         test_scenes: scenes of its test split (default: a fifth of ``scenes``).
-        batch_size: scenes per batch.
+        batch_size: scenes (GATraj, default 16) or target samples (LAformer, default 32) per batch.
         lr: Adam learning rate (cosine to ``lr / 50``).
         seed: seed of the world and of both runs.
         device: ``"auto"``, ``"cpu"``, ``"cuda"``.
         progress: tqdm progress bars.
-        hidden_dim: GATraj width (64 as published; 32 here, which halves the step time).
+        hidden_dim: backbone width (GATraj and LAformer publish 64; 32 here halves GATraj's step time).
         loss_weight: λ of ``L = λ·L_PnS + L_cls + L_NLL``. The paper's 0.5 balances its
             per-step-summed ``L_PnS`` (12 cross-entropies) against GATraj's per-step-averaged NLL on
             real data; on this world it let the tracing loss crowd out the trajectory loss: at 300
@@ -63,7 +65,7 @@ class DemoConfig:
             0.749 / 0.664 / 0.651 against GATraj's 0.745, so the demo uses 0.01 (:class:`PnSConfig`
             keeps 0.5).
         world: ``WorldConfig`` overrides (default :data:`DEMO_WORLD`).
-        pns: further :class:`~pns_plugin.PnSConfig` settings of the GATraj+PnS model.
+        pns: further :class:`~pns_plugin.PnSConfig` settings of the PnS model.
         parallel: train the two models at the same time in two processes (the wall time halves on
             a machine with two or more cores).
         threads: torch threads per training process. 1 by default: on a small or busy CPU, more
@@ -72,10 +74,10 @@ class DemoConfig:
 
     out: str = "demo_out"
     backbone: str = "gatraj"
-    epochs: int = 20
-    scenes: int = 1200
+    epochs: int | None = None
+    scenes: int | None = None
     test_scenes: int | None = None
-    batch_size: int = 16
+    batch_size: int | None = None
     lr: float = 3e-3
     seed: int = 0
     device: str = "auto"
@@ -87,9 +89,23 @@ class DemoConfig:
     parallel: bool = True
     threads: int = 1
 
+    def __post_init__(self) -> None:
+        if self.backbone not in BACKBONE_DEFAULTS:
+            raise ValueError(f"pns demo: unknown backbone {self.backbone!r}; choose one of {sorted(BACKBONE_DEFAULTS)}")
+        for name, value in BACKBONE_DEFAULTS[self.backbone].items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
+
     @classmethod
     def quick(cls, **overrides: Any) -> DemoConfig:
         return cls(**{"epochs": 2, "scenes": 160, **overrides})
+
+
+#: Per-backbone defaults of :class:`DemoConfig` (both about 4 minutes on a 2-core CPU).
+BACKBONE_DEFAULTS: dict[str, dict[str, Any]] = {
+    "gatraj": {"epochs": 20, "scenes": 1200, "batch_size": 16},
+    "laformer": {"epochs": 16, "scenes": 600, "batch_size": 32},
+}
 
 
 def _runs(cfg: DemoConfig):
@@ -99,50 +115,77 @@ def _runs(cfg: DemoConfig):
     from .training import TrainConfig
 
     world = {**(DEMO_WORLD if cfg.world is None else cfg.world), "num_scenes": cfg.scenes}
-    data = DataSpec("world", None, batch_size=cfg.batch_size, world=world, eval_scenes=cfg.test_scenes,
+    dataset = "world" if cfg.backbone == "gatraj" else "world_targets"
+    data = DataSpec(dataset, None, batch_size=cfg.batch_size, world=world, eval_scenes=cfg.test_scenes,
                     seed=cfg.seed)
     train = TrainConfig(epochs=cfg.epochs, lr=cfg.lr, eta_min=cfg.lr / 50, clip=1.0, seed=cfg.seed,
                         device=cfg.device, progress=cfg.progress, threads=cfg.threads)
     kwargs = {"obs_len": 8, "pred_len": 12, "num_modes": 20, "hidden_dim": cfg.hidden_dim}
     pns = PnSConfig(**{"loss_weight": cfg.loss_weight, **(cfg.pns or {})})
+    name = {"gatraj": "GATraj", "laformer": "LAformer"}[cfg.backbone]
     return data, train, {
-        "GATraj": ModelSpec("gatraj", kwargs, None),
-        "GATraj+PnS": ModelSpec("gatraj", kwargs, pns.to_dict()),
+        name: ModelSpec(cfg.backbone, kwargs, None),
+        f"{name}+PnS": ModelSpec(cfg.backbone, kwargs, pns.to_dict()),
     }
 
 
-def _pick_scene(loader) -> tuple[Any, int]:
-    """A test batch and a successor in it that turns in its future and has a predecessor."""
-    world = loader.dataset.windows
-    candidates = [i for i in range(world.num_windows) if world.has_predecessor[i]]
-    for scene in candidates:
+def _pick_agent(world) -> tuple[int, int]:
+    """``(scene, agent in scene)`` of a successor that turns in its future and has predecessors."""
+    for scene in range(world.num_windows):
         a, b = int(world.offsets[scene]), int(world.offsets[scene + 1])
-        turning = [i for i in range(a, b) if world.turn_in_future[i] and (world.predecessor_ids[i] >= 0).all()]
-        if turning and b - a >= 4:
-            batch = loader.collate_fn([loader.dataset[scene]]) if hasattr(loader, "collate_fn") else None
-            return batch, turning[0] - a
-    return loader.collate_fn([loader.dataset[0]]), 0
+        if not world.has_predecessor[scene] or b - a < 4:
+            continue
+        for i in range(a, b):
+            if world.turn_in_future[i] and (world.predecessor_ids[i] >= 0).all():
+                return scene, i - a
+    return 0, 0
+
+
+def _figure_batch(data, test_loader) -> tuple[Any, int]:
+    """One test batch to draw and the row of its successor (a GATraj scene, or a LAformer sample)."""
+    from .datasets import _world_split
+
+    world = _world_split(data, "test")
+    scene, agent = _pick_agent(world)
+    if data.dataset == "world":
+        return test_loader.collate_fn([test_loader.dataset[scene]]), agent
+    return test_loader.collate_fn([test_loader.dataset[int(world.offsets[scene]) + agent]]), 0
+
+
+def _view(batch, succ: int) -> tuple[torch.Tensor, torch.Tensor, int, torch.Tensor]:
+    """``(obs [A, T_h, 2], future [A, T_f, 2], successor row, origin [2])`` of the drawn scene.
+
+    A scene batch is drawn as it is; a target-centric sample (row 0 the target, frame of the target)
+    draws its valid agents, with only the target's future known."""
+    if hasattr(batch, "obs"):
+        return batch.obs.cpu(), batch.future.cpu(), succ, batch.current[succ].cpu()
+    keep = batch.agent_mask[0].any(-1).cpu()
+    obs = batch.agents[0].cpu()[keep]
+    future = torch.zeros(obs.shape[0], batch.future.shape[1], 2)
+    future[0] = batch.future[0].cpu()
+    return obs, future, 0, torch.zeros(2)
 
 
 @torch.no_grad()
-def _figures(models: dict, histories: dict, test_loader, out: Path) -> list[str]:
+def _figures(models: dict, histories: dict, batch, succ: int, out: Path) -> list[str]:
     from . import viz
     from .attach import is_attached, pns_output
 
-    batch, succ = _pick_scene(test_loader)
     written = []
     fig, axes = viz.new_figure(ncols=len(models), size=(6.5, 6.5))
     heat = None
+    obs, future, row, origin = _view(batch, succ)
     for ax, (name, model) in zip(axes, models.items()):
         model.eval()
         device = next(model.parameters()).device
         out_ = model(batch.to(device))
-        origin = batch.current[succ]
         modes = out_["loc"][succ].cpu() + origin
         probs = out_["pi"][succ].softmax(-1).cpu()
         preds = None
         if is_attached(model):
             trace = pns_output(model)
+            # candidate-pool index -> row of ``obs`` (a sample's pool is its agents, row 0 the target)
+            pool = (lambda c: c) if hasattr(batch, "obs") else (lambda c: c - succ * batch.agents.shape[1])
             top = trace.top_candidates()[succ].cpu()  # [T_f, K]
             top_p = trace.top_probs[succ].cpu()
             best: dict[int, float] = {}
@@ -150,26 +193,26 @@ def _figures(models: dict, histories: dict, test_loader, out: Path) -> list[str]
                 for k in range(top.shape[1]):
                     c = int(top[t, k])
                     if c >= 0:
-                        best[c] = max(best.get(c, 0.0), float(top_p[t, k]))
+                        best[pool(c)] = max(best.get(pool(c), 0.0), float(top_p[t, k]))
             preds = sorted(best.items(), key=lambda x: -x[1])[:3]
             mask = trace.edges.successor_index == succ
             cand = trace.edges.candidate_index[mask].cpu()
             labels = trace.labels[succ].cpu() if trace.labels is not None else None
             rows = {int(e): r for r, e in enumerate(mask.nonzero().flatten().tolist())}
             true_rows = [rows.get(int(e), -1) if int(e) >= 0 else -1 for e in labels] if labels is not None else None
-            heat = (trace.probs[mask].cpu(), [f"#{int(c)}" for c in cand], true_rows)
-        err = (modes - batch.future[succ]).norm(dim=-1)
-        viz.plot_scene(ax, batch.obs.cpu(), batch.future.cpu(), succ, modes, probs, preds,
+            heat = (name, trace.probs[mask].cpu(), [f"#{pool(int(c))}" for c in cand], true_rows)
+        err = (modes - future[row]).norm(dim=-1)
+        viz.plot_scene(ax, obs, future, row, modes, probs, preds,
                        title=f"{name}: minFDE20 {float(err[:, -1].min()):.2f} m")
     written.append(viz.save_figure(fig, out / "scene_predictions.png"))
     if heat is not None:
         fig, ax = viz.new_figure(size=(8, 4.5))
-        viz.plot_predecessor_heatmap(ax, heat[0], heat[1], heat[2],
-                                     title=f"GATraj+PnS: predecessor probability of agent #{succ} per future step")
+        viz.plot_predecessor_heatmap(ax, heat[1], heat[2], heat[3],
+                                     title=f"{heat[0]}: predecessor probability of agent #{row} per future step")
         written.append(viz.save_figure(fig, out / "predecessor_heatmap.png"))
     fig, axes = viz.new_figure(ncols=2, size=(6, 4.2))
     viz.plot_training_curves(axes[0], histories, key="loss", title="training loss (incl. λ·L_PnS)")
-    viz.plot_training_curves(axes[1], histories, key="reg", title="Laplace NLL of the best mode")
+    viz.plot_training_curves(axes[1], histories, key="reg", title="NLL of the best mode")
     written.append(viz.save_figure(fig, out / "training_curves.png"))
     return written
 
@@ -186,24 +229,23 @@ def _train_one(name: str, data, spec, train, out: str) -> dict[str, Any]:
 
 
 def compare(cfg: DemoConfig, verbose: bool = True) -> dict[str, Any]:
-    """Train GATraj and GATraj+PnS with the same seed, data and budget; their results by name.
+    """Train the backbone with and without PnS with the same seed, data and budget; results by name.
 
     With ``cfg.parallel`` the two trainings run at the same time in two worker processes (the
-    GATraj+PnS one shows the progress bar); each is seeded identically, so the results equal those
+    PnS one shows the progress bar); each is seeded identically, so the results equal those
     of two sequential runs.
 
     Returns:
-        ``{"GATraj": res, "GATraj+PnS": res}`` with ``res`` from :func:`pns_plugin.cli.run_training`
+        ``{"GATraj": res, "GATraj+PnS": res}`` (``"LAformer"``, ``"LAformer+PnS"``) with ``res`` from
+        :func:`pns_plugin.cli.run_training`
         plus ``wall_time_s``.
     """
-    if cfg.backbone != "gatraj":
-        raise SystemExit("pns demo: the predecessor world is a pedestrian world; use --backbone gatraj "
-                         "(LAformer runs on vehicle data: pns train --backbone laformer --dataset argoverse1)")
     data, train, specs = _runs(cfg)
     if verbose:
         mode = "in parallel" if cfg.parallel else "one after the other"
+        unit = "scenes" if data.dataset == "world" else "target samples"
         print(f"training {' and '.join(specs)} {mode} on the predecessor world ({cfg.scenes} scenes, "
-              f"{cfg.epochs} epochs of {cfg.scenes // cfg.batch_size} steps) ...", flush=True)
+              f"{cfg.epochs} epochs, batches of {cfg.batch_size} {unit}) ...", flush=True)
     if not cfg.parallel:
         return {name: _train_one(name, data, spec, train, cfg.out) for name, spec in specs.items()}
     import multiprocessing
@@ -257,7 +299,7 @@ def compare_seeds(cfg: DemoConfig, seeds: Sequence[int], workers: int = 2) -> di
 def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     """Train both models, evaluate, write ``metrics.json``, checkpoints and figures; return the results."""
     from .checkpoint import load_checkpoint_file
-    from .datasets import build_loader
+    from .datasets import _world_split, build_loader
     from .models import build_model
     from .training import resolve_device
 
@@ -270,20 +312,23 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
         model = build_model(res["spec"])
         model.load_state_dict(load_checkpoint_file(res["checkpoint"])["model"])
         models[name] = model.to(resolve_device(cfg.device))
-    data, _, _ = _runs(cfg)
+    data, _, specs = _runs(cfg)
+    base_name, pns_name = specs
     torch.set_num_threads(cfg.threads)
     test_loader = build_loader(data, "test", train=False, progress=False)
-    figures = _figures(models, histories, test_loader, out)
+    batch, succ = _figure_batch(data, test_loader)
+    figures = _figures(models, histories, batch, succ, out)
 
-    base, pns = results["GATraj"]["eval"], results["GATraj+PnS"]["eval"]
+    base, pns = results[base_name]["eval"], results[pns_name]["eval"]
     keys = ["minADE_20", "minFDE_20", "minADE_1", "minFDE_1"]
     improvement = {k: 100.0 * (base[k] - pns[k]) / base[k] for k in keys}
     summary = {
-        "world": {"train_scenes": cfg.scenes, "test_scenes": len(test_loader.dataset),
-                  "test_agents": int(test_loader.dataset.windows.num_agents), "seed": cfg.seed},
+        "backbone": cfg.backbone,
+        "world": {"train_scenes": cfg.scenes, "test_scenes": len(_world_split(data, "test").offsets) - 1,
+                  "test_agents": int(base["num_agents"]), "seed": cfg.seed, "dataset": data.dataset},
         "budget": {"epochs": cfg.epochs, "batch_size": cfg.batch_size, "lr": cfg.lr, "hidden_dim": cfg.hidden_dim,
                    "loss_weight": cfg.loss_weight,
-                   "steps": results["GATraj"]["history"][-1]["step"], "device": str(resolve_device(cfg.device)),
+                   "steps": results[base_name]["history"][-1]["step"], "device": str(resolve_device(cfg.device)),
                    "wall_time_s": {k: v["wall_time_s"] for k, v in results.items()},
                    "parallel": cfg.parallel, "threads_per_process": cfg.threads,
                    "total_wall_time_s": round(time.perf_counter() - t_all, 1)},
@@ -313,21 +358,26 @@ def _print_summary(summary: dict[str, Any], keys: list[str], out: Path) -> None:
         print(f"| {name} | " + " | ".join(cells) + " |")
     print("| improvement | " + " | ".join(f"{imp[k]:+.1f} %" for k in keys) + " | | |")
     b = summary["budget"]
-    print(f"\nbudget: {b['epochs']} epochs x {b['steps'] // max(b['epochs'], 1)} steps of {b['batch_size']} scenes, "
+    unit = "scenes" if summary["world"]["dataset"] == "world" else "target samples"
+    walls = ", ".join(f"{name} {t:.0f} s" for name, t in b["wall_time_s"].items())
+    print(f"\nbudget: {b['epochs']} epochs x {b['steps'] // max(b['epochs'], 1)} steps of {b['batch_size']} {unit}, "
           f"D = {b['hidden_dim']}, λ = {b['loss_weight']}, {b['device']}, wall time {b['total_wall_time_s']:.0f} s "
-          f"(GATraj {b['wall_time_s']['GATraj']:.0f} s, GATraj+PnS {b['wall_time_s']['GATraj+PnS']:.0f} s)")
+          f"({walls})")
+    dirs = " and ".join(f"{out}/{name.replace('+', '_')}" for name in m)
     print(f"outputs: {out}/metrics.json, figures {', '.join(Path(f).name for f in summary['figures'])}, "
-          f"checkpoints in {out}/GATraj and {out}/GATraj_PnS")
-    print("the same on real data: pns train --backbone gatraj --dataset eth_ucy --subset zara2 --epochs 20 "
-          "--out runs/zara2_pns   (and --no-pns for the baseline; then pns eval runs/zara2_pns/last.pt)")
+          f"checkpoints in {dirs}")
+    if summary["backbone"] == "gatraj":
+        print("the same on real data: pns train --backbone gatraj --dataset eth_ucy --subset zara2 --epochs 20 "
+              "--out runs/zara2_pns   (and --no-pns for the baseline; then pns eval runs/zara2_pns/last.pt)")
+    else:
+        print("the same on real data: pns train --backbone laformer --dataset argoverse1 --rate-hz 2 --num-modes 10 "
+              "--epochs 10 --out runs/av1_pns   (and --no-pns for the baseline; then pns eval runs/av1_pns/last.pt)")
 
 
 def run_demo_cli(args) -> int:
     overrides = {"out": args.out, "backbone": args.backbone, "seed": args.seed, "device": args.device,
                  "progress": args.progress, "parallel": not args.sequential, "threads": args.threads}
-    if args.epochs is not None:
-        overrides["epochs"] = args.epochs
-    for name in ("scenes", "hidden_dim", "loss_weight"):
+    for name in ("epochs", "scenes", "hidden_dim", "loss_weight"):
         if getattr(args, name, None) is not None:
             overrides[name] = getattr(args, name)
     cfg = DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)

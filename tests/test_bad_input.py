@@ -563,7 +563,7 @@ def test_real_process_prints_one_line_and_exits_2(tmp_path):
                           capture_output=True, text=True, env=env, timeout=120, cwd=tmp_path)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.strip() == ("pns: error: unknown dataset 'nope'; valid datasets are: 'argoverse1', "
-                                   "'argoverse2', 'eth_ucy', 'nuscenes', 'world'")
+                                   "'argoverse2', 'eth_ucy', 'nuscenes', 'world', 'world_targets'")
 
 
 # ============================================================================ never a half-written cache

@@ -71,3 +71,25 @@ def test_quick_demo_writes_table_figures_and_checkpoints(tmp_path, capsys):
     for run in ("GATraj", "GATraj_PnS"):
         assert (tmp_path / run / "last.pt").exists() and (tmp_path / run / "metrics.csv").exists()
     assert torch.isfinite(torch.tensor(summary["metrics"]["GATraj+PnS"]["minFDE_20"]))
+
+
+def test_quick_demo_with_laformer_on_target_samples(tmp_path, capsys):
+    summary = run_demo(DemoConfig.quick(out=str(tmp_path), backbone="laformer", scenes=24, epochs=1, hidden_dim=16,
+                                        progress=False))
+    printed = capsys.readouterr().out
+    assert "| LAformer+PnS |" in printed and "target samples" in printed and "--backbone laformer" in printed
+    assert set(summary["metrics"]) == {"LAformer", "LAformer+PnS"} and summary["world"]["dataset"] == "world_targets"
+    # every agent of the test world is a target once: as many predictions as GATraj makes on that world
+    assert summary["world"]["test_agents"] == summary["metrics"]["LAformer"]["num_agents"] > 0
+    assert 0.0 <= summary["metrics"]["LAformer+PnS"]["pns_top1_acc"] <= 1.0
+    for name in ("scene_predictions.png", "predecessor_heatmap.png", "training_curves.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+    assert (tmp_path / "LAformer_PnS" / "last.pt").exists()
+
+
+def test_demo_config_defaults_follow_the_backbone():
+    assert (DemoConfig().epochs, DemoConfig().scenes, DemoConfig().batch_size) == (20, 1200, 16)
+    laf = DemoConfig(backbone="laformer", epochs=3)
+    assert (laf.epochs, laf.scenes, laf.batch_size) == (3, 600, 32)
+    with pytest.raises(ValueError, match="unknown backbone"):
+        DemoConfig(backbone="trajectron")

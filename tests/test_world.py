@@ -267,3 +267,46 @@ def test_eval_scenes_sets_the_size_of_the_val_and_test_splits():
     assert DataSpec.from_dict(spec.to_dict()) == spec
     with pytest.raises(DataError, match="eval_scenes"):
         DataSpec("world", None, eval_scenes=0)
+
+
+def test_world_target_samples_one_per_agent_in_the_target_frame():
+    from pns_plugin.data.vehicle import from_target_frame
+    from pns_plugin.data.world_targets import world_target_samples
+
+    w = generate_world(WorldConfig(num_scenes=6, seed=7))
+    samples = world_target_samples(w)
+    assert len(samples) == w.num_agents
+    for scene in range(w.num_windows):
+        a, b = int(w.offsets[scene]), int(w.offsets[scene + 1])
+        for i in range(a, b):
+            s = samples[i]
+            assert s.sample_id == f"{w.scene_id(scene)}/{i - a}"
+            assert s.agents.shape == (b - a, w.obs_len, 2) and s.agent_mask.all() and s.future_mask.all()
+            np.testing.assert_allclose(s.agents[0, -1], 0.0, atol=1e-6)  # the target is the origin
+            back = from_target_frame(s.agents[0].astype(np.float64), s.origin, s.rotation)
+            np.testing.assert_allclose(back, w.positions[i, : w.obs_len], atol=1e-4)
+            fut = from_target_frame(s.future.astype(np.float64), s.origin, s.rotation)
+            np.testing.assert_allclose(fut, w.positions[i, w.obs_len :], atol=1e-4)
+            others = from_target_frame(s.agents[1:].reshape(-1, 2).astype(np.float64), s.origin, s.rotation)
+            expect = np.delete(w.positions[a:b, : w.obs_len], i - a, axis=0).reshape(-1, 2)
+            np.testing.assert_allclose(others, expect, atol=1e-4)
+            # heading of the target (net observed displacement) points along +y in its frame
+            d = s.agents[0, -1] - s.agents[0, 0]
+            assert d[1] > 0 and abs(d[0]) < 0.5 * d[1]
+
+
+def test_world_targets_dataset_feeds_laformer_with_pns():
+    from pns_plugin.config import PnSConfig
+    from pns_plugin.datasets import DataSpec, backbone_horizon, build_loader, train_transform
+    from pns_plugin.models import ModelSpec, build_model
+
+    spec = DataSpec("world_targets", None, batch_size=8, world={"num_scenes": 10}, eval_scenes=3, seed=2)
+    assert backbone_horizon(spec) == (8, 12) and train_transform(spec) is None
+    loader = build_loader(spec, "test", train=False, progress=False)
+    batch = next(iter(loader))
+    assert batch.agents.shape[0] == 8 and batch.future.shape[1:] == (12, 2)
+    assert len(loader.dataset) == generate_world(WorldConfig(num_scenes=3, seed=2 + 2_000_006)).num_agents
+    model = build_model(ModelSpec("laformer", dict(hidden_dim=16, num_modes=4, obs_len=8, pred_len=12, num_heads=4),
+                                  PnSConfig(loss_weight=0.01).to_dict()))
+    out = model(batch)
+    assert torch.isfinite(out["loss"]) and torch.isfinite(out["pns_loss"])
