@@ -279,8 +279,11 @@ class Trainer:
         self.rank, self.world_size = init_distributed(self.device)
         self.model.to(self.device)
         seed_everything(self.config.seed)
+        # foreach: one multi-tensor update instead of a Python loop over ~100 parameter tensors. On the
+        # CPU (where torch defaults to the loop) it gave bit-identical parameters and 14 % faster steps
+        # for the demo's GATraj+PnS (0.090 -> 0.078 s); on CUDA it is torch's default anyway.
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr,
-                                          weight_decay=self.config.weight_decay)
+                                          weight_decay=self.config.weight_decay, foreach=True)
         cfg = self.config
         if cfg.scheduler == "cosine":
             self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(self.optimizer, max(cfg.epochs, 1), cfg.eta_min)
