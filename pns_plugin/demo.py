@@ -24,7 +24,9 @@ __all__ = ["DemoConfig", "DEMO_WORLD", "compare", "compare_seeds", "run_demo", "
 #: sharp turns of any angle from 30° to 150° either way, 0.3-1.5 m ahead of the successors (long
 #: post-turn stretches), 2-3 corridors per scene with most extra walkers between a successor and its
 #: predecessor, a few forks, mild speed changes after the turn, few distractors, little lateral noise.
-#: Two thirds of the walkers turn during their future; the rest tell where the turns go.
+#: Measured by :func:`~pns_plugin.data.world.world_sanity` on 1,200 scenes: 36 % of the walkers turn
+#: during their future; the final error of constant velocity is 3.53 m, of following the predecessors
+#: (the generator's oracle) 0.81 m.
 DEMO_WORLD = {
     "corridors_per_scene": (2, 3),
     "agents_per_corridor": (3, 5),

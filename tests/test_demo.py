@@ -7,11 +7,11 @@ predecessor structure), 10 epochs x 20 steps of 16 scenes, Adam 8e-3, λ = 0.01,
 split. The six trainings share a pool of two 1-thread processes.
 
 Measured on the 2-core CPU (49 s for all six trainings, including the process start and the
-evaluations; 57 s in a fresh-clone CI run on a busier machine): GATraj+PnS lowered minFDE_20 by 10.1 / 11.9 / 6.2 % on seeds 0 / 1 / 2 (GATraj 0.924 /
-0.922 / 0.908 m -> 0.830 / 0.812 / 0.852 m), minFDE_1 by 47.8 / 29.7 / 37.5 %, and traced the
-Eq. 8 predecessor with 78-79 % top-1 accuracy. The asserted margins are about half the smallest
-measured gains: minFDE_20 at least 3 % lower on every seed (and 5 % on average), minFDE_1 at least
-15 % lower, tracing accuracy at least 60 %.
+evaluations; 57 s in a fresh-clone CI run on a busier machine): GATraj+PnS lowered minFDE_20 by
+10.1 / 11.9 / 6.2 % on seeds 0 / 1 / 2 (GATraj 0.924 / 0.922 / 0.908 m -> 0.830 / 0.812 / 0.852 m),
+minFDE_1 by 47.8 / 29.7 / 37.5 %, and traced the Eq. 8 predecessor with 78-79 % top-1 accuracy.
+The asserted margins are about half the smallest measured gains: minFDE_20 at least 3 % lower on
+every seed (and 5 % on average), minFDE_1 at least 15 % lower, tracing accuracy at least 60 %.
 """
 
 import json
