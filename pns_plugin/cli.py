@@ -99,10 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="the predecessor world: GATraj vs GATraj+PnS, with figures")
     p.add_argument("--out", default="demo_out")
-    p.add_argument("--backbone", default="gatraj", choices=["gatraj", "laformer"])
-    p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--scenes", type=int, default=None, help="training scenes of the generated world")
-    p.add_argument("--hidden-dim", type=int, default=None, help="GATraj width D (default 32)")
+    p.add_argument("--backbone", default="gatraj", choices=["gatraj", "laformer"],
+                   help="gatraj (scene batches) or laformer (map-free, one target-centric sample per agent)")
+    p.add_argument("--epochs", type=int, default=None, help="default 20 (GATraj) / 16 (LAformer)")
+    p.add_argument("--scenes", type=int, default=None,
+                   help="training scenes of the generated world (default 1200 (GATraj) / 600 (LAformer))")
+    p.add_argument("--hidden-dim", type=int, default=None, help="backbone width D (default 32)")
     p.add_argument("--loss-weight", type=float, default=None, help="λ of the PnS loss (default 0.01, see DemoConfig)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="auto")
