@@ -82,6 +82,7 @@ def test_quick_demo_with_laformer_on_target_samples(tmp_path, capsys):
     # every agent of the test world is a target once: as many predictions as GATraj makes on that world
     assert summary["world"]["test_agents"] == summary["metrics"]["LAformer"]["num_agents"] > 0
     assert 0.0 <= summary["metrics"]["LAformer+PnS"]["pns_top1_acc"] <= 1.0
+    assert 0.0 <= summary["metrics"]["LAformer+PnS"]["world_pred_acc"] <= 1.0  # against the generator's truth
     for name in ("scene_predictions.png", "predecessor_heatmap.png", "training_curves.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     assert (tmp_path / "LAformer_PnS" / "last.pt").exists()

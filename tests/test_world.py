@@ -290,6 +290,12 @@ def test_world_target_samples_one_per_agent_in_the_target_frame():
             others = from_target_frame(s.agents[1:].reshape(-1, 2).astype(np.float64), s.origin, s.rotation)
             expect = np.delete(w.positions[a:b, : w.obs_len], i - a, axis=0).reshape(-1, 2)
             np.testing.assert_allclose(others, expect, atol=1e-4)
+            # the true predecessor per step is the row holding that agent's observed trace
+            pred = w.predecessor_ids[i]
+            assert ((s.predecessor_rows >= 0) == (pred >= 0)).all() and (s.predecessor_rows != 0).all()
+            for t in np.flatnonzero(pred >= 0):
+                row = from_target_frame(s.agents[s.predecessor_rows[t]].astype(np.float64), s.origin, s.rotation)
+                np.testing.assert_allclose(row, w.positions[pred[t], : w.obs_len], atol=1e-4)
             # heading of the target (net observed displacement) points along +y in its frame
             d = s.agents[0, -1] - s.agents[0, 0]
             assert d[1] > 0 and abs(d[0]) < 0.5 * d[1]
@@ -306,6 +312,13 @@ def test_world_targets_dataset_feeds_laformer_with_pns():
     batch = next(iter(loader))
     assert batch.agents.shape[0] == 8 and batch.future.shape[1:] == (12, 2)
     assert len(loader.dataset) == generate_world(WorldConfig(num_scenes=3, seed=2 + 2_000_006)).num_agents
+    # predecessor ids index the flattened agent pool: row r of sample b is b * A + r
+    a = batch.agents.shape[1]
+    ids = batch.predecessor_ids
+    assert ids.shape == (8, 12) and (ids >= 0).any()
+    for b in range(8):
+        rows = loader.dataset[b].predecessor_rows
+        assert torch.equal(ids[b], torch.where(torch.from_numpy(rows) >= 0, b * a + torch.from_numpy(rows), -1))
     model = build_model(ModelSpec("laformer", dict(hidden_dim=16, num_modes=4, obs_len=8, pred_len=12, num_heads=4),
                                   PnSConfig(loss_weight=0.01).to_dict()))
     out = model(batch)

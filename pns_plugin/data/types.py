@@ -102,6 +102,9 @@ class VehicleBatch:
         lane_attrs: ``[B, M, F_l]`` per-segment attributes (intersection, turn, traffic control), or ``None``.
         sample_ids: names of the samples, ``len == B``.
         dt: seconds between steps.
+        predecessor_ids: ``[B, T_f]`` long, generated data only (``world_targets``): the target's true
+            predecessor per future step as an index into ``agents.reshape(B * A, T_h, 2)`` (the pool
+            a target-centric adapter flattens), ``-1`` for none; ``None`` for recorded data.
     """
 
     agents: Tensor
@@ -116,6 +119,7 @@ class VehicleBatch:
     lane_attrs: Tensor | None = None
     sample_ids: list[str] = field(default_factory=list)
     dt: float = 0.1
+    predecessor_ids: Tensor | None = None
 
     @property
     def batch_size(self) -> int:

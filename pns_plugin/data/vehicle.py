@@ -149,6 +149,8 @@ class VehicleSample:
         lane_attrs: optional ``[M, F_l]`` float32 per-segment attributes (:data:`LANE_ATTRS`).
         sample_id: name of the sample (file stem, scenario id, ``instance_sample`` token …).
         dt: seconds between steps.
+        predecessor_rows: optional ``[T_f]`` int64 row of ``agents`` that is the target's true
+            predecessor at each future step, ``-1`` for none (generated data only).
     """
 
     agents: np.ndarray
@@ -163,6 +165,7 @@ class VehicleSample:
     lane_attrs: np.ndarray | None = None
     sample_id: str = ""
     dt: float = 0.1
+    predecessor_rows: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.agents = np.asarray(self.agents, dtype=np.float32)
@@ -770,7 +773,17 @@ def collate_vehicle(samples: Sequence[VehicleSample]) -> VehicleBatch:
         lane_attrs=lane_attrs,
         sample_ids=[s.sample_id for s in samples],
         dt=float(samples[0].dt),
+        predecessor_ids=_pool_predecessors(samples, a_max),
     )
+
+
+def _pool_predecessors(samples: Sequence[VehicleSample], a_max: int) -> torch.Tensor | None:
+    """``[B, T_f]`` ``b * A + row`` of each sample's ``predecessor_rows`` (``None`` unless all have them)."""
+    if not samples or any(s.predecessor_rows is None for s in samples):
+        return None
+    rows = np.stack([np.asarray(s.predecessor_rows, dtype=np.int64) for s in samples])
+    pool = rows + (np.arange(len(samples), dtype=np.int64) * a_max)[:, None]
+    return torch.from_numpy(np.where(rows >= 0, pool, -1))
 
 
 # ---------------------------------------------------------------------------------------------

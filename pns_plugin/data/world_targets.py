@@ -28,7 +28,8 @@ def world_target_samples(world: World) -> list[VehicleSample]:
 
     Returns:
         ``N`` samples; sample ``k`` has ``agents [A_s, T_h, 2]`` (target first, then the other agents
-        of its scene in their order), ``future [T_f, 2]`` and ``sample_id "<scene id>/<agent>"``.
+        of its scene in their order), ``future [T_f, 2]``, ``sample_id "<scene id>/<agent>"`` and
+        ``predecessor_rows [T_f]`` (the generator's true predecessor as a row of ``agents``, ``-1``).
     """
     pos = np.asarray(world.positions, dtype=np.float64)
     t_h = world.obs_len
@@ -39,6 +40,10 @@ def world_target_samples(world: World) -> list[VehicleSample]:
         agents = pos[a:b]
         n = b - a
         sid = world.scene_id(scene)
+        pred = world.predecessor_ids[a:b]  # [n, T_f] global agent index, -1 none
+        # row_of[i][j]: row of scene agent j in the sample of target i (target row 0, others in order);
+        # the target itself (used for "none", never a predecessor) maps to -1
+        row_of = [np.where(np.arange(n) == i, -1, np.arange(n) + (np.arange(n) < i)) for i in range(n)]
         for i in range(n):
             order = np.concatenate([[i], np.delete(np.arange(n), i)])
             hist = agents[order, :t_h]
@@ -47,5 +52,6 @@ def world_target_samples(world: World) -> list[VehicleSample]:
                 agents[i, t_h:], np.ones(world.pred_len, dtype=bool), extent=None, dt=world.dt,
                 sample_id=f"{sid}/{i}",
             )
+            sample.predecessor_rows = row_of[i][np.where(pred[i] >= 0, pred[i] - a, i)]
             samples.append(sample)
     return samples
