@@ -143,29 +143,27 @@ def _pick_agent(world) -> tuple[int, int]:
     return 0, 0
 
 
-def _figure_batch(data, test_loader) -> tuple[Any, int]:
+def _figure_batch(data, test_loader, world) -> tuple[Any, int]:
     """One test batch to draw and the row of its successor (a GATraj scene, or a LAformer sample)."""
-    from .datasets import _world_split
-
-    world = _world_split(data, "test")
     scene, agent = _pick_agent(world)
     if data.dataset == "world":
         return test_loader.collate_fn([test_loader.dataset[scene]]), agent
     return test_loader.collate_fn([test_loader.dataset[int(world.offsets[scene]) + agent]]), 0
 
 
-def _view(batch, succ: int) -> tuple[torch.Tensor, torch.Tensor, int, torch.Tensor]:
-    """``(obs [A, T_h, 2], future [A, T_f, 2], successor row, origin [2])`` of the drawn scene.
+def _view(batch, succ: int) -> tuple[torch.Tensor, torch.Tensor, int, torch.Tensor, int]:
+    """``(obs [A, T_h, 2], future [A, T_f, 2], successor row, origin [2], pool offset)`` of the drawn scene.
 
-    A scene batch is drawn as it is; a target-centric sample (row 0 the target, frame of the target)
-    draws its valid agents, with only the target's future known."""
+    A scene batch is drawn as it is (its candidate pool is its agent rows); a target-centric sample
+    (row 0 the target, frame of the target) draws its valid agents, with only the target's future
+    known, and its agent ``r`` is candidate ``succ · A + r`` of the flattened pool."""
     if hasattr(batch, "obs"):
-        return batch.obs.cpu(), batch.future.cpu(), succ, batch.current[succ].cpu()
+        return batch.obs.cpu(), batch.future.cpu(), succ, batch.current[succ].cpu(), 0
     keep = batch.agent_mask[0].any(-1).cpu()
     obs = batch.agents[0].cpu()[keep]
     future = torch.zeros(obs.shape[0], batch.future.shape[1], 2)
     future[0] = batch.future[0].cpu()
-    return obs, future, 0, torch.zeros(2)
+    return obs, future, 0, torch.zeros(2), succ * batch.agents.shape[1]
 
 
 @torch.no_grad()
@@ -176,7 +174,7 @@ def _figures(models: dict, histories: dict, batch, succ: int, out: Path) -> list
     written = []
     fig, axes = viz.new_figure(ncols=len(models), size=(6.5, 6.5))
     heat = None
-    obs, future, row, origin = _view(batch, succ)
+    obs, future, row, origin, offset = _view(batch, succ)
     for ax, (name, model) in zip(axes, models.items()):
         model.eval()
         device = next(model.parameters()).device
@@ -186,8 +184,6 @@ def _figures(models: dict, histories: dict, batch, succ: int, out: Path) -> list
         preds = None
         if is_attached(model):
             trace = pns_output(model)
-            # candidate-pool index -> row of ``obs`` (a sample's pool is its agents, row 0 the target)
-            pool = (lambda c: c) if hasattr(batch, "obs") else (lambda c: c - succ * batch.agents.shape[1])
             top = trace.top_candidates()[succ].cpu()  # [T_f, K]
             top_p = trace.top_probs[succ].cpu()
             best: dict[int, float] = {}
@@ -195,14 +191,14 @@ def _figures(models: dict, histories: dict, batch, succ: int, out: Path) -> list
                 for k in range(top.shape[1]):
                     c = int(top[t, k])
                     if c >= 0:
-                        best[pool(c)] = max(best.get(pool(c), 0.0), float(top_p[t, k]))
+                        best[c - offset] = max(best.get(c - offset, 0.0), float(top_p[t, k]))
             preds = sorted(best.items(), key=lambda x: -x[1])[:3]
             mask = trace.edges.successor_index == succ
             cand = trace.edges.candidate_index[mask].cpu()
             labels = trace.labels[succ].cpu() if trace.labels is not None else None
             rows = {int(e): r for r, e in enumerate(mask.nonzero().flatten().tolist())}
             true_rows = [rows.get(int(e), -1) if int(e) >= 0 else -1 for e in labels] if labels is not None else None
-            heat = (name, trace.probs[mask].cpu(), [f"#{pool(int(c))}" for c in cand], true_rows)
+            heat = (name, trace.probs[mask].cpu(), [f"#{int(c) - offset}" for c in cand], true_rows)
         err = (modes - future[row]).norm(dim=-1)
         viz.plot_scene(ax, obs, future, row, modes, probs, preds,
                        title=f"{name}: minFDE20 {float(err[:, -1].min()):.2f} m")
@@ -230,6 +226,20 @@ def _train_one(name: str, data, spec, train, out: str) -> dict[str, Any]:
     return res
 
 
+def _run_jobs(jobs: list[tuple], workers: int) -> list[dict[str, Any]]:
+    """``_train_one(*job)`` for every job, in ``workers`` spawned processes (``0``: in this one).
+
+    Returns the results in the order of ``jobs``."""
+    if workers <= 0:
+        return [_train_one(*job) for job in jobs]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(_train_one, *job) for job in jobs]
+        return [future.result() for future in futures]
+
+
 def compare(cfg: DemoConfig, verbose: bool = True) -> dict[str, Any]:
     """Train the backbone with and without PnS with the same seed, data and budget; results by name.
 
@@ -239,27 +249,21 @@ def compare(cfg: DemoConfig, verbose: bool = True) -> dict[str, Any]:
 
     Returns:
         ``{"GATraj": res, "GATraj+PnS": res}`` (``"LAformer"``, ``"LAformer+PnS"``) with ``res`` from
-        :func:`pns_plugin.cli.run_training`
-        plus ``wall_time_s``.
+        :func:`pns_plugin.cli.run_training` plus ``wall_time_s``.
     """
+    from dataclasses import replace
+
     data, train, specs = _runs(cfg)
     if verbose:
         mode = "in parallel" if cfg.parallel else "one after the other"
         unit = "scenes" if data.dataset == "world" else "target samples"
         print(f"training {' and '.join(specs)} {mode} on the predecessor world ({cfg.scenes} scenes, "
               f"{cfg.epochs} epochs, batches of {cfg.batch_size} {unit}) ...", flush=True)
-    if not cfg.parallel:
-        return {name: _train_one(name, data, spec, train, cfg.out) for name, spec in specs.items()}
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-    from dataclasses import replace
-
-    quiet = replace(train, progress=False)
-    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {name: pool.submit(_train_one, name, data, spec, train if spec.pns is not None else quiet,
-                                     cfg.out) for name, spec in specs.items()}
-        results = {name: future.result() for name, future in futures.items()}
-    if verbose:
+    # in parallel only the PnS run draws progress bars (two bars on one terminal would interleave)
+    quiet = replace(train, progress=False) if cfg.parallel else train
+    jobs = [(name, data, spec, train if spec.pns is not None else quiet, cfg.out) for name, spec in specs.items()]
+    results = dict(zip(specs, _run_jobs(jobs, 2 if cfg.parallel else 0)))
+    if verbose and cfg.parallel:
         print("  " + ", ".join(f"{name}: {res['wall_time_s']:.0f} s" for name, res in results.items()), flush=True)
     return results
 
@@ -276,25 +280,17 @@ def compare_seeds(cfg: DemoConfig, seeds: Sequence[int], workers: int = 2) -> di
     """
     from dataclasses import replace
 
-    jobs = []
+    keyed = []
     for seed in seeds:
         data, train, specs = _runs(replace(cfg, seed=seed))
         train = replace(train, progress=False)
-        jobs += [(seed, name, data, spec, train, str(Path(cfg.out) / f"seed{seed}")) for name, spec in specs.items()]
+        keyed += [((seed, name), (name, data, spec, train, str(Path(cfg.out) / f"seed{seed}")))
+                  for name, spec in specs.items()]
+    # the slower PnS runs first, so that the pool's queues end at about the same time
+    keyed.sort(key=lambda item: item[1][2].pns is None)
     results: dict[int, dict[str, Any]] = {seed: {} for seed in seeds}
-    if workers <= 0:
-        for seed, name, *args in jobs:
-            results[seed][name] = _train_one(name, *args)
-        return results
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    # the slower GATraj+PnS runs first, so that the pool's two queues end at about the same time
-    jobs.sort(key=lambda job: job[3].pns is None)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [(seed, name, pool.submit(_train_one, name, *args)) for seed, name, *args in jobs]
-        for seed, name, future in futures:
-            results[seed][name] = future.result()
+    for (seed, name), res in zip((key for key, _ in keyed), _run_jobs([job for _, job in keyed], workers)):
+        results[seed][name] = res
     return results
 
 
@@ -318,7 +314,11 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     base_name, pns_name = specs
     torch.set_num_threads(cfg.threads)
     test_loader = build_loader(data, "test", train=False, progress=False)
-    batch, succ = _figure_batch(data, test_loader)
+    # the test world itself: a scene loader keeps it, the target-sample loader only has its samples
+    world = getattr(test_loader, "windows", None)
+    if world is None:
+        world = _world_split(data, "test")
+    batch, succ = _figure_batch(data, test_loader, world)
     figures = _figures(models, histories, batch, succ, out)
 
     base, pns = results[base_name]["eval"], results[pns_name]["eval"]
@@ -326,7 +326,7 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     improvement = {k: 100.0 * (base[k] - pns[k]) / base[k] for k in keys}
     summary = {
         "backbone": cfg.backbone,
-        "world": {"train_scenes": cfg.scenes, "test_scenes": len(_world_split(data, "test").offsets) - 1,
+        "world": {"train_scenes": cfg.scenes, "test_scenes": world.num_windows,
                   "test_agents": int(base["num_agents"]), "seed": cfg.seed, "dataset": data.dataset},
         "budget": {"epochs": cfg.epochs, "batch_size": cfg.batch_size, "lr": cfg.lr, "hidden_dim": cfg.hidden_dim,
                    "loss_weight": cfg.loss_weight,
