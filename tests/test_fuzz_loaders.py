@@ -231,7 +231,7 @@ _LANES = json.dumps({"lane_segments": {"1": _LANE}})
 @FUZZ
 @given(st.data())
 def test_argoverse2_on_mutated_scenarios(data):
-    pytest.importorskip("pyarrow")
+    pytest.importorskip("pyarrow", reason="pyarrow (extra 'argoverse') reads Argoverse 2 parquet files")
     from pns_plugin.data import argoverse2 as av2
 
     cols = _av2_columns()
@@ -309,7 +309,7 @@ def test_argoverse2_map_on_random_json(obj):
 @FUZZ
 @given(st.binary(max_size=300))
 def test_argoverse2_scenario_on_random_bytes(data):
-    pytest.importorskip("pyarrow")
+    pytest.importorskip("pyarrow", reason="pyarrow (extra 'argoverse') reads Argoverse 2 parquet files")
     from pns_plugin.data import argoverse2 as av2
 
     path = _write("scenario_bytes.parquet", data)
