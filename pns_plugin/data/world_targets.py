@@ -41,9 +41,6 @@ def world_target_samples(world: World) -> list[VehicleSample]:
         n = b - a
         sid = world.scene_id(scene)
         pred = world.predecessor_ids[a:b]  # [n, T_f] global agent index, -1 none
-        # row_of[i][j]: row of scene agent j in the sample of target i (target row 0, others in order);
-        # the target itself (used for "none", never a predecessor) maps to -1
-        row_of = [np.where(np.arange(n) == i, -1, np.arange(n) + (np.arange(n) < i)) for i in range(n)]
         for i in range(n):
             order = np.concatenate([[i], np.delete(np.arange(n), i)])
             hist = agents[order, :t_h]
@@ -52,6 +49,9 @@ def world_target_samples(world: World) -> list[VehicleSample]:
                 agents[i, t_h:], np.ones(world.pred_len, dtype=bool), extent=None, dt=world.dt,
                 sample_id=f"{sid}/{i}",
             )
-            sample.predecessor_rows = row_of[i][np.where(pred[i] >= 0, pred[i] - a, i)]
+            row = np.empty(n, dtype=np.int64)
+            row[order] = np.arange(n)  # row of each scene agent in this sample
+            row[i] = -1  # the target is never its own predecessor; "none" (-1) is looked up here too
+            sample.predecessor_rows = row[np.where(pred[i] >= 0, pred[i] - a, i)]
             samples.append(sample)
     return samples
