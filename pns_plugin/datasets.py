@@ -9,7 +9,8 @@ from typing import Any
 import torch
 from torch.utils.data import DataLoader
 
-__all__ = ["DataSpec", "DATASETS", "build_loader", "train_transform", "protocol_card", "backbone_horizon"]
+__all__ = ["DataSpec", "DATASETS", "build_loader", "world_split", "train_transform", "protocol_card",
+           "backbone_horizon"]
 
 #: dataset name → the batch type its loaders produce.
 DATASETS = {
@@ -103,10 +104,10 @@ def _scene_windows(spec: DataSpec, split: str, progress: bool):
 
         return load_eth_ucy(spec.subset, split, spec.protocol, spec.data_root, min_agents=spec.min_agents,
                             progress=progress)
-    return _world_split(spec, split)
+    return world_split(spec, split)
 
 
-def _world_split(spec: DataSpec, split: str):
+def world_split(spec: DataSpec, split: str):
     """The generated world's split (``world`` and ``world_targets``)."""
     from .data.world import WorldConfig, make_world_splits
 
@@ -135,7 +136,7 @@ def _vehicle_samples(spec: DataSpec, split: str, progress: bool) -> list:
     if spec.dataset == "world_targets":
         from .data.world_targets import world_target_samples
 
-        return world_target_samples(_world_split(spec, split))
+        return world_target_samples(world_split(spec, split))
     if spec.dataset == "argoverse1":
         from .data.argoverse1 import load_argoverse1
 

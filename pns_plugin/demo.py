@@ -297,7 +297,7 @@ def compare_seeds(cfg: DemoConfig, seeds: Sequence[int], workers: int = 2) -> di
 def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     """Train both models, evaluate, write ``metrics.json``, checkpoints and figures; return the results."""
     from .checkpoint import load_checkpoint_file
-    from .datasets import _world_split, build_loader
+    from .datasets import build_loader, world_split
     from .models import build_model
     from .training import resolve_device
 
@@ -317,7 +317,7 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     # the test world itself: a scene loader keeps it, the target-sample loader only has its samples
     world = getattr(test_loader, "windows", None)
     if world is None:
-        world = _world_split(data, "test")
+        world = world_split(data, "test")
     batch, succ = _figure_batch(data, test_loader, world)
     figures = _figures(models, histories, batch, succ, out)
 

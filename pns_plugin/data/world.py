@@ -530,6 +530,7 @@ def generate_world(config: WorldConfig | None = None, **overrides: Any) -> World
     c_pred = has_pred[c_scene]
     start = rng.uniform(0.25, 0.75, size=(C, 2)) * cfg.scene_size  # start of the turn
     h_lo, h_hi = cfg.heading_range
+    # the full circle draws exactly as before heading_range existed (180 * π/180 is not exactly π)
     theta0 = rng.uniform(-math.pi, math.pi, size=C) if (h_lo, h_hi) == (-180.0, 180.0) else (
         rng.uniform(h_lo * rad, h_hi * rad, size=C))
     radius = rng.uniform(*cfg.turn_radius, size=C)
