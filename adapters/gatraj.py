@@ -1,4 +1,4 @@
-"""PnS adapter for :class:`backbones.gatraj.GATraj` (entry point ``gatraj`` of group ``pns_plugin``).
+"""PnS adapter for :class:`pns_backbones.gatraj.GATraj` (entry point ``gatraj`` of group ``pns_plugin``).
 
 Where GATraj keeps what PnS needs:
 
@@ -29,9 +29,9 @@ __all__ = ["GATrajAdapter", "pns_get_adapter", "pns_adapter_info", "is_gatraj"]
 
 
 def is_gatraj(model: Any) -> bool:
-    """Whether ``model`` is a :class:`backbones.gatraj.GATraj` (checked without importing it)."""
+    """Whether ``model`` is a :class:`pns_backbones.gatraj.GATraj` (checked without importing it)."""
     cls = type(model)
-    return cls.__name__ == "GATraj" and cls.__module__.startswith("backbones.gatraj")
+    return cls.__name__ == "GATraj" and cls.__module__.startswith("pns_backbones.gatraj")
 
 
 def _successor_arg(args: tuple, kwargs: dict) -> Tensor:

@@ -1,4 +1,4 @@
-"""PnS adapter for ``backbones.laformer.LAformer`` (entry point ``laformer`` of the ``pns_plugin`` group).
+"""PnS adapter for ``pns_backbones.laformer.LAformer`` (entry point ``laformer`` of the ``pns_plugin`` group).
 
 Loading the plugin imports only the PnS core (no backbone): models are claimed by class name and module.
 
@@ -20,7 +20,7 @@ Where PnS plugs into LAformer:
   concatenates the lane context ``g_att`` after it);
 - **loss**: the core default: ``loss += λ · L_PnS`` and ``pns_loss = L_PnS`` (unweighted).
 
-``python -m adapters.laformer`` prints the parameter counts of the paper's four configurations.
+``python -m pns_adapters.laformer`` prints the parameter counts of the paper's four configurations.
 """
 
 from __future__ import annotations
@@ -31,19 +31,19 @@ import torch
 
 from pns_plugin import hookimpl
 from pns_plugin.adapter import AdapterInfo, ForwardContext, PnSAdapter
-from pns_plugin.edges import CandidateEdges
-from pns_plugin.module import PnSInputs
+from pns_plugin.core.edges import CandidateEdges
+from pns_plugin.core.module import PnSInputs
 
 __all__ = [
     "LAformerAdapter", "pns_get_adapter", "pns_adapter_info", "is_laformer",
     "parameter_counts", "print_parameter_counts",
 ]
 
-_BACKBONE_MODULE = "backbones.laformer"
+_BACKBONE_MODULE = "pns_backbones.laformer"
 
 
 def is_laformer(model: Any) -> bool:
-    """Whether ``model`` is a ``backbones.laformer.LAformer`` (checked by name: no import needed)."""
+    """Whether ``model`` is a ``pns_backbones.laformer.LAformer`` (checked by name: no import needed)."""
     cls = type(model)
     return cls.__name__ == "LAformer" and (
         cls.__module__ == _BACKBONE_MODULE or cls.__module__.startswith(_BACKBONE_MODULE + ".")
@@ -130,7 +130,7 @@ class LAformerAdapter(PnSAdapter):
 
 @hookimpl
 def pns_get_adapter(model: Any) -> PnSAdapter | None:
-    """Claim ``backbones.laformer.LAformer`` models."""
+    """Claim ``pns_backbones.laformer.LAformer`` models."""
     return LAformerAdapter() if is_laformer(model) else None
 
 
@@ -158,12 +158,13 @@ def parameter_counts(
     refinement: bool = False,
     **pns_config: Any,
 ) -> dict[str, dict[str, int]]:
-    """Per-block counts (:func:`backbones.laformer.count_parameters`) of the four configurations.
+    """Per-block counts (:func:`pns_backbones.laformer.count_parameters`) of the four configurations.
 
     Defaults are the nuScenes setting (``D = 64``, 5 modes, 5 + 12 steps, top-2 lanes). ``pns_config``
     goes to :func:`pns_plugin.attach` for the +PnS configurations.
     """
-    from backbones.laformer import LAformer, count_parameters
+    from pns_backbones.laformer import LAformer, count_parameters
+
     from pns_plugin import attach
 
     out: dict[str, dict[str, int]] = {}

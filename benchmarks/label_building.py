@@ -1,4 +1,4 @@
-"""Label building: ``pns_plugin.labels.predecessor_labels`` vs a straightforward Python loop.
+"""Label building: ``pns_plugin.core.labels.predecessor_labels`` vs a straightforward Python loop.
 
     python -m benchmarks.label_building           # default run (~1 min)
     python -m benchmarks.label_building --smoke   # seconds
@@ -109,12 +109,13 @@ def _capture(model, batch):
 
 
 def batches(root: str | None, seed: int, smoke: bool) -> dict[str, Any]:
+    from pns_backbones.gatraj import GATraj
+    from pns_backbones.laformer import LAformer
+
     import pns_plugin
-    from backbones.gatraj import GATraj
-    from backbones.laformer import LAformer
     from benchmarks.latency import laformer_batches
     from benchmarks.scaling import crowd, pns_inputs
-    from pns_plugin.data.eth_ucy import SceneDataset, collate_scenes, load_eth_ucy
+    from pns_plugin.data.pedestrian.eth_ucy import SceneDataset, collate_scenes, load_eth_ucy
 
     out = {}
     b = 4 if smoke else 32
@@ -136,7 +137,7 @@ def batches(root: str | None, seed: int, smoke: bool) -> dict[str, Any]:
 
 
 def run_case(inputs, cfg, vec_repeats: int, loop_repeats: int, torch_loop: bool) -> dict[str, Any]:
-    from pns_plugin.labels import predecessor_labels
+    from pns_plugin.core.labels import predecessor_labels
 
     args = (inputs.edges, inputs.successor_future, inputs.candidate_trace, inputs.candidate_trace_mask,
             inputs.future_mask, cfg.distance, cfg.label_max_distance)

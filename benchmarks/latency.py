@@ -6,7 +6,7 @@
 Data (real): GATraj gets ``B`` scenes (observation windows) of the ETH/UCY zara2 *test* split
 (GATraj protocol), drawn with a seeded permutation, observed steps only (pure inference: no ground
 truth, so neither model computes a loss or labels). LAformer gets ``B`` Argoverse 2 samples from
-:func:`pns_plugin.data.argoverse2.multi_target_samples` (74 target windows with their HD-map lanes,
+:func:`pns_plugin.data.vehicle.argoverse2.multi_target_samples` (74 target windows with their HD-map lanes,
 10 Hz, 20 observed + 30 future steps; for ``B > 74`` the seeded permutation repeats). LAformer's
 forward always computes its loss from the batch's future, so all four LAformer variants do (and
 the +PnS ones build their predecessor labels too): like for like.
@@ -41,7 +41,7 @@ TARGET_STAT = "paired_median_ratio"
 
 # ----------------------------------------------------------------------------------------- data
 def gatraj_batches(root: str | None, sizes: list[int], seed: int, with_future: bool = False) -> dict[int, Any]:
-    from pns_plugin.data.eth_ucy import SceneDataset, collate_scenes, load_eth_ucy
+    from pns_plugin.data.pedestrian.eth_ucy import SceneDataset, collate_scenes, load_eth_ucy
     from pns_plugin.data.types import SceneBatch
 
     windows = load_eth_ucy("zara2", "test", "gatraj", root, progress=False)
@@ -58,9 +58,9 @@ def gatraj_batches(root: str | None, sizes: list[int], seed: int, with_future: b
 
 
 def laformer_batches(root: str | None, sizes: list[int], seed: int) -> tuple[dict[int, Any], int]:
-    from pns_plugin.data.argoverse2 import DATASET_DIR, multi_target_samples
     from pns_plugin.data.roots import resolve_data_root
-    from pns_plugin.data.vehicle import collate_vehicle
+    from pns_plugin.data.vehicle.argoverse2 import DATASET_DIR, multi_target_samples
+    from pns_plugin.data.vehicle.dataset import collate_vehicle
 
     samples = []
     for parquet in sorted((resolve_data_root(root) / DATASET_DIR).glob("*/scenario_*.parquet")):
@@ -70,15 +70,16 @@ def laformer_batches(root: str | None, sizes: list[int], seed: int) -> tuple[dic
 
 
 def gatraj_pairs(batch) -> int:
-    from backbones.common.neighbors import box_graph
+    from pns_backbones.common.neighbors import box_graph
 
     return int(box_graph(batch.current, batch.batch, 10.0).shape[1])
 
 
 # ----------------------------------------------------------------------------------------- models
 def build_gatraj(seed: int) -> dict[str, torch.nn.Module]:
+    from pns_backbones.gatraj import GATraj
+
     import pns_plugin
-    from backbones.gatraj import GATraj
 
     models = {}
     for name, pns in (("GATraj", False), ("GATraj+PnS", True)):
@@ -91,8 +92,9 @@ def build_gatraj(seed: int) -> dict[str, torch.nn.Module]:
 
 
 def build_laformer(seed: int) -> dict[str, torch.nn.Module]:
+    from pns_backbones.laformer import LAformer
+
     import pns_plugin
-    from backbones.laformer import LAformer
 
     models = {}
     for name, use_map, pns in (("LAformer", False, False), ("LAformer+PnS", False, True),
@@ -135,7 +137,7 @@ def stage_breakdown(model: torch.nn.Module, batch, device, calls: int = 5) -> di
     ``pns_module`` is the whole ``model.pns`` call; ``other`` is what the listed stages leave of it
     (inputs check, pair layout, softmax, top-K, loss, accuracy).
     """
-    import pns_plugin.module as pns_module_mod
+    import pns_plugin.core.module as pns_module_mod
 
     pns = model.pns
     spans: dict[str, list[float]] = {}

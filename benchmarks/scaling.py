@@ -7,7 +7,7 @@ The scene: ``N`` random walkers in one square of side ``sqrt(N / density)`` at a
 **0.5 person / m²** (``--density``), 20-step tracks at 2.5 Hz (8 observed + 12 future, ETH/UCY's
 rate): each walker starts at a uniform position with a random heading and a speed drawn from
 N(1.3, 0.2²) m/s, and its heading and speed then perform a random walk (σ = 0.15 rad, 0.05 m/s per
-step). Candidate pairs are GATraj's neighbourhood graph (``backbones.common.neighbors.box_graph``,
+step). Candidate pairs are GATraj's neighbourhood graph (``pns_backbones.common.neighbors.box_graph``,
 10 m L∞ box at the last observed step), so the cost grows with the number of pairs, which grows
 slightly faster than ``N`` here (fewer agents sit near the border in a bigger square).
 
@@ -59,7 +59,8 @@ def crowd(n: int, density: float = 0.5, seed: int = 0, steps: int = OBS_LEN + PR
 
 def pns_inputs(pos: torch.Tensor, seed: int = 0):
     """What the GATraj adapter would hand PnS for this scene (random encodings, real geometry)."""
-    from backbones.common.neighbors import box_graph
+    from pns_backbones.common.neighbors import box_graph
+
     from pns_plugin import CandidateEdges, PnSInputs
 
     n = pos.shape[0]
@@ -97,8 +98,9 @@ def timed_with_memory(fn, repeats: int, device) -> dict[str, Any]:
 
 
 def run_size(n: int, args, device, warm: bool) -> dict[str, Any]:
+    from pns_backbones.gatraj import GATraj
+
     import pns_plugin
-    from backbones.gatraj import GATraj
     from pns_plugin import PnSModule
     from pns_plugin.data.types import SceneBatch
 

@@ -5,7 +5,7 @@
 
 Setting: the real zara2 *train* split of the GATraj protocol (SR-LSTM files, leave-one-out), 32
 scenes per batch, the trainer's GATraj preset (Adam 5e-4, cosine, clip 1.0) and augmentation
-(random rotation), through the shared :class:`pns_plugin.training.Trainer` (``train_step``: seed,
+(random rotation), through the shared :class:`pns_plugin.engine.trainer.Trainer` (``train_step``: seed,
 augmentation, forward, backward, clipping, optimiser step). The DataLoader is the one
 ``pns train`` uses (``num_workers = 0``: loading happens in the training process).
 
@@ -13,7 +13,7 @@ Each model runs ``--rounds`` rounds of ``--steps`` steps (4 × 8; at the non-hea
 setting at most 2 × 6), the models alternating round by round (interleaved), after ``--warmup``
 untimed steps. Per step we time (wall clock, CUDA synchronised):
 data loading (``next(loader)`` + ``.to(device)``), the whole train step, and — with PnS — the
-time inside :func:`pns_plugin.labels.predecessor_labels` (a timer wrapped around the module's
+time inside :func:`pns_plugin.core.labels.predecessor_labels` (a timer wrapped around the module's
 reference to it). **Time per epoch is extrapolated**: mean (data + step) time × batches per epoch
 (``max_steps_per_epoch`` bounds the measured part; the full epoch is not run). A short
 ``torch.profiler`` pass over PnS training steps lists the top operators by self CPU time.
@@ -35,10 +35,10 @@ HEADLINE_THREADS = 1
 
 
 class LabelTimer:
-    """Wraps ``pns_plugin.module.predecessor_labels`` with a :class:`common.Stopwatch`."""
+    """Wraps ``pns_plugin.core.module.predecessor_labels`` with a :class:`common.Stopwatch`."""
 
     def __init__(self, device) -> None:
-        import pns_plugin.module as module
+        import pns_plugin.core.module as module
 
         self.module, self.original = module, module.predecessor_labels
         self.watch = common.Stopwatch(device)
@@ -61,10 +61,13 @@ class Runner:
     """One model with its trainer and an endless iterator over its training loader."""
 
     def __init__(self, name: str, pns: bool, spec, device, seed: int, max_steps: int) -> None:
+        from pns_backbones.gatraj import GATraj
+
         import pns_plugin
-        from backbones.gatraj import GATraj
-        from pns_plugin.datasets import build_loader, train_transform
-        from pns_plugin.training import TrainConfig, Trainer
+        from pns_plugin.data.registry import build_loader
+        from pns_plugin.data.transforms import train_transform
+        from pns_plugin.engine.config import TrainConfig
+        from pns_plugin.engine.trainer import Trainer
 
         torch.manual_seed(seed)
         model = GATraj()
@@ -197,7 +200,7 @@ def main(argv: list[str] | None = None) -> dict:
         args.rounds, args.steps, args.warmup, args.profile_steps = 2, 1, 1, 1
     device = torch.device(args.device)
     from pns_plugin import PnSConfig
-    from pns_plugin.datasets import DataSpec
+    from pns_plugin.data.spec import DataSpec
 
     spec = DataSpec(dataset="eth_ucy", subset="zara2", protocol="gatraj", data_root=common.data_root(args.data_root),
                     batch_size=args.batch_size, min_agents=1, num_workers=0, seed=args.seed)

@@ -5,15 +5,15 @@
 backbone that a registered adapter claims; ``pns_plugin.detach(model)`` removes it again.
 """
 
-from .adapter import AdapterInfo, ForwardContext, PnSAdapter
-from .attach import AttachError, attach, detach, is_attached, pns_loss_of, pns_output, pns_state_dict
-from .config import PnSConfig
-from .edges import CandidateEdges
-from .hookspecs import hookimpl, hookspec
-from .labels import filter_candidates, predecessor_labels
-from .loss import pns_loss, tracing_accuracy
-from .module import PnSInputs, PnSModule, PnSOutput
-from .registry import (
+from pns_plugin.adapter import AdapterInfo, ForwardContext, PnSAdapter
+from pns_plugin.attach import AttachError, attach, detach, is_attached, pns_loss_of, pns_output, pns_state_dict
+from pns_plugin.core.config import PnSConfig
+from pns_plugin.core.edges import CandidateEdges
+from pns_plugin.core.labels import filter_candidates, predecessor_labels
+from pns_plugin.core.loss import pns_loss, tracing_accuracy
+from pns_plugin.core.module import PnSInputs, PnSModule, PnSOutput
+from pns_plugin.hookspecs import hookimpl, hookspec
+from pns_plugin.registry import (
     UnknownModelError,
     find_adapter,
     get_plugin_manager,

@@ -2,6 +2,6 @@
 
 import sys
 
-from .cli import main
+from pns_plugin.apps.cli import main
 
 sys.exit(main())

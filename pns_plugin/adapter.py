@@ -9,7 +9,7 @@ from typing import Any
 
 from torch import Tensor, nn
 
-from .module import PnSInputs, PnSOutput
+from pns_plugin.core.module import PnSInputs, PnSOutput
 
 __all__ = ["PnSAdapter", "AdapterInfo", "ForwardContext"]
 

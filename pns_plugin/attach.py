@@ -7,10 +7,10 @@ from typing import Any
 
 from torch import nn
 
-from .adapter import ForwardContext, PnSAdapter
-from .config import PnSConfig
-from .module import PnSModule, PnSOutput
-from .registry import find_adapter
+from pns_plugin.adapter import ForwardContext, PnSAdapter
+from pns_plugin.core.config import PnSConfig
+from pns_plugin.core.module import PnSModule, PnSOutput
+from pns_plugin.registry import find_adapter
 
 __all__ = ["attach", "detach", "is_attached", "pns_output", "pns_loss_of", "pns_state_dict", "AttachError"]
 

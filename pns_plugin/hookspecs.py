@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 import pluggy
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .adapter import AdapterInfo, PnSAdapter
+    from pns_plugin.adapter import AdapterInfo, PnSAdapter
 
 __all__ = ["hookspec", "hookimpl", "PROJECT_NAME", "ENTRY_POINT_GROUP"]
 

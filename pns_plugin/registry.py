@@ -10,8 +10,8 @@ from typing import Any
 
 import pluggy
 
-from . import hookspecs
-from .adapter import AdapterInfo, PnSAdapter
+from pns_plugin import hookspecs
+from pns_plugin.adapter import AdapterInfo, PnSAdapter
 
 __all__ = [
     "get_plugin_manager", "register", "unregister", "list_adapters", "find_adapter", "reload_plugins",

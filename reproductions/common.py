@@ -1,11 +1,11 @@
 """Shared machinery of the reproduction scripts: flags, budgets, cached runs, mean ± std, Markdown/JSON reports.
 
 A script builds :class:`Row` objects (one per row of the paper's table), each with the paper's cells
-(from :mod:`reproductions.paper_numbers`), a :class:`Measurement` (or a status saying why it was not
+(from :mod:`pns_reproductions.paper_numbers`), a :class:`Measurement` (or a status saying why it was not
 run, or that it is quoted from the literature), and hands them to :class:`Report`, which writes
 ``table<N>.md`` and ``table<N>.json``.
 
-Training + evaluation always go through :func:`pns_plugin.cli.run_training`. Identical configurations
+Training + evaluation always go through :func:`pns_plugin.engine.run.run_training`. Identical configurations
 (same data, model, optimisation settings, seed, K values and rule) are trained once: their results are
 kept in ``<work-dir>/<label>-<hash>/reproduction.json`` and reused by every table that needs them (e.g.
 the default LAformer+PnS run is the "PT on" row of Table 5, the k = 2 row of Table 6, the L2 row of
@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .paper_numbers import PAPER_INCONSISTENCIES, PaperNumber, paper, table
+from pns_reproductions.paper_numbers import PAPER_INCONSISTENCIES, PaperNumber, paper, table
 
 __all__ = [
     "REPO_ROOT", "DEFAULT_RESULTS", "DEFAULT_WORK", "VEHICLE_KS", "Budget", "Measurement", "Row", "Effect",
@@ -100,7 +100,7 @@ class Budget:
 def make_parser(number: int, description: str, datasets: tuple[str, ...] = (), default_dataset: str | None = None,
                 trains: bool = True) -> argparse.ArgumentParser:
     """The flags every script shares (plus ``--dataset`` when the table can run on several datasets)."""
-    p = argparse.ArgumentParser(prog=f"python -m reproductions.table{number}", description=description)
+    p = argparse.ArgumentParser(prog=f"python -m pns_reproductions.table{number}", description=description)
     p.add_argument("--data-root", default=None, help="data folder (default: $PNS_DATA_ROOT)")
     if datasets:
         p.add_argument("--dataset", default=default_dataset or datasets[0], choices=list(datasets))
@@ -178,23 +178,19 @@ def resolve_budget(args: argparse.Namespace, backbone: str, default: Budget) -> 
 
 
 def train_config(backbone: str, budget: Budget, seed: int, device: str, progress: bool = False):
-    """The backbone's published optimiser preset (``pns_plugin.cli``), fitted to ``budget``.
+    """The backbone's published optimiser preset (``TrainConfig.preset``), fitted to ``budget``.
 
     LAformer's multistep milestones (16, 32, 48 of 50 epochs) are scaled to the budget's epochs.
     """
-    from pns_plugin.cli import GATRAJ_DEFAULTS, LAFORMER_DEFAULTS
-    from pns_plugin.training import TrainConfig
+    from pns_plugin.engine.config import TrainConfig
 
-    preset = GATRAJ_DEFAULTS if backbone == "gatraj" else LAFORMER_DEFAULTS
-    milestones = tuple(preset.get("milestones", ()))
-    if milestones and budget.epochs != preset["epochs"]:
-        scaled = {max(1, round(m * budget.epochs / preset["epochs"])) for m in milestones}
+    preset = TrainConfig.preset(backbone)
+    milestones = preset.milestones
+    if milestones and budget.epochs != preset.epochs:
+        scaled = {max(1, round(m * budget.epochs / preset.epochs)) for m in milestones}
         milestones = tuple(sorted(m for m in scaled if m < budget.epochs))
-    return TrainConfig(
-        epochs=budget.epochs, lr=preset["lr"], eta_min=preset["eta_min"], scheduler=preset["scheduler"],
-        milestones=milestones, gamma=preset.get("gamma", 0.3), clip=preset["clip"], seed=seed, device=device,
-        max_steps_per_epoch=budget.max_steps_per_epoch, progress=progress,
-    )
+    return TrainConfig.preset(backbone, epochs=budget.epochs, milestones=milestones, seed=seed, device=device,
+                              max_steps_per_epoch=budget.max_steps_per_epoch, progress=progress)
 
 
 # ------------------------------------------------------------------------------------------- runs
@@ -209,7 +205,7 @@ def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: 
     Returns ``{"eval", "card", "wall_s", "reused", "run_dir", "last_epoch", "git_commit"}``. The cache key is
     the configuration, not the code: pass ``reuse=False`` (``--no-reuse``) after changing a backbone.
     """
-    from pns_plugin.cli import run_training
+    from pns_plugin.engine.run import run_training
 
     cfg_key = {k: v for k, v in cfg.to_dict().items() if k != "progress"}
     data_key = {k: v for k, v in data.to_dict().items() if k not in ("num_workers",)}
@@ -330,7 +326,7 @@ def eth_ucy_available(root: Path | None, protocol: str) -> str | None:
 
 def vehicle_data(args: argparse.Namespace, budget: Budget, rate_hz: int = 2):
     """``(DataSpec | None, description, not-run reason | None)`` for ``--dataset`` (argoverse1 / nuscenes)."""
-    from pns_plugin.datasets import DataSpec
+    from pns_plugin.data.spec import DataSpec
 
     root = data_root_or_none(args.data_root)
     dataset = getattr(args, "dataset", "argoverse1")
@@ -352,8 +348,8 @@ def vehicle_data(args: argparse.Namespace, budget: Budget, rate_hz: int = 2):
 
 def laformer_spec(data, num_modes: int, use_map: bool = False, pns=None, refinement: bool = False):
     """A LAformer ``ModelSpec`` for ``data``'s horizon (``pns``: a ``PnSConfig`` or ``None``)."""
-    from pns_plugin.datasets import backbone_horizon
-    from pns_plugin.models import ModelSpec
+    from pns_plugin.data.registry import backbone_horizon
+    from pns_plugin.engine.models import ModelSpec
 
     obs_len, pred_len = backbone_horizon(data)
     kwargs: dict[str, Any] = dict(hidden_dim=64, num_modes=num_modes, obs_len=obs_len, pred_len=pred_len,
@@ -420,7 +416,7 @@ class Row:
     Attributes:
         label: the row as shown (usually the paper's row label).
         table: the paper table the ``paper_row`` cells come from (``None``: no paper row).
-        paper_row: row label in :mod:`reproductions.paper_numbers`.
+        paper_row: row label in :mod:`pns_reproductions.paper_numbers`.
         status: ``"measured"``, ``"quoted"`` (literature row, nothing run) or ``"not run: <reason>"``.
         measurement: our numbers (``None`` unless measured).
         standin: ``True`` when the measurement is on a different dataset than the paper's (it then goes to the
@@ -673,12 +669,12 @@ def _command(number: int | None, argv: list[str]) -> str:
     tail = (" " + " ".join(argv)) if argv else ""
     if number is None:
         return "python -m reproductions" + tail
-    return f"pns reproduce {number}{tail}  (= python -m reproductions.table{number}{tail})"
+    return f"pns reproduce {number}{tail}  (= python -m pns_reproductions.table{number}{tail})"
 
 
 def base_setup(args: argparse.Namespace, budget: Budget | None, **extra: Any) -> dict[str, Any]:
     """The setup block of a report (shown at the top of the Markdown and in every row's card)."""
-    from pns_plugin.training import resolve_device
+    from pns_plugin.engine.runtime import resolve_device
 
     device = str(resolve_device(args.device))
     commit = git_commit()

@@ -23,11 +23,11 @@ ORDER = (1, 3, 9, 5, 2, 4, 6, 7, 8, 10)
 
 
 def _module(number: int):
-    return importlib.import_module(f"reproductions.table{number}")
+    return importlib.import_module(f"pns_reproductions.table{number}")
 
 
 def _out_dir(rest: list[str]) -> Path:
-    from .common import DEFAULT_RESULTS, DEFAULT_WORK
+    from pns_reproductions.common import DEFAULT_RESULTS, DEFAULT_WORK
 
     p = argparse.ArgumentParser(add_help=False)
     p.add_argument("--out", default=None)
@@ -63,8 +63,8 @@ def run_all(rest: list[str], tables=ORDER) -> int:
 
 def write_summary(out: Path, results: list[dict], rest: list[str], wall: float) -> Path:
     """``summary.md`` + ``summary.json``: per table its status, wall time, row counts and headline effects."""
-    from .common import git_commit
-    from .paper_numbers import table
+    from pns_reproductions.common import git_commit
+    from pns_reproductions.paper_numbers import table
 
     entries = []
     for r in sorted(results, key=lambda r: r["table"]):

@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 import time
 
-from .common import (
+from pns_reproductions.common import (
     Budget,
     Effect,
     Measurement,
@@ -27,7 +27,7 @@ from .common import (
     percent_improvement_row,
     resolve_budget,
 )
-from .paper_numbers import ETH_UCY_SUBSETS, table
+from pns_reproductions.paper_numbers import ETH_UCY_SUBSETS, table
 
 NUMBER = 1
 DEFAULT_BUDGET = Budget("default", epochs=4, max_steps_per_epoch=50, batch_size=16)
@@ -58,15 +58,15 @@ def selected_subsets(args) -> tuple[str, ...]:
 
 
 def gatraj_spec(pns: bool):
-    from pns_plugin.config import PnSConfig
-    from pns_plugin.models import ModelSpec
+    from pns_plugin.core.config import PnSConfig
+    from pns_plugin.engine.models import ModelSpec
 
     return ModelSpec("gatraj", dict(hidden_dim=64, num_modes=20, obs_len=8, pred_len=12),
                      PnSConfig().to_dict() if pns else None)
 
 
 def eth_spec(args, subset: str, budget: Budget):
-    from pns_plugin.datasets import DataSpec
+    from pns_plugin.data.spec import DataSpec
 
     root = data_root_or_none(args.data_root)
     return DataSpec("eth_ucy", subset, args.protocol, str(root) if root else None, batch_size=budget.batch_size,

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import sys
 
-from .common import Effect, Variant, simple_vehicle_table
+from pns_reproductions.common import Effect, Variant, simple_vehicle_table
 
 NUMBER = 10
 
 
 def variants():
-    from pns_plugin.config import PnSConfig
+    from pns_plugin.core.config import PnSConfig
 
     return [Variant("no threshold", "no threshold", PnSConfig()),
             Variant("threshold", "threshold", PnSConfig.paper_thresholds())]

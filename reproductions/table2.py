@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 import time
 
-from .common import (
+from pns_reproductions.common import (
     DEFAULT_VEHICLE_BUDGET,
     Effect,
     Report,
@@ -24,14 +24,14 @@ from .common import (
     vehicle_parser,
     vehicle_setup,
 )
-from .paper_numbers import table
+from pns_reproductions.paper_numbers import table
 
 NUMBER = 2
 METRICS = ["minADE_5", "minADE_10"]
 
 
 def variants():
-    from pns_plugin.config import PnSConfig
+    from pns_plugin.core.config import PnSConfig
 
     return [Variant("LAformer", "LAformer"), Variant("LAformer+PnS", "LAformer+PnS", PnSConfig()),
             Variant("LAformer+HD", "LAformer+HD", None, use_map=True),

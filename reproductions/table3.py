@@ -12,9 +12,19 @@ import sys
 import time
 from pathlib import Path
 
-from .common import Measurement, Report, Row, base_setup, finish, fmt, make_parser, parse_args, resolve_budget
-from .paper_numbers import ETH_UCY_SUBSETS, table
-from .table1 import DEFAULT_BUDGET, add_eth_args, measure_eth, selected_subsets
+from pns_reproductions.common import (
+    Measurement,
+    Report,
+    Row,
+    base_setup,
+    finish,
+    fmt,
+    make_parser,
+    parse_args,
+    resolve_budget,
+)
+from pns_reproductions.paper_numbers import ETH_UCY_SUBSETS, table
+from pns_reproductions.table1 import DEFAULT_BUDGET, add_eth_args, measure_eth, selected_subsets
 
 NUMBER = 3
 OURS = "GATraj+PnS"

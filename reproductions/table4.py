@@ -12,7 +12,7 @@ import sys
 import time
 from argparse import Namespace
 
-from .common import (
+from pns_reproductions.common import (
     DEFAULT_VEHICLE_BUDGET,
     Report,
     Row,
@@ -25,7 +25,7 @@ from .common import (
     vehicle_parser,
     vehicle_setup,
 )
-from .paper_numbers import table
+from pns_reproductions.paper_numbers import table
 
 NUMBER = 4
 METRICS = ["minADE_5", "minADE_10", "minFDE_1"]
@@ -33,7 +33,7 @@ STANDIN = "Argoverse 1, 2 Hz, 5 + 6 points (NOT nuScenes)"
 
 
 def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
-    from pns_plugin.config import PnSConfig
+    from pns_plugin.core.config import PnSConfig
 
     args = parse_args(vehicle_parser(NUMBER, __doc__.splitlines()[0], datasets=("auto", "nuscenes", "argoverse1")),
                       argv, allow_unknown)

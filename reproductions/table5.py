@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import sys
 
-from .common import Effect, Variant, simple_vehicle_table
+from pns_reproductions.common import Effect, Variant, simple_vehicle_table
 
 NUMBER = 5
 METRICS = ("minADE_5", "minFDE_5", "minADE_10", "minFDE_10")
 
 
 def variants():
-    from pns_plugin.config import PnSConfig
+    from pns_plugin.core.config import PnSConfig
 
     return [Variant("PT on", "PT on", PnSConfig()), Variant("PT off", "PT off", None)]
 

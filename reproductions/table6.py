@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import sys
 
-from .common import Effect, Variant, simple_vehicle_table
+from pns_reproductions.common import Effect, Variant, simple_vehicle_table
 
 NUMBER = 6
 
 
 def variants():
-    from pns_plugin.config import PnSConfig
+    from pns_plugin.core.config import PnSConfig
 
     return [Variant(f"k={k}", f"k={k}", PnSConfig(top_k=k)) for k in (1, 2, 3)]
 

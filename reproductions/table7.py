@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import sys
 
-from .common import Effect, Variant, simple_vehicle_table
+from pns_reproductions.common import Effect, Variant, simple_vehicle_table
 
 NUMBER = 7
 
 
 def variants():
-    from pns_plugin.config import PnSConfig
+    from pns_plugin.core.config import PnSConfig
 
     return [Variant("L1", "L1", PnSConfig(distance="l1")), Variant("L2", "L2", PnSConfig(distance="l2"))]
 

@@ -7,14 +7,14 @@ from __future__ import annotations
 
 import sys
 
-from .common import Effect, Variant, simple_vehicle_table
+from pns_reproductions.common import Effect, Variant, simple_vehicle_table
 
 NUMBER = 8
 LAMBDAS = ((0.1, "lambda=0.1"), (0.5, "lambda=0.5"), (1.0, "lambda=1"))
 
 
 def variants():
-    from pns_plugin.config import PnSConfig
+    from pns_plugin.core.config import PnSConfig
 
     return [Variant(label, label, PnSConfig(loss_weight=lam)) for lam, label in LAMBDAS]
 

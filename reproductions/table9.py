@@ -15,8 +15,18 @@ import sys
 import time
 from pathlib import Path
 
-from .common import Effect, Measurement, Report, Row, base_setup, data_root_or_none, finish, make_parser, parse_args
-from .paper_numbers import paper
+from pns_reproductions.common import (
+    Effect,
+    Measurement,
+    Report,
+    Row,
+    base_setup,
+    data_root_or_none,
+    finish,
+    make_parser,
+    parse_args,
+)
+from pns_reproductions.paper_numbers import paper
 
 NUMBER = 9
 METRICS = ["params", "time_ms"]
@@ -49,8 +59,8 @@ def scenario_dir(root: Path | None) -> Path | None:
 
 
 def spec(use_map: bool, refinement: bool, obs_len: int, pred_len: int):
-    from pns_plugin.config import PnSConfig
-    from pns_plugin.models import ModelSpec
+    from pns_plugin.core.config import PnSConfig
+    from pns_plugin.engine.models import ModelSpec
 
     kwargs = dict(hidden_dim=64, num_modes=5, obs_len=obs_len, pred_len=pred_len, use_map=use_map,
                   refinement=refinement)
@@ -60,7 +70,7 @@ def spec(use_map: bool, refinement: bool, obs_len: int, pred_len: int):
 
 
 def count(model_spec) -> int:
-    from pns_plugin.models import build_model
+    from pns_plugin.engine.models import build_model
 
     return sum(p.numel() for p in build_model(model_spec).parameters())
 
@@ -94,8 +104,8 @@ def time_models(models: dict, batches: dict, device, warmup: int, repeats: int) 
 def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
     import torch
 
-    from pns_plugin.models import build_model
-    from pns_plugin.training import resolve_device
+    from pns_plugin.engine.models import build_model
+    from pns_plugin.engine.runtime import resolve_device
 
     args = parse_args(build_parser(), argv, allow_unknown)
     t0 = time.perf_counter()
@@ -119,7 +129,7 @@ def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
     if scen is None:
         missing = "not run: Argoverse 2 sample (av2_motion_forecasting_sample/<id>/) not available under the data root"
     else:
-        from pns_plugin.data.argoverse2 import multi_target_samples
+        from pns_plugin.data.vehicle.argoverse2 import multi_target_samples
 
         samples = multi_target_samples(scen)
         if len(samples) < max(args.batch_sizes):
@@ -128,7 +138,7 @@ def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
     per_seed_times: dict = {}
     batch_info = {}
     if missing is None:
-        from pns_plugin.data.vehicle import collate_vehicle
+        from pns_plugin.data.vehicle.dataset import collate_vehicle
 
         batches = {bs: collate_vehicle(samples[:bs]).to(device) for bs in args.batch_sizes}
         batch_info = {bs: {"samples": bs, "agent_rows": int(b.agent_mask.any(-1).sum()),

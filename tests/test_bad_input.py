@@ -20,12 +20,18 @@ import numpy as np
 import pytest
 import torch
 
-from pns_plugin.checkpoint import save_checkpoint
-from pns_plugin.cli import main
+from pns_plugin.apps.cli import main
 from pns_plugin.data.errors import DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
-from pns_plugin.data.eth_ucy import SceneDataset, collate_scenes, load_eth_ucy, read_sgan_txt, read_srlstm_csv
-from pns_plugin.data.vehicle import UnusableSampleError
+from pns_plugin.data.pedestrian.eth_ucy import (
+    SceneDataset,
+    collate_scenes,
+    load_eth_ucy,
+    read_sgan_txt,
+    read_srlstm_csv,
+)
+from pns_plugin.data.vehicle.sample import UnusableSampleError
 from pns_plugin.data.windows import extract_windows
+from pns_plugin.engine.checkpoint import save_checkpoint
 from pns_plugin.registry import UnknownModelError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,8 +98,8 @@ def av2_scenario(folder: Path, offset: float = 0.0, mutate: Callable[[dict], Non
 
 
 def gatraj_pns(thresholds: bool = False):
-    from pns_plugin.config import PnSConfig
-    from pns_plugin.models import ModelSpec, build_model
+    from pns_plugin.core.config import PnSConfig
+    from pns_plugin.engine.models import ModelSpec, build_model
 
     torch.manual_seed(0)
     pns = (PnSConfig.paper_thresholds() if thresholds else PnSConfig()).to_dict()
@@ -185,7 +191,7 @@ def _eth_cli_error(tmp):
 
 
 def _av1(tmp, rows, name="1.csv"):
-    from pns_plugin.data import argoverse1 as av1
+    from pns_plugin.data.vehicle import argoverse1 as av1
 
     return av1.load_argoverse1_file(write(tmp / name, rows))
 
@@ -215,7 +221,7 @@ def _av1_single_obs_neighbour(tmp):
 
 
 def _av1_counted_skips(tmp):
-    from pns_plugin.data import argoverse1 as av1
+    from pns_plugin.data.vehicle import argoverse1 as av1
 
     folder = tmp / "root" / av1.DATASET_DIR / "data"
     write(folder / "1.csv", av1_rows())
@@ -230,7 +236,7 @@ def _av1_counted_skips(tmp):
 
 
 def _av1_all_skipped_cli(tmp):
-    from pns_plugin.data import argoverse1 as av1
+    from pns_plugin.data.vehicle import argoverse1 as av1
 
     folder = tmp / "root" / av1.DATASET_DIR / "data"
     for i in range(1, 13):
@@ -243,7 +249,7 @@ def _av1_all_skipped_cli(tmp):
 
 
 def _av2(tmp, **kw):
-    from pns_plugin.data import argoverse2 as av2
+    from pns_plugin.data.vehicle import argoverse2 as av2
 
     return av2.load_argoverse2_scenario(av2_scenario(tmp / "scen", **kw))
 
@@ -268,7 +274,7 @@ def _av2_shuffled(tmp):
         for k in cols:
             cols[k][:] = [cols[k][i] for i in order]
 
-    from pns_plugin.data import argoverse2 as av2
+    from pns_plugin.data.vehicle import argoverse2 as av2
 
     s = av2.load_argoverse2_scenario(av2_scenario(tmp / "shuf", mutate=shuffle))
     assert np.array_equal(s.agents[0], base.agents[0]) and np.array_equal(s.future, base.future)
@@ -277,7 +283,7 @@ def _av2_shuffled(tmp):
 
 
 def _av2_huge(tmp):
-    from pns_plugin.data import argoverse2 as av2
+    from pns_plugin.data.vehicle import argoverse2 as av2
 
     base = _av2(tmp)
     s = av2.load_argoverse2_scenario(av2_scenario(tmp / "huge", offset=1e7))
@@ -297,7 +303,7 @@ def _av2_focal_once(tmp):
 
 
 def _av2_nan_lane(tmp):
-    from pns_plugin.data import argoverse2 as av2
+    from pns_plugin.data.vehicle import argoverse2 as av2
 
     lanes = [[{"x": 90.0 + i, "y": 200.0} for i in range(60)], [{"x": float("nan"), "y": 1.0}, {"x": 2.0, "y": 3.0}],
              [{"x": 1.0, "y": 1.0}]]
@@ -406,7 +412,7 @@ CASES = [
     Case("av2-bad-lanes", "lanes with NaN / a single point", _av2_nan_lane,
          outcome="those lanes left out and counted (Av2Map.skipped_lanes = 2)"),
     Case("av2-lane-segments-null", "'lane_segments': null",
-         lambda t: __import__("pns_plugin.data.argoverse2", fromlist=["x"]).read_av2_map(
+         lambda t: __import__("pns_plugin.data.vehicle.argoverse2", fromlist=["x"]).read_av2_map(
              write(t / "m.json", '{"lane_segments": null}')),
          DataFormatError, r"m\.json: 'lane_segments' is a NoneType"),
     # --- generated world, data specs, datasets ------------------------------------------------------
@@ -419,7 +425,7 @@ CASES = [
         ["train", "--dataset", "world", "--batch-size", "0", "--out", str(t / "run")]),
          check=lambda code: code == 2 or pytest.fail(code), match=r"^pns: error: batch size must be >= 1, got 0$",
          outcome="`pns: error: batch size must be >= 1, got 0`, exit 2"),
-    Case("unknown-dataset-spec", "DataSpec('nope')", lambda t: __import__("pns_plugin.datasets", fromlist=["x"])
+    Case("unknown-dataset-spec", "DataSpec('nope')", lambda t: __import__("pns_plugin.data.registry", fromlist=["x"])
          .DataSpec("nope"), InvalidChoiceError, r"unknown dataset 'nope'; valid datasets are: 'argoverse1'"),
     Case("model-no-adapter", "pns_plugin.attach(nn.Linear(2, 2))",
          lambda t: __import__("pns_plugin").attach(torch.nn.Linear(2, 2)), UnknownModelError,
@@ -456,7 +462,7 @@ def _nuscenes_copy(root: Path, tmp: Path, mutate) -> Path:
 
 
 def test_nuscenes_bad_tables_and_files(nuscenes_root, tmp_path):
-    from pns_plugin.data.nuscenes import MapFileError, load_nuscenes
+    from pns_plugin.data.vehicle.nuscenes import MapFileError, load_nuscenes
 
     def load(root):
         return load_nuscenes("mini_train", root, version="v1.0-mini", progress=False)
@@ -478,8 +484,9 @@ def test_nuscenes_bad_tables_and_files(nuscenes_root, tmp_path):
 
 
 def test_nuscenes_non_finite_translation_is_a_counted_skip(nuscenes_root, tmp_path):
-    from pns_plugin.data.nuscenes import load_nuscenes
-    from pns_plugin.datasets import DataSpec, build_loader
+    from pns_plugin.data.registry import build_loader
+    from pns_plugin.data.spec import DataSpec
+    from pns_plugin.data.vehicle.nuscenes import load_nuscenes
 
     def nan_everywhere(d):
         path = d / "v1.0-mini" / "sample_annotation.json"
@@ -537,7 +544,7 @@ def test_eval_bad_checkpoints_are_one_line_errors(tmp_path, capsys, monkeypatch)
     _tiny_checkpoint(tmp_path / "alien.pt", {"backbone": "alien", "kwargs": {}, "pns": None}, {})
     assert main(["eval", str(tmp_path / "alien.pt")]) == 2
     assert "unknown backbone 'alien'" in _err_line(capsys)
-    from pns_plugin import models
+    from pns_plugin.engine import models
 
     monkeypatch.setitem(models.BACKBONES, "linear", "torch.nn:Linear")  # a model no adapter claims
     _tiny_checkpoint(tmp_path / "linear.pt", {"backbone": "linear", "kwargs": {"in_features": 2, "out_features": 2},
@@ -569,7 +576,8 @@ def test_real_process_prints_one_line_and_exits_2(tmp_path):
 # ============================================================================ never a half-written cache
 def test_failed_cache_writes_leave_nothing_behind(tmp_path, monkeypatch):
     from pns_plugin.data import cache as cache_mod
-    from pns_plugin.data import vehicle
+    from pns_plugin.data.vehicle import build as vehicle_build
+    from pns_plugin.data.vehicle import cache as vehicle_cache
 
     ws = extract_windows(np.array([[10 * f, 0, f, 0] for f in range(20)], float), 10)
 
@@ -581,10 +589,10 @@ def test_failed_cache_writes_leave_nothing_behind(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         cache_mod.save_cached(tmp_path / "c" / "w.npz", "k", ws)
     assert list((tmp_path / "c").iterdir()) == []
-    sample, _ = vehicle.build_sample(np.zeros((1, 3, 2)) + np.arange(3)[None, :, None], np.ones((1, 3), bool),
+    sample, _ = vehicle_build.build_sample(np.zeros((1, 3, 2)) + np.arange(3)[None, :, None], np.ones((1, 3), bool),
                                      np.zeros(1, np.int64), np.ones((2, 2)), np.ones(2, bool))
     with pytest.raises(OSError):
-        vehicle.save_samples(tmp_path / "v" / "s.npz", [sample])
+        vehicle_cache.save_samples(tmp_path / "v" / "s.npz", [sample])
     assert list((tmp_path / "v").iterdir()) == []
     # and a cache that fails to be written is a warning, not an error: the windows are still returned
     monkeypatch.setenv("PNS_CACHE_DIR", str(tmp_path / "d"))

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from pns_plugin.checkpoint import CheckpointError, load_checkpoint_file, save_checkpoint
+from pns_plugin.engine.checkpoint import CheckpointError, load_checkpoint_file, save_checkpoint
 
 
 def test_round_trip_and_atomic_replace(tmp_path):

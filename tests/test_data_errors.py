@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pns_plugin.data.errors import DataError, DataFormatError, EmptySplitError
-from pns_plugin.data.eth_ucy import load_eth_ucy, read_sgan_txt, read_srlstm_csv, read_trajectory_file
+from pns_plugin.data.pedestrian.eth_ucy import load_eth_ucy, read_sgan_txt, read_srlstm_csv, read_trajectory_file
 
 GOOD_TXT = "0\t1.0\t1.00\t2.00\n10\t1.0\t1.50\t2.10\n10\t2.0\t5.00\t5.00\n"
 

@@ -19,7 +19,7 @@ import json
 import pytest
 import torch
 
-from pns_plugin.demo import DEMO_WORLD, DemoConfig, compare_seeds, run_demo
+from pns_plugin.apps.demo import DEMO_WORLD, DemoConfig, compare_seeds, run_demo
 
 SEEDS = (0, 1, 2)
 TEST_WORLD = {**DEMO_WORLD, "corridors_per_scene": (1, 2), "bend_angle": (20.0, 170.0), "fork_prob": 0.0,

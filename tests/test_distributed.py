@@ -22,10 +22,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from pns_plugin.checkpoint import load_checkpoint_file
-from pns_plugin.cli import main
-from pns_plugin.data.eth_ucy import SceneBatchSampler
-from pns_plugin.datasets import DataSpec, _EvalShardSampler, build_loader
+from pns_plugin.apps.cli import main
+from pns_plugin.data.registry import build_loader
+from pns_plugin.data.samplers import EvalShardSampler, SceneBatchSampler
+from pns_plugin.data.spec import DataSpec
+from pns_plugin.engine.checkpoint import load_checkpoint_file
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "launchers"))
@@ -119,9 +120,9 @@ def test_metrics_are_sums_over_the_shards_not_means_of_means(ddp_run):
     """One process over exactly the ranks' batches gives the 2-rank numbers up to float64 summation order."""
     import itertools
 
-    from pns_plugin.datasets import DataSpec
-    from pns_plugin.models import ModelSpec, build_model
-    from pns_plugin.training import evaluate
+    from pns_plugin.data.spec import DataSpec
+    from pns_plugin.engine.evaluation import evaluate
+    from pns_plugin.engine.models import ModelSpec, build_model
 
     payload = load_checkpoint_file(ddp_run["out"] / "last.pt")
     model = build_model(ModelSpec.from_dict(payload["model_spec"]))
@@ -151,8 +152,8 @@ def test_eval_shards_cover_every_item_once(world):
     for n in range(0, 23):
         seen = []
         for rank in range(world):
-            batches = list(_EvalShardSampler(n, 4, rank, world))
-            assert len(batches) == len(_EvalShardSampler(n, 4, rank, world))
+            batches = list(EvalShardSampler(n, 4, rank, world))
+            assert len(batches) == len(EvalShardSampler(n, 4, rank, world))
             seen += [i for b in batches for i in b]
         assert sorted(seen) == list(range(n))
 
@@ -185,12 +186,12 @@ def test_build_loader_shards_by_rank():
 def test_device_and_backend_choice(monkeypatch):
     import torch.distributed as dist
 
-    from pns_plugin import training
+    from pns_plugin.engine import distributed, runtime
 
     monkeypatch.setenv("LOCAL_RANK", "1")
-    assert training.resolve_device("cuda") == torch.device("cuda", 1)  # each process its own GPU
-    assert training.resolve_device("cuda:0") == torch.device("cuda", 0)
-    assert training.resolve_device("cpu") == torch.device("cpu")
+    assert runtime.resolve_device("cuda") == torch.device("cuda", 1)  # each process its own GPU
+    assert runtime.resolve_device("cuda:0") == torch.device("cuda", 0)
+    assert runtime.resolve_device("cpu") == torch.device("cpu")
     calls = []
     monkeypatch.setattr(dist, "is_initialized", lambda: False)
     monkeypatch.setattr(dist, "init_process_group", lambda backend: calls.append(backend))
@@ -198,10 +199,10 @@ def test_device_and_backend_choice(monkeypatch):
     monkeypatch.setattr(dist, "get_world_size", lambda: 2)
     monkeypatch.setattr(torch.cuda, "set_device", lambda d: calls.append(str(d)))
     monkeypatch.setenv("WORLD_SIZE", "2")
-    assert training.init_distributed(torch.device("cuda", 1)) == (1, 2)
+    assert distributed.init_distributed(torch.device("cuda", 1)) == (1, 2)
     assert calls == ["cuda:1", "nccl"]  # NCCL on CUDA, after selecting this process's GPU
     calls.clear()
-    assert training.init_distributed(torch.device("cpu")) == (1, 2)
+    assert distributed.init_distributed(torch.device("cpu")) == (1, 2)
     assert calls == ["gloo"]
     monkeypatch.setenv("WORLD_SIZE", "1")
-    assert training.init_distributed(torch.device("cpu")) == (0, 1)
+    assert distributed.init_distributed(torch.device("cpu")) == (0, 1)

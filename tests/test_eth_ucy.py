@@ -16,15 +16,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pns_plugin.data import cache as cache_mod
-from pns_plugin.data import eth_ucy
 from pns_plugin.data.cache import CacheWarning, cache_key, cache_path, cached_windowset
 from pns_plugin.data.errors import DataError, DataRootError, InvalidChoiceError
-from pns_plugin.data.eth_ucy import (
+from pns_plugin.data.pedestrian import eth_ucy
+from pns_plugin.data.pedestrian.eth_ucy import (
     GATRAJ_SPLITS,
     SRLSTM_FILES,
     SUBSETS,
     RandomRotation,
-    SceneBatchSampler,
     SceneDataset,
     collate_scenes,
     load_eth_ucy,
@@ -43,6 +42,7 @@ from pns_plugin.data.protocol import (
     card_for,
 )
 from pns_plugin.data.roots import dataset_dir, resolve_data_root
+from pns_plugin.data.samplers import SceneBatchSampler
 from pns_plugin.data.types import SceneBatch
 from pns_plugin.data.windows import WindowSet, concat_windowsets, extract_windows, infer_skip
 

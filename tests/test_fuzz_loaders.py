@@ -23,7 +23,7 @@ from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 from pns_plugin.data.errors import DataError
-from pns_plugin.data.eth_ucy import MAX_ABS_COORDINATE, collate_scenes, read_sgan_txt, read_srlstm_csv
+from pns_plugin.data.pedestrian.eth_ucy import MAX_ABS_COORDINATE, collate_scenes, read_sgan_txt, read_srlstm_csv
 from pns_plugin.data.windows import extract_windows
 
 FUZZ = settings(max_examples=40, deadline=None, database=None,
@@ -160,7 +160,7 @@ def _check_vehicle_sample(s) -> None:
 @FUZZ
 @given(st.integers(0, 2), st.data())
 def test_argoverse1_on_mutated_sequences(others, data):
-    from pns_plugin.data import argoverse1 as av1
+    from pns_plugin.data.vehicle import argoverse1 as av1
 
     rows = _av1_rows(others=others)
     for _ in range(data.draw(st.integers(1, 3))):
@@ -232,7 +232,7 @@ _LANES = json.dumps({"lane_segments": {"1": _LANE}})
 @given(st.data())
 def test_argoverse2_on_mutated_scenarios(data):
     pytest.importorskip("pyarrow", reason="pyarrow (extra 'argoverse') reads Argoverse 2 parquet files")
-    from pns_plugin.data import argoverse2 as av2
+    from pns_plugin.data.vehicle import argoverse2 as av2
 
     cols = _av2_columns()
     n = len(cols["timestep"])
@@ -291,7 +291,7 @@ JSON = st.recursive(
                          max_size=5)}),
                      max_size=3)})))
 def test_argoverse2_map_on_random_json(obj):
-    from pns_plugin.data import argoverse2 as av2
+    from pns_plugin.data.vehicle import argoverse2 as av2
 
     path = _write("log_map_archive_fuzz.json", json.dumps(obj))
     try:
@@ -310,7 +310,7 @@ def test_argoverse2_map_on_random_json(obj):
 @given(st.binary(max_size=300))
 def test_argoverse2_scenario_on_random_bytes(data):
     pytest.importorskip("pyarrow", reason="pyarrow (extra 'argoverse') reads Argoverse 2 parquet files")
-    from pns_plugin.data import argoverse2 as av2
+    from pns_plugin.data.vehicle import argoverse2 as av2
 
     path = _write("scenario_bytes.parquet", data)
     try:
@@ -326,8 +326,8 @@ _MODELS: dict = {}
 def _model(name: str, thresholds: bool):
     key = (name, thresholds)
     if key not in _MODELS:
-        from pns_plugin.config import PnSConfig
-        from pns_plugin.models import ModelSpec, build_model
+        from pns_plugin.core.config import PnSConfig
+        from pns_plugin.engine.models import ModelSpec, build_model
 
         pns = (PnSConfig.paper_thresholds() if thresholds else PnSConfig()).to_dict()
         kwargs = dict(hidden_dim=16, num_modes=4)
@@ -371,7 +371,8 @@ def test_gatraj_pns_finite_on_random_scenes(agents_per_scene, spacing, offset, t
 @settings(max_examples=6, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 3), st.sampled_from([1.0, 200.0]), st.booleans(), st.integers(0, 2**16))
 def test_laformer_pns_finite_on_random_samples(n_neighbours, spacing, thresholds, seed):
-    from pns_plugin.data.vehicle import build_sample, collate_vehicle
+    from pns_plugin.data.vehicle.build import build_sample
+    from pns_plugin.data.vehicle.dataset import collate_vehicle
 
     rng = np.random.default_rng(seed)
     a = n_neighbours + 1

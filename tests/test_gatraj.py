@@ -2,9 +2,8 @@
 
 import pytest
 import torch
-
-from backbones.common import mdn_loss
-from backbones.gatraj import (
+from pns_backbones.common import mdn_loss
+from pns_backbones.gatraj import (
     PUBLISHED_NUM_PARAMETERS,
     GATraj,
     GATrajInteraction,
@@ -12,6 +11,7 @@ from backbones.gatraj import (
     StateRefinementLayer,
     count_parameters,
 )
+
 from pns_plugin.data.types import SceneBatch
 
 
@@ -160,7 +160,7 @@ def hand_message(layer, h, pos, i, j):
 
 
 def test_published_attention_is_uniform_over_the_scene_size():
-    from backbones.gatraj import SceneGraph
+    from pns_backbones.gatraj import SceneGraph
 
     pos, batch = tiny_scene()
     edge_index = SceneGraph(10.0)(pos, batch)
@@ -191,7 +191,7 @@ def test_published_attention_is_uniform_over_the_scene_size():
 def test_published_attention_logits_are_dead():
     layer = StateRefinementLayer(8, published_attention=True)
     pos, batch = tiny_scene()
-    from backbones.gatraj import SceneGraph
+    from pns_backbones.gatraj import SceneGraph
 
     edge_index = SceneGraph(10.0)(pos, batch)
     h, c = torch.randn(7, 8), torch.randn(7, 8)
@@ -205,7 +205,7 @@ def test_published_attention_logits_are_dead():
 
 def test_proper_attention_is_a_softmax_over_the_neighbours():
     pos, batch = tiny_scene()
-    from backbones.gatraj import SceneGraph
+    from pns_backbones.gatraj import SceneGraph
 
     edge_index = SceneGraph(10.0)(pos, batch)
     layer = randomized_layer(published=False)

@@ -6,11 +6,11 @@ import sys
 
 import pytest
 import torch
+from pns_adapters.gatraj import GATrajAdapter, is_gatraj, pns_adapter_info, pns_get_adapter
+from pns_backbones.gatraj import GATraj, count_parameters
 from torch import nn
 
 import pns_plugin
-from adapters.gatraj import GATrajAdapter, is_gatraj, pns_adapter_info, pns_get_adapter
-from backbones.gatraj import GATraj, count_parameters
 from pns_plugin.data.types import SceneBatch
 
 
@@ -31,9 +31,9 @@ def attached(published=False, seed=0, **config):
 # ---------------------------------------------------------------------------------------------- plugin
 def test_found_through_the_real_entry_point():
     manager = pns_plugin.get_plugin_manager()
-    import adapters.gatraj
+    import pns_adapters.gatraj
 
-    assert manager.get_plugin("gatraj") is adapters.gatraj  # registered by load_setuptools_entrypoints
+    assert manager.get_plugin("gatraj") is pns_adapters.gatraj  # registered by load_setuptools_entrypoints
     assert "gatraj" in [info.name for info in pns_plugin.list_adapters()]
     assert isinstance(pns_plugin.find_adapter(GATraj()), GATrajAdapter)
     assert isinstance(pns_plugin.find_adapter(None, "gatraj"), GATrajAdapter)
@@ -48,7 +48,7 @@ def test_claims_only_gatraj():
 
 
 def test_plugin_import_is_light():
-    code = "import sys, adapters.gatraj; print('backbones.gatraj' in sys.modules, 'torch_geometric' in sys.modules)"
+    code = "import sys, pns_adapters.gatraj; print('pns_backbones.gatraj' in sys.modules, 'torch_geometric' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
 
@@ -69,7 +69,7 @@ def test_forward_backward_and_every_pns_parameter_gets_a_gradient():
 
 
 def test_inputs_are_the_refined_encodings_box_neighbours_and_absolute_geometry(monkeypatch):
-    import backbones.gatraj.interaction as interaction
+    import pns_backbones.gatraj.interaction as interaction
 
     calls = []
     original = interaction.box_graph
@@ -151,7 +151,7 @@ def test_decoder_positional_and_keyword_calls_are_fused():
 def real_batch(num_scenes=8, min_agents=3):
     if not os.environ.get("PNS_DATA_ROOT"):
         pytest.skip("PNS_DATA_ROOT is not set: it must name the folder holding eth_ucy_srlstm/ (the real ETH/UCY data)")
-    from pns_plugin.data.eth_ucy import SceneDataset, collate_scenes, load_eth_ucy
+    from pns_plugin.data.pedestrian.eth_ucy import SceneDataset, collate_scenes, load_eth_ucy
 
     windows = load_eth_ucy("zara1", "test", protocol="gatraj", use_cache=False, progress=False)
     dataset = SceneDataset(windows, "zara1")

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from pns_plugin import CandidateEdges, filter_candidates, predecessor_labels
-from pns_plugin.labels import heading_from_trace
+from pns_plugin.core.labels import heading_from_trace
 
 
 def brute_force_labels(succ_idx, cand_idx, future, future_mask, trace, trace_mask, distance, max_distance=None):

@@ -6,10 +6,10 @@ import math
 
 import pytest
 import torch
+from pns_backbones.laformer import LAformer, count_parameters
+from pns_backbones.laformer.encoder import AGENT_FEATURES, agent_features, masked_gru
+from pns_backbones.laformer.lane_aware import lane_labels, lane_nll
 
-from backbones.laformer import LAformer, count_parameters
-from backbones.laformer.encoder import AGENT_FEATURES, agent_features, masked_gru
-from backbones.laformer.lane_aware import lane_labels, lane_nll
 from pns_plugin.data.types import VehicleBatch
 
 T_H, T_F = 5, 12  # nuScenes horizons (2 Hz)

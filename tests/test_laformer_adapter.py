@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 import torch
+from pns_adapters.laformer import LAformerAdapter, is_laformer, parameter_counts
+from pns_backbones.laformer import LAformer, count_parameters
 
 import pns_plugin
-from adapters.laformer import LAformerAdapter, is_laformer, parameter_counts
-from backbones.laformer import LAformer, count_parameters
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_laformer import (  # noqa: E402  (the synthetic-batch helpers)
@@ -164,7 +164,7 @@ def _av1_files(n):
     root = os.environ.get("PNS_DATA_ROOT")
     if not root:
         pytest.skip("PNS_DATA_ROOT is not set (it should point at the shared data folder, e.g. /work/shared/data)")
-    from pns_plugin.data.argoverse1 import argoverse1_dir
+    from pns_plugin.data.vehicle.argoverse1 import argoverse1_dir
 
     try:
         folder = argoverse1_dir(root)
@@ -174,8 +174,8 @@ def _av1_files(n):
 
 
 def test_real_argoverse1_samples_map_free_with_pns():
-    from pns_plugin.data.argoverse1 import load_argoverse1_file
-    from pns_plugin.data.vehicle import collate_vehicle
+    from pns_plugin.data.vehicle.argoverse1 import load_argoverse1_file
+    from pns_plugin.data.vehicle.dataset import collate_vehicle
 
     start = time.perf_counter()
     samples = [load_argoverse1_file(path, rate_hz=10) for path in _av1_files(3)]

@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from pns_plugin.metrics import MetricAccumulator, displacement_errors, top_k_modes
+from pns_plugin.engine.metrics import MetricAccumulator, displacement_errors, top_k_modes
 
 
 def test_per_agent_independent_minima_hand_worked():

@@ -2,9 +2,8 @@
 
 import pytest
 import torch
-
-from backbones.common import neighbors
-from backbones.common.neighbors import box_graph, grid_candidate_pairs, radius_graph
+from pns_backbones.common import neighbors
+from pns_backbones.common.neighbors import box_graph, grid_candidate_pairs, radius_graph
 
 
 def brute_force(pos, batch, keep, loop=False):

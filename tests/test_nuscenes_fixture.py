@@ -20,9 +20,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from nuscenes_fixture import EXPECTED, build_nuscenes_fixture, token  # noqa: E402
 
 from pns_plugin.data.errors import DataRootError, InvalidChoiceError  # noqa: E402
-from pns_plugin.data.nuscenes import load_nuscenes, quaternion_to_yaw  # noqa: E402
 from pns_plugin.data.types import AGENT_TYPES  # noqa: E402
-from pns_plugin.data.vehicle import collate_vehicle  # noqa: E402
+from pns_plugin.data.vehicle.dataset import collate_vehicle
+from pns_plugin.data.vehicle.nuscenes import load_nuscenes, quaternion_to_yaw  # noqa: E402
 
 VERSION = "v1.0-mini"
 
@@ -160,10 +160,10 @@ def test_laformer_pns_trains_and_evaluates_on_the_fixture(train, val, use_map):
     """A training step of LAformer(+HD)+PnS on the fixture's mini_train, then the evaluator on
     mini_val: the nuScenes path end to end (2 s observed = 5 points, 6 s predicted = 12 at 2 Hz)."""
     import torch
+    from pns_backbones.laformer import LAformer
 
     import pns_plugin
-    from backbones.laformer import LAformer
-    from pns_plugin.training import evaluate
+    from pns_plugin.engine.evaluation import evaluate
 
     torch.manual_seed(0)
     train_batch, val_batch = collate_vehicle(train[0]), collate_vehicle(val[0])

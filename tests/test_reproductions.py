@@ -10,9 +10,8 @@ import time
 from pathlib import Path
 
 import pytest
-
-from reproductions import paper_numbers
-from reproductions.common import Effect, Measurement, Report, Row, git_commit, relative_change
+from pns_reproductions import paper_numbers
+from pns_reproductions.common import Effect, Measurement, Report, Row, git_commit, relative_change
 
 REPO = Path(__file__).resolve().parents[1]
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
@@ -101,7 +100,7 @@ def test_git_commit_is_a_hash_or_unknown():
 @needs_data
 def test_every_script_runs_in_smoke_mode(tmp_path):
     """``pns reproduce all --smoke``: every table's code path on tiny data, results files + summary."""
-    from reproductions.runner import main
+    from pns_reproductions.runner import main
 
     out = tmp_path / "results"
     t0 = time.perf_counter()
@@ -141,9 +140,9 @@ def test_every_script_runs_in_smoke_mode(tmp_path):
 
 @needs_data
 def test_table_module_runs_as_a_script(tmp_path):
-    """``python -m reproductions.table9 --smoke`` (the module entry point) writes its files."""
+    """``python -m pns_reproductions.table9 --smoke`` (the module entry point) writes its files."""
     env = {**os.environ, "PNS_PLUGIN_DISABLE_AUTOLOAD": os.environ.get("PNS_PLUGIN_DISABLE_AUTOLOAD", "")}
-    proc = subprocess.run([sys.executable, "-m", "reproductions.table9", "--smoke", "--out", str(tmp_path)],
+    proc = subprocess.run([sys.executable, "-m", "pns_reproductions.table9", "--smoke", "--out", str(tmp_path)],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads((tmp_path / "table9.json").read_text())
@@ -151,7 +150,7 @@ def test_table_module_runs_as_a_script(tmp_path):
 
 
 def test_unknown_table_is_an_error(capsys):
-    from reproductions.runner import main
+    from pns_reproductions.runner import main
 
     assert main(["11"]) == 2
     assert "unknown table" in capsys.readouterr().err
@@ -159,7 +158,7 @@ def test_unknown_table_is_an_error(capsys):
 
 def test_missing_data_root_marks_rows_not_run(tmp_path, monkeypatch):
     """Without any data, vehicle rows say why they were not run (and nothing is trained)."""
-    from reproductions import table5
+    from pns_reproductions import table5
 
     monkeypatch.delenv("PNS_DATA_ROOT", raising=False)
     empty = tmp_path / "empty"
@@ -173,7 +172,7 @@ def test_missing_data_root_marks_rows_not_run(tmp_path, monkeypatch):
 def test_nuscenes_path_runs_every_row_on_the_val_split(tmp_path, monkeypatch):
     """With ``<root>/v1.0-trainval`` present, Table 2 trains all four rows (the +HD ones with lanes) on nuScenes'
     train split and evaluates on ``val`` (run_training itself is replaced: no devkit data is needed)."""
-    from reproductions import common, table2
+    from pns_reproductions import common, table2
 
     calls = []
 

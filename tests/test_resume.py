@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from pns_plugin.checkpoint import CheckpointError, load_checkpoint_file
-from pns_plugin.cli import main
+from pns_plugin.apps.cli import main
+from pns_plugin.engine.checkpoint import CheckpointError, load_checkpoint_file
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCHER = ROOT / "tests" / "launchers" / "pns_train.py"

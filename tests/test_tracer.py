@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from pns_plugin import CandidateEdges, PnSConfig, PnSInputs, PnSModule, pns_loss
-from pns_plugin.aggregate import select_top_k
-from pns_plugin.segment import segment_log_softmax, segment_softmax, segment_topk
-from pns_plugin.tracer import PredecessorTracer
+from pns_plugin.core.aggregate import select_top_k
+from pns_plugin.core.segment import segment_log_softmax, segment_softmax, segment_topk
+from pns_plugin.core.tracer import PredecessorTracer
 
 D, T_F, T_H = 16, 6, 5
 
@@ -176,7 +176,7 @@ def test_config_validation():
 
 
 def test_relative_trace_features_hand_worked():
-    from pns_plugin.geometry import relative_trace_features
+    from pns_plugin.core.geometry import relative_trace_features
 
     # successor walks along +y and stands at (0, 0); candidate trace from (1, 2) to (1, 5)
     succ = torch.tensor([[[0.0, -2.0], [0.0, -1.0], [0.0, 0.0]]])
@@ -202,7 +202,7 @@ def test_paper_formulation_without_relative_trace():
 
 def test_folded_aggregation_equals_the_direct_computation():
     """The aggregator's fast path (projections folded to the successor side) == token MLP + MHA."""
-    from pns_plugin.aggregate import PredecessorAggregator
+    from pns_plugin.core.aggregate import PredecessorAggregator
 
     edges, h, tokens, trace, _ = scene()
     torch.manual_seed(0)
@@ -216,7 +216,7 @@ def test_folded_aggregation_equals_the_direct_computation():
 
 
 def test_relative_trace_features_never_read_masked_steps():
-    from pns_plugin.geometry import relative_trace_features
+    from pns_plugin.core.geometry import relative_trace_features
 
     edges, _, _, trace, _ = scene()
     mask = torch.rand(trace.shape[:2], generator=torch.Generator().manual_seed(7)) > 0.4

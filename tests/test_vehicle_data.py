@@ -18,34 +18,25 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pns_plugin.data import argoverse1 as av1
-from pns_plugin.data import argoverse2 as av2
 from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, InvalidChoiceError
 from pns_plugin.data.types import AGENT_TYPES, VehicleBatch
-from pns_plugin.data.vehicle import (
-    Extent,
-    LoadReport,
-    UnusableSampleError,
-    VehicleDataset,
-    VehicleSample,
-    build_sample,
+from pns_plugin.data.vehicle import argoverse1 as av1
+from pns_plugin.data.vehicle import argoverse2 as av2
+from pns_plugin.data.vehicle.build import build_sample
+from pns_plugin.data.vehicle.cache import load_samples, save_samples
+from pns_plugin.data.vehicle.dataset import VehicleDataset, collate_vehicle
+from pns_plugin.data.vehicle.frame import (
     circular_mean,
-    collate_vehicle,
-    downsample_sample,
-    filter_neighbours,
     from_target_frame,
-    gather_steps,
-    lane_segments,
-    lane_turn_direction,
-    load_samples,
-    resample_indices,
-    resample_polyline,
     rotation_matrix,
-    save_samples,
     target_frame,
     target_heading,
     to_target_frame,
 )
+from pns_plugin.data.vehicle.lanes import lane_segments, lane_turn_direction, resample_polyline
+from pns_plugin.data.vehicle.report import LoadReport
+from pns_plugin.data.vehicle.resample import downsample_sample, filter_neighbours, gather_steps, resample_indices
+from pns_plugin.data.vehicle.sample import Extent, UnusableSampleError, VehicleSample
 
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT")
 needs_data = pytest.mark.skipif(not DATA_ROOT, reason="PNS_DATA_ROOT is not set (folder with the datasets)")

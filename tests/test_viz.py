@@ -1,4 +1,4 @@
-"""Tests of pns_plugin.viz: figures come out as non-empty PNGs, atomically, for small inputs."""
+"""Tests of pns_plugin.apps.viz: figures come out as non-empty PNGs, atomically, for small inputs."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from pns_plugin import viz
+from pns_plugin.apps import viz
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -31,7 +31,7 @@ def _scene(n=4, t_h=8, t_f=12, seed=0):
 
 
 def test_import_has_no_matplotlib_side_effect():
-    code = "import sys, pns_plugin.viz; assert 'matplotlib' not in sys.modules, 'matplotlib imported'"
+    code = "import sys, pns_plugin.apps.viz; assert 'matplotlib' not in sys.modules, 'matplotlib imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -112,7 +112,8 @@ def test_save_figure_closes_and_replaces(tmp_path):
 
 
 def test_plot_world_scene(tmp_path):
-    from pns_plugin.data.world import WorldConfig, generate_world
+    from pns_plugin.data.world.config import WorldConfig
+    from pns_plugin.data.world.generator import generate_world
 
     world = generate_world(WorldConfig(num_scenes=3, seed=2))
     for i in range(world.num_scenes):

@@ -10,23 +10,14 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from pns_plugin.data.eth_ucy import SceneDataset, collate_scenes
+from pns_plugin.data.pedestrian.eth_ucy import SceneDataset, collate_scenes
 from pns_plugin.data.types import SceneBatch
 from pns_plugin.data.windows import WindowSet
-from pns_plugin.data.world import (
-    ROLE_DISTRACTOR,
-    ROLE_KEY_PREDECESSOR,
-    ROLE_KEY_SUCCESSOR,
-    World,
-    WorldConfig,
-    WorldDataset,
-    collate_world,
-    constant_velocity,
-    follow_predecessors,
-    generate_world,
-    make_world_splits,
-    world_sanity,
-)
+from pns_plugin.data.world.baselines import constant_velocity, follow_predecessors, world_sanity
+from pns_plugin.data.world.config import WorldConfig
+from pns_plugin.data.world.dataset import WorldDataset, collate_world
+from pns_plugin.data.world.generator import generate_world, make_world_splits
+from pns_plugin.data.world.scene import ROLE_DISTRACTOR, ROLE_KEY_PREDECESSOR, ROLE_KEY_SUCCESSOR, World
 
 ARRAYS = (
     "positions",
@@ -257,7 +248,8 @@ def test_heading_range_lays_corridors_along_x():
 
 def test_eval_scenes_sets_the_size_of_the_val_and_test_splits():
     from pns_plugin.data.errors import DataError
-    from pns_plugin.datasets import DataSpec, build_loader
+    from pns_plugin.data.registry import build_loader
+    from pns_plugin.data.spec import DataSpec
 
     spec = DataSpec("world", None, batch_size=4, world={"num_scenes": 20}, eval_scenes=7, seed=1)
     assert len(build_loader(spec, "test", train=False, progress=False).dataset) == 7
@@ -270,8 +262,8 @@ def test_eval_scenes_sets_the_size_of_the_val_and_test_splits():
 
 
 def test_world_target_samples_one_per_agent_in_the_target_frame():
-    from pns_plugin.data.vehicle import from_target_frame
-    from pns_plugin.data.world_targets import world_target_samples
+    from pns_plugin.data.vehicle.frame import from_target_frame
+    from pns_plugin.data.world.targets import world_target_samples
 
     w = generate_world(WorldConfig(num_scenes=6, seed=7))
     samples = world_target_samples(w)
@@ -302,9 +294,11 @@ def test_world_target_samples_one_per_agent_in_the_target_frame():
 
 
 def test_world_targets_dataset_feeds_laformer_with_pns():
-    from pns_plugin.config import PnSConfig
-    from pns_plugin.datasets import DataSpec, backbone_horizon, build_loader, train_transform
-    from pns_plugin.models import ModelSpec, build_model
+    from pns_plugin.core.config import PnSConfig
+    from pns_plugin.data.registry import backbone_horizon, build_loader
+    from pns_plugin.data.spec import DataSpec
+    from pns_plugin.data.transforms import train_transform
+    from pns_plugin.engine.models import ModelSpec, build_model
 
     spec = DataSpec("world_targets", None, batch_size=8, world={"num_scenes": 10}, eval_scenes=3, seed=2)
     assert backbone_horizon(spec) == (8, 12) and train_transform(spec) is None

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from pns_backbones.common import MLP, init_weights
 from torch import Tensor, nn
-
-from ..common import MLP, init_weights
 
 __all__ = ["LaplaceMDNDecoder"]
 
@@ -23,7 +22,7 @@ class LaplaceMDNDecoder(nn.Module):
     This is the PnS fusion site of GATraj: the refined successor encoding is the explicit argument
     ``h``, so an adapter can replace it.
 
-    Initialisation: :func:`backbones.common.init_weights` (xavier Linear, unit LayerNorm,
+    Initialisation: :func:`pns_backbones.common.init_weights` (xavier Linear, unit LayerNorm,
     xavier/orthogonal LSTM with forget bias 1), as ``self.apply(init_weights)`` in the official code.
 
     Args:

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
+from pns_backbones.common import MLP
 from torch import Tensor, nn
-
-from ..common import MLP
 
 __all__ = ["TemporalEncoder"]
 

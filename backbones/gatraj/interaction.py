@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import torch
+from pns_backbones.common import MLP
+from pns_backbones.common.neighbors import box_graph
 from torch import Tensor, nn
 from torch_geometric.nn import MessagePassing
 from torch_geometric.utils import scatter, softmax
-
-from ..common import MLP
-from ..common.neighbors import box_graph
 
 __all__ = ["SceneGraph", "StateRefinementLayer", "GATrajInteraction", "published_softmax"]
 

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
+from pns_backbones.common import mdn_loss
+from pns_backbones.gatraj.decoder import LaplaceMDNDecoder
+from pns_backbones.gatraj.encoder import TemporalEncoder
+from pns_backbones.gatraj.interaction import GATrajInteraction, SceneGraph
 from torch import nn
 
 from pns_plugin.data.types import SceneBatch
-
-from ..common import mdn_loss
-from .decoder import LaplaceMDNDecoder
-from .encoder import TemporalEncoder
-from .interaction import GATrajInteraction, SceneGraph
 
 __all__ = ["GATraj", "count_parameters", "PUBLISHED_NUM_PARAMETERS"]
 
@@ -36,7 +35,7 @@ class GATraj(nn.Module):
     With ``published_attention=True`` the model has exactly the official shapes (293,131
     parameters at the defaults) and reproduces its degenerate uniform ``1/N_scene`` attention; the
     default (``False``) fixes the attention and has 4 parameters fewer (293,127), see
-    :class:`~backbones.gatraj.interaction.StateRefinementLayer`.
+    :class:`~pns_backbones.gatraj.interaction.StateRefinementLayer`.
 
     Args:
         hidden_dim: width ``D`` (64).
@@ -56,7 +55,7 @@ class GATraj(nn.Module):
         [N, M, T_f, 2]`` and ``pi [N, M]`` (logits) in the agent-centred frame, ``target
         [N, T_f, 2]`` (future minus last observed position; ``None`` without a future),
         ``target_mask`` (``None``: complete tracks), ``scene [N]``, and — when the batch has a
-        future — ``loss = reg + cls`` from :func:`backbones.common.mdn_loss` (Laplace NLL of the
+        future — ``loss = reg + cls`` from :func:`pns_backbones.common.mdn_loss` (Laplace NLL of the
         best-ADE mode, mean over steps, plus soft-target cross-entropy, weighted 1:1).
     """
 

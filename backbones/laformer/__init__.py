@@ -2,15 +2,22 @@
 Constraints", 2023), map-free or with the HD-map lane-aware module, ready for PnS.
 
 ``LAformer(use_map=False)`` is the map-free baseline of the PnS paper's Table 2, ``use_map=True`` is
-LAformer+HD; ``pns_plugin.attach(model)`` adds PnS through ``adapters.laformer``.
+LAformer+HD; ``pns_plugin.attach(model)`` adds PnS through ``pns_adapters.laformer``.
 """
 
-from .decoder import DecoderOutput, LaplaceGRUDecoder
-from .encoder import AGENT_FEATURES, AgentSubgraph, LAformerEncoder, LaneSubgraph, MapInteraction, agent_features
-from .global_graph import GlobalGraph, SingleHeadSelfAttention
-from .lane_aware import DecoderResCat, LaneAwareModule, lane_labels, lane_nll
-from .model import LAformer, count_parameters
-from .refinement import TrajectoryRefinement, refinement_losses
+from pns_backbones.laformer.decoder import DecoderOutput, LaplaceGRUDecoder
+from pns_backbones.laformer.encoder import (
+    AGENT_FEATURES,
+    AgentSubgraph,
+    LAformerEncoder,
+    LaneSubgraph,
+    MapInteraction,
+    agent_features,
+)
+from pns_backbones.laformer.global_graph import GlobalGraph, SingleHeadSelfAttention
+from pns_backbones.laformer.lane_aware import DecoderResCat, LaneAwareModule, lane_labels, lane_nll
+from pns_backbones.laformer.model import LAformer, count_parameters
+from pns_backbones.laformer.refinement import TrajectoryRefinement, refinement_losses
 
 __all__ = [
     "AGENT_FEATURES", "AgentSubgraph", "DecoderOutput", "DecoderResCat", "GlobalGraph", "LAformer",

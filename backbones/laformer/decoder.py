@@ -28,9 +28,8 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
+from pns_backbones.common import MLP, init_weights
 from torch import Tensor, nn
-
-from backbones.common import MLP, init_weights
 
 __all__ = ["DecoderOutput", "LaplaceGRUDecoder"]
 

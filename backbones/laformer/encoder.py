@@ -27,7 +27,7 @@ these deliberate differences, each a fix or a consequence of the shared :class:`
   (3 × 2,144 = 6,432 parameters at D = 64) and the encoder a ``point_level_cross_attention`` (12,480)
   that are never called: 25,344 parameters, not built here (the 64 unused key biases of the global
   graph, the rest of the official 25,408 dead parameters, are dropped in
-  :mod:`backbones.laformer.global_graph`).
+  :mod:`pns_backbones.laformer.global_graph`).
 """
 
 from __future__ import annotations
@@ -35,10 +35,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from pns_backbones.common import MLP, init_weights
 from torch import Tensor, nn
 from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
-from backbones.common import MLP, init_weights
 from pns_plugin.data.types import AGENT_TYPES, VehicleBatch
 
 __all__ = [

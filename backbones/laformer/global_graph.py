@@ -19,9 +19,8 @@ from __future__ import annotations
 import math
 
 import torch
+from pns_backbones.common import init_weights
 from torch import Tensor, nn
-
-from backbones.common import init_weights
 
 __all__ = ["SingleHeadSelfAttention", "GlobalGraph"]
 

@@ -29,11 +29,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from pns_backbones.common import MLP, init_weights
+from pns_backbones.laformer.encoder import reset_transformer, safe_key_padding_mask, transformer_decoder
 from torch import Tensor, nn
-
-from backbones.common import MLP, init_weights
-
-from .encoder import reset_transformer, safe_key_padding_mask, transformer_decoder
 
 __all__ = ["DecoderResCat", "LaneAwareOutput", "LaneAwareModule", "lane_labels", "lane_nll"]
 

@@ -9,11 +9,11 @@ LAformer + HD               ``LAformer(use_map=True)`` — lane subgraph, A2L/L2
 LAformer + HD + PnS         ``pns_plugin.attach(LAformer(use_map=True))``
 ==========================  =====================================================================
 
-PnS enters at the decoder: the adapter (``adapters.laformer``) replaces the target's global embedding
+PnS enters at the decoder: the adapter (``pns_adapters.laformer``) replaces the target's global embedding
 ``g`` (``decoder(local_embed, global_embed, lane_embed)``) by ``fuse(g, context)`` of the same width; with
 the map the lane context ``g_att`` is still concatenated after it (the paper's "simply concatenate").
 
-Parameter counts (:func:`count_parameters`; ``python -m adapters.laformer`` prints all four
+Parameter counts (:func:`count_parameters`; ``python -m pns_adapters.laformer`` prints all four
 configurations) at the nuScenes setting ``D = 64``, 5 modes, ``T_h = 5``, ``T_f = 12``, top-2 lanes:
 
 ======================  ==========  ============================  ==========
@@ -56,16 +56,15 @@ fuses it into ``g`` instead) + 41,984 (the agent self-attention layer) = 377,139
 from __future__ import annotations
 
 import torch
+from pns_backbones.common import best_mode, mdn_loss
+from pns_backbones.laformer.decoder import LaplaceGRUDecoder
+from pns_backbones.laformer.encoder import LAformerEncoder
+from pns_backbones.laformer.global_graph import GlobalGraph
+from pns_backbones.laformer.lane_aware import LaneAwareModule, lane_labels, lane_nll
+from pns_backbones.laformer.refinement import TrajectoryRefinement, refinement_losses
 from torch import Tensor, nn
 
-from backbones.common import best_mode, mdn_loss
 from pns_plugin.data.types import VehicleBatch
-
-from .decoder import LaplaceGRUDecoder
-from .encoder import LAformerEncoder
-from .global_graph import GlobalGraph
-from .lane_aware import LaneAwareModule, lane_labels, lane_nll
-from .refinement import TrajectoryRefinement, refinement_losses
 
 __all__ = ["LAformer", "count_parameters"]
 

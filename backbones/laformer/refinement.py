@@ -15,11 +15,9 @@ GRU instead of being fed in as zeros. The stage-two loss terms are :func:`refine
 from __future__ import annotations
 
 import torch
+from pns_backbones.common import MLP, init_weights
+from pns_backbones.laformer.encoder import masked_gru
 from torch import Tensor, nn
-
-from backbones.common import MLP, init_weights
-
-from .encoder import masked_gru
 
 __all__ = ["TrajectoryRefinement", "refinement_losses"]
 

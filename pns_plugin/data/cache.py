@@ -22,7 +22,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
-from .windows import WindowSet
+from pns_plugin.data.windows import WindowSet
 
 __all__ = [
     "FORMAT_VERSION",

@@ -12,8 +12,8 @@ import os
 import pathlib
 from dataclasses import asdict, dataclass, field
 
-from .cache import FORMAT_VERSION
-from .windows import WindowSet
+from pns_plugin.data.cache import FORMAT_VERSION
+from pns_plugin.data.windows import WindowSet
 
 __all__ = [
     "ProtocolCard",
@@ -126,7 +126,7 @@ class ProtocolCard:
 
     def save(self, path: str | os.PathLike) -> pathlib.Path:
         """Write the card as JSON, atomically (temporary file in the same folder + ``os.replace``)."""
-        from ..checkpoint import atomic_write_bytes
+        from pns_plugin.utils.atomic import atomic_write_bytes
 
         path = pathlib.Path(path)
         atomic_write_bytes(path, (self.to_json() + "\n").encode("utf-8"))

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import pathlib
 
-from .errors import DataRootError
+from pns_plugin.data.errors import DataRootError
 
 __all__ = ["DATA_ROOT_ENV", "resolve_data_root", "dataset_dir"]
 

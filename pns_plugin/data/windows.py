@@ -1,7 +1,7 @@
 """Observation windows ("scenes") cut from pedestrian trajectory tables, GATraj protocol.
 
 A *table* is a float array ``[K, 4]`` with columns ``(frame, ped, x, y)`` (one row per annotated
-(frame, pedestrian) observation), as returned by the readers in :mod:`pns_plugin.data.eth_ucy`.
+(frame, pedestrian) observation), as returned by the readers in :mod:`pns_plugin.data.pedestrian.eth_ucy`.
 
 GATraj protocol (``get_data_index`` / ``get_seq_from_index_balance`` of the official code, see
 ``shared/research/gatraj.md`` §1.3), implemented by :func:`extract_windows`:

@@ -1,4 +1,4 @@
-"""Test launcher: runs the real ``pns`` command line (``pns_plugin.cli.main``) with test-only probes.
+"""Test launcher: runs the real ``pns`` command line (``pns_plugin.apps.cli.main``) with test-only probes.
 
 Used by ``tests/test_distributed.py`` (under ``torch.distributed.run``) and ``tests/test_resume.py``
 (a plain subprocess that the test kills). The probes are switched on by environment variables and
@@ -44,7 +44,8 @@ def state_hash(state: dict) -> str:
 
 
 def _install_probes() -> None:
-    from pns_plugin.training import Trainer, unwrap
+    from pns_plugin.engine.runtime import unwrap
+    from pns_plugin.engine.trainer import Trainer
 
     probe_dir = os.environ.get("PNS_TEST_PROBE_DIR")
     delay = float(os.environ.get("PNS_TEST_STEP_DELAY", "0") or 0)
@@ -81,8 +82,8 @@ def _install_probes() -> None:
 
 
 def _distributed_checks() -> None:
-    from pns_plugin.metrics import MetricAccumulator
-    from pns_plugin.training import init_distributed
+    from pns_plugin.engine.distributed import init_distributed
+    from pns_plugin.engine.metrics import MetricAccumulator
 
     rank, world = init_distributed(torch.device("cpu"))
     acc = MetricAccumulator()
@@ -102,11 +103,11 @@ def main(argv: list[str]) -> int:
     own_group = os.environ.get("PNS_TEST_DIST_CHECKS") == "1" and int(os.environ.get("WORLD_SIZE", "1")) > 1
     if own_group:
         _distributed_checks()
-    from pns_plugin.cli import main as pns_main
+    from pns_plugin.apps.cli import main as pns_main
 
     code = pns_main(argv)
     if own_group:
-        from pns_plugin.training import cleanup_distributed
+        from pns_plugin.engine.distributed import cleanup_distributed
 
         cleanup_distributed()
     return code

@@ -1,0 +1,312 @@
+"""The ``pns`` command line: train, eval, params, adapters, demo, reproduce.
+
+Every flag maps to one field of ``TrainConfig``, ``DataSpec``, ``PnSConfig`` or the backbone's
+constructor; ``pns train --help`` lists them with the published defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["main", "build_parser"]
+
+
+
+def _add_data_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("data (DataSpec)")
+    # No argparse ``choices``: an unknown name is a one-line ``pns: error:`` (InvalidChoiceError from DataSpec).
+    g.add_argument("--dataset", default="eth_ucy",
+                   help="eth_ucy, world, world_targets (the world as one sample per agent, for LAformer), "
+                        "argoverse1, argoverse2 or nuscenes")
+    g.add_argument("--subset", default="zara2", help="ETH/UCY held-out scene: eth, hotel, zara1, zara2, univ")
+    g.add_argument("--protocol", default="gatraj", choices=["gatraj", "sgan"], help="ETH/UCY protocol")
+    g.add_argument("--data-root", default=None, help="data folder (default: $PNS_DATA_ROOT)")
+    g.add_argument("--batch-size", type=int, default=None, help="scenes/samples per batch (default: backbone preset)")
+    g.add_argument("--min-agents", type=int, default=1, help="ETH/UCY: 2 drops single-agent windows")
+    g.add_argument("--rate-hz", type=int, default=10, choices=[2, 10], help="Argoverse 1 sampling rate")
+    g.add_argument("--limit", type=int, default=None, help="at most this many vehicle sequences per split")
+    g.add_argument("--world-scenes", type=int, default=None, help="generated world: scenes in the train split")
+    g.add_argument("--num-workers", type=int, default=0)
+
+
+def _add_model_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("model")
+    g.add_argument("--backbone", default="gatraj", choices=["gatraj", "laformer"])
+    g.add_argument("--pns", action=argparse.BooleanOptionalAction, default=True, help="attach PnS (default on)")
+    g.add_argument("--hidden-dim", type=int, default=64)
+    g.add_argument("--num-modes", type=int, default=None, help="modes (GATraj 20, LAformer 5 or 10)")
+    g.add_argument("--published-attention", action="store_true",
+                   help="GATraj: reproduce the official degenerate interaction attention")
+    g.add_argument("--use-map", action="store_true", help="LAformer: lanes + lane-aware module (+HD)")
+    g.add_argument("--refinement", action="store_true", help="LAformer: stage-two motion refinement")
+    g = p.add_argument_group("PnS (PnSConfig)")
+    g.add_argument("--top-k", type=int, default=2, help="predecessors per step, K (paper 2)")
+    g.add_argument("--lam", "--loss-weight", dest="loss_weight", type=float, default=0.5, help="λ (paper 0.5)")
+    g.add_argument("--distance", default="l2", choices=["l2", "l1"], help="φ for the labels")
+    g.add_argument("--max-distance", type=float, default=None, help="candidate filter, metres (Table 10: 20)")
+    g.add_argument("--fov-deg", type=float, default=None, help="candidate filter, full field of view (Table 10: 180)")
+
+
+def _add_train_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("optimisation (TrainConfig; defaults are the backbone's published preset)")
+    g.add_argument("--epochs", type=int, default=None)
+    g.add_argument("--lr", type=float, default=None)
+    g.add_argument("--eta-min", type=float, default=None)
+    g.add_argument("--clip", type=float, default=None)
+    g.add_argument("--weight-decay", type=float, default=0.0)
+    g.add_argument("--scheduler", default=None, choices=["cosine", "multistep", "none"])
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda, cuda:1 ...")
+    g.add_argument("--max-steps-per-epoch", type=int, default=None)
+    g.add_argument("--eval-every", type=int, default=0, help="evaluate every N epochs (0: at the end)")
+    g.add_argument("--checkpoint-every-steps", type=int, default=0)
+    g.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
+    g.add_argument("--compile", action="store_true", help="torch.compile the training step's forward and loss")
+    g.add_argument("--out", default="runs/latest", help="run folder: metrics.csv/json, last.pt, eval.json")
+    g.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
+    g.add_argument("--no-progress", dest="progress", action="store_false")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pns", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("train", help="train a backbone ± PnS")
+    _add_data_args(p)
+    _add_model_args(p)
+    _add_train_args(p)
+
+    p = sub.add_parser("eval", help="evaluate a checkpoint, print and save metrics and the protocol card")
+    p.add_argument("checkpoint")
+    p.add_argument("--split", default="test")
+    p.add_argument("--data-root", default=None)
+    p.add_argument("--k", type=int, nargs="+", default=None, help="K values (default: 20 1 or 5 10 1)")
+    p.add_argument("--rule", default="per_agent", choices=["per_agent", "per_agent_fde", "per_scene"])
+    p.add_argument("--device", default="auto")
+    p.add_argument("--out", default=None, help="JSON file (default: eval_<split>.json beside the checkpoint)")
+
+    p = sub.add_parser("params", help="parameter counts of the bundled models (± PnS)")
+    p.add_argument("--backbone", default="all", choices=["all", "gatraj", "laformer"])
+
+    sub.add_parser("adapters", help="list the registered PnS adapters")
+
+    p = sub.add_parser("demo", help="the predecessor world: GATraj vs GATraj+PnS, with figures")
+    p.add_argument("--out", default="demo_out")
+    p.add_argument("--backbone", default="gatraj", choices=["gatraj", "laformer"],
+                   help="gatraj (scene batches) or laformer (map-free, one target-centric sample per agent)")
+    p.add_argument("--epochs", type=int, default=None, help="default 20 (GATraj) / 16 (LAformer)")
+    p.add_argument("--scenes", type=int, default=None,
+                   help="training scenes of the generated world (default 1200 (GATraj) / 600 (LAformer))")
+    p.add_argument("--hidden-dim", type=int, default=None, help="backbone width D (default 32)")
+    p.add_argument("--loss-weight", type=float, default=None, help="λ of the PnS loss (default 0.01, see DemoConfig)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="auto")
+    p.add_argument("--quick", action="store_true", help="a much shorter run (smoke test)")
+    p.add_argument("--sequential", action="store_true", help="train the two models one after the other")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per training process (default 1)")
+    p.add_argument("--no-progress", dest="progress", action="store_false")
+
+    for ep in _command_entry_points().values():
+        p = sub.add_parser(ep.name, add_help=False, help=f"{ep.name} [args] (from {ep.value.partition(':')[0]})")
+        p.add_argument("rest", nargs=argparse.REMAINDER, help=f"arguments passed to {ep.value}")
+    return parser
+
+
+#: Entry-point group of extra ``pns`` subcommands: ``name = "package.module:main"``, where
+#: ``main(argv: list[str]) -> int``. ``pns reproduce`` comes from this group (declared by the
+#: reproductions package), so the library never imports ``pns_reproductions`` itself.
+COMMANDS_GROUP = "pns_plugin.commands"
+_BUILTIN = ("train", "eval", "params", "adapters", "demo")
+
+
+def _command_entry_points() -> dict:
+    import importlib.metadata
+
+    found = {}
+    for ep in importlib.metadata.entry_points(group=COMMANDS_GROUP):
+        if ep.name not in _BUILTIN and ep.name not in found:
+            found[ep.name] = ep
+    return found
+
+
+# ---------------------------------------------------------------------------- train
+def _specs(args: argparse.Namespace):
+    from pns_plugin.core.config import PnSConfig
+    from pns_plugin.data.registry import backbone_horizon
+    from pns_plugin.data.spec import DataSpec
+    from pns_plugin.engine.config import TrainConfig
+    from pns_plugin.engine.models import ModelSpec
+
+    preset = TrainConfig.preset(args.backbone)
+    world = {"num_scenes": args.world_scenes} if args.world_scenes is not None else {}
+    batch_size = args.batch_size if args.batch_size is not None else preset.batch_size
+    data = DataSpec(args.dataset, args.subset, args.protocol, args.data_root,
+                    batch_size, args.min_agents, args.rate_hz, args.limit, world,
+                    num_workers=args.num_workers, seed=args.seed)
+    obs_len, pred_len = backbone_horizon(data)
+    if args.backbone == "gatraj":
+        if data.kind != "scene":
+            raise SystemExit(f"pns: GATraj runs on pedestrian scene data (eth_ucy, world), not {args.dataset}")
+        kwargs: dict[str, Any] = dict(hidden_dim=args.hidden_dim, num_modes=args.num_modes or 20,
+                                      obs_len=obs_len, pred_len=pred_len, published_attention=args.published_attention)
+    else:
+        if data.kind != "vehicle":
+            raise SystemExit(
+                f"pns: LAformer runs on target-centric data (argoverse1, argoverse2, nuscenes, world_targets), "
+                f"not {args.dataset}"
+            )
+        kwargs = dict(hidden_dim=args.hidden_dim, num_modes=args.num_modes or 5, obs_len=obs_len, pred_len=pred_len,
+                      use_map=args.use_map, refinement=args.refinement)
+    pns = None
+    if args.pns:
+        fov = math.radians(args.fov_deg) if args.fov_deg else None
+        pns = PnSConfig(top_k=args.top_k, loss_weight=args.loss_weight, distance=args.distance,
+                        max_distance=args.max_distance, field_of_view=fov).to_dict()
+    model = ModelSpec(args.backbone, kwargs, pns)
+    given = {"epochs": args.epochs, "lr": args.lr, "eta_min": args.eta_min, "scheduler": args.scheduler,
+             "clip": args.clip}
+    train = TrainConfig.preset(
+        args.backbone, **{k: v for k, v in given.items() if v is not None}, batch_size=batch_size,
+        weight_decay=args.weight_decay, seed=args.seed, device=args.device,
+        max_steps_per_epoch=args.max_steps_per_epoch, eval_every=args.eval_every,
+        checkpoint_every_steps=args.checkpoint_every_steps, progress=args.progress, threads=args.threads,
+        compile=args.compile,
+    )
+    return data, model, train
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    data, model_spec, train_cfg = _specs(args)
+    from pns_plugin.engine.run import run_training
+
+    result = run_training(data, model_spec, train_cfg, args.out, resume=args.resume)
+    from pns_plugin.engine.evaluation import format_metrics
+
+    if result.get("rank", 0) != 0:
+        return 0  # under torchrun rank 0 alone reports
+
+    if result["history"]:
+        last = result["history"][-1]
+        print(f"{model_spec.label} on {data.dataset}/{data.subset if data.kind == 'scene' else ''}: "
+              f"{train_cfg.epochs} epochs, last epoch {last['epoch_time_s']:.1f} s")
+    print(format_metrics(result["eval"]))
+    print(f"checkpoint: {result['checkpoint']}  metrics: {Path(args.out) / 'metrics.csv'}")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from pns_plugin.data.registry import build_loader
+    from pns_plugin.data.spec import DataSpec
+    from pns_plugin.engine.checkpoint import load_checkpoint_file
+    from pns_plugin.engine.evaluation import evaluate, format_metrics, protocol_card
+    from pns_plugin.engine.models import ModelSpec, build_model
+    from pns_plugin.engine.runtime import resolve_device
+    from pns_plugin.utils.atomic import atomic_write_bytes
+
+    payload = load_checkpoint_file(args.checkpoint)
+    if "model_spec" not in payload or "data_spec" not in payload:
+        raise SystemExit(f"pns eval: {args.checkpoint} has no model/data spec (not written by `pns train`)")
+    spec = ModelSpec.from_dict(payload["model_spec"])
+    data = DataSpec.from_dict(payload["data_spec"])
+    if args.data_root:
+        data.data_root = args.data_root
+    from pns_plugin.engine.checkpoint import CheckpointError
+
+    try:
+        model = build_model(spec)
+        model.load_state_dict(payload["model"])
+    except (ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{args.checkpoint}: cannot rebuild its model {spec.label}: {exc}") from exc
+    device = resolve_device(args.device)
+    model.to(device)
+    from pns_plugin.engine.evaluation import default_ks
+
+    ks = tuple(args.k) if args.k else default_ks(spec)
+    loader = build_loader(data, args.split, train=False)
+    metrics = evaluate(model, loader, ks, args.rule, device, progress=True)
+    card = protocol_card(data, loader, args.split, args.rule, ks)
+    card.update(model=spec.label, checkpoint=str(args.checkpoint), epoch=payload.get("epoch"), device=str(device))
+    out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_{args.split}.json")
+    atomic_write_bytes(out, json.dumps({"metrics": metrics, "protocol_card": card}, indent=2, default=str).encode())
+    print(f"{spec.label}  {data.dataset} {data.subset or ''} {args.split}  ({card.get('best_of_k_rule')})")
+    print(format_metrics(metrics))
+    print(f"saved: {out}")
+    return 0
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    from pns_plugin.engine.models import ModelSpec, build_model
+
+    rows = []
+    if args.backbone in ("all", "gatraj"):
+        for published in (True, False):
+            for pns in (None, {}):
+                spec = ModelSpec("gatraj", {"published_attention": published}, pns)
+                n = sum(p.numel() for p in build_model(spec).parameters())
+                rows.append((spec.label + (" (published attention)" if published else ""), n))
+    if args.backbone in ("all", "laformer"):
+        for use_map in (False, True):
+            for pns in (None, {}):
+                # the paper's nuScenes setting: 5 observed + 12 predicted points, 5 modes
+                spec = ModelSpec("laformer", {"use_map": use_map, "obs_len": 5, "pred_len": 12}, pns)
+                rows.append((spec.label, sum(p.numel() for p in build_model(spec).parameters())))
+    width = max(len(r[0]) for r in rows)
+    for name, n in rows:
+        print(f"{name:<{width}}  {n:>9,d}")
+    print("reference: official GATraj 293,131; paper LAformer+HD 482K (checkpoint 482,003), LAformer+PnS 377K")
+    return 0
+
+
+def cmd_adapters(_: argparse.Namespace) -> int:
+    from pns_plugin.registry import list_adapters
+
+    infos = list_adapters()
+    if not infos:
+        print("no adapters registered")
+    for info in infos:
+        print(f"{info.name:<12} {info.description}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The ``pns`` entry point. Bad data, checkpoints and models end in one line,
+    ``pns: error: <message>`` on stderr, and exit status 2 (no traceback)."""
+    from pns_plugin.data.errors import DataError
+    from pns_plugin.engine.checkpoint import CheckpointError
+    from pns_plugin.registry import UnknownModelError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return _dispatch(args)
+    except (DataError, CheckpointError, UnknownModelError) as exc:
+        message = " ".join(str(exc).split())  # one line, whatever the message holds
+        print(f"pns: error: {message}", file=sys.stderr)
+        return 2
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    if args.command == "train":
+        return cmd_train(args)
+    if args.command == "eval":
+        return cmd_eval(args)
+    if args.command == "params":
+        return cmd_params(args)
+    if args.command == "adapters":
+        return cmd_adapters(args)
+    if args.command == "demo":
+        from pns_plugin.apps.demo import run_demo_cli
+
+        return run_demo_cli(args)
+    command = _command_entry_points().get(args.command)
+    if command is None:
+        raise AssertionError(args.command)
+    return int(command.load()(list(args.rest)) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

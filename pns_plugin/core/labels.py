@@ -1,0 +1,207 @@
+"""Ground-truth predecessor labels (paper Eq. 8–9) and the candidate filter of appendix Table 10."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from pns_plugin.core.edges import CandidateEdges
+from pns_plugin.core.segment import SegmentLayout
+
+__all__ = ["trace_distances", "predecessor_labels", "filter_candidates", "heading_from_trace", "last_valid"]
+
+
+def _pairwise(diff: Tensor, distance: str) -> Tensor:
+    if distance == "l2":
+        return diff.norm(dim=-1)
+    if distance == "l1":
+        return diff.abs().sum(dim=-1)
+    raise ValueError(f"distance must be 'l2' or 'l1', got {distance!r}")
+
+
+def _distances(succ: Tensor, cand: Tensor, successor_future: Tensor, candidate_trace: Tensor,
+               candidate_trace_mask: Tensor | None, distance: str) -> Tensor:
+    """``[n, T_f]`` nearest-trace-vertex distances of the pairs ``(succ[n], cand[n])``.
+
+    The coordinates are handled as separate planes (no reduction over a size-2 axis), and for L2 the
+    minimum is taken over squared distances with one square root at the end (same order, as the
+    root is monotone).
+    """
+    if distance not in ("l2", "l1"):
+        raise ValueError(f"distance must be 'l2' or 'l1', got {distance!r}")
+    y = successor_future[succ]  # [n, T_f, 2]
+    x = candidate_trace[cand]  # [n, T_h, 2]
+    dx = y[:, :, None, 0] - x[:, None, :, 0]  # [n, T_f, T_h]
+    dy = y[:, :, None, 1] - x[:, None, :, 1]
+    d = torch.addcmul(dx * dx, dy, dy) if distance == "l2" else dx.abs() + dy.abs()
+    if candidate_trace_mask is not None:
+        d = d.masked_fill_(~candidate_trace_mask[cand][:, None, :], float("inf"))
+    if not d.shape[-1]:
+        return d.new_full(d.shape[:2], float("inf"))
+    d = d.amin(dim=-1)
+    return d.sqrt() if distance == "l2" else d
+
+
+def trace_distances(
+    edges: CandidateEdges,
+    successor_future: Tensor,
+    candidate_trace: Tensor,
+    candidate_trace_mask: Tensor | None = None,
+    distance: str = "l2",
+) -> Tensor:
+    """φ between each future position of the successor and each candidate's observed trace.
+
+    ``d[e, t] = min_τ φ(Y_t^i − X_τ^p)`` over the candidate's valid observed steps ``τ`` (the trace
+    is the set of observed positions, as in LAformer's nearest-vertex rule).
+
+    Args:
+        edges: successor→candidate pairs.
+        successor_future: ``[S, T_f, 2]`` ground-truth future positions ``Y``.
+        candidate_trace: ``[C, T_h, 2]`` observed positions ``X̂`` (same frame as ``Y``).
+        candidate_trace_mask: ``[C, T_h]`` bool valid observations, or ``None`` (all valid).
+        distance: ``"l2"`` or ``"l1"``.
+
+    Returns:
+        ``[E, T_f]`` distances, ``+inf`` for a candidate with no valid observation.
+    """
+    return _distances(edges.successor_index, edges.candidate_index, successor_future, candidate_trace,
+                      candidate_trace_mask, distance)
+
+
+#: Elements of the ``[pairs, T_f, T_h]`` distance tensor computed at once by :func:`predecessor_labels`.
+LABEL_CHUNK_ELEMENTS = 1 << 20
+
+
+@torch.no_grad()
+def predecessor_labels(
+    edges: CandidateEdges,
+    successor_future: Tensor,
+    candidate_trace: Tensor,
+    candidate_trace_mask: Tensor | None = None,
+    future_mask: Tensor | None = None,
+    distance: str = "l2",
+    max_distance: float | None = None,
+    layout: SegmentLayout | None = None,
+) -> Tensor:
+    """The true predecessor of each successor at each future step (Eq. 8).
+
+    ``label[i, t] = argmin_{p ∈ candidates(i)} φ(Y_t^i, X̂^p)``; ties go to the earliest edge.
+
+    Args:
+        edges: successor→candidate pairs (the successor itself must not be among its candidates).
+        successor_future: ``[S, T_f, 2]``.
+        candidate_trace: ``[C, T_h, 2]``.
+        candidate_trace_mask: ``[C, T_h]`` bool or ``None``.
+        future_mask: ``[S, T_f]`` bool valid future steps, or ``None``.
+        distance: φ, ``"l2"`` or ``"l1"``.
+        max_distance: optional: steps whose closest trace is farther than this get no label.
+        layout: the :class:`~pns_plugin.core.segment.SegmentLayout` of ``edges.successor_index`` (optional).
+
+    Returns:
+        ``[S, T_f]`` long: the *edge index* of the true predecessor, or ``-1`` where the step is
+        masked (no candidate, invalid future step, or beyond ``max_distance``).
+
+    The distances are computed per chunk of successors (bounded memory) and reduced with one dense
+    ``min`` over each successor's candidates (first minimum = earliest edge, as the layout keeps the
+    edge order inside a successor).
+    """
+    num_succ, num_steps = edges.num_successors, successor_future.shape[1]
+    labels = successor_future.new_full((num_succ, num_steps), -1, dtype=torch.long)
+    if edges.num_edges and distance not in ("l2", "l1"):
+        raise ValueError(f"distance must be 'l2' or 'l1', got {distance!r}")
+    if edges.num_edges and candidate_trace.shape[1]:
+        layout = layout or SegmentLayout(edges.successor_index, num_succ)
+        # Coordinate planes with the pairs innermost ([T, pairs]: every op is vectorised over the pairs).
+        # A masked observation is moved to +inf, so its distance is inf, exactly what masking gives
+        # (only the labels are read from these distances).
+        fx, fy = successor_future.permute(2, 1, 0).contiguous()  # [T_f, S] each
+        trace = candidate_trace
+        if candidate_trace_mask is not None:
+            trace = torch.where(candidate_trace_mask[..., None], trace, torch.full_like(trace, float("inf")))
+        tx, ty = trace.permute(2, 1, 0).contiguous()  # [T_h, C] each
+        per_edge = max(num_steps * candidate_trace.shape[1], 1)
+        for ch in layout.chunks(max(LABEL_CHUNK_ELEMENTS // per_edge, 1)):
+            succ, cand = ch.take(edges.successor_index), ch.take(edges.candidate_index)
+            dx = fx[:, succ][:, None, :] - tx[:, cand][None, :, :]  # [T_f, T_h, n]
+            dy = fy[:, succ][:, None, :] - ty[:, cand][None, :, :]
+            d = dx.mul_(dx).addcmul_(dy, dy) if distance == "l2" else dx.abs_().add_(dy.abs_())  # in place
+            d = d.amin(dim=1).t()  # [n, T_f]; for L2 the squared distance (same order, same infinities)
+            nearest, cell = ch.dense(d, float("inf")).min(dim=1)  # [s, T_f]
+            lab = ch.edge_of_cell.gather(1, cell)
+            keep = torch.isfinite(nearest)
+            if max_distance is not None:
+                keep &= (nearest.sqrt() if distance == "l2" else nearest) <= max_distance
+            lab = lab.masked_fill(~keep, -1)
+            if ch.num_segments == num_succ:
+                labels = lab
+            else:
+                labels[ch.s0 : ch.s1] = lab
+    if future_mask is not None:
+        labels = labels.masked_fill(~future_mask.bool(), -1)
+    return labels
+
+
+def last_valid(trace: Tensor, trace_mask: Tensor | None = None) -> Tensor:
+    """``[S, 2]`` the last *valid* observed position of each trace (the last step when unmasked).
+
+    A trace with no valid step at all gets NaN, so no distance rule can accept it.
+    """
+    if trace_mask is None:
+        return trace[:, -1]
+    steps = torch.arange(trace.shape[1], device=trace.device).expand(trace.shape[0], -1)
+    last = torch.where(trace_mask, steps, torch.full_like(steps, -1)).amax(dim=1)
+    pos = trace[torch.arange(trace.shape[0], device=trace.device), last.clamp(min=0)]
+    return torch.where((last >= 0)[:, None], pos, torch.full_like(pos, float("nan")))
+
+
+def heading_from_trace(trace: Tensor, trace_mask: Tensor | None = None, min_speed: float = 1e-3) -> Tensor:
+    """``[S]`` heading (radians) from the last valid observed displacement; NaN when static."""
+    if trace_mask is None:
+        trace_mask = torch.ones(trace.shape[:2], dtype=torch.bool, device=trace.device)
+    step_valid = trace_mask[:, 1:] & trace_mask[:, :-1]
+    disp = trace[:, 1:] - trace[:, :-1]
+    # last valid displacement: index of the last True per row
+    idx = torch.arange(disp.shape[1], device=trace.device).expand_as(step_valid)
+    last = torch.where(step_valid, idx, torch.full_like(idx, -1)).amax(dim=1)
+    chosen = disp[torch.arange(disp.shape[0], device=trace.device), last.clamp(min=0)]
+    heading = torch.atan2(chosen[:, 1], chosen[:, 0])
+    moving = (last >= 0) & (chosen.norm(dim=-1) > min_speed)
+    return torch.where(moving, heading, torch.full_like(heading, float("nan")))
+
+
+def filter_candidates(
+    edges: CandidateEdges,
+    successor_position: Tensor,
+    candidate_position: Tensor,
+    successor_heading: Tensor | None = None,
+    max_distance: float | None = None,
+    field_of_view: float | None = None,
+) -> CandidateEdges:
+    """Keep the candidates within ``max_distance`` and within the successor's field of view.
+
+    Appendix Table 10: candidates within 20 m (L2) and ``[-90°, 90°]`` of the successor's heading.
+    A static successor (heading NaN) has no field of view: only the distance rule applies to it.
+
+    Args:
+        edges: pairs to filter.
+        successor_position: ``[S, 2]`` current positions.
+        candidate_position: ``[C, 2]`` current positions.
+        successor_heading: ``[S]`` radians (NaN = unknown), needed when ``field_of_view`` is set.
+        max_distance: metres, or ``None``.
+        field_of_view: full opening angle in radians (``math.pi`` for ``[-90°, 90°]``), or ``None``.
+    """
+    if max_distance is None and field_of_view is None:
+        return edges
+    rel = candidate_position[edges.candidate_index] - successor_position[edges.successor_index]
+    keep = ~torch.isnan(rel).any(dim=-1)  # a candidate never observed has no position
+    if max_distance is not None:
+        keep &= rel.norm(dim=-1) <= max_distance
+    if field_of_view is not None:
+        if successor_heading is None:
+            raise ValueError("filter_candidates: field_of_view needs successor_heading [S]")
+        heading = successor_heading[edges.successor_index]
+        bearing = torch.atan2(rel[:, 1], rel[:, 0])
+        offset = torch.remainder(bearing - heading + torch.pi, 2 * torch.pi) - torch.pi
+        inside = offset.abs() <= field_of_view / 2 + 1e-9
+        keep &= inside | torch.isnan(heading) | (rel.norm(dim=-1) == 0)
+    return edges.select(keep)

@@ -1,0 +1,229 @@
+"""``PnSModule``: filter → trace → select → aggregate → fuse, plus labels and loss, in one module."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from pns_plugin.core.aggregate import PredecessorAggregator, PredecessorFusion, select_top_k
+from pns_plugin.core.config import PnSConfig
+from pns_plugin.core.edges import CandidateEdges
+from pns_plugin.core.geometry import RelativeTraceEncoder
+from pns_plugin.core.labels import filter_candidates, heading_from_trace, last_valid, predecessor_labels
+from pns_plugin.core.loss import pns_loss
+from pns_plugin.core.segment import (
+    CHUNK_CELLS,
+    SegmentChunk,
+    SegmentLayout,
+    _assemble,
+    segment_log_softmax,
+    segment_topk,
+)
+from pns_plugin.core.tracer import PredecessorTracer
+
+__all__ = ["PnSInputs", "PnSOutput", "PnSModule"]
+
+
+def _check_shape(name: str, t: Tensor | None, shape: tuple, where: str = "PnSInputs") -> None:
+    """``shape`` entries: int (exact), None (any); raises naming the field and both shapes."""
+    if t is None:
+        return
+    ok = t.dim() == len(shape) and all(s is None or t.shape[i] == s for i, s in enumerate(shape))
+    if not ok:
+        want = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
+        raise ValueError(f"{where}.{name}: expected shape {want}, got {list(t.shape)}")
+
+
+@dataclass
+class PnSInputs:
+    """What an adapter hands the PnS module for one forward pass.
+
+    Attributes:
+        successor: ``[S, D]`` successor encodings ``h^i`` (after interaction modelling).
+        candidates: ``[C, D]`` candidate-predecessor encodings ``h^p`` (the candidate pool).
+        edges: successor→candidate pairs over those two index spaces.
+        successor_trace: ``[S, T_h, 2]`` successor's observed positions (last step = now).
+        candidate_trace: ``[C, T_h', 2]`` candidates' observed positions, same frame.
+        successor_tokens: ``[S, L, D]`` optional key/value tokens for Eq. 1 (default ``successor``).
+        token_mask: ``[S, L]`` bool, optional.
+        successor_trace_mask: ``[S, T_h]`` bool, optional.
+        candidate_trace_mask: ``[C, T_h']`` bool, optional.
+        successor_future: ``[S, T_f, 2]`` ground truth, when known (training / evaluation).
+        future_mask: ``[S, T_f]`` bool, optional.
+    """
+
+    successor: Tensor
+    candidates: Tensor
+    edges: CandidateEdges
+    successor_trace: Tensor
+    candidate_trace: Tensor
+    successor_tokens: Tensor | None = None
+    token_mask: Tensor | None = None
+    successor_trace_mask: Tensor | None = None
+    candidate_trace_mask: Tensor | None = None
+    successor_future: Tensor | None = None
+    future_mask: Tensor | None = None
+
+    def validate(self, dim: int, num_steps: int) -> None:
+        s, c = self.edges.num_successors, self.edges.num_candidates
+        _check_shape("successor", self.successor, (s, dim))
+        _check_shape("candidates", self.candidates, (c, dim))
+        _check_shape("successor_trace", self.successor_trace, (s, None, 2))
+        _check_shape("candidate_trace", self.candidate_trace, (c, None, 2))
+        if self.successor_tokens is not None:
+            _check_shape("successor_tokens", self.successor_tokens, (s, None, dim))
+            _check_shape("token_mask", self.token_mask, (s, self.successor_tokens.shape[1]))
+        _check_shape("successor_trace_mask", self.successor_trace_mask, (s, self.successor_trace.shape[1]))
+        _check_shape("candidate_trace_mask", self.candidate_trace_mask, (c, self.candidate_trace.shape[1]))
+        _check_shape("successor_future", self.successor_future, (s, num_steps, 2))
+        _check_shape("future_mask", self.future_mask, (s, num_steps))
+
+
+@dataclass
+class PnSOutput:
+    """Everything PnS computed in the last forward pass (for the loss, metrics and plots).
+
+    Attributes:
+        fused: ``[S, D]`` successor encodings with the predecessor context, for the decoder.
+        edges: the pairs actually scored (after the optional filter).
+        logits: ``[E, T_f]``; ``probs``/``log_probs``: the same after the per-successor softmax.
+        top_edges: ``[S, T_f, K]`` selected edge ids (``-1`` = none); ``top_probs``: their probs.
+        labels: ``[S, T_f]`` true-predecessor edge ids (``-1`` masked), when the future was given.
+        loss: ``L_PnS`` (unweighted), when labels exist; ``weighted_loss``: ``λ·L_PnS``.
+        hits, labelled: top-1 tracing accuracy counts (``hits / labelled``).
+    """
+
+    fused: Tensor
+    edges: CandidateEdges
+    logits: Tensor
+    log_probs: Tensor
+    top_edges: Tensor
+    top_probs: Tensor
+    labels: Tensor | None = None
+    loss: Tensor | None = None
+    weighted_loss: Tensor | None = None
+    hits: int = 0
+    labelled: int = 0
+
+    @property
+    def probs(self) -> Tensor:
+        return self.log_probs.exp()
+
+    @property
+    def accuracy(self) -> float:
+        return self.hits / self.labelled if self.labelled else float("nan")
+
+    def top_candidates(self) -> Tensor:
+        """``[S, T_f, K]`` candidate-pool indices of the selected predecessors (``-1`` = none)."""
+        cand = self.edges.candidate_index[self.top_edges.clamp(min=0)] if self.edges.num_edges else self.top_edges
+        return torch.where(self.top_edges >= 0, cand, torch.full_like(self.top_edges, -1))
+
+
+class PnSModule(nn.Module):
+    """The predecessor-tracing plug-in: one ``nn.Module`` that an adapter calls at the fusion site.
+
+    Args:
+        dim: the backbone's encoding width ``D``.
+        num_steps: future steps ``T_f``.
+        config: :class:`PnSConfig` (paper defaults).
+    """
+
+    def __init__(self, dim: int, num_steps: int, config: PnSConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or PnSConfig()
+        self.dim, self.num_steps = dim, num_steps
+        cfg = self.config
+        self.tracer = PredecessorTracer(dim, num_steps, cfg.num_heads, cfg.hidden_dim, cfg.dropout)
+        self.aggregator = PredecessorAggregator(
+            dim, num_steps, cfg.top_k, cfg.num_heads, cfg.hidden_dim, cfg.step_embedding, cfg.dropout
+        )
+        self.fusion = PredecessorFusion(dim, cfg.zero_init_fusion)
+        self.trace_encoder = RelativeTraceEncoder(dim) if cfg.relative_trace else None
+
+    def reset_parameters(self) -> None:
+        if self.trace_encoder is not None:
+            self.trace_encoder.reset_parameters()
+        self.tracer.reset_parameters()
+        self.aggregator.reset_parameters()
+        self.fusion.reset_parameters()
+
+    def filtered_edges(self, inputs: PnSInputs) -> CandidateEdges:
+        cfg = self.config
+        if cfg.max_distance is None and cfg.field_of_view is None:
+            return inputs.edges
+        heading = heading_from_trace(inputs.successor_trace, inputs.successor_trace_mask)
+        return filter_candidates(
+            inputs.edges, last_valid(inputs.successor_trace, inputs.successor_trace_mask),
+            last_valid(inputs.candidate_trace, inputs.candidate_trace_mask), heading,
+            cfg.max_distance, cfg.field_of_view,
+        )
+
+    def _edge_features(self, inputs: PnSInputs, edges: CandidateEdges) -> Tensor:
+        return self.trace_encoder(edges, inputs.successor_trace, inputs.candidate_trace,
+                                  inputs.successor_trace_mask, inputs.candidate_trace_mask)
+
+    def forward(self, inputs: PnSInputs) -> PnSOutput:
+        """Eq. 1–9 for every successor of ``inputs`` (labels, loss and accuracy when the future is given).
+
+        One :class:`~pns_plugin.core.segment.SegmentLayout` of the pairs is built per call and shared by the
+        tracer, the softmax, the top-K, the labels and the accuracy. A scene with more pairs than one
+        chunk holds (thousands of agents) is processed chunk by chunk of successors, the per-pair
+        features included, so the memory stays bounded; every realistic batch is a single chunk.
+        """
+        inputs.validate(self.dim, self.num_steps)
+        edges = self.filtered_edges(inputs)
+        layout = SegmentLayout(edges.successor_index, edges.num_successors)
+        chunks = layout.chunks(CHUNK_CELLS)
+        successor, candidates = inputs.successor, inputs.candidates
+        tokens = inputs.successor_tokens if inputs.successor_tokens is not None else successor[:, None]
+        edge_features = None
+        chunked_features = self.trace_encoder is not None and len(chunks) > 1
+        if not chunked_features:
+            if self.trace_encoder is not None:
+                edge_features = self._edge_features(inputs, edges)
+            logits = self.tracer.edge_logits(successor, candidates, edges, tokens, inputs.token_mask, edge_features,
+                                             layout)
+        else:
+            keys = self.tracer.successor_keys(tokens, inputs.token_mask)
+            parts = []
+            for ch in chunks:
+                features = self._edge_features(inputs, _chunk_edges(edges, ch))
+                parts.append((ch, self.tracer.chunk_logits(ch, successor, candidates, edges, keys, features)))
+            logits = _assemble(parts, successor, (edges.num_edges, self.num_steps))
+        log_probs = segment_log_softmax(logits, edges.successor_index, edges.num_successors, layout)
+        top_edges, top_probs = select_top_k(log_probs.exp(), edges, self.config.top_k, layout)
+        if chunked_features:  # the features of the selected pairs only
+            chosen = top_edges >= 0
+            picked, local = torch.unique(top_edges[chosen], return_inverse=True)
+            top_local = torch.full_like(top_edges, -1)
+            top_local[chosen] = local
+            sub = CandidateEdges(edges.successor_index[picked], edges.candidate_index[picked], edges.num_successors,
+                                 edges.num_candidates)
+            features = self._edge_features(inputs, sub)
+            context = self.aggregator(successor, candidates, top_local, top_probs, sub, features)
+        else:
+            context = self.aggregator(successor, candidates, top_edges, top_probs, edges, edge_features)
+        out = PnSOutput(self.fusion(successor, context), edges, logits, log_probs, top_edges, top_probs)
+        if inputs.successor_future is not None:
+            out.labels = predecessor_labels(
+                edges, inputs.successor_future, inputs.candidate_trace, inputs.candidate_trace_mask,
+                inputs.future_mask, self.config.distance, self.config.label_max_distance, layout=layout,
+            )
+            out.loss = pns_loss(log_probs, out.labels)
+            out.weighted_loss = self.config.loss_weight * out.loss
+            # = loss.tracing_accuracy(log_probs, labels, edges), sharing the layout
+            top1 = segment_topk(log_probs.detach(), edges.successor_index, edges.num_successors, 1, layout)[0][..., 0]
+            valid = out.labels >= 0
+            out.hits, out.labelled = int(((top1 == out.labels) & valid).sum()), int(valid.sum())
+        return out
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}, steps={self.num_steps}, top_k={self.config.top_k}, λ={self.config.loss_weight}"
+
+
+def _chunk_edges(edges: CandidateEdges, chunk: SegmentChunk) -> CandidateEdges:
+    """The pairs of one chunk (in the chunk's order) as a :class:`CandidateEdges` over the same pools."""
+    return CandidateEdges(chunk.take(edges.successor_index), chunk.take(edges.candidate_index), edges.num_successors,
+                          edges.num_candidates)

@@ -1,0 +1,73 @@
+"""Loaders for a ``DataSpec``: the split of its registered dataset as a (sharded) ``DataLoader``."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+from torch.utils.data import DataLoader
+
+from pns_plugin.data.catalog import get_dataset
+from pns_plugin.data.errors import EmptySplitError
+from pns_plugin.data.samplers import EvalShardSampler, SceneBatchSampler
+from pns_plugin.data.spec import DataSpec
+
+__all__ = ["build_loader", "load_split", "backbone_horizon"]
+
+
+def backbone_horizon(spec: DataSpec) -> tuple[int, int]:
+    """``(obs_len, pred_len)`` of the dataset's protocol."""
+    return get_dataset(spec.dataset).horizon(spec)
+
+
+def load_split(spec: DataSpec, split: str, progress: bool = True) -> Any:
+    """The split's windows (scene data) or samples (vehicle data).
+
+    Vehicle loaders' skips are announced with their counts (a warning naming the first one); a
+    split left with no sample at all is an :class:`~pns_plugin.data.errors.EmptySplitError`.
+    """
+    entry = get_dataset(spec.dataset)
+    if entry.kind == "scene":
+        return entry.load(spec, split, progress)
+    samples, report = entry.load(spec, split, progress)
+    if report is not None and report.num_skipped:
+        first = next(iter(report.examples.values()), [""])[0]
+        warnings.warn(f"{report.summary()}; first: {first}", stacklevel=2)
+    if not samples:
+        detail = f"no usable sample ({report.summary()})" if report is not None else "no usable sample"
+        raise EmptySplitError(detail, split=split)
+    return samples
+
+
+def build_loader(
+    spec: DataSpec,
+    split: str,
+    train: bool = False,
+    rank: int = 0,
+    world_size: int = 1,
+    progress: bool = True,
+) -> DataLoader:
+    """A DataLoader over one split; training loaders reshuffle per epoch (``set_epoch``) and shard
+    across ``world_size`` ranks; evaluation loaders keep the order (and shard without padding)."""
+    entry = get_dataset(spec.dataset)
+    data = load_split(spec, split, progress)
+    if entry.kind == "scene":
+        from pns_plugin.data.pedestrian.eth_ucy import SceneDataset
+
+        make = entry.scene_dataset or SceneDataset
+        name = f"{spec.dataset}/{split}" if entry.scene_dataset else f"{spec.dataset}/{spec.subset}/{split}"
+        dataset = make(data, name=name)
+        collate = dataset.collate_fn
+    else:
+        from pns_plugin.data.vehicle.dataset import VehicleDataset, collate_vehicle
+
+        dataset, collate = VehicleDataset(data), collate_vehicle
+    if train:
+        sampler = SceneBatchSampler(dataset, spec.batch_size, shuffle=True, seed=spec.seed,
+                                    num_replicas=world_size, rank=rank)
+    else:
+        sampler = EvalShardSampler(len(dataset), spec.batch_size, rank, world_size)
+    loader = DataLoader(dataset, batch_sampler=sampler, collate_fn=collate, num_workers=spec.num_workers)
+    if entry.kind == "scene":
+        loader.windows = data  # type: ignore[attr-defined]
+    return loader

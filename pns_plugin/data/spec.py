@@ -1,0 +1,97 @@
+"""``DataSpec``: which data a run uses (frozen; stored in every checkpoint)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Literal
+
+__all__ = ["DataSpec", "TARGETS", "MAPS"]
+
+#: ``DataSpec.targets``: ``"focal"`` (the dataset's own focal/AGENT track) or ``"all"`` (every fully
+#: observed vehicle is a training target in its own frame).
+TARGETS = ("focal", "all")
+#: ``DataSpec.map``: ``"hd"`` (the data's own lanes), ``"osm_navmap"`` (road centre lines) or ``None``.
+MAPS = ("hd", "osm_navmap", None)
+
+
+@dataclass(frozen=True)
+class DataSpec:
+    """Which data a run uses; stored in checkpoints so ``pns eval`` rebuilds the same split.
+
+    Frozen: derive a variant with ``dataclasses.replace(spec, batch_size=8)``.
+
+    Args:
+        dataset: a registered dataset name (:func:`pns_plugin.data.catalog.dataset_names`).
+        subset: ETH/UCY held-out scene (``eth``, ``hotel``, ``zara1``, ``zara2``, ``univ``).
+        protocol: ETH/UCY protocol, ``"gatraj"`` (SR-LSTM files, leave-one-out) or ``"sgan"``.
+        data_root: data folder (default ``$PNS_DATA_ROOT``).
+        batch_size: scenes (pedestrians) or samples (vehicles) per batch.
+        min_agents: ETH/UCY: 1 keeps single-agent windows (GATraj), 2 drops them.
+        rate_hz: Argoverse 1 sampling rate, 10 (native) or 2 (nuScenes-like).
+        limit: use at most this many sequences per split (vehicle data; quick runs).
+        world: overrides of the generated world's ``WorldConfig`` (``world``: scene batches for
+            GATraj; ``world_targets``: the same world as one target-centric sample per agent, for
+            LAformer).
+        eval_scenes: scenes of the generated world's val and test splits (default: a fifth of the
+            training scenes; more scenes measure a short run's metrics with less noise).
+        nuscenes_version: nuScenes table version (``v1.0-trainval`` / ``v1.0-mini``).
+        targets: vehicle data: ``"focal"`` (the dataset's focal track, the official protocol) or
+            ``"all"`` (every fully observed vehicle is a target; for training on little data).
+            Loaders that have no such choice ignore it.
+        map: vehicle data: ``"hd"`` (the data's own lanes), ``"osm_navmap"`` (Argoverse 1 with the
+            OpenStreetMap road graph: road centre lines, not lanes) or ``None`` (no map).
+        num_workers: DataLoader workers.
+        seed: shuffling seed.
+    """
+
+    dataset: str = "eth_ucy"
+    subset: str | None = "zara2"
+    protocol: str = "gatraj"
+    data_root: str | None = None
+    batch_size: int = 32
+    min_agents: int = 1
+    rate_hz: int = 10
+    limit: int | None = None
+    world: dict[str, Any] = field(default_factory=dict)
+    eval_scenes: int | None = None
+    nuscenes_version: str = "v1.0-trainval"
+    targets: Literal["focal", "all"] = "focal"
+    map: Literal["hd", "osm_navmap"] | None = "hd"
+    num_workers: int = 0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        from pns_plugin.data.catalog import dataset_names
+        from pns_plugin.data.errors import DataError, InvalidChoiceError
+
+        names = dataset_names()
+        if self.dataset not in names:
+            raise InvalidChoiceError("dataset", self.dataset, sorted(names))
+        if int(self.batch_size) < 1:
+            raise DataError(f"batch size must be >= 1, got {self.batch_size}")
+        if self.eval_scenes is not None and int(self.eval_scenes) < 1:
+            raise DataError(f"eval_scenes must be >= 1, got {self.eval_scenes}")
+        if self.targets not in TARGETS:
+            raise InvalidChoiceError("targets", self.targets, TARGETS)
+        if self.map not in MAPS:
+            raise InvalidChoiceError("map", self.map, [m for m in MAPS if m is not None] + ["None"])
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> DataSpec:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            from pns_plugin.data.errors import DataError
+
+            raise DataError(f"unknown DataSpec field(s) {unknown}; valid fields: {sorted(known)}")
+        return cls(**values)
+
+    @property
+    def kind(self) -> str:
+        """``"scene"`` (pedestrian scene batches) or ``"vehicle"`` (target-centric samples)."""
+        from pns_plugin.data.catalog import get_dataset
+
+        return get_dataset(self.dataset).kind

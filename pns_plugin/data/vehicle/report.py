@@ -1,0 +1,74 @@
+"""``LoadReport``: what a vehicle loader produced and why it skipped the rest."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+__all__ = ["LoadReport"]
+
+
+@dataclass
+class LoadReport:
+    """What a dataset loader did: how many samples it produced and why it skipped the others.
+
+    ``skipped`` counts skipped inputs by reason; ``examples`` keeps the first messages (with the
+    file/line) of each reason so that nothing is skipped silently.
+    """
+
+    dataset: str = ""
+    split: str = ""
+    num_inputs: int = 0
+    num_samples: int = 0
+    skipped: Counter = field(default_factory=Counter)
+    examples: dict[str, list[str]] = field(default_factory=dict)
+    dropped_neighbours: int = 0
+    from_cache: bool = False
+    cache_path: str | None = None
+    seconds: float = 0.0
+
+    max_examples = 5
+
+    @property
+    def num_skipped(self) -> int:
+        return int(sum(self.skipped.values()))
+
+    def skip(self, reason: str, message: str) -> None:
+        self.skipped[reason] += 1
+        bucket = self.examples.setdefault(reason, [])
+        if len(bucket) < self.max_examples:
+            bucket.append(message)
+
+    def to_dict(self) -> dict:
+        return {
+            "dataset": self.dataset,
+            "split": self.split,
+            "num_inputs": self.num_inputs,
+            "num_samples": self.num_samples,
+            "skipped": dict(self.skipped),
+            "examples": self.examples,
+            "dropped_neighbours": self.dropped_neighbours,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> LoadReport:
+        return cls(
+            dataset=d.get("dataset", ""),
+            split=d.get("split", ""),
+            num_inputs=int(d.get("num_inputs", 0)),
+            num_samples=int(d.get("num_samples", 0)),
+            skipped=Counter(d.get("skipped", {})),
+            examples={k: list(v) for k, v in d.get("examples", {}).items()},
+            dropped_neighbours=int(d.get("dropped_neighbours", 0)),
+        )
+
+    def summary(self) -> str:
+        text = (
+            f"{self.dataset}/{self.split}: {self.num_samples} samples from {self.num_inputs} inputs, "
+            f"{self.num_skipped} skipped"
+        )
+        if self.skipped:
+            text += " (" + ", ".join(f"{k}: {v}" for k, v in sorted(self.skipped.items())) + ")"
+        return text + f", {self.dropped_neighbours} neighbours outside the extent dropped"
+
+

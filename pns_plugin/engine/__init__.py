@@ -1,0 +1,1 @@
+"""Training and evaluation without argparse: configs, trainer, evaluation, distributed, metrics, checkpoints, models."""

@@ -1,0 +1,316 @@
+"""The training loop shared by every backbone, dataset and command.
+
+Models follow one output contract: ``model(batch)`` returns a dict with ``loc [N, M, T, 2]``,
+``pi [N, M]`` (mode logits), ``target [N, T, 2]``, ``target_mask [N, T]`` or ``None``, ``scene
+[N]``, and ``loss`` (with ``reg``/``cls``/``pns_loss`` parts when present).
+
+Determinism and resumption: every step re-seeds torch from ``(seed, global_step)`` and every epoch's
+batch order comes from ``(seed, epoch)``, so a run resumed from any checkpoint (epoch end or
+mid-epoch) takes exactly the steps an uninterrupted run takes. Under ``torchrun`` the loop uses
+DistributedDataParallel (gloo on CPU, NCCL on CUDA); rank 0 alone writes logs and checkpoints, and
+evaluation reduces sums of errors and counts across ranks.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from pns_plugin.engine.checkpoint import CheckpointError, load_checkpoint_file, save_checkpoint
+from pns_plugin.engine.config import TrainConfig
+from pns_plugin.engine.distributed import (
+    agreed_num_batches,
+    barrier,
+    dist_module,
+    init_distributed,
+    reduce_sums,
+    set_epoch,
+)
+from pns_plugin.engine.runtime import resolve_device, seed_everything, step_seed
+from pns_plugin.utils.atomic import atomic_write_bytes
+
+__all__ = ["Trainer"]
+
+
+@dataclass
+class Trainer:
+    """Adam + schedule + clipping over a loader of batches, with atomic checkpoints and CSV/JSON logs.
+
+    Args:
+        model: the model (± PnS); wrapped in DDP automatically under ``torchrun``.
+        config: :class:`TrainConfig`.
+        out_dir: where ``metrics.csv``, ``metrics.json``, ``last.pt`` go (``None`` = nothing written).
+        extra_state: JSON-serialisable metadata stored in checkpoints (model spec, data settings).
+        transform: applied to each training batch on the device (e.g. random rotation).
+        eval_fn: ``eval_fn(model) -> dict`` run every ``eval_every`` epochs and after the last.
+    """
+
+    model: nn.Module
+    config: TrainConfig
+    out_dir: str | os.PathLike | None = None
+    extra_state: dict[str, Any] = field(default_factory=dict)
+    transform: Callable[[Any], Any] | None = None
+    eval_fn: Callable[[nn.Module], dict[str, float]] | None = None
+
+    def __post_init__(self) -> None:
+        if self.config.threads:
+            torch.set_num_threads(self.config.threads)
+        self.device = resolve_device(self.config.device)
+        self.rank, self.world_size = init_distributed(self.device)
+        self.model.to(self.device)
+        seed_everything(self.config.seed)
+        # foreach: one multi-tensor update instead of a Python loop over ~100 parameter tensors. On the
+        # CPU (where torch defaults to the loop) it gave bit-identical parameters and 14 % faster steps
+        # for the demo's GATraj+PnS (0.090 -> 0.078 s); on CUDA it is torch's default anyway.
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr,
+                                          weight_decay=self.config.weight_decay, foreach=True)
+        cfg = self.config
+        if cfg.scheduler == "cosine":
+            self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(self.optimizer, max(cfg.epochs, 1), cfg.eta_min)
+        elif cfg.scheduler == "multistep":
+            self.scheduler = torch.optim.lr_scheduler.MultiStepLR(self.optimizer, list(cfg.milestones), cfg.gamma)
+        elif cfg.scheduler == "none":
+            self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda _: 1.0)
+        else:
+            raise ValueError(f"unknown scheduler {cfg.scheduler!r}; use 'cosine', 'multistep' or 'none'")
+        self.net = self.model
+        if self.world_size > 1:
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.net = nn.parallel.DistributedDataParallel(self.model, device_ids=ids, find_unused_parameters=True)
+        self.epoch, self.step, self.step_in_epoch = 0, 0, 0
+        self.history: list[dict[str, Any]] = []
+        # Running sums of the current epoch's logged step values on this rank, and the (already
+        # reduced over ranks) sums of its steps taken before a mid-epoch resume.
+        self._sums: dict[str, float] = {}
+        self._n_steps = 0
+        self._carry: tuple[dict[str, float], int] = ({}, 0)
+        self.out_path = Path(self.out_dir) if self.out_dir is not None else None
+
+    # ------------------------------------------------------------------ checkpoints
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "epoch": self.epoch,
+            "step": self.step,
+            "step_in_epoch": self.step_in_epoch,
+            "train_config": self.config.to_dict(),
+            "history": self.history,
+            "world_size": self.world_size,
+            # The RNG-derived state is (seed, step, epoch): every step re-seeds from (seed, step, rank)
+            # and every epoch's order comes from (seed, epoch), so nothing else needs storing.
+            "epoch_partial": self._epoch_partial(reduce=False),
+            **self.extra_state,
+        }
+
+    def _epoch_partial(self, reduce: bool) -> dict[str, Any]:
+        """Sums and step count of the current epoch so far (over every rank when ``reduce``)."""
+        sums, n = reduce_sums(self._sums, self._n_steps) if reduce else (dict(self._sums), self._n_steps)
+        carry, n_carry = self._carry
+        for k, v in carry.items():
+            sums[k] = sums.get(k, 0.0) + v
+        return {"sums": sums, "steps": n + n_carry}
+
+    def save(self, name: str = "last.pt") -> Path | None:
+        """Write ``out_dir/name`` from rank 0 (atomically). Every rank must call it: the epoch's partial
+        sums are reduced over the ranks first, and a barrier after the write keeps the other ranks
+        from racing ahead (e.g. into a resume or the end of the run) before the file is complete."""
+        partial = self._epoch_partial(reduce=True)
+        path = None
+        if self.out_path is not None and self.is_main:
+            path = save_checkpoint(self.out_path / name, {**self.state(), "epoch_partial": partial})
+        barrier()
+        return path
+
+    def check_compatible(self, path: str | os.PathLike, payload: dict[str, Any]) -> None:
+        """Raise :class:`CheckpointError` when ``payload`` comes from another configuration than this
+        run (model spec: backbone, its settings, PnS on/off and settings; data spec; world size of a
+        mid-epoch checkpoint), naming both sides."""
+        problems = []
+        if "model_spec" in self.extra_state and "model_spec" in payload:
+            ours, theirs = self.extra_state["model_spec"], payload["model_spec"]
+            diffs = _differences(theirs, ours)
+            if diffs:
+                problems.append(f"model {_model_label(theirs)} (checkpoint) vs {_model_label(ours)} (this run): "
+                                + "; ".join(diffs))
+        if "data_spec" in self.extra_state and "data_spec" in payload:
+            ignore = {"data_root", "num_workers"}
+            ours = {k: v for k, v in self.extra_state["data_spec"].items() if k not in ignore}
+            theirs = {k: v for k, v in payload["data_spec"].items() if k not in ignore}
+            diffs = _differences(theirs, ours)
+            if diffs:
+                problems.append("data: " + "; ".join(diffs))
+        ckpt_world = int(payload.get("world_size", 1))
+        if payload.get("step_in_epoch", 0) and ckpt_world != self.world_size:
+            problems.append(f"it was written mid-epoch by {ckpt_world} process(es), this run has {self.world_size} "
+                            "(a mid-epoch checkpoint resumes only with the same number of processes)")
+        if problems:
+            raise CheckpointError(f"{path} is from another configuration: " + " | ".join(problems))
+
+    def resume(self, path: str | os.PathLike | None = None) -> bool:
+        """Restore from ``path`` (default ``out_dir/last.pt``); False when there is nothing to resume.
+
+        Under ``torch.distributed`` rank 0 reads and verifies the file and broadcasts it, so the other
+        ranks (other machines included) need no access to it and every rank restores the same state.
+        """
+        path = Path(path) if path is not None else (self.out_path / "last.pt" if self.out_path else None)
+        dist = dist_module() if self.world_size > 1 else None
+        payload, error = None, None
+        if dist is None or self.is_main:
+            if path is not None and path.exists():
+                try:
+                    payload = load_checkpoint_file(path, map_location="cpu")
+                    self.check_compatible(path, payload)
+                except CheckpointError as exc:
+                    payload, error = None, str(exc)
+        if dist is not None:
+            box = [(payload, error)]
+            dist.broadcast_object_list(box, src=0)
+            payload, error = box[0]
+        if error is not None:
+            raise CheckpointError(error)
+        if payload is None:
+            return False
+        try:
+            self.model.load_state_dict(payload["model"])
+        except RuntimeError as exc:
+            raise CheckpointError(f"{path} does not fit this model: {exc}") from exc
+        self.optimizer.load_state_dict(payload["optimizer"])
+        self.scheduler.load_state_dict(payload["scheduler"])
+        self.epoch, self.step = payload["epoch"], payload["step"]
+        self.step_in_epoch = payload.get("step_in_epoch", 0)
+        self.history = list(payload.get("history", []))
+        partial = payload.get("epoch_partial") or {}
+        self._carry = (dict(partial.get("sums", {})), int(partial.get("steps", 0))) if self.step_in_epoch else ({}, 0)
+        self._sums, self._n_steps = {}, 0
+        return True
+
+    def _write_logs(self) -> None:
+        if self.out_path is None or not self.is_main:
+            return
+        self.out_path.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(self.out_path / "metrics.json", json.dumps(self.history, indent=2).encode())
+        keys: list[str] = []
+        for row in self.history:
+            keys += [k for k in row if k not in keys]
+        lines = [",".join(keys)]
+        for row in self.history:
+            lines.append(",".join("" if row.get(k) is None else str(row.get(k)) for k in keys))
+        atomic_write_bytes(self.out_path / "metrics.csv", ("\n".join(lines) + "\n").encode())
+
+    # ------------------------------------------------------------------ training
+    def train_step(self, batch: Any) -> dict[str, float]:
+        torch.manual_seed(step_seed(self.config.seed, self.step, self.rank))
+        if self.transform is not None:
+            batch = self.transform(batch)
+        out = self.net(batch)
+        loss = out["loss"]
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite training loss {float(loss)} at epoch {self.epoch} step {self.step}")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.config.clip:
+            nn.utils.clip_grad_norm_(self.model.parameters(), self.config.clip)
+        self.optimizer.step()
+        row = {k: float(out[k].detach()) for k in ("loss", "reg", "cls", "pns_loss", "lane_loss") if k in out}
+        row["agents"] = int(out["target"].shape[0])
+        return row
+
+    def fit(self, train_loader: Iterable, resume: bool = False) -> list[dict[str, Any]]:
+        """Train for ``config.epochs`` epochs (continuing from ``last.pt`` when ``resume``)."""
+        from tqdm.auto import tqdm
+
+        if resume:
+            self.resume()
+        cfg = self.config
+        while self.epoch < cfg.epochs:
+            set_epoch(train_loader, self.epoch)
+            self.net.train()
+            data_time, step_time, t_epoch = 0.0, 0.0, time.perf_counter()
+            skip = self.step_in_epoch
+            limit = agreed_num_batches(train_loader, cfg.max_steps_per_epoch)
+            bar = tqdm(total=limit, desc=f"epoch {self.epoch + 1}/{cfg.epochs}",
+                       disable=not (cfg.progress and self.is_main), leave=False)
+            t_data = time.perf_counter()
+            for i, batch in enumerate(train_loader):
+                if limit is not None and i >= limit:
+                    break
+                if i < skip:
+                    continue
+                batch = batch.to(self.device)
+                t0 = time.perf_counter()
+                data_time += t0 - t_data
+                row = self.train_step(batch)
+                step_time += time.perf_counter() - t0
+                for k, v in row.items():
+                    self._sums[k] = self._sums.get(k, 0.0) + v
+                self._n_steps += 1
+                self.step += 1
+                self.step_in_epoch = i + 1
+                bar.update(1 if i >= skip else 0)
+                bar.set_postfix(loss=f"{row['loss']:.3f}")
+                if cfg.checkpoint_every_steps and self.step % cfg.checkpoint_every_steps == 0:
+                    self.save()
+                t_data = time.perf_counter()
+            bar.close()
+            self.scheduler.step()
+            self.epoch += 1
+            self.step_in_epoch = 0
+            elapsed = time.perf_counter() - t_epoch
+            lr = self.optimizer.param_groups[0]["lr"]
+            record: dict[str, Any] = {"epoch": self.epoch, "step": self.step, "lr": lr}
+            partial = self._epoch_partial(reduce=True)  # every rank's steps: sums and counts, not means
+            self._sums, self._n_steps, self._carry = {}, 0, ({}, 0)
+            sums, n_steps = partial["sums"], partial["steps"]
+            agents = sums.pop("agents", 0.0)
+            record.update({k: v / max(n_steps, 1) for k, v in sums.items()})
+            throughput = agents / max(step_time + data_time, 1e-9)
+            record.update(epoch_time_s=round(elapsed, 4), data_time_s=round(data_time, 4),
+                          step_time_s=round(step_time, 4), samples_per_s=round(throughput, 2))
+            last = self.epoch == cfg.epochs
+            if self.eval_fn is not None and (last or (cfg.eval_every and self.epoch % cfg.eval_every == 0)):
+                record.update({f"eval_{k}": v for k, v in self.eval_fn(self.net).items()})
+            self.history.append(record)
+            self._write_logs()
+            self.save()
+        return self.history
+
+
+def _model_label(spec: dict[str, Any]) -> str:
+    try:
+        from pns_plugin.engine.models import ModelSpec
+
+        return ModelSpec.from_dict(spec).label
+    except Exception:  # noqa: BLE001 - a label is only for the message
+        return str(spec.get("backbone", "?"))
+
+
+def _differences(theirs: Any, ours: Any, prefix: str = "") -> list[str]:
+    """``"key: <checkpoint> vs <this run>"`` for every differing (nested) entry."""
+    if isinstance(theirs, dict) and isinstance(ours, dict):
+        out = []
+        for k in sorted(set(theirs) | set(ours), key=str):
+            out += _differences(theirs.get(k), ours.get(k), f"{prefix}{k}.")
+        return out
+    if theirs == ours or (isinstance(theirs, (list, tuple)) and isinstance(ours, (list, tuple))
+                          and list(theirs) == list(ours)):
+        return []
+    name = prefix[:-1]
+    if name == "pns" and (theirs is None or ours is None):
+        return [f"PnS {'off' if theirs is None else 'on'} (checkpoint) vs {'off' if ours is None else 'on'} (this run)"]
+    return [f"{name}: {theirs!r} (checkpoint) vs {ours!r} (this run)"]
+
+
