@@ -12,6 +12,7 @@ import pluggy
 
 from pns_plugin import hookspecs
 from pns_plugin.adapter import AdapterInfo, PnSAdapter
+from pns_plugin.core.errors import PnSError
 
 __all__ = [
     "get_plugin_manager", "register", "unregister", "list_adapters", "find_adapter", "reload_plugins",
@@ -25,7 +26,7 @@ _manager: pluggy.PluginManager | None = None
 DISABLE_AUTOLOAD_ENV = "PNS_PLUGIN_DISABLE_AUTOLOAD"
 
 
-class UnknownModelError(TypeError):
+class UnknownModelError(PnSError, TypeError):
     """No registered adapter claims the model given to :func:`pns_plugin.attach`."""
 
 

@@ -274,16 +274,15 @@ def cmd_adapters(_: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The ``pns`` entry point. Bad data, checkpoints and models end in one line,
-    ``pns: error: <message>`` on stderr, and exit status 2 (no traceback)."""
-    from pns_plugin.data.errors import DataError
-    from pns_plugin.engine.checkpoint import CheckpointError
-    from pns_plugin.registry import UnknownModelError
+    """The ``pns`` entry point. Every error of the package (a :class:`~pns_plugin.core.errors.PnSError`:
+    bad data, settings, checkpoints, unknown models) ends in one line, ``pns: error: <message>`` on
+    stderr, and exit status 2 (no traceback)."""
+    from pns_plugin.core.errors import PnSError
 
     args = build_parser().parse_args(argv)
     try:
         return _dispatch(args)
-    except (DataError, CheckpointError, UnknownModelError) as exc:
+    except PnSError as exc:
         message = " ".join(str(exc).split())  # one line, whatever the message holds
         print(f"pns: error: {message}", file=sys.stderr)
         return 2

@@ -18,6 +18,8 @@ from typing import Any
 
 import torch
 
+from pns_plugin.core.errors import InputError
+
 __all__ = ["DemoConfig", "DEMO_WORLD", "compare", "compare_seeds", "run_demo", "run_demo_cli"]
 
 #: The demo's world: :class:`~pns_plugin.data.world.WorldConfig` defaults made predecessor-heavy —
@@ -93,7 +95,7 @@ class DemoConfig:
 
     def __post_init__(self) -> None:
         if self.backbone not in BACKBONE_DEFAULTS:
-            raise ValueError(f"pns demo: unknown backbone {self.backbone!r}; choose one of {sorted(BACKBONE_DEFAULTS)}")
+            raise InputError(f"pns demo: unknown backbone {self.backbone!r}; choose one of {sorted(BACKBONE_DEFAULTS)}")
         for name, value in BACKBONE_DEFAULTS[self.backbone].items():
             if getattr(self, name) is None:
                 setattr(self, name, value)

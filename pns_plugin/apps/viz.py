@@ -8,11 +8,12 @@ plain numpy arrays or torch tensors.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+
+from pns_plugin.core.errors import InputError
 
 __all__ = [
     "plot_scene",
@@ -48,7 +49,7 @@ def _np(x, name: str, ndim: int | None = None) -> np.ndarray | None:
         x = x.detach().cpu().numpy()
     arr = np.asarray(x, dtype=np.float64)
     if ndim is not None and arr.ndim != ndim:
-        raise ValueError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
+        raise InputError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
     return arr
 
 
@@ -89,7 +90,7 @@ def plot_scene(
     fut = _np(future, "future", 3)
     n = obs.shape[0]
     if not 0 <= successor < max(n, 1) and n:
-        raise IndexError(f"successor {successor} out of range for {n} agents")
+        raise InputError(f"successor {successor} out of range for {n} agents")
     for i in range(n):
         if i == successor:
             continue
@@ -107,7 +108,7 @@ def plot_scene(
             else np.full(len(m), 1.0 / max(len(m), 1))
         )
         if len(probs) != len(m):
-            raise ValueError(f"mode_probs has {len(probs)} entries for {len(m)} modes")
+            raise InputError(f"mode_probs has {len(probs)} entries for {len(m)} modes")
         top = probs.max() if len(probs) else 1.0
         start = obs[successor, -1] if n else np.zeros(2)
         for k in range(len(m)):
@@ -188,7 +189,7 @@ def plot_predecessor_heatmap(
     c, t_f = p.shape
     labels = list(candidate_labels) if candidate_labels is not None else [str(i) for i in range(c)]
     if len(labels) != c:
-        raise ValueError(f"{len(labels)} candidate labels for {c} candidates")
+        raise InputError(f"{len(labels)} candidate labels for {c} candidates")
     if c == 0:
         ax.text(0.5, 0.5, "no candidates", ha="center", va="center", transform=ax.transAxes)
         ax.set_xlim(-0.5, max(t_f, 1) - 0.5)
@@ -278,20 +279,14 @@ def plot_training_curves(
 
 
 def save_figure(fig, path: str | os.PathLike, dpi: int = 120) -> str:
-    """Write ``fig`` as a PNG at ``path`` atomically (temp file + ``os.replace``) and close it."""
+    """Write ``fig`` as a PNG at ``path`` atomically (:func:`~pns_plugin.utils.atomic.atomic_open`) and close it."""
+    from pns_plugin.utils.atomic import atomic_open
+
     plt = _pyplot()
     path = os.fspath(path)
-    parent = os.path.dirname(os.path.abspath(path))
-    os.makedirs(parent, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".png", dir=parent)
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with atomic_open(path) as fh:
             fig.savefig(fh, format="png", dpi=dpi, bbox_inches="tight")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     finally:
         plt.close(fig)
     return path

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["PnSError"]
+__all__ = ["PnSError", "ConfigError", "InputError", "InputTypeError"]
 
 
 class PnSError(Exception):
@@ -12,3 +12,15 @@ class PnSError(Exception):
     values, ``TypeError`` for an unknown model, ``RuntimeError`` for a wrong call order), so code
     that catches those keeps working.
     """
+
+
+class ConfigError(PnSError, ValueError):
+    """A setting is out of range or unknown (``PnSConfig``, ``TrainConfig``, ``WorldConfig`` …)."""
+
+
+class InputError(PnSError, ValueError):
+    """A value handed to a function has the wrong shape, range or content."""
+
+
+class InputTypeError(PnSError, TypeError):
+    """An argument has the wrong type."""

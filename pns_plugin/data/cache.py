@@ -16,13 +16,14 @@ import json
 import logging
 import os
 import pathlib
-import tempfile
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
 from pns_plugin.data.windows import WindowSet
+from pns_plugin.utils.atomic import atomic_open
+from pns_plugin.utils.paths import CACHE_DIR_ENV, resolve_cache_dir
 
 __all__ = [
     "FORMAT_VERSION",
@@ -39,8 +40,6 @@ __all__ = [
 
 #: Bump whenever the window extraction or the cache layout changes.
 FORMAT_VERSION = 1
-#: Environment variable that overrides the default cache folder.
-CACHE_DIR_ENV = "PNS_CACHE_DIR"
 
 _log = logging.getLogger(__name__)
 
@@ -49,12 +48,8 @@ class CacheWarning(UserWarning):
     """A cache file was unreadable or stale and is being rebuilt."""
 
 
-def default_cache_dir() -> pathlib.Path:
-    """``$PNS_CACHE_DIR`` if set, else ``~/.cache/pns_plugin`` (not created here)."""
-    env = os.environ.get(CACHE_DIR_ENV, "")
-    if env:
-        return pathlib.Path(env).expanduser()
-    return pathlib.Path.home() / ".cache" / "pns_plugin"
+#: ``default_cache_dir()`` is the package's one cache-folder rule, :func:`pns_plugin.utils.paths.resolve_cache_dir`.
+default_cache_dir = resolve_cache_dir
 
 
 def file_sha256(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
@@ -116,25 +111,13 @@ def load_cached(path: str | os.PathLike, key: str) -> WindowSet | None:
 def save_cached(path: str | os.PathLike, key: str, windows: WindowSet) -> pathlib.Path:
     """Write ``windows`` to ``path`` atomically (temporary file in the same folder + ``os.replace``)."""
     path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(
-                fh,
-                cache_key=np.array(key),
-                format_version=np.array(FORMAT_VERSION, dtype=np.int64),
-                **windows.to_arrays(),
-            )
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_open(path) as fh:
+        np.savez(
+            fh,
+            cache_key=np.array(key),
+            format_version=np.array(FORMAT_VERSION, dtype=np.int64),
+            **windows.to_arrays(),
+        )
     return path
 
 

@@ -15,6 +15,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from pns_plugin.core.errors import InputError, InputTypeError
+
 __all__ = ["DatasetEntry", "BUILTIN", "ENTRY_POINT_GROUP", "register_dataset", "get_dataset", "dataset_names"]
 
 #: Built-in datasets: name → ``"module:ATTRIBUTE"`` of their :class:`DatasetEntry`.
@@ -64,17 +66,17 @@ class DatasetEntry:
 
     def __post_init__(self) -> None:
         if self.kind not in ("scene", "vehicle"):
-            raise ValueError(f"DatasetEntry {self.name!r}: kind must be 'scene' or 'vehicle', got {self.kind!r}")
+            raise InputError(f"DatasetEntry {self.name!r}: kind must be 'scene' or 'vehicle', got {self.kind!r}")
         if self.augmentation not in ("rotation", "flip", None):
-            raise ValueError(f"DatasetEntry {self.name!r}: augmentation must be 'rotation', 'flip' or None")
+            raise InputError(f"DatasetEntry {self.name!r}: augmentation must be 'rotation', 'flip' or None")
 
 
 def register_dataset(entry: DatasetEntry, *, replace: bool = False) -> None:
     """Make ``entry.name`` usable in ``DataSpec(dataset=...)`` and ``pns train --dataset``."""
     if not isinstance(entry, DatasetEntry):
-        raise TypeError(f"register_dataset expects a DatasetEntry, got {type(entry).__name__}")
+        raise InputTypeError(f"register_dataset expects a DatasetEntry, got {type(entry).__name__}")
     if not replace and entry.name in dataset_names():
-        raise ValueError(f"dataset {entry.name!r} is already registered; pass replace=True to override it")
+        raise InputError(f"dataset {entry.name!r} is already registered; pass replace=True to override it")
     _registered[entry.name] = entry
 
 
@@ -99,5 +101,5 @@ def get_dataset(name: str) -> DatasetEntry:
     module_name, _, attr = target.partition(":")
     entry = getattr(importlib.import_module(module_name), attr)
     if not isinstance(entry, DatasetEntry) or entry.name != name:
-        raise TypeError(f"{target} must be a DatasetEntry named {name!r}, got {entry!r}")
+        raise InputTypeError(f"{target} must be a DatasetEntry named {name!r}, got {entry!r}")
     return entry

@@ -11,6 +11,8 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable
 
+from pns_plugin.core.errors import PnSError
+
 __all__ = [
     "DataError",
     "DataFormatError",
@@ -20,8 +22,8 @@ __all__ = [
 ]
 
 
-class DataError(ValueError):
-    """Base class of every data-layer error."""
+class DataError(PnSError, ValueError):
+    """Base class of every data-layer error (a :class:`~pns_plugin.core.errors.PnSError` and a ``ValueError``)."""
 
 
 class DataFormatError(DataError):

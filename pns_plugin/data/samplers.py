@@ -8,6 +8,8 @@ from collections.abc import Iterator, Sequence
 import torch
 from torch.utils.data import Sampler
 
+from pns_plugin.core.errors import InputError
+
 __all__ = ["SceneBatchSampler", "EvalShardSampler"]
 
 
@@ -37,9 +39,9 @@ class SceneBatchSampler(Sampler[list[int]]):
         reshuffle_each_epoch: bool = True,
     ) -> None:
         if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+            raise InputError(f"batch_size must be >= 1, got {batch_size}")
         if num_replicas < 1 or not 0 <= rank < num_replicas:
-            raise ValueError(
+            raise InputError(
                 f"need num_replicas >= 1 and 0 <= rank < num_replicas, got {num_replicas}, {rank}"
             )
         self.num_scenes = int(data_source) if isinstance(data_source, int) else len(data_source)

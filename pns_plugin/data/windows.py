@@ -42,6 +42,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pns_plugin.core.errors import InputError
+
 __all__ = [
     "WindowSet",
     "extract_windows",
@@ -143,7 +145,7 @@ class WindowSet:
         if len(self.skips) != n or len(self.file_sha256) != n or len(self.file_names) != n:
             problems.append("skips, file_sha256 and file_names must have one entry per file")
         if problems:
-            raise ValueError("invalid WindowSet: " + "; ".join(problems))
+            raise InputError("invalid WindowSet: " + "; ".join(problems))
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -263,11 +265,11 @@ def concat_windowsets(sets: Sequence[WindowSet]) -> WindowSet:
     """Concatenate several sets (their files are appended; ``source`` is shifted accordingly)."""
     sets = list(sets)
     if not sets:
-        raise ValueError("concat_windowsets needs at least one WindowSet")
+        raise InputError("concat_windowsets needs at least one WindowSet")
     first = sets[0]
     for s in sets[1:]:
         if (s.obs_len, s.pred_len) != (first.obs_len, first.pred_len):
-            raise ValueError(
+            raise InputError(
                 f"cannot concatenate windows of obs/pred {s.obs_len}/{s.pred_len} "
                 f"with {first.obs_len}/{first.pred_len}"
             )
@@ -344,14 +346,14 @@ def extract_windows(
         A :class:`WindowSet`; windows sorted by start frame, agents inside a window by ped id.
     """
     if obs_len < 1 or pred_len < 0:
-        raise ValueError(f"need obs_len >= 1 and pred_len >= 0, got {obs_len} and {pred_len}")
+        raise InputError(f"need obs_len >= 1 and pred_len >= 0, got {obs_len} and {pred_len}")
     if int(skip) != skip or skip <= 0:
-        raise ValueError(f"skip must be a positive integer, got {skip!r}")
+        raise InputError(f"skip must be a positive integer, got {skip!r}")
     skip = int(skip)
     min_agents = max(int(min_agents), 1)
     table = np.asarray(table, dtype=np.float64)
     if table.ndim != 2 or table.shape[1] != 4:
-        raise ValueError(f"table must have shape [K, 4] (frame, ped, x, y), got {table.shape}")
+        raise InputError(f"table must have shape [K, 4] (frame, ped, x, y), got {table.shape}")
     t = obs_len + pred_len
     meta = dict(
         files=[os.fspath(file)],

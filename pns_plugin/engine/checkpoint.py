@@ -10,6 +10,7 @@ from typing import Any
 
 import torch
 
+from pns_plugin.core.errors import PnSError
 from pns_plugin.utils.atomic import atomic_write_bytes
 
 __all__ = ["save_checkpoint", "load_checkpoint_file", "CheckpointError", "FORMAT_VERSION"]
@@ -18,7 +19,7 @@ FORMAT_VERSION = 1
 _MAGIC = b"PNSCKPT1"
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(PnSError, RuntimeError):
     """A checkpoint file is missing, truncated, corrupted, or from an incompatible configuration."""
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from pns_plugin.core.errors import ConfigError, InputTypeError
+
 __all__ = ["TrainConfig", "SCHEDULERS"]
 
 #: ``TrainConfig.scheduler`` values.
@@ -60,8 +62,8 @@ class TrainConfig:
     compile: bool = False
 
     def __post_init__(self) -> None:
-        def bad(name: str, expected: str) -> ValueError:
-            return ValueError(f"TrainConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+        def bad(name: str, expected: str) -> ConfigError:
+            return ConfigError(f"TrainConfig.{name} must be {expected}, got {getattr(self, name)!r}")
 
         if int(self.epochs) < 1:
             raise bad("epochs", "an integer >= 1")
@@ -108,7 +110,7 @@ class TrainConfig:
         """The published preset of ``backbone`` (``"gatraj"`` or ``"laformer"``) with ``overrides``."""
         presets = {"gatraj": cls.gatraj, "laformer": cls.laformer}
         if backbone not in presets:
-            raise ValueError(f"no TrainConfig preset for backbone {backbone!r}; presets: {sorted(presets)}")
+            raise ConfigError(f"no TrainConfig preset for backbone {backbone!r}; presets: {sorted(presets)}")
         return presets[backbone](**overrides)
 
     def to_dict(self) -> dict[str, Any]:
@@ -121,7 +123,7 @@ class TrainConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise TypeError(f"unknown TrainConfig field(s) {unknown}; valid fields: {sorted(known)}")
+            raise InputTypeError(f"unknown TrainConfig field(s) {unknown}; valid fields: {sorted(known)}")
         values = dict(values)
         values["milestones"] = tuple(values.get("milestones", ()))
         return cls(**values)

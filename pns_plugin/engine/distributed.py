@@ -8,6 +8,8 @@ from typing import Any
 
 import torch
 
+from pns_plugin.core.errors import InputError
+
 
 def dist_module():
     import torch.distributed as dist
@@ -77,7 +79,7 @@ def agreed_num_batches(loader: Iterable, cap: int | None) -> int | None:
     if dist is None or dist.get_world_size() == 1:
         return n
     if n is None:
-        raise ValueError("distributed training needs a loader with a length (or --max-steps-per-epoch)")
+        raise InputError("distributed training needs a loader with a length (or --max-steps-per-epoch)")
     t = torch.tensor([n], dtype=torch.int64, device=reduce_device())
     dist.all_reduce(t, op=dist.ReduceOp.MIN)
     return int(t.item())

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from pns_plugin.core.errors import InputError
+
 __all__ = ["displacement_errors", "top_k_modes", "MetricAccumulator", "BEST_OF_K_RULES"]
 
 BEST_OF_K_RULES = {
@@ -59,7 +61,7 @@ def displacement_errors(
     """
     bad = modes.dim() != 4 or target.dim() != 3
     if bad or modes.shape[0] != target.shape[0] or modes.shape[2:] != target.shape[1:]:
-        raise ValueError(
+        raise InputError(
             f"displacement_errors: modes must be [N, K, T, 2] and target [N, T, 2], got "
             f"{list(modes.shape)} and {list(target.shape)}"
         )
@@ -79,7 +81,7 @@ def displacement_errors(
         ade, fde = ade_k.gather(1, best)[:, 0], fde_k.gather(1, best)[:, 0]
     elif rule == "per_scene":
         if scene is None:
-            raise ValueError("displacement_errors: rule 'per_scene' needs the scene index [N]")
+            raise InputError("displacement_errors: rule 'per_scene' needs the scene index [N]")
         num_scenes = int(scene.max()) + 1 if n else 0
         scene_ade = torch.zeros(num_scenes, ade_k.shape[1], device=modes.device, dtype=ade_k.dtype)
         scene_fde = torch.zeros_like(scene_ade)
@@ -88,7 +90,7 @@ def displacement_errors(
         ade = ade_k.gather(1, scene_ade.argmin(1)[scene][:, None])[:, 0]
         fde = fde_k.gather(1, scene_fde.argmin(1)[scene][:, None])[:, 0]
     else:
-        raise ValueError(f"unknown best-of-K rule {rule!r}; valid: {sorted(BEST_OF_K_RULES)}")
+        raise InputError(f"unknown best-of-K rule {rule!r}; valid: {sorted(BEST_OF_K_RULES)}")
     return {
         "ade": ade,
         "fde": fde,

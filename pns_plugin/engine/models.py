@@ -10,6 +10,7 @@ from torch import nn
 
 from pns_plugin.attach import attach
 from pns_plugin.core.config import PnSConfig
+from pns_plugin.core.errors import InputError
 
 __all__ = ["ModelSpec", "BACKBONES", "build_model", "register_backbone"]
 
@@ -23,7 +24,7 @@ BACKBONES: dict[str, str] = {
 def register_backbone(name: str, target: str) -> None:
     """Make ``name`` buildable by the CLI and checkpoints (``target`` is ``"package.module:Class"``)."""
     if ":" not in target:
-        raise ValueError(f"backbone target must look like 'package.module:Class', got {target!r}")
+        raise InputError(f"backbone target must look like 'package.module:Class', got {target!r}")
     BACKBONES[name] = target
 
 
@@ -58,7 +59,7 @@ class ModelSpec:
 
 def backbone_class(name: str) -> type[nn.Module]:
     if name not in BACKBONES:
-        raise ValueError(f"unknown backbone {name!r}; available: {sorted(BACKBONES)}")
+        raise InputError(f"unknown backbone {name!r}; available: {sorted(BACKBONES)}")
     module_name, _, cls_name = BACKBONES[name].partition(":")
     return getattr(importlib.import_module(module_name), cls_name)
 
@@ -69,7 +70,7 @@ def build_model(spec: ModelSpec) -> nn.Module:
     try:
         model = cls(**spec.kwargs)
     except TypeError as exc:
-        raise ValueError(f"cannot build {spec.backbone} with {spec.kwargs}: {exc}") from exc
+        raise InputError(f"cannot build {spec.backbone} with {spec.kwargs}: {exc}") from exc
     if spec.pns is not None:
         attach(model, PnSConfig.from_dict(spec.pns))
     return model

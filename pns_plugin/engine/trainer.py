@@ -24,6 +24,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.engine.checkpoint import CheckpointError, load_checkpoint_file, save_checkpoint
 from pns_plugin.engine.config import TrainConfig
 from pns_plugin.engine.distributed import (
@@ -80,7 +81,7 @@ class Trainer:
         elif cfg.scheduler == "none":
             self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda _: 1.0)
         else:
-            raise ValueError(f"unknown scheduler {cfg.scheduler!r}; use 'cosine', 'multistep' or 'none'")
+            raise InputError(f"unknown scheduler {cfg.scheduler!r}; use 'cosine', 'multistep' or 'none'")
         self.net = self.model
         if self.world_size > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None

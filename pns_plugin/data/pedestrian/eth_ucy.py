@@ -43,6 +43,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.cache import cache_key, cached_windowset, default_cache_dir, file_sha256
 from pns_plugin.data.catalog import DatasetEntry
 from pns_plugin.data.checks import first_duplicate
@@ -591,7 +592,7 @@ def collate_scenes(items: Sequence[SceneItem | tuple], obs_len: int = 8) -> Scen
     ``items`` are :class:`SceneItem` (or ``(positions, index[, scene_id])`` tuples).
     """
     if len(items) == 0:
-        raise ValueError("collate_scenes got no scene")
+        raise InputError("collate_scenes got no scene")
     arrays = [np.asarray(it[0], dtype=np.float32) for it in items]
     counts = torch.tensor([a.shape[0] for a in arrays], dtype=torch.long)
     positions = torch.from_numpy(np.concatenate(arrays, axis=0))
@@ -606,11 +607,11 @@ def rotate_scenes(batch: SceneBatch, angles: torch.Tensor, about: str = "origin"
     """Rotate scene ``b`` by ``angles[b]`` radians (counter-clockwise) about the world origin or
     about the scene's mean position (``about="scene_mean"``). Returns a new batch."""
     if about not in ("origin", "scene_mean"):
-        raise ValueError(f"about must be 'origin' or 'scene_mean', got {about!r}")
+        raise InputError(f"about must be 'origin' or 'scene_mean', got {about!r}")
     pos = batch.positions
     angles = torch.as_tensor(angles).to(device=pos.device, dtype=pos.dtype).reshape(-1)
     if angles.numel() != batch.num_scenes:
-        raise ValueError(f"need one angle per scene ({batch.num_scenes}), got {angles.numel()}")
+        raise InputError(f"need one angle per scene ({batch.num_scenes}), got {angles.numel()}")
     cos, sin = torch.cos(angles)[batch.batch], torch.sin(angles)[batch.batch]  # [N]
     if about == "scene_mean":
         sums = pos.new_zeros(batch.num_scenes, 2).index_add_(0, batch.batch, pos.sum(1))
@@ -646,7 +647,7 @@ class RandomRotation:
         seed: int | None = None,
     ) -> None:
         if about not in ("origin", "scene_mean"):
-            raise ValueError(f"about must be 'origin' or 'scene_mean', got {about!r}")
+            raise InputError(f"about must be 'origin' or 'scene_mean', got {about!r}")
         self.max_angle = float(max_angle)
         self.per_scene = per_scene
         self.about = about

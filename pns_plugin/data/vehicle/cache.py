@@ -5,28 +5,19 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from pns_plugin.data.vehicle.sample import VehicleSample
+from pns_plugin.utils.atomic import atomic_open
+from pns_plugin.utils.paths import resolve_cache_dir
 
 __all__ = ["save_samples", "load_samples", "resolve_cache_dir", "settings_digest"]
 
 #: Bump when the processing changes, so that old caches are not reused.
 CACHE_FORMAT_VERSION = 1
-
-
-def resolve_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
-    """``cache_dir``, else ``$PNS_CACHE_DIR``, else ``~/.cache/pns_plugin``."""
-    if cache_dir is not None:
-        return Path(cache_dir).expanduser()
-    env = os.environ.get("PNS_CACHE_DIR")
-    if env:
-        return Path(env).expanduser()
-    return Path.home() / ".cache" / "pns_plugin"
 
 
 def settings_digest(settings: dict, inputs: Sequence[tuple[str, str]] = ()) -> str:
@@ -71,15 +62,8 @@ def save_samples(path: str | os.PathLike, samples: Sequence[VehicleSample], meta
         arrays["lanes"] = np.concatenate([s.lanes for s in mapped])
         arrays["lane_mask"] = np.concatenate([s.lane_mask for s in mapped])
         arrays["lane_attrs"] = np.concatenate([s.lane_attrs for s in mapped])
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(path) as fh:
+        np.savez(fh, **arrays)
 
 
 def load_samples(path: str | os.PathLike) -> tuple[list[VehicleSample], dict]:

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.types import AGENT_TYPES, VehicleBatch
 from pns_plugin.data.vehicle.sample import VehicleSample
 
@@ -40,12 +41,12 @@ def collate_vehicle(samples: Sequence[VehicleSample]) -> VehicleBatch:
     """
     samples = list(samples)
     if not samples:
-        raise ValueError("collate_vehicle needs at least one sample")
+        raise InputError("collate_vehicle needs at least one sample")
     t_h = {s.history_len for s in samples}
     t_f = {s.future_len for s in samples}
     dts = {round(s.dt, 9) for s in samples}
     if len(t_h) > 1 or len(t_f) > 1 or len(dts) > 1:
-        raise ValueError(
+        raise InputError(
             f"samples disagree on T_h {sorted(t_h)}, T_f {sorted(t_f)} or dt {sorted(dts)}: "
             "load them with the same settings"
         )
@@ -71,7 +72,7 @@ def collate_vehicle(samples: Sequence[VehicleSample]) -> VehicleBatch:
         ps = {s.lanes.shape[1] for s in with_map}
         fs = {s.lane_attrs.shape[1] for s in with_map}
         if len(ps) > 1 or len(fs) > 1:
-            raise ValueError(f"samples disagree on lane points P {sorted(ps)} or attributes F_l {sorted(fs)}")
+            raise InputError(f"samples disagree on lane points P {sorted(ps)} or attributes F_l {sorted(fs)}")
         (p,), (f,) = ps, fs
         m_max = max(s.num_lanes for s in samples)
         lanes_np = np.zeros((b, m_max, p, 2), dtype=np.float32)

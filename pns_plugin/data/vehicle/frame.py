@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from pns_plugin.core.errors import InputError
+
 __all__ = ["rotation_matrix", "wrap_angle", "circular_mean", "target_heading", "target_frame", "to_target_frame", "from_target_frame", "DEFAULT_MIN_DISPLACEMENT"]
 
 #: Displacements shorter than this (metres) are ignored when the heading is estimated from motion.
@@ -89,7 +91,7 @@ def target_frame(
     positions = np.asarray(positions, dtype=np.float64)
     mask = np.ones(len(positions), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     if not mask[-1]:
-        raise ValueError("the target's current ('now', last) observation must be valid")
+        raise InputError("the target's current ('now', last) observation must be valid")
     heading = target_heading(positions, mask, headings, min_displacement, fallback_heading)
     return positions[-1].copy(), float(wrap_angle(math.pi / 2 - heading))
 

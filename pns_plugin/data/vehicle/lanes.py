@@ -7,6 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.vehicle.frame import to_target_frame, wrap_angle
 from pns_plugin.data.vehicle.sample import DEFAULT_EXTENT, LANE_ATTRS, Extent
 
@@ -91,7 +92,7 @@ def lane_segments(
     """
     p = int(points_per_segment)
     if p < 2:
-        raise ValueError(f"points_per_segment must be >= 2, got {p}")
+        raise InputError(f"points_per_segment must be >= 2, got {p}")
     attrs = np.asarray(attrs, dtype=np.float32)
     if attrs.size == 0:
         n_attr = attrs.shape[1] if attrs.ndim == 2 else len(LANE_ATTRS)
@@ -100,7 +101,7 @@ def lane_segments(
         attrs = attrs.reshape(len(polylines), -1)
         n_attr = attrs.shape[1]
     if len(attrs) != len(polylines):
-        raise ValueError(f"{len(polylines)} lane polylines but {len(attrs)} attribute rows")
+        raise InputError(f"{len(polylines)} lane polylines but {len(attrs)} attribute rows")
     segs: list[np.ndarray] = []
     seg_attrs: list[np.ndarray] = []
     stride = p - 1

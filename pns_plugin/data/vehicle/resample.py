@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.vehicle.sample import DEFAULT_EXTENT, Extent, VehicleSample
 
 __all__ = ["extent_keep_mask", "filter_neighbours", "resample_indices", "gather_steps", "downsample_sample"]
@@ -42,7 +43,7 @@ def resample_indices(now: int, n_hist: int, n_fut: int, stride: int = 1) -> tupl
     with :func:`gather_steps`, which masks them. 10 Hz → 2 Hz is ``stride=5``.
     """
     if n_hist < 1 or n_fut < 0 or stride < 1:
-        raise ValueError(f"need n_hist >= 1, n_fut >= 0, stride >= 1; got {n_hist}, {n_fut}, {stride}")
+        raise InputError(f"need n_hist >= 1, n_fut >= 0, stride >= 1; got {n_hist}, {n_fut}, {stride}")
     hist = now - stride * np.arange(n_hist - 1, -1, -1)
     fut = now + stride * np.arange(1, n_fut + 1)
     return hist.astype(np.int64), fut.astype(np.int64)

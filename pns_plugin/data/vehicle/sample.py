@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.errors import DataFormatError
 from pns_plugin.data.vehicle.frame import from_target_frame
 
@@ -44,7 +45,7 @@ class Extent:
 
     def __post_init__(self) -> None:
         if not (self.x_min < self.x_max and self.y_min < self.y_max):
-            raise ValueError(f"Extent needs x_min < x_max and y_min < y_max, got {self}")
+            raise InputError(f"Extent needs x_min < x_max and y_min < y_max, got {self}")
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """``[...]`` bool: which of the ``[..., 2]`` points lie inside the box (borders included)."""
@@ -102,29 +103,29 @@ class VehicleSample:
         self.rotation = float(self.rotation)
         self.dt = float(self.dt)
         if self.agents.ndim != 3 or self.agents.shape[2] != 2 or self.agents.shape[0] < 1:
-            raise ValueError(f"agents must be [A >= 1, T_h, 2], got {self.agents.shape}")
+            raise InputError(f"agents must be [A >= 1, T_h, 2], got {self.agents.shape}")
         a, t_h = self.agents.shape[:2]
         if self.agent_mask.shape != (a, t_h):
-            raise ValueError(f"agent_mask must be {(a, t_h)}, got {self.agent_mask.shape}")
+            raise InputError(f"agent_mask must be {(a, t_h)}, got {self.agent_mask.shape}")
         if self.agent_type.shape != (a,):
-            raise ValueError(f"agent_type must be ({a},), got {self.agent_type.shape}")
+            raise InputError(f"agent_type must be ({a},), got {self.agent_type.shape}")
         if self.future.ndim != 2 or self.future.shape[1] != 2:
-            raise ValueError(f"future must be [T_f, 2], got {self.future.shape}")
+            raise InputError(f"future must be [T_f, 2], got {self.future.shape}")
         if self.future_mask.shape != self.future.shape[:1]:
-            raise ValueError(f"future_mask must be {self.future.shape[:1]}, got {self.future_mask.shape}")
+            raise InputError(f"future_mask must be {self.future.shape[:1]}, got {self.future_mask.shape}")
         lane_parts = (self.lanes, self.lane_mask, self.lane_attrs)
         if any(p is not None for p in lane_parts):
             if any(p is None for p in lane_parts):
-                raise ValueError("lanes, lane_mask and lane_attrs must be given together")
+                raise InputError("lanes, lane_mask and lane_attrs must be given together")
             self.lanes = np.asarray(self.lanes, dtype=np.float32)
             self.lane_mask = np.asarray(self.lane_mask, dtype=bool)
             self.lane_attrs = np.asarray(self.lane_attrs, dtype=np.float32)
             if self.lanes.ndim != 3 or self.lanes.shape[2] != 2:
-                raise ValueError(f"lanes must be [M, P, 2], got {self.lanes.shape}")
+                raise InputError(f"lanes must be [M, P, 2], got {self.lanes.shape}")
             if self.lane_mask.shape != self.lanes.shape[:2]:
-                raise ValueError(f"lane_mask must be {self.lanes.shape[:2]}, got {self.lane_mask.shape}")
+                raise InputError(f"lane_mask must be {self.lanes.shape[:2]}, got {self.lane_mask.shape}")
             if self.lane_attrs.ndim != 2 or self.lane_attrs.shape[0] != self.lanes.shape[0]:
-                raise ValueError(f"lane_attrs must be [M, F_l], got {self.lane_attrs.shape}")
+                raise InputError(f"lane_attrs must be [M, F_l], got {self.lane_attrs.shape}")
 
     @property
     def num_agents(self) -> int:

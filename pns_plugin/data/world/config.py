@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from pns_plugin.core.errors import ConfigError, InputTypeError
+
 __all__ = ["WorldConfig"]
 
 
@@ -12,11 +14,11 @@ def _pair(value, name: str, low: float | None = None) -> tuple[float, float]:
     try:
         a, b = value
     except (TypeError, ValueError):
-        raise ValueError(f"WorldConfig.{name} must be a (low, high) pair, got {value!r}") from None
+        raise ConfigError(f"WorldConfig.{name} must be a (low, high) pair, got {value!r}") from None
     if a > b:
-        raise ValueError(f"WorldConfig.{name} must have low <= high, got {value!r}")
+        raise ConfigError(f"WorldConfig.{name} must have low <= high, got {value!r}")
     if low is not None and a < low:
-        raise ValueError(f"WorldConfig.{name} must be >= {low}, got {value!r}")
+        raise ConfigError(f"WorldConfig.{name} must be >= {low}, got {value!r}")
     return (a, b)
 
 
@@ -89,18 +91,18 @@ class WorldConfig:
 
     def __post_init__(self) -> None:
         if self.num_scenes < 1:
-            raise ValueError(f"WorldConfig.num_scenes must be >= 1, got {self.num_scenes!r}")
+            raise ConfigError(f"WorldConfig.num_scenes must be >= 1, got {self.num_scenes!r}")
         if self.obs_len < 2 or self.pred_len < 1:
-            raise ValueError(
+            raise ConfigError(
                 f"WorldConfig needs obs_len >= 2 and pred_len >= 1, got {self.obs_len!r}, {self.pred_len!r}"
             )
         if self.dt <= 0:
-            raise ValueError(f"WorldConfig.dt must be > 0, got {self.dt!r}")
+            raise ConfigError(f"WorldConfig.dt must be > 0, got {self.dt!r}")
         lo, hi = _pair(self.corridors_per_scene, "corridors_per_scene", 1)
         _pair(self.agents_per_corridor, "agents_per_corridor", 1)
         a_lo, a_hi = _pair(self.bend_angle, "bend_angle", 0.0)
         if a_hi > 180:
-            raise ValueError(f"WorldConfig.bend_angle must be <= 180 degrees, got {self.bend_angle!r}")
+            raise ConfigError(f"WorldConfig.bend_angle must be <= 180 degrees, got {self.bend_angle!r}")
         _pair(self.turn_radius, "turn_radius", 1e-3)
         _pair(self.speed_range, "speed_range", 1e-3)
         _pair(self.branch_speed_factor, "branch_speed_factor", 1e-3)
@@ -112,20 +114,20 @@ class WorldConfig:
         _pair(self.distractors, "distractors", 0)
         h_lo, h_hi = _pair(self.heading_range, "heading_range")
         if h_lo < -180 or h_hi > 180:
-            raise ValueError(f"WorldConfig.heading_range must lie in [-180, 180] degrees, got {self.heading_range!r}")
+            raise ConfigError(f"WorldConfig.heading_range must lie in [-180, 180] degrees, got {self.heading_range!r}")
         if not 0 <= self.fork_prob <= 1 or not 0 <= self.no_predecessor_prob <= 1:
-            raise ValueError("WorldConfig.fork_prob and no_predecessor_prob must lie in [0, 1]")
+            raise ConfigError("WorldConfig.fork_prob and no_predecessor_prob must lie in [0, 1]")
         if not 0 <= self.fork_min_separation <= a_hi + a_lo:
-            raise ValueError(
+            raise ConfigError(
                 f"WorldConfig.fork_min_separation must lie in [0, {a_hi + a_lo}] for bend_angle "
                 f"{self.bend_angle!r}, got {self.fork_min_separation!r}"
             )
         if len(self.stream_mix) != 3 or min(self.stream_mix) < 0 or sum(self.stream_mix) <= 0:
-            raise ValueError(
+            raise ConfigError(
                 f"WorldConfig.stream_mix must be 3 non-negative weights, got {self.stream_mix!r}"
             )
         if self.scene_size <= 0 or self.position_noise < 0 or self.speed_jitter < 0:
-            raise ValueError("WorldConfig.scene_size must be > 0; position_noise, speed_jitter >= 0")
+            raise ConfigError("WorldConfig.scene_size must be > 0; position_noise, speed_jitter >= 0")
         del lo, hi
 
     @property
@@ -140,7 +142,7 @@ class WorldConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise TypeError(f"unknown WorldConfig field(s) {unknown}; valid fields: {sorted(known)}")
+            raise InputTypeError(f"unknown WorldConfig field(s) {unknown}; valid fields: {sorted(known)}")
         tuples = {k: tuple(v) for k, v in values.items() if isinstance(v, list)}
         return cls(**{**values, **tuples})
 

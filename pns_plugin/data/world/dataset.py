@@ -10,6 +10,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from pns_plugin.core.errors import InputTypeError
 from pns_plugin.data.pedestrian.eth_ucy import SceneDataset, collate_scenes
 from pns_plugin.data.types import SceneBatch
 from pns_plugin.data.world.scene import World
@@ -33,7 +34,7 @@ class WorldDataset(SceneDataset):
 
     def __init__(self, world: World, name: str = "") -> None:
         if not isinstance(world, World):
-            raise TypeError(f"WorldDataset needs a World, got {type(world).__name__}")
+            raise InputTypeError(f"WorldDataset needs a World, got {type(world).__name__}")
         super().__init__(world, name)
 
     def __getitem__(self, index: int) -> WorldItem:

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.world.config import WorldConfig
 from pns_plugin.data.world.scene import ROLE_KEY_PREDECESSOR, ROLE_KEY_SUCCESSOR, ROLE_STREAM, World
 
@@ -278,7 +279,7 @@ def make_world_splits(
         sizes = {"train": cfg.num_scenes, "val": small, "test": small}
     unknown = sorted(set(sizes) - set(_SPLIT_SEED_OFFSETS))
     if unknown:
-        raise ValueError(
+        raise InputError(
             f"make_world_splits: unknown split(s) {unknown}; valid: {sorted(_SPLIT_SEED_OFFSETS)}"
         )
     return {

@@ -7,6 +7,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.windows import WindowSet
 from pns_plugin.data.world.config import WorldConfig
 
@@ -107,7 +108,7 @@ class World(WindowSet):
             if not ok.all():
                 problems.append("predecessor_ids must be -1 or another agent of the same scene")
         if problems:
-            raise ValueError("invalid World: " + "; ".join(problems))
+            raise InputError("invalid World: " + "; ".join(problems))
 
     @property
     def num_scenes(self) -> int:
