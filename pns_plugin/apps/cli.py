@@ -241,20 +241,21 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def cmd_params(args: argparse.Namespace) -> int:
     from pns_plugin.engine.models import ModelSpec, build_model
+    from pns_plugin.utils.params import count_parameters
 
     rows = []
     if args.backbone in ("all", "gatraj"):
         for published in (True, False):
             for pns in (None, {}):
                 spec = ModelSpec("gatraj", {"published_attention": published}, pns)
-                n = sum(p.numel() for p in build_model(spec).parameters())
+                n = count_parameters(build_model(spec))
                 rows.append((spec.label + (" (published attention)" if published else ""), n))
     if args.backbone in ("all", "laformer"):
         for use_map in (False, True):
             for pns in (None, {}):
                 # the paper's nuScenes setting: 5 observed + 12 predicted points, 5 modes
                 spec = ModelSpec("laformer", {"use_map": use_map, "obs_len": 5, "pred_len": 12}, pns)
-                rows.append((spec.label, sum(p.numel() for p in build_model(spec).parameters())))
+                rows.append((spec.label, count_parameters(build_model(spec))))
     width = max(len(r[0]) for r in rows)
     for name, n in rows:
         print(f"{name:<{width}}  {n:>9,d}")
