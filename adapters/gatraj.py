@@ -3,13 +3,15 @@
 Where GATraj keeps what PnS needs:
 
 - successors: every agent of every scene; the successor encoding ``h^i`` is the refined LSTM state
-  ``h`` after the interaction module, i.e. the decoder's first argument (``model.decoder`` is the
-  fusion site; the fused encoding replaces ``h``, the cell state ``c`` and ``x_encoded`` are kept);
+  ``h`` after the interaction module, i.e. the decoder's argument ``h`` (``model.decoder`` is the
+  fusion site; the fused encoding replaces ``h``, the cell state ``c`` is kept, and ``x_encoded``
+  gets the predecessor context only in the extended form, ``PnSConfig.extra_injection``);
 - candidates: the same tensor (the pool is all agents of the batch); the candidates of ``i`` are its
   neighbours in the interaction graph of this forward pass (the L∞ box at the last observed step,
-  within the scene, ``i`` itself excluded), captured from ``model.graph`` rather than recomputed;
+  within the scene, ``i`` itself excluded), captured from ``model.graph`` rather than recomputed and
+  read with PyG's ``source_to_target`` flow (``edge_index[0]`` = candidate ``j``, ``[1]`` = successor ``i``);
 - successor tokens for Eq. 1: the temporal encoder's per-step outputs ``[N, obs_len − 1, D]``,
-  captured from ``model.encoder``;
+  captured from ``model.encoder`` (its plain tuple typed as :class:`GATrajEncoding` by the capture);
 - geometry: observed absolute positions ``[N, obs_len, 2]`` for successors and candidates and the
   absolute ground-truth future ``[N, pred_len, 2]``, all in the frame of the input batch.
 
@@ -19,13 +21,13 @@ module, not by ``isinstance``.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 from torch import Tensor, nn
 
 from pns_plugin import AdapterInfo, CandidateEdges, ForwardContext, PnSAdapter, PnSInputs, hookimpl
 
-__all__ = ["GATrajAdapter", "pns_get_adapter", "pns_adapter_info", "is_gatraj"]
+__all__ = ["GATrajAdapter", "GATrajEncoding", "pns_get_adapter", "pns_adapter_info", "is_gatraj"]
 
 
 def is_gatraj(model: Any) -> bool:
@@ -34,23 +36,26 @@ def is_gatraj(model: Any) -> bool:
     return cls.__name__ == "GATraj" and cls.__module__.startswith("pns_backbones.gatraj")
 
 
-def _successor_arg(args: tuple, kwargs: dict) -> Tensor:
-    if args:
-        return args[0]
-    if "h" in kwargs:
-        return kwargs["h"]
-    raise TypeError("GATraj decoder called without its successor encoding h (first argument)")
+class GATrajEncoding(NamedTuple):
+    """The temporal encoder's output (a plain tuple in the backbone), typed for ``ctx.last("encoder")``."""
+
+    tokens: Tensor  # [N, obs_len - 1, D] per-step outputs
+    h: Tensor  # [N, D]
+    c: Tensor  # [N, D]
+    x_encoded: Tensor  # [N, D]
 
 
 class GATrajAdapter(PnSAdapter):
-    """Connects PnS to GATraj: fusion at ``model.decoder``, graph and tokens captured in the pass.
+    """Connects PnS to GATraj: fusion at ``model.decoder(h, c, x_encoded)``, graph and tokens captured.
 
-    The loss needs no override: GATraj returns a dict with ``loss``, and the core's default
+    The loss needs no override: GATraj returns a dict with ``loss``, and the default
     :meth:`~pns_plugin.PnSAdapter.combine_loss` adds ``λ·L_PnS`` to it and stores the unweighted
     ``L_PnS`` as ``pns_loss``.
     """
 
     name = "gatraj"
+    successor_argument = "h"
+    captures = {"graph": "graph", "encoder": ("encoder", GATrajEncoding)}
 
     def encoding_dim(self, model: nn.Module) -> int:
         return int(model.hidden_dim)
@@ -61,55 +66,32 @@ class GATrajAdapter(PnSAdapter):
     def fusion_site(self, model: nn.Module) -> nn.Module:
         return model.decoder
 
-    def capture_sites(self, model: nn.Module) -> dict[str, nn.Module]:
-        return {"graph": model.graph, "encoder": model.encoder}
-
-    def read_batch(self, model: nn.Module, args: tuple, kwargs: dict) -> Any:
-        if args:
-            return args[0]
-        if "batch" in kwargs:
-            return kwargs["batch"]
-        raise TypeError("GATraj.forward expects a SceneBatch as its first argument (or batch=...)")
-
-    def build_inputs(self, model: nn.Module, ctx: ForwardContext, args: tuple, kwargs: dict) -> PnSInputs:
-        batch = ctx.batch
-        h = _successor_arg(args, kwargs)
-        n = h.shape[0]
-        if not ctx.captures.get("graph") or not ctx.captures.get("encoder"):
-            raise RuntimeError(
-                "GATraj adapter: the decoder ran before the scene graph and the temporal encoder of this "
-                "forward pass; PnS needs both (call the model, not the decoder)"
-            )
-        edge_index = ctx.captures["graph"][-1]
-        tokens = ctx.captures["encoder"][-1][0]
-        # PyG convention: edge_index[0] = neighbour j (candidate), edge_index[1] = receiver i (successor)
-        edges = CandidateEdges(edge_index[1], edge_index[0], n, n)
-        obs = batch.obs
-        future = batch.future if batch.pred_len > 0 else None
+    def pns_inputs(self, model: nn.Module, ctx: ForwardContext) -> PnSInputs:
+        batch = ctx.inputs["batch"]
+        h = ctx.successor  # [N, D]
+        obs = batch.obs  # absolute positions [N, obs_len, 2]: the frame of the traces and of the future
         return PnSInputs(
             successor=h,
             candidates=h,
-            edges=edges,
+            edges=CandidateEdges.from_edge_index(ctx.last("graph"), h.shape[0]),  # PyG source_to_target
             successor_trace=obs,
             candidate_trace=obs,
-            successor_tokens=tokens,
-            successor_future=future,
+            successor_tokens=ctx.last("encoder").tokens,
+            successor_future=batch.future if batch.pred_len > 0 else None,
         )
 
-    def inject(self, model: nn.Module, fused: Tensor, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
-        """Replace ``h`` by the fused encoding and add the same predecessor context to ``x_encoded``.
+    def inject_fused(self, model: nn.Module, ctx: ForwardContext, fused: Tensor) -> None:
+        """Replace ``h`` by the fused encoding; with ``extra_injection`` (extended form) also add the
+        predecessor context ``fused − h`` to ``x_encoded``.
 
-        GATraj's 20 mode embeddings are projected from ``x_encoded`` (the decoder's LSTM only
-        starts from ``h``); as in LAformer, where the PnS context enters the embedding that the
-        mode projection reads, the context ``fused − h`` is added to ``x_encoded`` too, so the
-        predecessors can steer the modes themselves.
+        GATraj's 20 mode embeddings are projected from ``x_encoded`` (the decoder's LSTM only starts
+        from ``h``); as in LAformer, where the PnS context enters the embedding that the mode
+        projection reads, the extension lets the predecessors steer the modes themselves. The paper's
+        form (``extra_injection=False``) changes ``h`` only.
         """
-        names = ("h", "c", "x_encoded")
-        values = {**dict(zip(names, args)), **kwargs}
-        delta = fused - values["h"]
-        values["h"] = fused
-        values["x_encoded"] = values["x_encoded"] + delta
-        return (), values
+        if ctx.config is not None and ctx.config.extra_injection:
+            ctx.site["x_encoded"] = ctx.site["x_encoded"] + (fused - ctx.site["h"])
+        ctx.site["h"] = fused
 
 
 @hookimpl

@@ -11,13 +11,14 @@ Where PnS plugs into LAformer:
   :meth:`CandidateEdges.from_dense_mask` over ``valid agents ∧ not the target`` (padding and the target
   itself are never candidates);
 - **successor tokens** (keys/values of Eq. 1) = the target's per-step top-layer GRU outputs over the
-  observed steps ``[B, T_h, D]`` with their mask (captured from ``model.encoder.agent_subgraph``);
+  observed steps ``[B, T_h, D]`` with their mask (``EncoderOutput.agent_steps``, captured from ``model.encoder``);
 - **geometry** (target frame): successor trace = the target's observed positions ``[B, T_h, 2]``,
   candidate traces = ``batch.agents.reshape(B · A, T_h, 2)`` with their masks (the core judges the
   optional distance / field-of-view filter at each neighbour's last *valid* observation), ground truth
   = ``batch.future`` / ``batch.future_mask``;
-- **inject**: ``global_embed ← fuse(g, context)`` (same width ``D``; with the map the decoder still
-  concatenates the lane context ``g_att`` after it);
+- **inject** (the default of contract v2, ``successor_argument = "global_embed"``):
+  ``global_embed ← fuse(g, context)`` (same width ``D``; with the map the decoder still concatenates the
+  lane context ``g_att`` after it). Nothing else is injected, in either PnS form;
 - **loss**: the core default: ``loss += λ · L_PnS`` and ``pns_loss = L_PnS`` (unweighted).
 
 ``python -m pns_adapters.laformer`` prints the parameter counts of the paper's four configurations.
@@ -50,22 +51,20 @@ def is_laformer(model: Any) -> bool:
     )
 
 
-def _batch_of(args: tuple, kwargs: dict) -> Any:
-    if "batch" in kwargs:
-        return kwargs["batch"]
-    if args:
-        return args[0]
-    raise TypeError("LAformer.forward was called without a batch; the PnS adapter needs the VehicleBatch")
-
-
 class LAformerAdapter(PnSAdapter):
-    """Tells the PnS core where LAformer keeps the successor, the candidates and the decoder input."""
+    """Tells the PnS core where LAformer keeps the successor, the candidates and the decoder input.
+
+    ``ctx.last("encoder")`` is the backbone's typed ``EncoderOutput`` and ``ctx.last("global_graph")``
+    the agents (and lanes) after the global graph ``[B, A (+ M), D]``.
+    """
 
     name = "laformer"
+    successor_argument = "global_embed"
 
-    #: ``ForwardContext.captures`` keys.
+    #: ``ForwardContext`` capture names.
     GLOBAL_GRAPH = "global_graph"
-    AGENT_SUBGRAPH = "agent_subgraph"
+    ENCODER = "encoder"
+    captures = {GLOBAL_GRAPH: "global_graph", ENCODER: "encoder"}
 
     def encoding_dim(self, model) -> int:
         return model.hidden_dim
@@ -76,56 +75,33 @@ class LAformerAdapter(PnSAdapter):
     def fusion_site(self, model):
         return model.decoder
 
-    def capture_sites(self, model) -> dict:
-        return {self.GLOBAL_GRAPH: model.global_graph, self.AGENT_SUBGRAPH: model.encoder.agent_subgraph}
-
-    def read_batch(self, model, args: tuple, kwargs: dict) -> Any:
-        return _batch_of(args, kwargs)
-
-    @staticmethod
-    def _global_embed(args: tuple, kwargs: dict):
-        if "global_embed" in kwargs:
-            return kwargs["global_embed"]
-        if len(args) >= 2:
-            return args[1]
-        raise TypeError("LAformerAdapter: the decoder was called without global_embed")
-
-    def build_inputs(self, model, ctx: ForwardContext, args: tuple, kwargs: dict) -> PnSInputs:
-        batch = ctx.batch
-        successor = self._global_embed(args, kwargs)  # [B, D]
+    def pns_inputs(self, model, ctx: ForwardContext) -> PnSInputs:
+        batch = ctx.inputs["batch"]
+        successor = ctx.successor  # [B, D]
         b, a, t_h, _ = batch.agents.shape
         d = successor.shape[-1]
-        interacted = ctx.captures[self.GLOBAL_GRAPH][-1]  # [B, A (+ M), D]
-        candidates = interacted[:, :a].reshape(b * a, d)
-        _, step_states = ctx.captures[self.AGENT_SUBGRAPH][-1]  # [B·A, T_h, D]
-        tokens = step_states.reshape(b, a, t_h, d)[:, 0]
+        candidates = ctx.last(self.GLOBAL_GRAPH)[:, :a].reshape(b * a, d)  # [B·A, D]
+        tokens = ctx.last(self.ENCODER).agent_steps[:, 0]  # [B, T_h, D], the target's per-step GRU outputs
         agent_mask = batch.agent_mask.bool()
         token_mask = agent_mask[:, 0].clone()
         token_mask[:, -1] = True  # the encoder always treats the target as observed now
         is_candidate = agent_mask.any(dim=-1)
         is_candidate[:, 0] = False  # the successor is never its own predecessor
-        candidate_trace = batch.agents.reshape(b * a, t_h, 2)  # the successor's trace is row 0 of each sample
+        candidate_trace = batch.agents.reshape(b * a, t_h, 2)  # target frame; the successor's trace is row 0
         return PnSInputs(
             successor=successor,
             candidates=candidates,
             edges=CandidateEdges.from_dense_mask(is_candidate),
-            successor_trace=candidate_trace.view(b, a, t_h, 2)[:, 0],
+            successor_trace=batch.agents[:, 0],
             candidate_trace=candidate_trace,
             successor_tokens=tokens,
             token_mask=token_mask,
             successor_trace_mask=token_mask,
             candidate_trace_mask=agent_mask.reshape(b * a, t_h),
-            successor_future=batch.future,
+            successor_future=batch.future,  # target frame, as the traces
             future_mask=batch.future_mask.bool() if batch.future_mask is not None else torch.ones(
                 batch.future.shape[:2], dtype=torch.bool, device=batch.future.device),
         )
-
-    def inject(self, model, fused, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
-        if "global_embed" in kwargs:
-            return args, {**kwargs, "global_embed": fused}
-        if len(args) >= 2:
-            return (args[0], fused, *args[2:]), kwargs
-        raise TypeError("LAformerAdapter: the decoder was called without global_embed")
 
 
 @hookimpl

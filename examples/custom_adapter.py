@@ -1,4 +1,4 @@
-"""A complete PnS adapter for a small GRU + Laplace-MDN predictor (the README's worked example)."""
+"""A complete PnS adapter for a small GRU + Laplace-MDN predictor (the README's worked example, contract v2)."""
 
 import torch
 from torch import nn
@@ -47,9 +47,11 @@ class TinyPredictor(nn.Module):
 
 
 class TinyAdapter(PnSAdapter):
-    """Where TinyPredictor keeps h_i, h_p and the decoder input."""
+    """Where TinyPredictor keeps h_i, h_p and the decoder input (adapter contract v2)."""
 
     name = "tiny"
+    successor_argument = "h"  # MDNHead.forward(h): the argument that carries the successor encodings
+    captures = {"encoder": "encoder"}  # record model.encoder's output: the encodings of every agent
 
     def encoding_dim(self, model):
         return model.encoder.hidden_size
@@ -58,32 +60,23 @@ class TinyAdapter(PnSAdapter):
         return model.decoder.steps
 
     def fusion_site(self, model):
-        return model.decoder  # its first argument is the successor encoding
+        return model.decoder
 
-    def capture_sites(self, model):
-        return {"encoder": model.encoder}  # the encodings of every agent (the candidates)
-
-    def read_batch(self, model, args, kwargs):
-        names = ("obs", "agent_mask", "future")
-        return {**dict(zip(names, args)), **kwargs}
-
-    def build_inputs(self, model, ctx, args, kwargs):
-        obs, mask = ctx.batch["obs"], ctx.batch["agent_mask"]
+    def pns_inputs(self, model, ctx):
+        obs, mask = ctx.inputs["obs"], ctx.inputs["agent_mask"]  # TinyPredictor.forward's arguments
         b, a, t, _ = obs.shape
-        _, h_all = ctx.captures["encoder"][-1]
+        steps, h_all = ctx.last("encoder")  # nn.GRU: per-step outputs [B*A, T_h, D], last state [1, B*A, D]
         candidates = mask.clone()
         candidates[:, 0] = False  # the successor is never its own predecessor
         return PnSInputs(
-            successor=args[0],                                  # [B, D]
+            successor=ctx.successor,                            # [B, D]
             candidates=h_all[-1],                               # [B*A, D]
             edges=CandidateEdges.from_dense_mask(candidates),   # pool index b*A + a
             successor_trace=obs[:, 0],                          # [B, T_h, 2]
-            candidate_trace=obs.reshape(b * a, t, 2),           # [B*A, T_h, 2]
-            successor_future=ctx.batch.get("future"),           # [B, T_f, 2] or None
+            candidate_trace=obs.reshape(b * a, t, 2),           # [B*A, T_h, 2], the same frame
+            successor_tokens=steps.view(b, a, t, -1)[:, 0],     # [B, T_h, D] keys/values of Eq. 1
+            successor_future=ctx.inputs["future"],              # [B, T_f, 2] in the traces' frame, or None
         )
-
-    def inject(self, model, fused, args, kwargs):
-        return (fused, *args[1:]), kwargs
 
 
 class TinyPlugin:

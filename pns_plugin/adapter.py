@@ -1,17 +1,33 @@
-"""``PnSAdapter``: the interface a backbone implements so that ``attach`` can add PnS to it."""
+"""``PnSAdapter``: the interface a backbone implements so that ``attach`` can add PnS to it (contract v2)."""
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
 from abc import ABC, abstractmethod
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal, NamedTuple
 
 from torch import Tensor, nn
 
+from pns_plugin.core.config import PnSConfig
+from pns_plugin.core.errors import PnSError
 from pns_plugin.core.module import PnSInputs, PnSOutput
 
-__all__ = ["PnSAdapter", "AdapterInfo", "ForwardContext"]
+__all__ = ["PnSAdapter", "AdapterInfo", "ForwardContext", "Capture", "AdapterError", "UnreadableOutputError",
+           "CONTRACT_VERSION"]
+
+#: The adapter contract this module defines (v1: ``read_batch``/``build_inputs``/``inject``, deprecated).
+CONTRACT_VERSION = 2
+
+
+class AdapterError(PnSError, TypeError):
+    """An adapter does not fulfil the contract (a missing method, a wrong return type, an unknown argument)."""
+
+
+class UnreadableOutputError(PnSError, RuntimeError):
+    """:meth:`PnSAdapter.combine_loss` cannot find the loss in a training forward's output."""
 
 
 @dataclass
@@ -29,45 +45,152 @@ class AdapterInfo:
     factory: Callable[[], PnSAdapter] | None = None
 
 
-@dataclass
+class Capture(NamedTuple):
+    """A module whose outputs a forward pass records, optionally converted to a typed value.
+
+    Attributes:
+        module: the submodule.
+        into: ``None`` (record the output as it is), a ``NamedTuple`` class (a plain tuple output is
+            unpacked into it: ``into(*output)``) or any callable (``into(output)``).
+    """
+
+    module: nn.Module
+    into: Callable[..., Any] | None = None
+
+    def convert(self, output: Any) -> Any:
+        if self.into is None:
+            return output
+        if isinstance(output, tuple) and not hasattr(output, "_fields") and hasattr(self.into, "_fields"):
+            return self.into(*output)
+        return self.into(output)
+
+
 class ForwardContext:
     """State of one forward pass of an attached model, handed to the adapter's methods.
 
     Attributes:
-        batch: whatever :meth:`PnSAdapter.read_batch` returned for this call.
-        captures: outputs of the modules named by :meth:`PnSAdapter.capture_sites`, in call order.
-        output: the :class:`PnSOutput` of this pass, once the fusion site has run.
+        inputs: the attached model's ``forward`` arguments by name (the call bound to the signature
+            with ``inspect.signature(...).bind``, defaults applied), e.g. ``ctx.inputs["batch"]``.
+        site: the fusion site's ``forward`` arguments by name, bound the same way, while the site
+            runs; :meth:`PnSAdapter.inject_fused` writes into it and the site is called with it.
+        config: the attached :class:`~pns_plugin.PnSConfig`.
+        output: the :class:`~pns_plugin.PnSOutput` of this pass, once the fusion site has run.
+        site_calls: how many times the fusion site was entered in this pass.
+        batch: contract v1 only: what :meth:`PnSAdapter.read_batch` returned.
     """
 
-    batch: Any = None
-    captures: dict[str, list[Any]] = field(default_factory=dict)
-    output: PnSOutput | None = None
+    def __init__(
+        self,
+        inputs: Mapping[str, Any] | None = None,
+        *,
+        site: dict[str, Any] | None = None,
+        config: PnSConfig | None = None,
+        successor_argument: str | None = None,
+        batch: Any = None,
+        captures: dict[str, list[Any]] | None = None,
+    ) -> None:
+        self.inputs: Mapping[str, Any] = {} if inputs is None else inputs
+        self.site: dict[str, Any] | None = site
+        self.config = config
+        self.successor_argument = successor_argument
+        self.batch = batch
+        self.output: PnSOutput | None = None
+        self.site_calls = 0
+        self._captures: dict[str, list[Any]] = {} if captures is None else captures
+
+    # ---------------------------------------------------------------------------------------- captures
+    def record(self, name: str, value: Any) -> None:
+        """Append one output of capture ``name`` (called by ``attach``'s patched modules)."""
+        self._captures.setdefault(name, []).append(value)
+
+    def last(self, name: str) -> Any:
+        """The most recent output of capture ``name`` in this pass (typed when its :class:`Capture` says so).
+
+        Raises:
+            AdapterError: the capture has not run yet in this pass (the message names the ones that did).
+        """
+        outputs = self._captures.get(name)
+        if not outputs:
+            raise AdapterError(
+                f"capture {name!r} has not produced an output yet in this forward pass (captures so far: "
+                f"{sorted(self._captures) or 'none'}); the fusion site ran before it, or the adapter's "
+                "capture_sites() does not name it"
+            )
+        return outputs[-1]
+
+    def outputs(self, name: str) -> list[Any]:
+        """Every output of capture ``name`` in this pass, in call order (``[]`` when it has not run)."""
+        return list(self._captures.get(name, ()))
+
+    @property
+    def captures(self) -> dict[str, list[Any]]:
+        """Contract v1: ``{name: [outputs in call order]}``. Deprecated: use :meth:`last` / :meth:`outputs`."""
+        warnings.warn(
+            "ForwardContext.captures[...] is deprecated (adapter contract v1); use ctx.last(name) for the latest "
+            "output of a capture, or ctx.outputs(name) for all of them",
+            DeprecationWarning, stacklevel=2,
+        )
+        return self._captures
+
+    # ---------------------------------------------------------------------------------------- successor
+    @property
+    def successor(self) -> Any:
+        """The fusion site's argument named by :attr:`PnSAdapter.successor_argument` (``h^i``)."""
+        if self.site is None:
+            raise AdapterError("ForwardContext.successor is only defined while the fusion site runs")
+        if self.successor_argument is None:
+            raise AdapterError(
+                "the adapter has no successor_argument; set it to the name of the fusion site's argument that "
+                "carries the successor encodings, or read ctx.site yourself"
+            )
+        return self.site[self.successor_argument]
+
+
+def _overrides(adapter: PnSAdapter, method: str) -> bool:
+    return getattr(type(adapter), method) is not getattr(PnSAdapter, method)
 
 
 class PnSAdapter(ABC):
-    """Tells the PnS core where a backbone keeps the three things PnS needs.
+    """Tells the PnS core where a backbone keeps the three things PnS needs (contract v2).
 
-    ``attach`` wraps the model's ``forward`` (to call :meth:`read_batch` and :meth:`combine_loss`)
-    and the ``forward`` of the module returned by :meth:`fusion_site` (to run PnS on that module's
-    inputs and hand the fused encodings on). It patches the modules' ``forward`` attributes, not
-    forward hooks, so backbones that call ``submodule.forward(...)`` directly are covered too.
+    ``attach`` patches the ``forward`` attribute of the model, of the fusion site and of the capture
+    sites (not forward hooks, so backbones that call ``submodule.forward(...)`` are covered too). Every
+    call is bound to its signature, so the adapter sees named arguments:
+    ``ctx.inputs`` (the model's forward) and ``ctx.site`` (the fusion site's forward).
 
-    A new backbone needs five short methods:
+    A typical adapter is two class attributes and four short methods:
 
+    - :attr:`successor_argument`: the name of the fusion site's argument that carries ``h^i``
+      (read as ``ctx.successor``; by default replaced by the fused encoding);
+    - :attr:`captures` (optional): ``{name: submodule path}`` of modules whose outputs the pass
+      records, read with ``ctx.last(name)``; ``(path, NamedTupleClass)`` types them;
     - :meth:`encoding_dim` and :meth:`num_future_steps`: ``D`` and ``T_f``;
-    - :meth:`fusion_site`: the submodule whose input carries the successor encodings (usually the
-      decoder);
-    - :meth:`read_batch`: pick the geometry out of the model's forward arguments;
-    - :meth:`build_inputs`: make :class:`PnSInputs` from the fusion site's arguments and the batch;
-    - :meth:`inject`: put the fused encodings back into the fusion site's arguments.
+    - :meth:`fusion_site`: the submodule whose input carries ``h^i`` (usually the decoder);
+    - :meth:`pns_inputs`: a :class:`PnSInputs` from ``ctx``.
 
-    Optional: :meth:`capture_sites` (record other modules' outputs during the pass) and
-    :meth:`combine_loss` (add ``λ·L_PnS`` to a loss the model returns; the default handles a
-    ``dict`` with a ``"loss"`` entry and a ``(loss, ...)`` tuple whose first item is a scalar).
+    Optional: :meth:`capture_sites` (instead of :attr:`captures`, e.g. for :class:`Capture` converters),
+    :meth:`inject_fused` (write the fused encoding somewhere else, or into more arguments),
+    :meth:`combine_loss` (how ``λ·L_PnS`` enters the model's output) and :attr:`repeated_site`.
+
+    Contract v1 (``read_batch``, ``build_inputs``, ``inject`` on raw ``(args, kwargs)`` and
+    ``ctx.captures[...]``) still works, with a ``DeprecationWarning``; it will be removed in a
+    later release.
     """
 
     #: Short name shown by ``list_adapters`` and stored in checkpoints.
     name: str = "adapter"
+
+    #: Name of the fusion site's ``forward`` argument that carries the successor encodings ``h^i``.
+    successor_argument: ClassVar[str | None] = None
+
+    #: ``{capture name: submodule path or (path, NamedTuple class / converter)}`` (see :class:`Capture`).
+    captures: ClassVar[Mapping[str, str | tuple[str, Callable[..., Any]]]] = {}
+
+    #: What a second entry of the fusion site in one forward does: ``"error"`` (raise; the default),
+    #: ``"first"`` (PnS runs on the first entry; later entries run unchanged, for an autoregressive
+    #: decoder whose later calls carry its own state) or ``"reuse"`` (PnS runs once; every later entry
+    #: gets the same fused encoding injected).
+    repeated_site: ClassVar[Literal["error", "first", "reuse"]] = "error"
 
     @abstractmethod
     def encoding_dim(self, model: nn.Module) -> int:
@@ -81,31 +204,142 @@ class PnSAdapter(ABC):
     def fusion_site(self, model: nn.Module) -> nn.Module:
         """The submodule whose forward receives the successor encodings (patched by ``attach``)."""
 
-    def capture_sites(self, model: nn.Module) -> dict[str, nn.Module]:
-        """Submodules whose outputs should be recorded in ``ForwardContext.captures``."""
-        return {}
+    def capture_sites(self, model: nn.Module) -> dict[str, nn.Module | Capture]:
+        """Submodules whose outputs the pass records (default: from :attr:`captures`)."""
+        sites: dict[str, nn.Module | Capture] = {}
+        for name, spec in self.captures.items():
+            path, into = (spec, None) if isinstance(spec, str) else spec
+            sites[name] = Capture(model.get_submodule(path), into)
+        return sites
 
-    @abstractmethod
-    def read_batch(self, model: nn.Module, args: tuple, kwargs: dict) -> Any:
-        """Called on entry to ``model.forward(*args, **kwargs)``; returns what ``build_inputs`` needs."""
+    def pns_inputs(self, model: nn.Module, ctx: ForwardContext) -> PnSInputs:
+        """The :class:`PnSInputs` of this pass, on entry to the fusion site.
 
-    @abstractmethod
-    def build_inputs(self, model: nn.Module, ctx: ForwardContext, args: tuple, kwargs: dict) -> PnSInputs:
-        """Called on entry to the fusion site with that site's arguments."""
+        ``ctx.successor`` is ``h^i`` (``ctx.site[successor_argument]``), ``ctx.inputs`` the model's
+        arguments, ``ctx.last(name)`` a captured output. Mind the frame rule of :class:`PnSInputs`:
+        traces and ground-truth future in one frame.
+        """
+        raise AdapterError(f"{type(self).__name__} must implement pns_inputs(model, ctx) -> PnSInputs")
 
-    @abstractmethod
-    def inject(self, model: nn.Module, fused: Tensor, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
-        """Return the fusion site's arguments with the successor encodings replaced by ``fused``."""
+    def inject_fused(self, model: nn.Module, ctx: ForwardContext, fused: Tensor) -> None:
+        """Hand the fused encoding ``[S, D]`` to the fusion site: ``ctx.site[successor_argument] = fused``."""
+        if self.successor_argument is None:
+            raise AdapterError(
+                f"{type(self).__name__} has no successor_argument; set it, or override inject_fused(model, ctx, fused)"
+            )
+        ctx.site[self.successor_argument] = fused
 
     def combine_loss(self, model: nn.Module, output: Any, pns: PnSOutput) -> Any:
         """Add ``λ·L_PnS`` (``pns.weighted_loss``) to the loss inside the model's output.
 
-        The default handles a dict with a scalar ``"loss"`` (it also adds ``"pns_loss"``, the
-        unweighted ``L_PnS``) and a tuple whose first item is a scalar loss; other outputs are left
-        unchanged (the loss is still available through :func:`pns_plugin.pns_output`).
+        The default reads:
+
+        - a 0-dim tensor (the output *is* the loss);
+        - a dict with a tensor ``"loss"`` (it also adds ``"pns_loss"``, the unweighted ``L_PnS``);
+        - a tuple or list whose first item is a 0-dim tensor, or that holds exactly one 0-dim
+          tensor (``(loss, pred)``, ``(pred, loss)``), and a ``NamedTuple``/dataclass with a ``loss``;
+        - outputs without any loss (a prediction tensor, a tuple of them, a dict without ``"loss"``
+          and without scalar entries, ``None``) are returned unchanged: add
+          :func:`pns_plugin.pns_loss_of` to the loss you compute outside ``forward``.
+
+        Anything else (an unknown object, a non-tensor ``"loss"``, a dict of scalars without
+        ``"loss"``, several scalars in a tuple) raises :class:`UnreadableOutputError` in training
+        mode, naming this method; in eval mode the output is returned unchanged.
         """
-        if isinstance(output, dict) and isinstance(output.get("loss"), Tensor):
-            return {**output, "loss": output["loss"] + pns.weighted_loss, "pns_loss": pns.loss}
-        if isinstance(output, tuple) and output and isinstance(output[0], Tensor) and output[0].dim() == 0:
-            return (output[0] + pns.weighted_loss, *output[1:])
-        return output
+        combined, problem = add_weighted_loss(output, pns)
+        if problem is not None and model.training:
+            raise UnreadableOutputError(
+                f"{type(self).__name__}.combine_loss cannot add λ·L_PnS to the output of "
+                f"{type(model).__name__}.forward: {problem}. Override {type(self).__name__}.combine_loss(model, "
+                "output, pns) to add pns.weighted_loss to your loss, or attach with add_loss_to_output=False and "
+                "add pns_plugin.pns_loss_of(model) to the loss yourself."
+            )
+        return combined
+
+    # ------------------------------------------------------------------------------ contract v1 (deprecated)
+    def read_batch(self, model: nn.Module, args: tuple, kwargs: dict) -> Any:
+        """Contract v1 (deprecated): called on entry to ``model.forward``; stored as ``ctx.batch``."""
+        return None
+
+    def build_inputs(self, model: nn.Module, ctx: ForwardContext, args: tuple, kwargs: dict) -> PnSInputs:
+        """Contract v1 (deprecated): :meth:`pns_inputs` from the fusion site's raw ``(args, kwargs)``."""
+        raise AdapterError(f"{type(self).__name__} implements neither pns_inputs (contract v2) nor build_inputs (v1)")
+
+    def inject(self, model: nn.Module, fused: Tensor, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
+        """Contract v1 (deprecated): the site's ``(args, kwargs)`` with ``h^i`` replaced by ``fused``."""
+        raise AdapterError(f"{type(self).__name__} (contract v1) must implement inject(model, fused, args, kwargs)")
+
+    def contract_version(self) -> int:
+        """``2`` when :meth:`pns_inputs` is implemented, ``1`` for a v1 adapter (``build_inputs``).
+
+        Raises:
+            AdapterError: neither is implemented, or a v1 adapter lacks ``inject``.
+        """
+        if _overrides(self, "pns_inputs"):
+            return 2
+        if _overrides(self, "build_inputs"):
+            if not _overrides(self, "inject"):
+                raise AdapterError(
+                    f"{type(self).__name__} implements build_inputs (contract v1) but not inject(model, fused, args, "
+                    "kwargs); port it to contract v2: successor_argument + pns_inputs(model, ctx)"
+                )
+            return 1
+        raise AdapterError(
+            f"{type(self).__name__} implements neither pns_inputs(model, ctx) (contract v2) nor build_inputs "
+            "(contract v1); see 'Writing an adapter' in the pns_plugin README"
+        )
+
+
+def _is_scalar(value: Any) -> bool:
+    return isinstance(value, Tensor) and value.dim() == 0
+
+
+def add_weighted_loss(output: Any, pns: PnSOutput) -> tuple[Any, str | None]:
+    """``(output with λ·L_PnS added, None)``, or ``(output unchanged, why it cannot be read)``.
+
+    See :meth:`PnSAdapter.combine_loss` for the outputs that are read; an output without any loss
+    comes back unchanged with ``None``.
+    """
+    extra = pns.weighted_loss
+    if output is None:
+        return output, None
+    if isinstance(output, Tensor):
+        return (output + extra, None) if output.dim() == 0 else (output, None)
+    if isinstance(output, Mapping):
+        if "loss" in output:
+            if not isinstance(output["loss"], Tensor):
+                return output, f"its 'loss' entry is a {type(output['loss']).__name__}, not a tensor"
+            return {**output, "loss": output["loss"] + extra, "pns_loss": pns.loss}, None
+        scalars = [k for k, v in output.items() if _is_scalar(v)]
+        if scalars:
+            return output, f"the dict has no 'loss' entry but scalar entries {scalars}"
+        return output, None
+    fields = getattr(output, "_fields", None)
+    if isinstance(output, tuple) and fields is not None and "loss" in fields:  # NamedTuple with a loss field
+        if not isinstance(output.loss, Tensor):
+            return output, f"its loss field is a {type(output.loss).__name__}, not a tensor"
+        return output._replace(loss=output.loss + extra), None
+    if isinstance(output, (tuple, list)):
+        scalars = [i for i, v in enumerate(output) if _is_scalar(v)]
+        if not scalars:
+            return output, None
+        if scalars[0] != 0 and len(scalars) > 1:
+            return output, f"items {scalars} of the {type(output).__name__} are all scalars (which is the loss?)"
+        items = list(output)
+        items[scalars[0]] = items[scalars[0]] + extra
+        if fields is not None:
+            return type(output)(*items), None
+        return type(output)(items), None
+    if dataclasses.is_dataclass(output) and not isinstance(output, type):
+        names = {f.name for f in dataclasses.fields(output)}
+        if "loss" in names:
+            if output.loss is None:
+                return output, None
+            if isinstance(output.loss, Tensor):
+                return dataclasses.replace(output, loss=output.loss + extra), None
+            return output, f"its loss field is a {type(output.loss).__name__}, not a tensor"
+        scalars = [f.name for f in dataclasses.fields(output) if _is_scalar(getattr(output, f.name))]
+        if scalars:
+            return output, f"the {type(output).__name__} has no loss field but scalar fields {scalars}"
+        return output, None
+    return output, f"an output of type {type(output).__module__}.{type(output).__qualname__} is not read by default"

@@ -2,25 +2,89 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import inspect
+import os
+import warnings
 from typing import Any
 
+import torch
 from torch import nn
 
-from pns_plugin.adapter import ForwardContext, PnSAdapter
+from pns_plugin.adapter import AdapterError, Capture, ForwardContext, PnSAdapter, UnreadableOutputError
 from pns_plugin.core.config import PnSConfig
-from pns_plugin.core.module import PnSModule, PnSOutput
+from pns_plugin.core.errors import PnSError
+from pns_plugin.core.module import PnSInputs, PnSModule, PnSOutput
 from pns_plugin.registry import find_adapter
 
-__all__ = ["attach", "detach", "is_attached", "pns_output", "pns_loss_of", "pns_state_dict", "AttachError"]
+__all__ = [
+    "attach", "detach", "is_attached", "pns_output", "pns_loss_of", "pns_state_dict", "AttachError",
+    "AdapterError", "UnreadableOutputError", "TRACE_CORE_ENV", "forward_signature", "bind_arguments",
+    "unbind_arguments",
+]
 
 #: Name of the PnS submodule on an attached model (``state_dict`` keys start with ``pns.``).
 PREFIX = "pns"
 _STATE = "_pns_attach_state"
 
+#: ``PNS_TRACE_CORE=1`` (read at attach): let ``torch.compile`` trace into the PnS step instead of
+#: running it as one eager call (the core's segment ops read sizes back to the host, so tracing
+#: them costs about 30 graph breaks today).
+TRACE_CORE_ENV = "PNS_TRACE_CORE"
 
-class AttachError(RuntimeError):
-    """Wrong use of ``attach``/``detach`` (double attach, detach of a plain model, name clash)."""
+_POSITIONAL = (inspect.Parameter.POSITIONAL_ONLY,)
+
+
+class AttachError(PnSError, RuntimeError):
+    """Wrong use of ``attach``/``detach`` (double attach, detach of a plain model, name clash, a fusion
+    site called outside the model's forward or twice in one forward)."""
+
+
+def forward_signature(module: nn.Module) -> inspect.Signature:
+    """The signature of ``type(module).forward`` bound to ``module`` (without ``self``)."""
+    return inspect.signature(type(module).forward.__get__(module, type(module)))
+
+
+def bind_arguments(sig: inspect.Signature, args: tuple, kwargs: dict) -> dict[str, Any]:
+    """``{name: value}`` of a call (``Signature.bind`` with the defaults applied); a call that does not
+    fit the signature raises the ``TypeError`` the call itself would."""
+    bound = sig.bind(*args, **kwargs)
+    bound.apply_defaults()
+    return dict(bound.arguments)
+
+
+def unbind_arguments(sig: inspect.Signature, arguments: dict[str, Any]) -> tuple[tuple, dict]:
+    """The ``(args, kwargs)`` that call ``forward`` with ``arguments`` (keywords wherever allowed)."""
+    args: list[Any] = []
+    kwargs: dict[str, Any] = {}
+    params = list(sig.parameters.values())
+    var_positional = any(p.kind is inspect.Parameter.VAR_POSITIONAL for p in params)
+    for p in params:
+        if p.name not in arguments:
+            continue
+        value = arguments[p.name]
+        if p.kind is inspect.Parameter.VAR_POSITIONAL:
+            args.extend(value)
+        elif p.kind is inspect.Parameter.VAR_KEYWORD:
+            kwargs.update(value)
+        elif p.kind in _POSITIONAL or (p.kind is inspect.Parameter.POSITIONAL_OR_KEYWORD and var_positional):
+            args.append(value)
+        else:
+            kwargs[p.name] = value
+    return tuple(args), kwargs
+
+
+def _pns_step(adapter: PnSAdapter, version: int, model: nn.Module, pns: PnSModule, ctx: ForwardContext,
+              args: tuple, kwargs: dict) -> PnSOutput:
+    """The adapter's inputs and the PnS module: the part of an attached forward that reads sizes on the host."""
+    inputs = adapter.pns_inputs(model, ctx) if version == 2 else adapter.build_inputs(model, ctx, args, kwargs)
+    if not isinstance(inputs, PnSInputs):
+        method = "pns_inputs" if version == 2 else "build_inputs"
+        raise AdapterError(f"{type(adapter).__name__}.{method} returned {type(inputs).__name__}, expected PnSInputs")
+    return pns(inputs)
+
+
+#: Under ``torch.compile`` the PnS step runs as one eager call: one graph break, the rest of the model compiled.
+_pns_step_eager = torch.compiler.disable(_pns_step)
 
 
 class _PatchedForward:
@@ -29,8 +93,19 @@ class _PatchedForward:
     A small object rather than a closure, so the model can still be deep-copied and pickled.
     """
 
-    def __init__(self, module: nn.Module, owner: nn.Module, kind: str, site: str = "") -> None:
-        self.module, self.owner, self.kind, self.site = module, owner, kind, site
+    def __init__(self, module: nn.Module, owner: nn.Module, kind: str, site: str = "",
+                 capture: Capture | None = None) -> None:
+        self.module, self.owner, self.kind, self.site, self.capture = module, owner, kind, site, capture
+        self._sig: inspect.Signature | None = forward_signature(module)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_sig": None}  # recomputed on first use (signatures may not copy)
+
+    @property
+    def signature(self) -> inspect.Signature:
+        if self._sig is None:
+            self._sig = forward_signature(self.module)
+        return self._sig
 
     def original(self, *args: Any, **kwargs: Any) -> Any:
         return type(self.module).forward(self.module, *args, **kwargs)
@@ -43,55 +118,114 @@ class _PatchedForward:
             return state.run_site(self, args, kwargs)
         out = self.original(*args, **kwargs)
         if state.context is not None:
-            state.context.captures.setdefault(self.site, []).append(out)
+            state.context.record(self.site, out if self.capture is None else self.capture.convert(out))
         return out
 
 
-@dataclass
 class _AttachState:
-    adapter: PnSAdapter
-    patched: list[nn.Module] = field(default_factory=list)
-    context: ForwardContext | None = None
-    last: PnSOutput | None = None
+    """What ``attach`` keeps on the model: the adapter and the patched modules. The context of the running
+    pass and the last :class:`PnSOutput` (graph tensors) are dropped on copy and pickle."""
+
+    def __init__(self, adapter: PnSAdapter, version: int, trace_core: bool) -> None:
+        self.adapter, self.version, self.trace_core = adapter, version, trace_core
+        self.patched: list[nn.Module] = []
+        self.context: ForwardContext | None = None
+        self.last: PnSOutput | None = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "context": None, "last": None}
 
     def run_model(self, patch: _PatchedForward, args: tuple, kwargs: dict) -> Any:
         model = patch.module
+        pns: PnSModule = model.get_submodule(PREFIX)
         outer = self.context
-        self.context = ForwardContext(batch=self.adapter.read_batch(model, args, kwargs))
+        if self.version == 2:
+            ctx = ForwardContext(bind_arguments(patch.signature, args, kwargs), config=pns.config,
+                                 successor_argument=self.adapter.successor_argument)
+        else:
+            ctx = ForwardContext(config=pns.config, batch=self.adapter.read_batch(model, args, kwargs))
+        self.context = ctx
         try:
             output = patch.original(*args, **kwargs)
-            result = self.context.output
         finally:
             self.context = outer
+        result = ctx.output
         if result is not None:
             self.last = result
-            config = model.get_submodule(PREFIX).config
-            if config.add_loss_to_output and result.weighted_loss is not None:
+            if pns.config.add_loss_to_output and result.weighted_loss is not None:
                 output = self.adapter.combine_loss(model, output, result)
         return output
 
     def run_site(self, patch: _PatchedForward, args: tuple, kwargs: dict) -> Any:
         model = patch.owner
-        if self.context is None:
+        ctx = self.context
+        if ctx is None:
             raise AttachError(
                 f"the PnS fusion site {type(patch.module).__name__} was called outside the forward of the "
                 "attached model; PnS needs the model's batch. Call the model itself, or detach PnS first."
             )
-        pns: PnSModule = model.get_submodule(PREFIX)
-        inputs = self.adapter.build_inputs(model, self.context, args, kwargs)
-        result = pns(inputs)
-        self.context.output = result
-        args, kwargs = self.adapter.inject(model, result.fused, args, kwargs)
+        ctx.site_calls += 1
+        adapter = self.adapter
+        fused = None
+        if ctx.site_calls > 1:
+            mode = adapter.repeated_site
+            if mode == "first":
+                return patch.original(*args, **kwargs)
+            if mode != "reuse":
+                raise AttachError(
+                    f"the PnS fusion site {type(patch.module).__name__} was entered {ctx.site_calls} times in one "
+                    f"forward of {type(model).__name__} (a decoder cell called once per step?); PnS runs once per "
+                    "forward. Make fusion_site() a module that is called once, or set "
+                    f"{type(adapter).__name__}.repeated_site = 'first' (PnS on the first call, later calls "
+                    "unchanged) or 'reuse' (the first call's fused encoding injected into every call)."
+                )
+            fused = ctx.output.fused
+        if self.version == 2:
+            ctx.site = bind_arguments(patch.signature, args, kwargs)
+        if fused is None:
+            pns: PnSModule = model.get_submodule(PREFIX)
+            step = _pns_step if self.trace_core or not torch.compiler.is_compiling() else _pns_step_eager
+            ctx.output = step(adapter, self.version, model, pns, ctx, args, kwargs)
+            fused = ctx.output.fused
+        if self.version == 2:
+            adapter.inject_fused(model, ctx, fused)
+            args, kwargs = unbind_arguments(patch.signature, ctx.site)
+            ctx.site = None
+        else:
+            args, kwargs = adapter.inject(model, fused, args, kwargs)
         return patch.original(*args, **kwargs)
 
 
-def _patch(module: nn.Module, owner: nn.Module, kind: str, site: str = "") -> None:
+def _patch(module: nn.Module, owner: nn.Module, kind: str, site: str = "", capture: Capture | None = None) -> None:
     if "forward" in module.__dict__:
         raise AttachError(
             f"{type(module).__name__}.forward is already overridden on the instance (another wrapper?); "
             "pns_plugin.attach patches instance forwards and will not stack on an unknown one"
         )
-    module.forward = _PatchedForward(module, owner, kind, site)
+    module.forward = _PatchedForward(module, owner, kind, site, capture)
+
+
+def _check_v2(adapter: PnSAdapter, site: nn.Module) -> None:
+    """The v2 adapter's successor argument is a parameter of the fusion site's forward."""
+    if adapter.repeated_site not in ("error", "first", "reuse"):
+        raise AdapterError(
+            f"{type(adapter).__name__}.repeated_site must be 'error', 'first' or 'reuse', got {adapter.repeated_site!r}"
+        )
+    name = adapter.successor_argument
+    overrides_inject = type(adapter).inject_fused is not PnSAdapter.inject_fused
+    if name is None:
+        if not overrides_inject:
+            raise AdapterError(
+                f"{type(adapter).__name__}.successor_argument is not set: name the argument of "
+                f"{type(site).__name__}.forward that carries the successor encodings (or override inject_fused)"
+            )
+        return
+    params = forward_signature(site).parameters
+    if name not in params and not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        raise AdapterError(
+            f"{type(adapter).__name__}.successor_argument = {name!r} is not an argument of "
+            f"{type(site).__name__}.forward{forward_signature(site)}"
+        )
 
 
 def is_attached(model: nn.Module) -> bool:
@@ -104,13 +238,19 @@ def attach(
     config: PnSConfig | None = None,
     *,
     adapter: str | PnSAdapter | None = None,
+    form: str | None = None,
     **overrides: Any,
 ) -> nn.Module:
     """Add PnS predecessor tracing to ``model`` in place and return the same object.
 
     The :class:`PnSModule` becomes the submodule ``model.pns`` (so ``parameters()``, ``state_dict()``
     under the ``pns.`` prefix, ``.to()``, optimizers and DDP see it), the adapter's fusion site gets
-    the fused encodings, and — when the model returns a loss — ``λ·L_PnS`` is added to it.
+    the fused encodings, and — when the model returns a loss — ``λ·L_PnS`` is added to it (see
+    :meth:`PnSAdapter.combine_loss`).
+
+    Under ``torch.compile`` the PnS step (the adapter's :meth:`~PnSAdapter.pns_inputs` and the PnS
+    module) runs as one eager call, so the attached model has one graph break more than the plain
+    one (set ``PNS_TRACE_CORE=1`` before attaching to let the compiler trace into it).
 
     Args:
         model: the backbone (an ``nn.Module`` with an MDN decoder that some adapter claims).
@@ -118,10 +258,13 @@ def attach(
             are applied on top of it.
         adapter: an adapter instance or registered adapter name; by default the plugin manager asks
             every registered plugin (entry-point group ``pns_plugin``) to claim the model.
+        form: ``"paper"`` (:meth:`PnSConfig.paper`, Eq. 1–6 as written) or ``"extended"`` (the
+            default); instead of ``config``.
 
     Raises:
         UnknownModelError: no adapter claims the model (the message lists the registered ones).
         AttachError: PnS is already attached, or the model already has an attribute ``pns``.
+        AdapterError: the adapter does not fulfil the contract.
     """
     if is_attached(model):
         raise AttachError(
@@ -129,26 +272,44 @@ def attach(
         )
     if hasattr(model, PREFIX):
         raise AttachError(f"{type(model).__name__} already has an attribute {PREFIX!r}; cannot add the PnS module")
-    config = config or PnSConfig()
-    if overrides:
-        config = PnSConfig.from_dict({**config.to_dict(), **overrides})
+    if form is not None:
+        if config is not None:
+            raise AttachError("attach: give either config or form, not both")
+        config = PnSConfig.from_form(form, **overrides)
+    else:
+        config = config or PnSConfig()
+        if overrides:
+            config = PnSConfig.from_dict({**config.to_dict(), **overrides})
     if adapter is None or isinstance(adapter, str):
         adapter = find_adapter(model, adapter)
+    version = adapter.contract_version()
     site = adapter.fusion_site(model)
     if site is model:
         raise AttachError("the adapter's fusion_site must be a submodule of the model, not the model itself")
+    if version == 2:
+        _check_v2(adapter, site)
+    else:
+        warnings.warn(
+            f"{type(adapter).__name__} implements the adapter contract v1 (read_batch / build_inputs / inject on raw "
+            "(args, kwargs), ctx.captures[...]); it keeps working for this release. Port it to v2: "
+            "successor_argument, captures and pns_inputs(model, ctx) with ctx.inputs / ctx.successor / "
+            "ctx.last(name) (README 'Writing an adapter').",
+            DeprecationWarning, stacklevel=2,
+        )
     param = next(model.parameters(), None)
     pns = PnSModule(adapter.encoding_dim(model), adapter.num_future_steps(model), config)
     if param is not None:
         pns.to(device=param.device, dtype=param.dtype)
     pns.train(model.training)
     model.add_module(PREFIX, pns)
-    state = _AttachState(adapter)
+    trace_core = os.environ.get(TRACE_CORE_ENV, "") not in ("", "0")
+    state = _AttachState(adapter, version, trace_core)
     object.__setattr__(model, _STATE, state)
     try:
-        for name, module in adapter.capture_sites(model).items():
-            _patch(module, model, "capture", name)
-            state.patched.append(module)
+        for name, spec in adapter.capture_sites(model).items():
+            capture = spec if isinstance(spec, Capture) else Capture(spec)
+            _patch(capture.module, model, "capture", name, capture if capture.into is not None else None)
+            state.patched.append(capture.module)
         _patch(site, model, "site")
         state.patched.append(site)
         _patch(model, model, "model")
@@ -174,7 +335,11 @@ def detach(model: nn.Module) -> nn.Module:
 
 
 def pns_output(model: nn.Module) -> PnSOutput | None:
-    """The :class:`PnSOutput` of the last forward pass of an attached model (``None`` before any)."""
+    """The :class:`PnSOutput` of the last forward pass of an attached model (``None`` before any).
+
+    It lives on the model only until the next forward, and is not carried by ``copy.deepcopy``,
+    ``pickle`` or ``torch.save`` (its tensors belong to an autograd graph).
+    """
     state: _AttachState | None = getattr(model, _STATE, None)
     if state is None:
         raise AttachError(f"PnS is not attached to this {type(model).__name__}")

@@ -1,4 +1,20 @@
-"""The pluggy hook specifications through which backbone adapters plug into PnS."""
+"""The pluggy hooks through which backbone adapters plug into PnS (project and entry-point group ``pns_plugin``).
+
+A plugin is a module or an object with ``@hookimpl``-marked functions, found through an entry point
+of group ``pns_plugin`` (``[project.entry-points.pns_plugin] my_backbone = "my_package.pns_adapter"``)
+or registered at run time with :func:`pns_plugin.register`. It implements one or both hooks:
+
+``pns_get_adapter(model) -> PnSAdapter | None``
+    Claim ``model``: return an adapter for models you recognise, ``None`` for the others.
+    ``firstresult``: the first non-``None`` answer wins (plugins registered later are asked first).
+
+``pns_adapter_info() -> AdapterInfo | list[AdapterInfo]``
+    Describe the adapter(s) this plugin provides: one :class:`~pns_plugin.AdapterInfo` **or a list of
+    them** (a plugin may ship several adapters); :func:`pns_plugin.list_adapters` flattens the answers.
+    An ``AdapterInfo`` with a ``factory`` makes ``attach(model, adapter=name)`` work.
+
+Set ``PNS_PLUGIN_DISABLE_AUTOLOAD=1`` to skip loading entry points.
+"""
 
 from __future__ import annotations
 
@@ -9,12 +25,14 @@ import pluggy
 if TYPE_CHECKING:  # pragma: no cover
     from pns_plugin.adapter import AdapterInfo, PnSAdapter
 
-__all__ = ["hookspec", "hookimpl", "PROJECT_NAME", "ENTRY_POINT_GROUP"]
+__all__ = ["pns_get_adapter", "pns_adapter_info", "hookspec", "hookimpl", "PROJECT_NAME", "ENTRY_POINT_GROUP"]
 
 PROJECT_NAME = "pns_plugin"
 ENTRY_POINT_GROUP = "pns_plugin"
 
+#: Marks the hook specifications below (``pluggy.HookspecMarker("pns_plugin")``).
 hookspec = pluggy.HookspecMarker(PROJECT_NAME)
+#: Marks a plugin's hook implementations: ``@pns_plugin.hookimpl def pns_get_adapter(model): ...``.
 hookimpl = pluggy.HookimplMarker(PROJECT_NAME)
 
 
@@ -30,4 +48,8 @@ def pns_get_adapter(model: Any) -> PnSAdapter | None:
 
 @hookspec
 def pns_adapter_info() -> AdapterInfo | list[AdapterInfo]:
-    """Describe the adapter(s) this plugin provides, for :func:`pns_plugin.list_adapters`."""
+    """Describe the adapter(s) this plugin provides, for :func:`pns_plugin.list_adapters`.
+
+    Return one :class:`~pns_plugin.AdapterInfo`, or a list of them when the plugin provides several
+    adapters; every answer of every plugin is flattened into one list sorted by name.
+    """

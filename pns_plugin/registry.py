@@ -11,12 +11,12 @@ from typing import Any
 import pluggy
 
 from pns_plugin import hookspecs
-from pns_plugin.adapter import AdapterInfo, PnSAdapter
+from pns_plugin.adapter import AdapterError, AdapterInfo, PnSAdapter
 from pns_plugin.core.errors import PnSError
 
 __all__ = [
     "get_plugin_manager", "register", "unregister", "list_adapters", "find_adapter", "reload_plugins",
-    "UnknownModelError",
+    "UnknownModelError", "RegistrationError",
 ]
 
 _lock = threading.Lock()
@@ -24,6 +24,10 @@ _manager: pluggy.PluginManager | None = None
 
 #: Set to ``1`` to skip loading entry points (only run-time ``register`` calls count).
 DISABLE_AUTOLOAD_ENV = "PNS_PLUGIN_DISABLE_AUTOLOAD"
+
+
+class RegistrationError(PnSError, ValueError):
+    """A plugin cannot be registered (its name is taken or blocked)."""
 
 
 class UnknownModelError(PnSError, TypeError):
@@ -75,7 +79,7 @@ def register(plugin: Any, name: str | None = None) -> str:
     pm = get_plugin_manager()
     registered = pm.register(plugin, name=name)
     if registered is None:
-        raise ValueError(f"plugin {name or plugin!r} is already registered or blocked")
+        raise RegistrationError(f"plugin {name or plugin!r} is already registered or blocked")
     pm.check_pending()
     return registered
 
@@ -118,5 +122,5 @@ def find_adapter(model: Any, name: str | None = None) -> PnSAdapter:
             f"Registered adapters: {', '.join(names) if names else 'none'}. " + _how_to()
         )
     if not isinstance(adapter, PnSAdapter):
-        raise TypeError(f"pns_get_adapter returned {type(adapter).__name__}, expected a PnSAdapter instance")
+        raise AdapterError(f"pns_get_adapter returned {type(adapter).__name__}, expected a PnSAdapter instance")
     return adapter

@@ -11,6 +11,7 @@ from pns_backbones.gatraj import GATraj, count_parameters
 from torch import nn
 
 import pns_plugin
+from pns_plugin.attach import bind_arguments, forward_signature, unbind_arguments
 from pns_plugin.data.types import SceneBatch
 
 
@@ -141,8 +142,11 @@ def test_decoder_positional_and_keyword_calls_are_fused():
     adapter = GATrajAdapter()
     h, c, x = torch.ones(2, 4), torch.full((2, 4), 2.0), torch.full((2, 4), 5.0)
     fused = torch.zeros(2, 4)
+    signature = forward_signature(GATraj().decoder)  # contract v2: the call is bound to the decoder's signature
     for args, kwargs in (((), {"h": h, "c": c, "x_encoded": x}), ((h, c, x), {}), ((h,), {"c": c, "x_encoded": x})):
-        new_args, new_kwargs = adapter.inject(None, fused, args, kwargs)
+        ctx = pns_plugin.ForwardContext(site=bind_arguments(signature, args, kwargs), config=pns_plugin.PnSConfig())
+        adapter.inject_fused(None, ctx, fused)
+        new_args, new_kwargs = unbind_arguments(signature, ctx.site)
         assert new_args == () and new_kwargs["h"] is fused and new_kwargs["c"] is c
         assert torch.equal(new_kwargs["x_encoded"], x + (fused - h))
 

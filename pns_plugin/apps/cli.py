@@ -50,6 +50,8 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--distance", default="l2", choices=["l2", "l1"], help="φ for the labels")
     g.add_argument("--max-distance", type=float, default=None, help="candidate filter, metres (Table 10: 20)")
     g.add_argument("--fov-deg", type=float, default=None, help="candidate filter, full field of view (Table 10: 180)")
+    g.add_argument("--pns-form", default="extended", choices=["paper", "extended"],
+                   help="paper: Eq. 1-6 as written (PnSConfig.paper()); extended: our defaults with every extension")
 
 
 def _add_train_args(p: argparse.ArgumentParser) -> None:
@@ -165,8 +167,8 @@ def _specs(args: argparse.Namespace):
     pns = None
     if args.pns:
         fov = math.radians(args.fov_deg) if args.fov_deg else None
-        pns = PnSConfig(top_k=args.top_k, loss_weight=args.loss_weight, distance=args.distance,
-                        max_distance=args.max_distance, field_of_view=fov).to_dict()
+        pns = PnSConfig.from_form(args.pns_form, top_k=args.top_k, loss_weight=args.loss_weight, distance=args.distance,
+                                  max_distance=args.max_distance, field_of_view=fov).to_dict()
     model = ModelSpec(args.backbone, kwargs, pns)
     given = {"epochs": args.epochs, "lr": args.lr, "eta_min": args.eta_min, "scheduler": args.scheduler,
              "clip": args.clip}

@@ -1,4 +1,9 @@
-"""Top-K predecessor selection per step (Eq. 5), aggregation into one context, and fusion."""
+"""Top-K predecessor selection per step (Eq. 6), aggregation into one context, and fusion into the decoder input.
+
+Two of each: the paper's concatenation (:class:`PredecessorConcat`, :class:`ConcatFusion`) and our extension
+(:class:`PredecessorAggregator` attention pooling, :class:`PredecessorFusion` residual MLP); ``PnSConfig``
+chooses (``aggregation``, ``fusion``).
+"""
 
 from __future__ import annotations
 
@@ -12,12 +17,12 @@ from pns_plugin.core.edges import CandidateEdges
 from pns_plugin.core.segment import SegmentLayout, segment_topk
 from pns_plugin.core.tracer import mlp, reset_mlp
 
-__all__ = ["select_top_k", "PredecessorAggregator", "PredecessorFusion"]
+__all__ = ["select_top_k", "PredecessorConcat", "PredecessorAggregator", "ConcatFusion", "PredecessorFusion"]
 
 
 def select_top_k(probs: Tensor, edges: CandidateEdges, k: int,
                  layout: SegmentLayout | None = None) -> tuple[Tensor, Tensor]:
-    """The ``k`` most probable predecessors of each successor at each future step (Eq. 5).
+    """The ``k`` most probable predecessors of each successor at each future step (Eq. 6's selection).
 
     Args:
         probs: ``[E, T_f]`` predecessor probabilities.
@@ -32,8 +37,61 @@ def select_top_k(probs: Tensor, edges: CandidateEdges, k: int,
     return top_edges, torch.where(top_edges >= 0, top_probs, torch.zeros_like(top_probs))
 
 
+class PredecessorConcat(nn.Module):
+    r"""The paper's Eq. 6: ``X^K_t = ConCat[(h^p_t, \hat{\mathcal{X}}^p_t)]_{p=1..K}``, for all steps at once.
+
+    No parameters. The context of a successor is the concatenation, in step order ``t = 1..T_f`` and
+    within a step by descending probability, of its ``K`` selected tokens ``[h^p (D), prob (1)]``:
+    width ``T_f · K · (D + 1)``. A missing predecessor (fewer than ``K`` candidates, or none at all) is
+    the zero token ``[0, 0]``, so the context is always defined and never NaN.
+
+    Args:
+        dim: encoding width ``D``.
+        num_steps: ``T_f``.
+        top_k: ``K``.
+    """
+
+    def __init__(self, dim: int, num_steps: int, top_k: int = 2) -> None:
+        super().__init__()
+        self.dim, self.num_steps, self.top_k = dim, num_steps, top_k
+        self.out_dim = num_steps * top_k * (dim + 1)
+
+    def reset_parameters(self) -> None:
+        """No parameters."""
+
+    def forward(self, successor: Tensor, candidates: Tensor, top_edges: Tensor, top_probs: Tensor,
+                edges: CandidateEdges, edge_features: Tensor | None = None) -> Tensor:
+        """Context ``[S, T_f · K · (D + 1)]``.
+
+        Args:
+            successor: ``[S, D]`` (only its row count and dtype are read).
+            candidates: ``[C, D]``.
+            top_edges: ``[S, T_f, K]`` selected edge ids (``-1`` = none).
+            top_probs: ``[S, T_f, K]`` their probabilities (``0`` for none).
+            edges: the pairs the edge ids refer to.
+            edge_features: ``[E, D]`` optional per-pair features added to ``h^p`` (the relative-trace
+                extension); ``None`` in the paper's form.
+        """
+        num_succ, num_steps, k = top_edges.shape
+        valid = top_edges >= 0
+        if edges.num_edges == 0:
+            h_p = successor.new_zeros(num_succ, num_steps, k, self.dim)
+        else:
+            safe = top_edges.clamp(min=0)
+            h_p = candidates[edges.candidate_index[safe]]
+            if edge_features is not None:
+                h_p = h_p + edge_features[safe]
+            h_p = h_p * valid.unsqueeze(-1).to(h_p.dtype)
+        probs = torch.where(valid, top_probs, torch.zeros_like(top_probs))
+        tokens = torch.cat([h_p, probs.unsqueeze(-1).to(h_p.dtype)], dim=-1)  # [S, T_f, K, D + 1]
+        return tokens.reshape(num_succ, num_steps * k * (self.dim + 1))
+
+    def __repr__(self) -> str:
+        return f"{self.__class__.__name__}({self.dim}, steps={self.num_steps}, top_k={self.top_k})"
+
+
 class PredecessorAggregator(nn.Module):
-    r"""Turns the selected ``(h^p_t, \hat{\mathcal{X}}^p_t)`` tokens into one context per successor.
+    r"""Extension: turns the selected ``(h^p_t, \hat{\mathcal{X}}^p_t)`` tokens into one context ``[S, D]``.
 
     Each selected predecessor becomes a token ``MLP([h^p, prob]) (+ step embedding)`` (LAformer's
     ``proj_topk`` layout, with predecessors in place of lanes); the successor's encoding then
@@ -63,6 +121,7 @@ class PredecessorAggregator(nn.Module):
     ) -> None:
         super().__init__()
         self.dim, self.num_steps, self.top_k = dim, num_steps, top_k
+        self.out_dim = dim
         self.token = mlp(dim + 1, hidden_dim or dim, dim, dropout)
         self.step = nn.Embedding(num_steps, dim) if step_embedding else None
         self.empty = nn.Parameter(torch.zeros(1, 1, dim))
@@ -184,19 +243,54 @@ class PredecessorAggregator(nn.Module):
         return f"{self.__class__.__name__}({self.dim}, steps={self.num_steps}, top_k={self.top_k})"
 
 
+class ConcatFusion(nn.Module):
+    r"""The paper's fusion: the decoder reads ``W [h^i ; X^K] + b``, one linear layer to width ``D``.
+
+    The paper's decoder takes ``h^i`` and ``X^K`` as its input; a backbone decoder reads width ``D``, so
+    the concatenation is mapped back to ``D`` by one linear layer (the decoder's first layer widened;
+    see :class:`~pns_plugin.core.config.PnSConfig`).
+
+    Args:
+        dim: ``D``.
+        context_dim: width of ``X^K`` (:attr:`PredecessorConcat.out_dim`).
+        zero_init: start at ``W = [I | 0]``, ``b = 0`` (the decoder input equals ``h^i`` until training
+            moves it).
+    """
+
+    def __init__(self, dim: int, context_dim: int, zero_init: bool = False) -> None:
+        super().__init__()
+        self.dim, self.context_dim, self.zero_init = dim, context_dim, zero_init
+        self.linear = nn.Linear(dim + context_dim, dim)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        nn.init.zeros_(self.linear.bias)
+        if self.zero_init:
+            with torch.no_grad():
+                self.linear.weight.zero_()
+                self.linear.weight[:, : self.dim] = torch.eye(self.dim)
+        else:
+            nn.init.xavier_uniform_(self.linear.weight)
+
+    def forward(self, successor: Tensor, context: Tensor) -> Tensor:
+        """``[S, D]``, ``[S, context_dim]`` → ``[S, D]``."""
+        return self.linear(torch.cat([successor, context], dim=-1))
+
+
 class PredecessorFusion(nn.Module):
-    """``fused = h^i + MLP([h^i, context])``: same width ``D``, so the backbone's decoder is untouched.
+    """Extension: ``fused = h^i + MLP([h^i, context])``: same width ``D``, so the backbone's decoder is untouched.
 
     Args:
         dim: ``D``.
         zero_init: start the output layer at zero (the fused encoding then equals ``h^i`` until
             training moves it), for attaching PnS to an already trained backbone.
+        context_dim: width of ``context`` (default ``D``, the attention aggregation's output).
     """
 
-    def __init__(self, dim: int, zero_init: bool = False) -> None:
+    def __init__(self, dim: int, zero_init: bool = False, context_dim: int | None = None) -> None:
         super().__init__()
         self.zero_init = zero_init
-        self.net = mlp(2 * dim, dim, dim)
+        self.net = mlp(dim + (context_dim or dim), dim, dim)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -205,5 +299,5 @@ class PredecessorFusion(nn.Module):
             nn.init.zeros_(self.net[-1].weight)
 
     def forward(self, successor: Tensor, context: Tensor) -> Tensor:
-        """``[S, D]``, ``[S, D]`` → ``[S, D]``."""
+        """``[S, D]``, ``[S, context_dim]`` → ``[S, D]``."""
         return successor + self.net(torch.cat([successor, context], dim=-1))

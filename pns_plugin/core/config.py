@@ -1,48 +1,106 @@
-"""``PnSConfig``: every setting of the PnS module, with the paper's defaults."""
+"""``PnSConfig``: every setting of the PnS module, in two forms: the paper's Eq. 1–6 and our extended one."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, Literal
 
-__all__ = ["PnSConfig"]
+from pns_plugin.core.errors import ConfigError, InputTypeError
+
+__all__ = ["PnSConfig", "PAPER_VALUES", "FORMS"]
+
+#: The two named forms (:attr:`PnSConfig.form`).
+FORMS = ("paper", "extended")
+
+#: The value each extension field takes in the paper's form (:meth:`PnSConfig.paper`).
+PAPER_VALUES: dict[str, Any] = {
+    "relative_trace": False,
+    "step_embedding": False,
+    "aggregation": "concat",
+    "fusion": "concat",
+    "extra_injection": False,
+    "num_heads": 1,
+    "label_max_distance": None,
+}
 
 
 @dataclass(frozen=True)
 class PnSConfig:
-    """Configuration of predecessor tracing (paper Sec. 3, implementation details and Tables 5–10).
+    r"""Configuration of predecessor tracing (paper Sec. 3, implementation details and Tables 5–10).
+
+    There are two forms. :meth:`paper` is the paper's Eq. 1–6 as written; ``PnSConfig()`` is the
+    *extended* form, our defaults, which adds five named extensions to it. :attr:`form` says which
+    form a configuration is and :meth:`extensions` lists the extensions that are on.
+
+    What each piece implements (equation numbers of ``paper/pns_paper.tex``):
+
+    - Eq. 1: ``s^{i,p} = Softmax(QKᵀ/√d_k) V`` with ``Q`` from ``h^p`` and ``K, V`` from the successor's
+      tokens (its per-step motion encodings ``h^i_t`` over the observed horizon; see
+      :class:`~pns_plugin.core.module.PnSInputs`). As written it is one head (``num_heads = 1``).
+      The tracer also applies the usual output projection ``W_O`` to ``s``; it is a linear map read
+      only by the first linear layer of Eq. 2's MLP, so it adds parameters but no expressiveness.
+    - Eq. 2: ``π_t(h^i, h^p) = MLP(h^i, h^p, s^{i,p})``, one logit per future step ``t = 1..T_f``.
+    - Eq. 3: softmax over the candidates ``N \ i`` of the same successor (padding and ``i`` itself are
+      never candidates).
+    - Eq. 4–5 (``h = GRU(MLP(X))``, ``h = h + SelfAtt(h)``) are the backbone's encoder and interaction
+      module: PnS reads their output (``h^i``, ``h^p``) and adds nothing there.
+    - Eq. 6: the ``K`` most probable predecessors per step, ``X^K_t = ConCat[(h^p_t, X̂^p_t)]_{p=1..K}``
+      (``aggregation="concat"``: the ``T_f·K`` tokens of width ``D + 1`` concatenated in step order,
+      then by descending probability; a missing predecessor is the zero token).
+    - Fusion: "the decoder takes as input ``h^i_t`` and ``X^K_t``". The paper's own decoder starts with
+      an MLP over that input; it is silent on how the extra input meets a backbone decoder whose input
+      width is ``D``. We take the simplest reading that leaves the backbone's decoder untouched:
+      ``fusion="concat"``, the decoder receives ``W [h^i ; X^K] + b`` (one linear layer from the
+      concatenation to width ``D``, i.e. the decoder's first layer widened to read ``X^K``). The
+      paper is also silent on the per-step ``h^i_t`` of a decoder that reads one vector for all
+      steps; we concatenate the ``T_f`` steps' ``X^K_t``.
+    - Eq. 7–9 (labels by φ, ``L_PnS = Σ_t CE``, ``L = λ·L_PnS + L_cls + L_NLL``): ``distance`` and
+      ``loss_weight``, the same in both forms.
+
+    The extensions (each a field; :data:`PAPER_VALUES` holds the paper's value of each):
+
+    - ``relative_trace`` — add an embedding of each candidate's observed trace as seen from the
+      successor to ``h^p`` (tracer and aggregation).
+    - ``step_embedding`` — add a learned embedding of the future step to each selected token.
+    - ``aggregation="attention"`` — instead of concatenating, an MLP over each ``(h^p, prob)`` token
+      and attention with ``h^i`` as query over the ``T_f·K`` tokens plus a learned empty-predecessor
+      token (one context of width ``D``).
+    - ``fusion="residual"`` — ``h^i + MLP([h^i, context])`` instead of the linear map of the concatenation.
+    - ``extra_injection`` — adapters may add the predecessor context (``fused − h^i``) to other decoder
+      inputs they name (GATraj: ``x_encoded``, from which its mode embeddings are projected).
+    - ``num_heads > 1`` — multi-head attention in Eq. 1 (and in the attention aggregation).
+    - ``label_max_distance`` — a step whose nearest candidate trace is farther than this has no
+      predecessor (the paper always takes the arg-min).
 
     Args:
-        top_k: number of predecessors selected per future step (Eq. 5; paper K = 2). Clamped to the
-            number of candidates of each successor.
+        top_k: number of predecessors selected per future step (Eq. 6; paper K = 2). A successor
+            with fewer candidates gets zero (concat) or masked (attention) tokens.
         loss_weight: λ of Eq. 9, ``L = λ·L_PnS + L_cls + L_NLL`` (paper 0.5).
         distance: φ used for the ground-truth predecessor labels (Eq. 8), ``"l2"`` (paper) or ``"l1"``.
-        num_heads: heads of the scaled dot-product attention of Eq. 1.
-        hidden_dim: width of the tracing MLP of Eq. 2 and of the aggregation; ``None`` means the
-            backbone's encoding width ``D``.
+        num_heads: heads of the scaled dot-product attention of Eq. 1 (paper: one).
+        hidden_dim: width of the tracing MLP of Eq. 2 and of the attention aggregation's token MLP;
+            ``None`` means the backbone's encoding width ``D``.
         max_distance: optional candidate filter (appendix Table 10): only candidates whose current
             position lies within this L2 distance (metres) of the successor's. ``None`` disables it.
         field_of_view: optional candidate filter: only candidates within ``±field_of_view/2`` radians
             of the successor's heading (the paper uses ``[-90°, 90°]``, i.e. ``math.pi``). ``None``
             disables it.
-        label_max_distance: optional: a step whose closest candidate trace is farther than this from
-            the ground-truth position has no predecessor (masked out of the loss). ``None`` means
-            the paper's rule (always the arg-min).
-        step_embedding: add a learned embedding of the future step to each selected token, so the
-            decoder knows *when* a predecessor applies (the paper's Eq. 5 keeps one token per step).
-        zero_init_fusion: start the fusion's output layer at zero so that attaching to a trained
+        label_max_distance: extension, see above. ``None`` is the paper's rule.
+        step_embedding: extension, see above (needs ``aggregation="attention"``: in the concatenation
+            every token already has its own step position).
+        zero_init_fusion: start the fusion so that the decoder input equals ``h^i`` (residual: the
+            MLP's output layer at zero; concat: ``W = [I | 0]``, ``b = 0``), so attaching to a trained
             backbone leaves its predictions unchanged at step 0 (LoRA-style). Off by default, as in
-            joint training from scratch.
+            joint training from scratch. An initialisation, not an extension.
         add_loss_to_output: let the adapter add ``λ·L_PnS`` to the loss the model returns (for
             models that compute their loss inside ``forward``). The PnS loss is always available
             through :func:`pns_plugin.pns_output` as well.
         dropout: dropout inside the PnS MLPs.
-        relative_trace: add an embedding of each candidate's observed trace *as seen from the
-            successor* (its frame: origin at the successor, heading along +x) to ``h^p`` in the
-            tracer and the aggregation. An extension of the paper: backbones with
-            translation-normalised encodings (GATraj) otherwise cannot tell where a predecessor's
-            trace lies. ``False`` gives the paper's exact formulation (``h^p`` only).
+        relative_trace: extension, see above.
+        aggregation: ``"concat"`` (paper, Eq. 6) or ``"attention"`` (extension).
+        fusion: ``"concat"`` (paper) or ``"residual"`` (extension).
+        extra_injection: extension, see above.
     """
 
     top_k: int = 2
@@ -58,36 +116,101 @@ class PnSConfig:
     add_loss_to_output: bool = True
     dropout: float = 0.0
     relative_trace: bool = True
+    aggregation: Literal["attention", "concat"] = "attention"
+    fusion: Literal["residual", "concat"] = "residual"
+    extra_injection: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.top_k, int) or self.top_k < 1:
-            raise ValueError(f"PnSConfig.top_k must be an integer >= 1, got {self.top_k!r}")
+            raise ConfigError(f"PnSConfig.top_k must be an integer >= 1, got {self.top_k!r}")
         if self.loss_weight < 0:
-            raise ValueError(f"PnSConfig.loss_weight (λ) must be >= 0, got {self.loss_weight!r}")
+            raise ConfigError(f"PnSConfig.loss_weight (λ) must be >= 0, got {self.loss_weight!r}")
         if self.distance not in ("l2", "l1"):
-            raise ValueError(f"PnSConfig.distance must be 'l2' or 'l1', got {self.distance!r}")
-        if self.num_heads < 1:
-            raise ValueError(f"PnSConfig.num_heads must be >= 1, got {self.num_heads!r}")
+            raise ConfigError(f"PnSConfig.distance must be 'l2' or 'l1', got {self.distance!r}")
+        if not isinstance(self.num_heads, int) or self.num_heads < 1:
+            raise ConfigError(f"PnSConfig.num_heads must be an integer >= 1, got {self.num_heads!r}")
         if self.max_distance is not None and self.max_distance <= 0:
-            raise ValueError(f"PnSConfig.max_distance must be > 0 or None, got {self.max_distance!r}")
+            raise ConfigError(f"PnSConfig.max_distance must be > 0 or None, got {self.max_distance!r}")
         if self.field_of_view is not None and not 0 < self.field_of_view <= 2 * math.pi:
-            raise ValueError(
+            raise ConfigError(
                 f"PnSConfig.field_of_view must be in (0, 2π] radians or None, got {self.field_of_view!r}"
             )
         if not 0 <= self.dropout < 1:
-            raise ValueError(f"PnSConfig.dropout must be in [0, 1), got {self.dropout!r}")
+            raise ConfigError(f"PnSConfig.dropout must be in [0, 1), got {self.dropout!r}")
+        if self.aggregation not in ("attention", "concat"):
+            raise ConfigError(
+                f"PnSConfig.aggregation must be 'concat' (paper) or 'attention', got {self.aggregation!r}"
+            )
+        if self.fusion not in ("residual", "concat"):
+            raise ConfigError(f"PnSConfig.fusion must be 'concat' (paper) or 'residual', got {self.fusion!r}")
+        if self.step_embedding and self.aggregation != "attention":
+            raise ConfigError(
+                "PnSConfig.step_embedding=True needs aggregation='attention': in the paper's concatenation "
+                "(aggregation='concat') every token already sits at its own step position"
+            )
+
+    # ------------------------------------------------------------------------------------------ forms
+    @classmethod
+    def paper(cls, **overrides: Any) -> PnSConfig:
+        """The paper's Eq. 1–6 as written (no extension on); ``overrides`` are applied on top."""
+        return cls(**{**PAPER_VALUES, **overrides})
+
+    @classmethod
+    def extended(cls, **overrides: Any) -> PnSConfig:
+        """Our extended form (the defaults, every extension on); same as ``PnSConfig(**overrides)``."""
+        return cls(**overrides)
+
+    @classmethod
+    def from_form(cls, form: str, **overrides: Any) -> PnSConfig:
+        """``"paper"`` → :meth:`paper`, ``"extended"`` → ``PnSConfig()``, with ``overrides`` on top."""
+        if form == "paper":
+            return cls.paper(**overrides)
+        if form == "extended":
+            return cls(**overrides)
+        raise ConfigError(f"unknown PnS form {form!r}; expected one of {list(FORMS)}")
+
+    def extensions(self) -> list[str]:
+        """Names of the extensions that are on, in a fixed order (empty for the paper's form)."""
+        on = []
+        if self.relative_trace:
+            on.append("relative_trace")
+        if self.step_embedding:
+            on.append("step_embedding")
+        if self.aggregation != "concat":
+            on.append(f"{self.aggregation}_aggregation")
+        if self.fusion != "concat":
+            on.append(f"{self.fusion}_fusion")
+        if self.extra_injection:
+            on.append("extra_injection")
+        if self.num_heads > 1:
+            on.append("multi_head_attention")
+        if self.label_max_distance is not None:
+            on.append("label_max_distance")
+        return on
+
+    @property
+    def form(self) -> Literal["paper", "extended"]:
+        """``"paper"`` when no extension is on, else ``"extended"``."""
+        return "extended" if self.extensions() else "paper"
 
     @classmethod
     def paper_thresholds(cls, **overrides: Any) -> PnSConfig:
-        """The thresholded variant of appendix Table 10: 20 m and ``[-90°, 90°]``."""
+        """The thresholded variant of appendix Table 10: 20 m and ``[-90°, 90°]`` (extended form unless
+        ``overrides`` say otherwise; ``PnSConfig.paper(max_distance=20.0, field_of_view=math.pi)`` is the
+        paper form with the same filter)."""
         return cls(**{"max_distance": 20.0, "field_of_view": math.pi, **overrides})
+
+    def replace(self, **changes: Any) -> PnSConfig:
+        """A copy with ``changes`` applied (validated)."""
+        return replace(self, **changes)
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> PnSConfig:
+        """From :meth:`to_dict` output; fields missing from older dicts take the extended defaults."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise TypeError(f"unknown PnSConfig field(s) {unknown}; valid fields: {sorted(known)}")
+            raise InputTypeError(f"unknown PnSConfig field(s) {unknown}; valid fields: {sorted(known)}")
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:

@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
-from pns_plugin.core.aggregate import PredecessorAggregator, PredecessorFusion, select_top_k
+from pns_plugin.core.aggregate import (
+    ConcatFusion,
+    PredecessorAggregator,
+    PredecessorConcat,
+    PredecessorFusion,
+    select_top_k,
+)
 from pns_plugin.core.config import PnSConfig
 from pns_plugin.core.edges import CandidateEdges
+from pns_plugin.core.errors import InputError
 from pns_plugin.core.geometry import RelativeTraceEncoder
 from pns_plugin.core.labels import filter_candidates, heading_from_trace, last_valid, predecessor_labels
 from pns_plugin.core.loss import pns_loss
@@ -23,7 +31,7 @@ from pns_plugin.core.segment import (
 )
 from pns_plugin.core.tracer import PredecessorTracer
 
-__all__ = ["PnSInputs", "PnSOutput", "PnSModule"]
+__all__ = ["PnSInputs", "PnSOutput", "PnSModule", "NoSuccessorTokensWarning"]
 
 
 def _check_shape(name: str, t: Tensor | None, shape: tuple, where: str = "PnSInputs") -> None:
@@ -33,12 +41,30 @@ def _check_shape(name: str, t: Tensor | None, shape: tuple, where: str = "PnSInp
     ok = t.dim() == len(shape) and all(s is None or t.shape[i] == s for i, s in enumerate(shape))
     if not ok:
         want = "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
-        raise ValueError(f"{where}.{name}: expected shape {want}, got {list(t.shape)}")
+        raise InputError(f"{where}.{name}: expected shape {want}, got {list(t.shape)}")
+
+
+class NoSuccessorTokensWarning(UserWarning):
+    """PnS was given fewer than two key/value tokens per successor, so Eq. 1's query and key cannot learn."""
 
 
 @dataclass
 class PnSInputs:
     """What an adapter hands the PnS module for one forward pass.
+
+    **One frame for all geometry.** ``successor_trace``, ``candidate_trace`` and ``successor_future``
+    must be in the *same* frame (same origin, orientation and units, e.g. the scene's world frame or
+    the target-centred frame of a sample): the labels (Eq. 8) compare the successor's ground-truth
+    position ``Y_t`` with the candidates' observed positions, and the optional filters and the
+    relative-trace extension measure distances between the traces. A backbone that predicts in an
+    agent-centred frame (offsets from each agent's last position) must pass the future in the traces'
+    frame here (``offsets + current position``), not its own normalised target.
+
+    **Successor tokens.** Eq. 1 attends from each candidate (query ``W_Q h^p``) over the successor's
+    tokens (keys/values ``W_K, W_V`` of ``h^i_t``), e.g. its per-step motion encodings over the
+    observed horizon. Without them (or with a single token) the softmax runs over one key, ``s`` is
+    ``W_V h^i`` whatever ``h^p`` is, and ``W_Q``/``W_K`` get exactly zero gradient; the module warns
+    (:class:`NoSuccessorTokensWarning`, once per module).
 
     Attributes:
         successor: ``[S, D]`` successor encodings ``h^i`` (after interaction modelling).
@@ -46,11 +72,12 @@ class PnSInputs:
         edges: successor→candidate pairs over those two index spaces.
         successor_trace: ``[S, T_h, 2]`` successor's observed positions (last step = now).
         candidate_trace: ``[C, T_h', 2]`` candidates' observed positions, same frame.
-        successor_tokens: ``[S, L, D]`` optional key/value tokens for Eq. 1 (default ``successor``).
+        successor_tokens: ``[S, L, D]`` key/value tokens for Eq. 1 (``L >= 2``; see above).
         token_mask: ``[S, L]`` bool, optional.
         successor_trace_mask: ``[S, T_h]`` bool, optional.
         candidate_trace_mask: ``[C, T_h']`` bool, optional.
-        successor_future: ``[S, T_f, 2]`` ground truth, when known (training / evaluation).
+        successor_future: ``[S, T_f, 2]`` ground truth in the traces' frame, when known (training /
+            evaluation).
         future_mask: ``[S, T_f]`` bool, optional.
     """
 
@@ -92,7 +119,9 @@ class PnSOutput:
         top_edges: ``[S, T_f, K]`` selected edge ids (``-1`` = none); ``top_probs``: their probs.
         labels: ``[S, T_f]`` true-predecessor edge ids (``-1`` masked), when the future was given.
         loss: ``L_PnS`` (unweighted), when labels exist; ``weighted_loss``: ``λ·L_PnS``.
-        hits, labelled: top-1 tracing accuracy counts (``hits / labelled``).
+        hit_count, label_count: 0-dim long tensors of the top-1 tracing accuracy counts (kept on the
+            device: the forward never reads them back); :attr:`hits` / :attr:`labelled` are their
+            Python ints (reading them syncs).
     """
 
     fused: Tensor
@@ -104,8 +133,18 @@ class PnSOutput:
     labels: Tensor | None = None
     loss: Tensor | None = None
     weighted_loss: Tensor | None = None
-    hits: int = 0
-    labelled: int = 0
+    hit_count: Tensor | None = None
+    label_count: Tensor | None = None
+
+    @property
+    def hits(self) -> int:
+        """Top-1 hits (``0`` without labels)."""
+        return 0 if self.hit_count is None else int(self.hit_count)
+
+    @property
+    def labelled(self) -> int:
+        """Labelled successor-steps (``0`` without labels)."""
+        return 0 if self.label_count is None else int(self.label_count)
 
     @property
     def probs(self) -> Tensor:
@@ -124,10 +163,15 @@ class PnSOutput:
 class PnSModule(nn.Module):
     """The predecessor-tracing plug-in: one ``nn.Module`` that an adapter calls at the fusion site.
 
+    Submodules: ``tracer`` (Eq. 1–3), ``aggregator`` (Eq. 6: :class:`PredecessorConcat` in the paper's
+    form, :class:`PredecessorAggregator` with ``aggregation="attention"``), ``fusion`` (paper:
+    :class:`ConcatFusion`; ``fusion="residual"``: :class:`PredecessorFusion`) and, with
+    ``relative_trace``, ``trace_encoder``. The paper's form has no other module or parameter.
+
     Args:
         dim: the backbone's encoding width ``D``.
         num_steps: future steps ``T_f``.
-        config: :class:`PnSConfig` (paper defaults).
+        config: :class:`PnSConfig` (default: the extended form).
     """
 
     def __init__(self, dim: int, num_steps: int, config: PnSConfig | None = None) -> None:
@@ -136,11 +180,18 @@ class PnSModule(nn.Module):
         self.dim, self.num_steps = dim, num_steps
         cfg = self.config
         self.tracer = PredecessorTracer(dim, num_steps, cfg.num_heads, cfg.hidden_dim, cfg.dropout)
-        self.aggregator = PredecessorAggregator(
-            dim, num_steps, cfg.top_k, cfg.num_heads, cfg.hidden_dim, cfg.step_embedding, cfg.dropout
-        )
-        self.fusion = PredecessorFusion(dim, cfg.zero_init_fusion)
+        if cfg.aggregation == "attention":
+            self.aggregator = PredecessorAggregator(
+                dim, num_steps, cfg.top_k, cfg.num_heads, cfg.hidden_dim, cfg.step_embedding, cfg.dropout
+            )
+        else:
+            self.aggregator = PredecessorConcat(dim, num_steps, cfg.top_k)
+        if cfg.fusion == "residual":
+            self.fusion = PredecessorFusion(dim, cfg.zero_init_fusion, self.aggregator.out_dim)
+        else:
+            self.fusion = ConcatFusion(dim, self.aggregator.out_dim, cfg.zero_init_fusion)
         self.trace_encoder = RelativeTraceEncoder(dim) if cfg.relative_trace else None
+        self._warned_tokens = False
 
     def reset_parameters(self) -> None:
         if self.trace_encoder is not None:
@@ -173,6 +224,15 @@ class PnSModule(nn.Module):
         features included, so the memory stays bounded; every realistic batch is a single chunk.
         """
         inputs.validate(self.dim, self.num_steps)
+        if not self._warned_tokens and (inputs.successor_tokens is None or inputs.successor_tokens.shape[1] < 2):
+            self._warned_tokens = True
+            warnings.warn(
+                "PnSInputs.successor_tokens has fewer than 2 tokens per successor (None or [S, 1, D]): Eq. 1 then "
+                "attends over a single key, its output is W_V h_i for every candidate, and the tracer's query and "
+                "key projections get zero gradient. Pass the successor's per-step encodings [S, L, D], L >= 2 "
+                "(e.g. the encoder's outputs over the observed steps).",
+                NoSuccessorTokensWarning, stacklevel=2,
+            )
         edges = self.filtered_edges(inputs)
         layout = SegmentLayout(edges.successor_index, edges.num_successors)
         chunks = layout.chunks(CHUNK_CELLS)
@@ -216,11 +276,12 @@ class PnSModule(nn.Module):
             # = loss.tracing_accuracy(log_probs, labels, edges), sharing the layout
             top1 = segment_topk(log_probs.detach(), edges.successor_index, edges.num_successors, 1, layout)[0][..., 0]
             valid = out.labels >= 0
-            out.hits, out.labelled = int(((top1 == out.labels) & valid).sum()), int(valid.sum())
+            out.hit_count, out.label_count = ((top1 == out.labels) & valid).sum(), valid.sum()
         return out
 
     def extra_repr(self) -> str:
-        return f"dim={self.dim}, steps={self.num_steps}, top_k={self.config.top_k}, λ={self.config.loss_weight}"
+        return (f"dim={self.dim}, steps={self.num_steps}, top_k={self.config.top_k}, λ={self.config.loss_weight}, "
+                f"form={self.config.form}")
 
 
 def _chunk_edges(edges: CandidateEdges, chunk: SegmentChunk) -> CandidateEdges:
