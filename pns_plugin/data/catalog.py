@@ -27,6 +27,7 @@ BUILTIN: dict[str, str] = {
     "argoverse1": "pns_plugin.data.vehicle.argoverse1:DATASET",
     "argoverse2": "pns_plugin.data.vehicle.argoverse2:DATASET",
     "nuscenes": "pns_plugin.data.vehicle.nuscenes:DATASET",
+    "nuscenes_scenarionet": "pns_plugin.data.vehicle.nuscenes_scenarionet:DATASET",
 }
 #: Entry-point group through which other packages add datasets.
 ENTRY_POINT_GROUP = "pns_plugin.datasets"

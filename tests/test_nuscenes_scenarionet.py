@@ -1,0 +1,323 @@
+"""nuScenes v1.0-mini from the ScenarioNet pickles: keyframe rule, official split, protocol shapes,
+frames, lanes, cache, bad input (NaN positions, missing keys, empty folder, a code-running pickle)."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, EmptySplitError
+from pns_plugin.data.safe_pickle import UnsafePickleError
+from pns_plugin.data.types import AGENT_TYPES
+from pns_plugin.data.vehicle import nuscenes_scenarionet as ns
+
+MINI_TRAIN = ["scene-0061", "scene-0553", "scene-0655", "scene-0757", "scene-0796", "scene-1077", "scene-1094",
+              "scene-1100"]
+MINI_VAL = ["scene-0103", "scene-0916"]
+
+
+def _folder() -> Path:
+    root = os.environ.get("PNS_DATA_ROOT")
+    if not root or not (Path(root) / ns.DATASET_DIR).is_dir():
+        pytest.skip(f"needs $PNS_DATA_ROOT/{ns.DATASET_DIR}")
+    return Path(root) / ns.DATASET_DIR
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return [ns.read_scenarionet_scene(p) for p in ns.scene_files(_folder())]
+
+
+@pytest.fixture(scope="module")
+def val_samples():
+    cache = tempfile.mkdtemp(prefix="pns_ns_cache_")
+    first = ns.load_nuscenes_scenarionet("val", cache_dir=cache, progress=False)
+    again = ns.load_nuscenes_scenarionet("val", cache_dir=cache, progress=False)
+    return first, again
+
+
+# ---------------------------------------------------------------------------------------------
+# The real files
+# ---------------------------------------------------------------------------------------------
+
+
+def test_official_split_comes_from_the_devkit():
+    assert ns.official_split("train") == MINI_TRAIN
+    assert ns.official_split("val") == MINI_VAL == ns.official_split("test")
+    assert ns.official_split("all") is None
+
+
+def test_keyframes_are_every_fifth_step_and_non_ego_motion_bends_only_there(scenes):
+    """The derivation of the keyframe rule: ScenarioNet interpolates the 2 Hz annotations linearly."""
+    assert sorted(s.scene_id for s in scenes) == sorted(MINI_TRAIN + MINI_VAL)
+    for scene in scenes:
+        assert scene.sample_rate == pytest.approx(0.1)
+        kf = ns.keyframe_steps(scene)
+        assert np.array_equal(kf, np.arange(0, scene.num_steps, 5))
+        for i, ok in enumerate(scene.valid):
+            if i == scene.sdc_index or not ok.any():
+                continue
+            steps = np.flatnonzero(ok)
+            assert steps[0] % 5 == 0 and steps[-1] % 5 == 0, (scene.scene_id, scene.track_ids[i])
+            p = scene.positions[i]
+            bend = np.abs(p[2:] - 2 * p[1:-1] + p[:-2]).max(axis=1) > 1e-6
+            inner = ok[:-2] & ok[1:-1] & ok[2:]
+            kinks = np.flatnonzero(bend & inner) + 1
+            assert (kinks % 5 == 0).all(), (scene.scene_id, scene.track_ids[i], kinks[kinks % 5 != 0][:3])
+
+
+def test_split_sizes_and_no_scene_in_two_splits():
+    got = {}
+    for split in ns.SPLITS:
+        samples, report = ns.load_nuscenes_scenarionet(split, use_cache=False, progress=False, with_map=False)
+        got[split] = samples
+        assert report.num_skipped == 0 and report.num_samples == len(samples)
+        assert report.num_inputs == {"train": 8, "val": 2, "test": 2, "all": 10}[split]
+        assert all(s.lanes is None for s in samples)
+    assert {k: len(v) for k, v in got.items()} == ns.MINI_SAMPLE_COUNTS
+    scene_of = {split: {s.sample_id.split("_")[0] for s in v} for split, v in got.items()}
+    assert scene_of["train"] == set(MINI_TRAIN) and scene_of["val"] == set(MINI_VAL)
+    assert [s.sample_id for s in got["val"]] == [s.sample_id for s in got["test"]]
+    assert len({s.sample_id for s in got["all"]}) == len(got["all"])
+
+
+def test_samples_follow_the_2hz_protocol_and_sit_on_the_scene_tracks(scenes, val_samples):
+    (samples, report), _ = val_samples
+    assert len(samples) == ns.MINI_SAMPLE_COUNTS["val"] and report.num_skipped == 0
+    by_id = {s.scene_id: s for s in scenes}
+    for s in samples[::37]:
+        assert s.agents.shape[1:] == (5, 2) and s.future.shape == (12, 2) and s.dt == 0.5
+        assert s.agent_mask[0].all() and s.future_mask.all()  # complete window
+        assert np.array_equal(s.agents[0, -1], [0.0, 0.0]) and s.agent_type[0] == AGENT_TYPES["vehicle"]
+        scene_id, track, now = s.sample_id.rsplit("_", 2)
+        scene = by_id[scene_id]
+        row = scene.track_ids.index(track)
+        assert scene.types[row] == "VEHICLE" and row != scene.sdc_index
+        step = 5 * int(now)
+        truth = scene.positions[row, step + 5 : step + 61 : 5]  # the 12 future keyframes, 10 Hz steps
+        assert np.allclose(s.to_global(s.future), truth, atol=1e-4)
+        hist = scene.positions[row, step - 20 : step + 1 : 5]
+        assert np.allclose(s.to_global(s.agents[0]), hist, atol=1e-4)
+        # heading: the target's mean yaw points along +y of the frame
+        yaw = scene.headings[row, step - 20 : step + 1 : 5]
+        mean = np.arctan2(np.sin(yaw).mean(), np.cos(yaw).mean())
+        assert np.isclose(np.cos(mean + s.rotation), 0.0, atol=1e-6) and np.sin(mean + s.rotation) > 0.99
+        assert set(s.agent_type[1:].tolist()) <= {AGENT_TYPES[k] for k in ("vehicle", "cyclist", "pedestrian")}
+
+
+def test_lanes_are_laformer_chunks_and_moving_targets_drive_on_them(val_samples):
+    (samples, _), _ = val_samples
+    assert all(s.lanes is not None and s.lanes.shape[1:] == (5, 2) and s.lane_attrs.shape[1] == 3 for s in samples)
+    assert np.mean([s.num_lanes for s in samples]) > 50
+    gaps = []
+    for s in samples:
+        if np.hypot(*s.future[-1]) < 10:
+            continue  # parked or slow
+        pts = s.lanes[s.lane_mask]
+        d = np.hypot(*(s.future[:, None, :] - pts[None]).transpose(2, 0, 1)).min(axis=1)
+        gaps.append(np.median(d))
+        assert np.all(np.abs(pts[:, 0]) <= 50 + 1e-3) and np.all((pts[:, 1] >= -20 - 1e-3) & (pts[:, 1] <= 80 + 1e-3))
+    assert len(gaps) >= 20 and np.median(gaps) < 1.5  # the MANIFEST: moving vehicles 0.2-1.05 m from a centre line
+
+
+def test_cache_returns_the_same_samples(val_samples):
+    (first, rep1), (again, rep2) = val_samples
+    assert not rep1.from_cache and rep2.from_cache and rep2.cache_path and rep2.cache_path.endswith(".npz")
+    assert len(first) == len(again)
+    for a, b in zip(first[::50], again[::50], strict=True):
+        assert a.sample_id == b.sample_id and np.array_equal(a.agents, b.agents)
+        assert np.array_equal(a.lanes, b.lanes) and np.array_equal(a.future, b.future)
+
+
+def test_dataspec_entry_card_and_map_choice(val_samples):
+    from pns_plugin.data.registry import backbone_horizon
+    from pns_plugin.data.spec import DataSpec
+
+    spec = DataSpec("nuscenes_scenarionet", None)
+    assert spec.map == "hd" and spec.kind == "vehicle" and backbone_horizon(spec) == (5, 12)
+    card = ns.DATASET.card(spec)
+    assert "nuScenes v1.0-mini, 10 scenes" in card["data"] and "mini_val" in card["split_rule"]
+    with pytest.raises(DataError, match="Argoverse 1"):
+        ns.DATASET.load(DataSpec("nuscenes_scenarionet", None, map="osm_navmap"), "val", False)
+
+
+def test_a_training_batch_runs_through_laformer_hd(val_samples):
+    import torch
+    from pns_backbones.laformer import LAformer
+
+    from pns_plugin.data.vehicle.dataset import collate_vehicle
+
+    (samples, _), _ = val_samples
+    batch = collate_vehicle(samples[:6])
+    torch.manual_seed(0)
+    out = LAformer(obs_len=5, pred_len=12, use_map=True, hidden_dim=32)(batch)
+    assert torch.isfinite(out["loss"]) and torch.isfinite(out["lane_loss"])
+
+
+# ---------------------------------------------------------------------------------------------
+# Bad input (synthetic scenarios, written by us)
+# ---------------------------------------------------------------------------------------------
+
+
+def _scenario(scene_id: str = "scene-0061", steps: int = 101, n_vehicles: int = 2) -> dict:
+    t = np.arange(steps) * 0.1
+    tracks = {}
+    for v in range(n_vehicles):
+        pos = np.stack([10.0 * t + 3.0 * v, np.full(steps, 4.0 * v), np.zeros(steps)], axis=1)
+        tracks[f"veh{v}"] = {"type": "VEHICLE", "metadata": {"type": "vehicle.car"},
+                             "state": {"position": pos, "heading": np.zeros(steps), "velocity": np.zeros((steps, 2)),
+                                       "valid": np.ones(steps)}}
+    tracks["ego"] = {"type": "VEHICLE", "state": {"position": np.zeros((steps, 3)), "heading": np.zeros(steps),
+                                                  "valid": np.ones(steps)}}
+    lane = np.stack([np.linspace(-50, 150, 201), np.zeros(201), np.zeros(201)], axis=1)
+    return {"id": scene_id, "version": "test", "length": steps, "dynamic_map_states": {},
+            "metadata": {"sample_rate": 0.1, "sdc_id": "ego", "map": "boston-seaport", "ts": t},
+            "tracks": tracks,
+            "map_features": {"lane0": {"type": "LANE_SURFACE_STREET", "polyline": lane, "polygon": np.zeros((4, 2))},
+                             "line0": {"type": "ROAD_LINE_SOLID_SINGLE_WHITE", "polyline": lane[:, :2]}}}
+
+
+def _write(folder: Path, name: str, obj) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    path.write_bytes(pickle.dumps(obj, protocol=4))
+    return path
+
+
+def test_synthetic_scene_gives_the_expected_windows(tmp_path):
+    scene = ns.read_scenarionet_scene(_write(tmp_path, "a.pkl", _scenario()))
+    samples, _ = ns.scene_samples(scene)
+    # 101 steps = 21 keyframes; nows 4..8 (now + 12 <= 20) for each of the 2 vehicles; the ego is no target
+    assert len(samples) == 2 * 5
+    s = samples[0]
+    assert s.num_agents == 3 and s.agent_type.tolist() == [AGENT_TYPES["vehicle"]] * 3  # target, ego, other car
+    assert np.allclose(s.future[:, 0], 0.0, atol=1e-9) and np.allclose(np.diff(s.future[:, 1]), 5.0)
+    assert s.lanes.shape[1:] == (5, 2) and s.num_lanes > 0
+    no_ego, _ = ns.scene_samples(scene, ego_neighbour=False)
+    assert no_ego[0].num_agents == 2
+
+
+@pytest.mark.parametrize(
+    ("mutate", "field", "match"),
+    [
+        (lambda d: d["tracks"]["veh0"]["state"]["position"].__setitem__((30, 0), np.nan),
+         "tracks['veh0'].state.position", "at step 30, where valid = 1"),
+        (lambda d: d["tracks"]["veh1"]["state"]["heading"].__setitem__(7, np.inf),
+         "tracks['veh1'].state.heading", "at step 7"),
+        (lambda d: d.pop("tracks"), "tracks", "missing key 'tracks'"),
+        (lambda d: d["metadata"].pop("sample_rate"), "metadata.sample_rate", "missing key 'sample_rate'"),
+        (lambda d: d["tracks"]["veh0"].pop("state"), "tracks['veh0'].state", "missing key 'state'"),
+        (lambda d: d["tracks"]["veh0"]["state"].pop("valid"), "tracks['veh0'].state.valid", "missing key"),
+        (lambda d: d["tracks"]["veh0"]["state"].__setitem__("position", np.zeros((5, 3))),
+         "tracks['veh0'].state.position", "expected a 2-D array with 101 rows"),
+        (lambda d: d["map_features"]["lane0"]["polyline"].__setitem__((3, 1), np.nan),
+         "map_features['lane0'].polyline", "point 3"),
+        (lambda d: d["metadata"].__setitem__("sample_rate", 0.3), "metadata.sample_rate", "does not divide"),
+        (lambda d: d.__setitem__("length", "long"), "length", "expected a positive integer"),
+    ],
+)
+def test_bad_fields_name_the_file_and_field(tmp_path, mutate, field, match):
+    obj = _scenario()
+    mutate(obj)
+    path = _write(tmp_path, "bad.pkl", obj)
+    with pytest.raises(DataFormatError, match=match) as info:
+        scene = ns.read_scenarionet_scene(path)
+        ns.keyframe_steps(scene)
+    assert info.value.path == str(path) and info.value.field == field
+
+
+def test_nan_where_not_valid_is_ignored(tmp_path):
+    obj = _scenario()
+    obj["tracks"]["veh0"]["state"]["position"][50:] = np.nan
+    obj["tracks"]["veh0"]["state"]["valid"][50:] = 0
+    scene = ns.read_scenarionet_scene(_write(tmp_path, "a.pkl", obj))
+    assert np.isfinite(scene.positions).all() and not scene.valid[0, 50:].any()
+
+
+def test_loader_counts_bad_and_missing_scenes_and_refuses_a_code_running_pickle(tmp_path):
+    root = tmp_path / "root"
+    folder = root / ns.DATASET_DIR
+    _write(folder / "a", "good.pkl", _scenario("scene-0061"))
+    bad = _scenario("scene-0553")
+    bad["tracks"]["veh0"]["state"]["position"][0, 1] = np.nan
+    _write(folder / "b", "bad.pkl", bad)
+    _write(folder, "dataset_summary.pkl", {"not": "a scenario"})  # ScenarioNet index file: left out by name
+    samples, report = ns.load_nuscenes_scenarionet("train", root, cache_dir=tmp_path / "c", progress=False)
+    assert len(samples) == 10 and report.num_samples == 10
+    assert report.skipped["bad_format"] == 1 and "bad.pkl" in report.examples["bad_format"][0]
+    # 8 mini_train scenes, one good; the unreadable file's scene cannot be known, so 7 are missing
+    assert report.skipped["missing_scene"] == 7 and report.num_inputs == 2
+    with pytest.raises(DataFormatError, match="bad.pkl"):
+        ns.load_nuscenes_scenarionet("train", root, progress=False, use_cache=False, strict=True)
+    with pytest.raises(EmptySplitError, match="no usable scene"):
+        ns.load_nuscenes_scenarionet("val", root, progress=False, use_cache=False)
+
+    marker = tmp_path / "PWNED"
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    _write(folder / "c", "evil.pkl", {"id": "scene-1100", "tracks": Evil()})
+    with pytest.raises(UnsafePickleError, match=r"evil\.pkl.*refused global"):
+        ns.load_nuscenes_scenarionet("all", root, progress=False, use_cache=False)
+    assert not marker.exists()
+
+
+def test_empty_or_missing_folder_is_a_clear_error(tmp_path):
+    (tmp_path / ns.DATASET_DIR).mkdir()
+    with pytest.raises(EmptySplitError, match=f"{ns.DATASET_DIR}: no ScenarioNet scenario"):
+        ns.load_nuscenes_scenarionet("train", tmp_path, progress=False)
+    (tmp_path / "other").mkdir()
+    with pytest.raises(DataRootError, match="no ScenarioNet scenarios under"):
+        ns.load_nuscenes_scenarionet("train", tmp_path / "other", progress=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# Fuzz: mutated scenarios give a valid scene (with finite samples) or a DataError naming the file
+# ---------------------------------------------------------------------------------------------
+
+FUZZ = settings(max_examples=40, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
+_TMP = Path(tempfile.mkdtemp(prefix="pns_ns_fuzz_"))
+_VALUES = st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 300),
+                    st.text(max_size=3), st.just(np.full((3,), np.nan)), st.just(np.zeros((101, 2))),
+                    st.just({}), st.just([]))
+_PATHS = [("tracks", "veh0", "state", "position"), ("tracks", "veh0", "state", "heading"),
+          ("tracks", "veh0", "state", "valid"), ("tracks", "veh1", "type"), ("tracks", "veh0"),
+          ("metadata", "sample_rate"), ("metadata",), ("length",), ("map_features", "lane0", "polyline"),
+          ("map_features", "lane0"), ("map_features",), ("id",), ("tracks",)]
+
+
+@FUZZ
+@given(st.lists(st.tuples(st.sampled_from(_PATHS), _VALUES, st.booleans()), min_size=1, max_size=3),
+       st.integers(0, 100), st.floats(-1e12, 1e12))
+def test_fuzzed_scenarios(mutations, step, value):
+    obj = _scenario()
+    obj["tracks"]["veh0"]["state"]["position"][step, 0] = value
+    for keys, new, delete in mutations:
+        parent = obj
+        for k in keys[:-1]:
+            parent = parent.get(k) if isinstance(parent, dict) else None
+        if not isinstance(parent, dict):
+            continue
+        if delete:
+            parent.pop(keys[-1], None)
+        else:
+            parent[keys[-1]] = new
+    path = _TMP / "fuzz.pkl"
+    path.write_bytes(pickle.dumps(obj, protocol=4))
+    try:
+        scene = ns.read_scenarionet_scene(path)
+        samples, _ = ns.scene_samples(scene)
+    except DataError as exc:
+        assert str(path) in str(exc)
+        return
+    for s in samples:
+        assert np.isfinite(s.agents).all() and np.isfinite(s.future).all() and np.isfinite(s.lanes).all()
