@@ -1,5 +1,10 @@
-"""``pns reproduce TABLE|all [args]``: run one table's script, or all ten and write ``summary.md`` / ``summary.json``.
+"""``pns reproduce TABLE|all|campaign|demo|effects|index|summary [args]``.
 
+``TABLE`` (1..10) runs one table's script; ``all`` runs all ten and writes ``summary.md`` / ``summary.json``;
+``campaign`` runs Table 1's full-budget plan as concurrent processes (:mod:`pns_reproductions.campaign`);
+``demo`` runs the demo's ablation and records its effects (:mod:`pns_reproductions.demo_effects`);
+``effects`` rebuilds ``effects.json`` (and, with ``--readme``, the README's effects block);
+``index`` writes ``reproductions/checkpoints/INDEX.json`` (:mod:`pns_reproductions.checkpoints_index`);
 ``summary`` only rebuilds the summary from the results files already written. ``all`` passes the same
 arguments to every script (a flag one script does not know, e.g. Table 1's
 ``--subsets`` for Table 9, is ignored by that script and listed in its JSON); the tables run in the
@@ -63,7 +68,7 @@ def run_all(rest: list[str], tables=ORDER) -> int:
 
 def write_summary(out: Path, results: list[dict], rest: list[str], wall: float) -> Path:
     """``summary.md`` + ``summary.json``: per table its status, wall time, row counts and headline effects."""
-    from pns_reproductions.common import git_commit
+    from pns_reproductions.provenance import git_commit
     from pns_reproductions.paper_numbers import table
 
     entries = []
@@ -106,17 +111,22 @@ def write_summary(out: Path, results: list[dict], rest: list[str], wall: float) 
         cmd = f"`{e['command']}`" if e.get("command") else "-"
         lines.append(f"| {link} | {e['title']} | {status} | {counts} | {e.get('dataset') or '-'} | "
                      f"{e.get('budget') or '-'} | {e.get('seeds') or '-'} | {e['wall_s']:.0f} s | {cmd} |")
-    lines += ["", "## Headline effects (relative change, paper vs ours)", "",
-              "| table | comparison | metric | paper | ours | same direction |", "|---|---|---|---|---|---|"]
+    lines += ["", "## Effects (relative change of the treatment vs its baseline; 95 % CI over seeds)", "",
+              "| table | comparison | PnS form | metric | paper | ours (mean) | 95 % CI | verdict |",
+              "|---|---|---|---|---|---|---|---|"]
     for e in entries:
         for eff in e.get("effects", []):
             p = "-" if eff["paper_percent"] is None else f"{eff['paper_percent']:+.1f} %"
             o = "-" if eff["ours_percent"] is None else f"{eff['ours_percent']:+.1f} %"
-            lines.append(f"| {e['table']} | {eff['label']} | {eff['metric']} | {p} | {o} | "
-                         f"{eff['same_direction'] if eff['same_direction'] is not None else 'n/a'} |")
+            ci = "-" if eff.get("ci95") is None else f"[{eff['ci95'][0]:+.1f}, {eff['ci95'][1]:+.1f}] %"
+            lines.append(f"| {e['table']} | {eff['label']} | {eff.get('pns_form') or '-'} | {eff['metric']} | {p} | "
+                         f"{o} | {ci} | {eff.get('verdict') or 'n/a'} |")
     lines.append("")
     path = out / "summary.md"
     path.write_text("\n".join(lines))
+    from pns_reproductions.effects import write_effects
+
+    write_effects(out)
     return path
 
 
@@ -157,11 +167,43 @@ def summarize(rest: list[str]) -> int:
     return 0 if all(r["rc"] == 0 for r in results) else 1
 
 
+def effects_command(rest: list[str]) -> int:
+    """``pns reproduce effects [--out DIR] [--readme README.md] [--check]``: rebuild ``effects.json`` from DIR's
+    results files; ``--readme`` rewrites the README's effects block from it; ``--check`` only compares."""
+    from pns_reproductions.effects import collect_effects, readme_block, render_readme_snippet, update_readme
+    from pns_reproductions.effects import write_effects
+
+    p = argparse.ArgumentParser(prog="pns reproduce effects")
+    p.add_argument("--out", default=None)
+    p.add_argument("--smoke", action="store_true")
+    p.add_argument("--readme", default=None, help="README whose effects block is regenerated")
+    p.add_argument("--check", action="store_true", help="exit 1 when the README block differs (writes nothing)")
+    args = p.parse_args(rest)
+    out = _out_dir(rest)
+    if args.check:
+        effects = collect_effects(out)
+        block = readme_block(Path(args.readme or "README.md").read_text())
+        same = block == render_readme_snippet(effects)
+        print("README effects block is " + ("up to date" if same else "STALE: run pns reproduce effects --readme"))
+        return 0 if same else 1
+    path = write_effects(out)
+    print(f"effects: {path}")
+    if args.readme:
+        import json
+
+        if not update_readme(args.readme, json.loads(path.read_text())):
+            print(f"{args.readme} has no effects markers", file=sys.stderr)
+            return 1
+        print(f"README block regenerated: {args.readme}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: pns reproduce TABLE|all|summary [args]   (TABLE = 1..10; `pns reproduce 2 --help` lists a "
-              "table's flags; `summary --out DIR` rebuilds summary.md from DIR's table<N>.json)")
+        print("usage: pns reproduce TABLE|all|campaign|demo|effects|index|summary [args]   (TABLE = 1..10; "
+              "`pns reproduce 2 --help` lists a table's flags; `summary --out DIR` rebuilds summary.md from DIR's "
+              "table<N>.json)")
         return 0 if argv else 2
     which, rest = argv[0], argv[1:]
     if which == "all" and ("-h" in rest or "--help" in rest):
@@ -172,12 +214,27 @@ def main(argv: list[str] | None = None) -> int:
         return run_all(rest)
     if which == "summary":
         return summarize(rest)
+    if which == "effects":
+        return effects_command(rest)
+    if which == "campaign":
+        from pns_reproductions.campaign import main as campaign_main
+
+        return campaign_main(rest)
+    if which == "demo":
+        from pns_reproductions.demo_effects import main as demo_main
+
+        return demo_main(rest)
+    if which == "index":
+        from pns_reproductions.checkpoints_index import main as index_main
+
+        return index_main(rest)
     try:
         number = int(which.removeprefix("table"))
     except ValueError:
         number = -1
     if number not in TABLES:
-        print(f"pns reproduce: unknown table {which!r}; use 1..10 or 'all'", file=sys.stderr)
+        print(f"pns reproduce: unknown table {which!r}; use 1..10, all, campaign, demo, effects, index or summary",
+              file=sys.stderr)
         return 2
     return int(_module(number).main(rest) or 0)
 

@@ -24,6 +24,7 @@ from pns_reproductions.common import (
     vehicle_data,
     vehicle_parser,
     vehicle_setup,
+    with_forms,
 )
 from pns_reproductions.paper_numbers import table
 
@@ -33,8 +34,6 @@ STANDIN = "Argoverse 1, 2 Hz, 5 + 6 points (NOT nuScenes)"
 
 
 def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
-    from pns_plugin.core.config import PnSConfig
-
     args = parse_args(vehicle_parser(NUMBER, __doc__.splitlines()[0], datasets=("auto", "nuscenes", "argoverse1")),
                       argv, allow_unknown)
     t0 = time.perf_counter()
@@ -44,8 +43,8 @@ def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
     for name, note in info.row_notes.items():
         if name in ("AgentFormer", "SG-Net"):
             rows.append(Row(name, NUMBER, name, "quoted", note=note))
-    ours = [Variant("LAformer+PnS", "LAformer+PnS", PnSConfig()),
-            Variant("LAformer+PnS+HD", "LAformer+PnS+HD", PnSConfig(), use_map=True)]
+    ours = with_forms([Variant("LAformer+PnS", "LAformer+PnS", {}),
+                       Variant("LAformer+PnS+HD", "LAformer+PnS+HD", {}, use_map=True)])
     descs = []
     nusc_data = None
     if args.dataset in ("auto", "nuscenes"):
@@ -56,7 +55,7 @@ def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
         nusc_rows = run_vehicle_variants(nusc_args, NUMBER, ours, budget, nusc_data, desc, missing, standin=False)
     else:
         reason = "not run: --dataset argoverse1 (nuScenes not requested)"
-        nusc_rows = [Row(v.label, NUMBER, v.paper_row, reason) for v in ours]
+        nusc_rows = [Row(v.label, NUMBER, v.paper_row, reason, pns_form=v.form) for v in ours]
     standin_rows: list[Row] = []
     standin_data = None
     if args.dataset in ("auto", "argoverse1"):
@@ -64,18 +63,19 @@ def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
         standin_data, desc, missing = vehicle_data(av_args, budget)
         descs.append(desc + " (stand-in)")
         print(f"Table 4: stand-in on {desc}, {budget.describe()}", flush=True)
-        standin_rows = run_vehicle_variants(av_args, NUMBER, ours[:1], budget, standin_data, desc, missing,
+        standin_rows = run_vehicle_variants(av_args, NUMBER, ours[:2], budget, standin_data, desc, missing,
                                             standin=True)
         for row in standin_rows:
             row.label += " [Argoverse 1 stand-in]"
-    rows += [nusc_rows[0], *standin_rows]
+    rows += [nusc_rows[0], nusc_rows[1], *standin_rows]
     for name in ("P2T+LBA+HD", "LaneGCN+LBA+HD"):
         rows.append(Row(name, NUMBER, name, "quoted", note=info.row_notes[name]))
-    rows.append(nusc_rows[1])
+    rows += [nusc_rows[2], nusc_rows[3]]
     effects = []
     setup = vehicle_setup(args, NUMBER, budget, nusc_data if nusc_data is not None else standin_data,
                           "; ".join(descs),
-                          ours="LAformer+PnS (map-free) and LAformer+PnS+HD, K = 2, λ = 0.5, L2")
+                          ours="LAformer+PnS (map-free) and LAformer+PnS+HD, paper form (the [extended] rows: the "
+                               "extended form), K = 2, λ = 0.5, L2")
     notes = ["Quoted rows are the paper's numbers for other methods: nothing of theirs is run here.",
              "The stand-in column is a different dataset (Argoverse 1) with a 3 s instead of 6 s horizon: its "
              "numbers are not comparable to the nuScenes column and are shown only to prove the pipeline runs.",

@@ -15,9 +15,7 @@ METRICS = ("minADE_5", "minFDE_5", "minADE_10", "minFDE_10")
 
 
 def variants():
-    from pns_plugin.core.config import PnSConfig
-
-    return [Variant("PT on", "PT on", PnSConfig()), Variant("PT off", "PT off", None)]
+    return [Variant("PT on", "PT on", {}), Variant("PT off", "PT off", None)]
 
 
 def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:

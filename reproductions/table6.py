@@ -14,9 +14,7 @@ NUMBER = 6
 
 
 def variants():
-    from pns_plugin.core.config import PnSConfig
-
-    return [Variant(f"k={k}", f"k={k}", PnSConfig(top_k=k)) for k in (1, 2, 3)]
+    return [Variant(f"k={k}", f"k={k}", {"top_k": k}) for k in (1, 2, 3)]
 
 
 def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:

@@ -13,9 +13,7 @@ NUMBER = 7
 
 
 def variants():
-    from pns_plugin.core.config import PnSConfig
-
-    return [Variant("L1", "L1", PnSConfig(distance="l1")), Variant("L2", "L2", PnSConfig(distance="l2"))]
+    return [Variant("L1", "L1", {"distance": "l1"}), Variant("L2", "L2", {"distance": "l2"})]
 
 
 def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:

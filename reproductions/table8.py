@@ -14,9 +14,7 @@ LAMBDAS = ((0.1, "lambda=0.1"), (0.5, "lambda=0.5"), (1.0, "lambda=1"))
 
 
 def variants():
-    from pns_plugin.core.config import PnSConfig
-
-    return [Variant(label, label, PnSConfig(loss_weight=lam)) for lam, label in LAMBDAS]
+    return [Variant(label, label, {"loss_weight": lam}) for lam, label in LAMBDAS]
 
 
 def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:

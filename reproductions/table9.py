@@ -23,8 +23,10 @@ from pns_reproductions.common import (
     base_setup,
     data_root_or_none,
     finish,
+    form_available,
     make_parser,
     parse_args,
+    pns_config,
 )
 from pns_reproductions.paper_numbers import paper
 
@@ -58,15 +60,19 @@ def scenario_dir(root: Path | None) -> Path | None:
     return found[0] if found else None
 
 
+def timed_form() -> str:
+    """The PnS form timed: the paper's where this checkout has ``PnSConfig.paper()``, else the extended one."""
+    return "paper" if form_available("paper") else "extended"
+
+
 def spec(use_map: bool, refinement: bool, obs_len: int, pred_len: int):
-    from pns_plugin.core.config import PnSConfig
     from pns_plugin.engine.models import ModelSpec
 
     kwargs = dict(hidden_dim=64, num_modes=5, obs_len=obs_len, pred_len=pred_len, use_map=use_map,
                   refinement=refinement)
     if use_map:
         kwargs["lane_top_k"] = 2
-    return ModelSpec("laformer", kwargs, None if use_map else PnSConfig().to_dict())
+    return ModelSpec("laformer", kwargs, None if use_map else pns_config(timed_form()).to_dict())
 
 
 def count(model_spec) -> int:
@@ -159,6 +165,7 @@ def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
 
     rows: list[Row] = []
     effects: list[Effect] = []
+    form = timed_form()
     for bs in args.batch_sizes:
         for name, paper_name, _, _refine in models_used:
             label = f"{name}, batch {bs}"
@@ -170,7 +177,7 @@ def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
                 m = Measurement({"params": float(params_nusc[name])}, {"params": None},
                                 {"params": [float(params_nusc[name])]}, list(args.seeds), [], 0.0, [], "-")
                 rows.append(Row(label, NUMBER, paper_row, f"params measured; time {missing}", m,
-                                extra_card=card))
+                                extra_card=card, pns_form=form if "PnS" in name else None))
                 continue
             runs = per_seed_times[(name, bs)]
             medians = [statistics.median(v) for v in runs]
@@ -183,7 +190,8 @@ def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
                   "num_samples": len(samples), "batch": batch_info[bs],
                   "time_ms_min": min(min(v) for v in runs), "time_ms_p90": _quantile(sum(runs, []), 0.9)}],
                 0.0, [], "Argoverse 2 (one scenario, 10 Hz)")
-            rows.append(Row(label, NUMBER, paper_row, "measured", m, standin=True, extra_card=card))
+            rows.append(Row(label, NUMBER, paper_row, "measured", m, standin=True, extra_card=card,
+                            pns_form=form if "PnS" in name else None))
         if missing is None and bs in (12, 32):
             for suffix in ("", " (+refinement)"):
                 if f"LAformer+HD{suffix}" in params_nusc:

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 from pns_reproductions import paper_numbers
 from pns_reproductions.common import Effect, Measurement, Report, Row, git_commit, relative_change
+from pns_reproductions.forms import form_available
 
 REPO = Path(__file__).resolve().parents[1]
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
@@ -127,11 +128,17 @@ def test_every_script_runs_in_smoke_mode(tmp_path):
     # measured rows exist where this repository's data allows them
     t2 = json.loads((out / "table2.json").read_text())
     status = {r["row"]: r["status"] for r in t2["rows"]}
-    assert status["LAformer+PnS"] == "measured" and status["LAformer+HD"].startswith("not run: no HD map")
+    assert status["LAformer+PnS [extended]"] == "measured" and status["LAformer+HD"].startswith("not run: no HD map")
+    # the paper form's row is measured where PnSConfig.paper() exists, and says why not where it does not
+    assert status["LAformer+PnS"] == ("measured" if form_available("paper") else
+                                      "not run: PnSConfig.paper() is not available in this checkout")
+    forms = {r["row"]: r["pns_form"] for r in t2["rows"]}
+    assert forms["LAformer"] is None and forms["LAformer+PnS"] == "paper"
+    assert forms["LAformer+PnS [extended]"] == "extended"
     t3 = json.loads((out / "table3.json").read_text())
     assert sum(r["status"] == "quoted" for r in t3["rows"]) == 11
     t4 = json.loads((out / "table4.json").read_text())
-    stand = [r for r in t4["rows"] if r["standin"]]
+    stand = [r for r in t4["rows"] if r["standin"] and r["status"] == "measured"]
     assert stand and all("measured" not in c and c["standin"] is not None for c in stand[0]["metrics"].values())
     assert all(r["status"].startswith("not run: nuScenes") for r in t4["rows"] if r["row"].startswith("LAformer")
                and not r["standin"])
@@ -172,7 +179,7 @@ def test_missing_data_root_marks_rows_not_run(tmp_path, monkeypatch):
 def test_nuscenes_path_runs_every_row_on_the_val_split(tmp_path, monkeypatch):
     """With ``<root>/v1.0-trainval`` present, Table 2 trains all four rows (the +HD ones with lanes) on nuScenes'
     train split and evaluates on ``val`` (run_training itself is replaced: no devkit data is needed)."""
-    from pns_reproductions import common, table2
+    from pns_reproductions import run_cache, table2
 
     calls = []
 
@@ -184,13 +191,19 @@ def test_nuscenes_path_runs_every_row_on_the_val_split(tmp_path, monkeypatch):
         return {"eval": metrics, "card": {"dataset": data.dataset, "split": eval_split}, "wall_s": 0.0,
                 "reused": False, "run_dir": str(tmp_path / "x"), "git_commit": "abc"}
 
-    monkeypatch.setattr(common, "run_once", fake_run_once)
+    monkeypatch.setattr(run_cache, "run_once", fake_run_once)
     (tmp_path / "v1.0-trainval").mkdir()
     assert table2.main(["--smoke", "--dataset", "nuscenes", "--data-root", str(tmp_path), "--out",
                         str(tmp_path / "out")]) == 0
     data = json.loads((tmp_path / "out" / "table2.json").read_text())
     status = {r["row"]: r for r in data["rows"]}
-    for name in ("LAformer", "LAformer+PnS", "LAformer+HD", "LAformer+HD+PnS"):
+    names = ["LAformer", "LAformer+PnS [extended]", "LAformer+HD", "LAformer+HD+PnS [extended]"]
+    if form_available("paper"):
+        names += ["LAformer+PnS", "LAformer+HD+PnS"]
+    for name in names:
         assert status[name]["status"] == "measured" and not status[name]["standin"]
-    assert sorted(c[2:4] for c in calls) == [(False, False), (False, True), (True, False), (True, True)]
+    expected = [(False, False), (False, True), (True, False), (True, True)]
+    if form_available("paper"):  # the paper-form and the extended-form PnS rows
+        expected = sorted(expected + [(False, True), (True, True)])
+    assert sorted(c[2:4] for c in calls) == expected
     assert all(c[0] == "nuscenes" and c[1] == "v1.0-trainval" and c[4:] == (5, 12, "val") for c in calls)

@@ -1,0 +1,378 @@
+"""Effects with confidence intervals and verdicts, ``effects.json``, and the README snippet made from it.
+
+An *effect* compares a treatment with its baseline (e.g. LAformer+PnS vs LAformer) on one metric,
+seed by seed. The statistics, and where each is used:
+
+- per configuration: mean ± sample standard deviation over the seeds;
+- per seed: the relative change ``100 · (treatment − baseline) / baseline`` (percent; the two runs of a
+  seed share data order, initialisation seed and, on the world, the world itself: they are *paired*);
+- **the 95 % CI used for every verdict here**: a paired Student-t interval over the seeds,
+  ``mean ± t_{0.975, n−1} · sd / √n`` of the per-seed relative changes (:func:`paired_t_ci`); it needs
+  ``n ≥ 3`` seeds (fewer is refused: no CI, no verdict, the effect stays out of ``effects.json``);
+- :func:`paired_bootstrap_ci` (resampling seeds and, within them, test samples, both paired) is
+  implemented and tested for evaluations that export per-sample errors; ``pns eval`` reports only
+  aggregates today, so no effect in ``effects.json`` uses it (each entry's CI is the t interval).
+
+Verdicts (:func:`verdict`): when the paper reports a change, ``confirmed`` if the CI lies on the paper's
+side of 0, ``contradicted`` if it lies on the other side, ``inconclusive`` if it contains 0. When the
+paper reports no change (|paper change| < :data:`NO_CHANGE_PERCENT`), ``confirmed`` if the CI contains 0
+and ``contradicted`` otherwise. Effects without a paper number (the demo) state the expected direction.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "NO_CHANGE_PERCENT", "InsufficientSeeds", "t_quantile", "relative_changes", "paired_t_ci", "paired_bootstrap_ci",
+    "verdict", "effect_entry", "Effect", "collect_effects", "write_effects", "render_readme_snippet",
+    "README_BEGIN", "README_END", "readme_block", "update_readme", "EFFECT_KEYS",
+]
+
+#: A paper change smaller than this (percent) is the paper's "no change".
+NO_CHANGE_PERCENT = 0.5
+MIN_SEEDS = 3
+EFFECT_KEYS = ("table", "comparison", "split", "metric", "pns_form", "seeds", "baseline", "treatment",
+               "relative_change_mean", "ci95", "paper_relative_change", "verdict")
+README_BEGIN = "<!-- effects:begin (generated from reproductions/results/effects.json; do not edit) -->"
+README_END = "<!-- effects:end -->"
+
+
+class InsufficientSeeds(ValueError):
+    """Fewer than three paired seeds: no confidence interval is computed."""
+
+
+# --------------------------------------------------------------------------------------- Student t
+def _betacf(a: float, b: float, x: float) -> float:
+    """Continued fraction of the incomplete beta function (modified Lentz)."""
+    tiny, eps = 1e-300, 1e-15
+    qab, qap, qam = a + b, a + 1.0, a - 1.0
+    c, d = 1.0, 1.0 - qab * x / qap
+    d = 1.0 / (d if abs(d) > tiny else tiny)
+    h = d
+    for m in range(1, 400):
+        m2 = 2 * m
+        aa = m * (b - m) * x / ((qam + m2) * (a + m2))
+        d = 1.0 + aa * d
+        d = 1.0 / (d if abs(d) > tiny else tiny)
+        c = 1.0 + aa / c
+        c = c if abs(c) > tiny else tiny
+        h *= d * c
+        aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
+        d = 1.0 + aa * d
+        d = 1.0 / (d if abs(d) > tiny else tiny)
+        c = 1.0 + aa / c
+        c = c if abs(c) > tiny else tiny
+        delta = d * c
+        h *= delta
+        if abs(delta - 1.0) < eps:
+            break
+    return h
+
+
+def _betainc(a: float, b: float, x: float) -> float:
+    """Regularised incomplete beta ``I_x(a, b)``."""
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    log_front = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    if x < (a + 1.0) / (a + b + 2.0):
+        return math.exp(log_front) * _betacf(a, b, x) / a
+    return 1.0 - math.exp(log_front) * _betacf(b, a, 1.0 - x) / b
+
+
+def _t_cdf(t: float, df: float) -> float:
+    tail = 0.5 * _betainc(df / 2.0, 0.5, df / (df + t * t))
+    return 1.0 - tail if t >= 0 else tail
+
+
+def t_quantile(p: float, df: float) -> float:
+    """The ``p`` quantile of Student's t with ``df`` degrees of freedom (bisection on the CDF, |error| < 1e-10)."""
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"p must be in (0, 1), got {p}")
+    if df <= 0:
+        raise ValueError(f"degrees of freedom must be > 0, got {df}")
+    if p < 0.5:
+        return -t_quantile(1.0 - p, df)
+    lo, hi = 0.0, 1.0
+    while _t_cdf(hi, df) < p:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if _t_cdf(mid, df) < p:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-12:
+            break
+    return 0.5 * (lo + hi)
+
+
+# --------------------------------------------------------------------------------------- intervals
+def relative_changes(baseline: Sequence[float], treatment: Sequence[float]) -> list[float]:
+    """Per-seed ``100 · (treatment − baseline) / baseline`` (paired by position)."""
+    if len(baseline) != len(treatment):
+        raise ValueError(f"paired values need the same number of seeds, got {len(baseline)} and {len(treatment)}")
+    out = []
+    for b, t in zip(baseline, treatment):
+        if b == 0:
+            raise ValueError("a baseline value of 0 has no relative change")
+        out.append(100.0 * (t - b) / b)
+    return out
+
+
+def paired_t_ci(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float, float]:
+    """``(mean, lo, hi)``: the t interval of the mean of paired per-seed values (``n ≥ 3``).
+
+    Zero variance gives the degenerate interval ``[mean, mean]``; fewer than 3 values raise
+    :class:`InsufficientSeeds`."""
+    n = len(values)
+    if n < MIN_SEEDS:
+        raise InsufficientSeeds(f"a confidence interval needs >= {MIN_SEEDS} paired seeds, got {n}")
+    if any(not math.isfinite(v) for v in values):
+        raise ValueError(f"non-finite per-seed value in {list(values)}")
+    mean = statistics.fmean(values)
+    sd = statistics.stdev(values)
+    half = t_quantile(0.5 + confidence / 2.0, n - 1) * sd / math.sqrt(n)
+    return mean, mean - half, mean + half
+
+
+def paired_bootstrap_ci(baseline: Sequence[Sequence[float]], treatment: Sequence[Sequence[float]],
+                        confidence: float = 0.95, resamples: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """``(estimate, lo, hi)`` of the relative change of the mean error, by a paired two-level bootstrap.
+
+    ``baseline[s][j]`` / ``treatment[s][j]``: the error of test sample ``j`` under seed ``s`` (the same
+    samples in the same order for both). Each resample draws seeds with replacement and, within each drawn
+    seed, test samples with replacement, the same indices for baseline and treatment; the statistic is
+    ``100 · (mean treatment − mean baseline) / mean baseline``; the interval is its percentile interval.
+    """
+    import numpy as np
+
+    base = [np.asarray(b, dtype=float) for b in baseline]
+    treat = [np.asarray(t, dtype=float) for t in treatment]
+    if len(base) != len(treat) or any(b.shape != t.shape for b, t in zip(base, treat)):
+        raise ValueError("baseline and treatment must hold the same seeds and test samples")
+    if len(base) < MIN_SEEDS:
+        raise InsufficientSeeds(f"a confidence interval needs >= {MIN_SEEDS} paired seeds, got {len(base)}")
+
+    def stat(b_sum: float, t_sum: float) -> float:
+        return 100.0 * (t_sum - b_sum) / b_sum
+
+    estimate = stat(sum(float(b.sum()) for b in base), sum(float(t.sum()) for t in treat))
+    rng = np.random.default_rng(seed)
+    stats = np.empty(resamples)
+    n_seeds = len(base)
+    for r in range(resamples):
+        b_sum = t_sum = 0.0
+        for s in rng.integers(0, n_seeds, n_seeds):
+            idx = rng.integers(0, base[s].shape[0], base[s].shape[0])
+            b_sum += float(base[s][idx].sum())
+            t_sum += float(treat[s][idx].sum())
+        stats[r] = stat(b_sum, t_sum)
+    alpha = (1.0 - confidence) / 2.0
+    lo, hi = np.quantile(stats, [alpha, 1.0 - alpha])
+    return estimate, float(lo), float(hi)
+
+
+def verdict(ci: tuple[float, float], paper_change: float | None, expected: str | None = None) -> str:
+    """``confirmed`` / ``contradicted`` / ``inconclusive`` from a CI of a relative change (see the module).
+
+    Args:
+        ci: ``(lo, hi)`` in percent.
+        paper_change: the paper's relative change in percent (``None``: the paper has no such number).
+        expected: without a paper number, the hypothesis: ``"decrease"`` or ``"increase"``
+            (``"no change"`` for a null hypothesis).
+    """
+    lo, hi = ci
+    if lo > hi:
+        raise ValueError(f"a CI needs lo <= hi, got {ci}")
+    if paper_change is not None:
+        direction = "no change" if abs(paper_change) < NO_CHANGE_PERCENT else (
+            "decrease" if paper_change < 0 else "increase")
+    elif expected in ("decrease", "increase", "no change"):
+        direction = expected
+    else:
+        raise ValueError("a verdict needs the paper's change or an expected direction")
+    contains_zero = lo <= 0.0 <= hi
+    if direction == "no change":
+        return "confirmed" if contains_zero else "contradicted"
+    if contains_zero:
+        return "inconclusive"
+    on_decrease_side = hi < 0.0
+    return "confirmed" if on_decrease_side == (direction == "decrease") else "contradicted"
+
+
+def effect_entry(table: int | str, comparison: str, split: str, metric: str, pns_form: str | None, seeds: Sequence[int],
+                 baseline: Sequence[float], treatment: Sequence[float], paper_relative_change: float | None,
+                 expected: str | None = None) -> dict[str, Any]:
+    """One ``effects.json`` entry (exactly :data:`EFFECT_KEYS`); :class:`InsufficientSeeds` below 3 seeds."""
+    changes = relative_changes(baseline, treatment)
+    mean, lo, hi = paired_t_ci(changes)
+    values = [table, comparison, split, metric, pns_form, list(seeds), [float(b) for b in baseline],
+              [float(t) for t in treatment], mean, [lo, hi], paper_relative_change,
+              verdict((lo, hi), paper_relative_change, expected)]
+    return dict(zip(EFFECT_KEYS, values))
+
+
+# --------------------------------------------------------------------------------------- table effects
+@dataclass
+class Effect:
+    """A comparison between two rows of a report (``other`` = treatment vs ``base``), paper vs ours.
+
+    ``expected`` is the hypothesis where the paper has no number for this comparison
+    (``"decrease"``: the treatment lowers the error)."""
+
+    label: str
+    metric: str
+    base: str  # row label (Report rows) of the reference
+    other: str
+    split: str | None = None
+    expected: str | None = None
+
+    def values(self, rows: dict, table: int | str | None = None) -> dict[str, Any]:
+        from pns_reproductions.measurements import relative_change
+
+        b, o = rows[self.base], rows[self.other]
+        pb, po = b.paper_cell(self.metric), o.paper_cell(self.metric)
+        paper_rel = relative_change(pb.value if pb else None, po.value if po else None)
+        mb = b.measurement.mean.get(self.metric) if b.measurement else None
+        mo = o.measurement.mean.get(self.metric) if o.measurement else None
+        form = o.pns_form or b.pns_form
+        split = self.split or (o.measurement.dataset if o.measurement else None)
+        out: dict[str, Any] = {"label": self.label, "metric": self.metric, "base": self.base, "other": self.other,
+                               "pns_form": form, "split": split, "paper_percent": paper_rel,
+                               "ours_percent": relative_change(mb, mo),
+                               "ours_dataset": (o.measurement.dataset if o.measurement else None),
+                               "n": 0, "per_seed_percent": None, "ci95": None, "verdict": None, "entry": None}
+        if b.measurement is None or o.measurement is None or b.status != "measured" or o.status != "measured":
+            out["verdict"] = "not run: needs both rows measured"
+            return out
+        base_vals, other_vals = b.measurement.per_seed.get(self.metric), o.measurement.per_seed.get(self.metric)
+        if not base_vals or not other_vals or b.measurement.seeds != o.measurement.seeds:
+            out["verdict"] = "not comparable: the rows have different seeds or lack the metric"
+            return out
+        out["n"] = len(base_vals)
+        out["per_seed_percent"] = relative_changes(base_vals, other_vals)
+        try:
+            entry = effect_entry(table if table is not None else b.table, self.label, split or "", self.metric, form,
+                                 b.measurement.seeds, base_vals, other_vals, paper_rel, self.expected)
+        except InsufficientSeeds:
+            out["verdict"] = f"no CI: n = {len(base_vals)} < {MIN_SEEDS} seeds"
+            return out
+        except ValueError as exc:  # no paper number and no stated hypothesis
+            out["verdict"] = f"no verdict: {exc}"
+            return out
+        out["ci95"], out["verdict"], out["entry"] = entry["ci95"], entry["verdict"], entry
+        return out
+
+
+# --------------------------------------------------------------------------------------- effects.json
+def _result_files(results: Path) -> list[Path]:
+    files = sorted(results.glob("table*.json"), key=lambda p: (len(p.name), p.name))
+    return files + [p for p in (results / "demo.json",) if p.is_file()]
+
+
+def collect_effects(results: str | Path, head: str | None = None) -> dict[str, Any]:
+    """``{"commit", "effects"}`` from the ``effect_entries`` of every results file in ``results``.
+
+    Only files of one commit go in: the files stamped with ``head`` (default: the current HEAD) when any
+    are, else those of the commit most files share. Files of other commits, and files written from a dirty
+    tree, are listed under ``"excluded"``; when the chosen files were written from a dirty tree (with
+    ``--allow-dirty`` or ``--smoke``) the file says so under ``"allow_dirty"``.
+    """
+    from pns_reproductions.provenance import tree_state
+
+    results = Path(results)
+    found = []
+    for path in _result_files(results):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        stamp = data.get("provenance") or (data.get("setup") or {}).get("provenance") or {}
+        found.append((path, stamp, data.get("effect_entries") or []))
+    head = head or tree_state().commit
+    commits = [s.get("commit") for _, s, _ in found if s.get("commit")]
+    chosen = head if head in commits else (max(set(commits), key=commits.count) if commits else head)
+    effects, excluded, dirty = [], [], []
+    for path, stamp, entries in found:
+        if stamp.get("commit") != chosen:
+            excluded.append({"file": path.name, "commit": stamp.get("commit"), "why": "another commit"})
+            continue
+        if not stamp.get("tree_clean", False):
+            dirty.append(path.name)
+        effects += entries
+    payload: dict[str, Any] = {"commit": chosen, "effects": effects}
+    if dirty:
+        payload["allow_dirty"] = {"files_written_from_a_dirty_tree": dirty}
+    if excluded:
+        payload["excluded"] = excluded
+    return payload
+
+
+def write_effects(results: str | Path, head: str | None = None) -> Path:
+    """Rebuild ``<results>/effects.json`` (see :func:`collect_effects`); returns its path."""
+    from pns_plugin.utils.atomic import atomic_write_text
+
+    path = Path(results) / "effects.json"
+    atomic_write_text(path, json.dumps(collect_effects(results, head), indent=2) + "\n")
+    return path
+
+
+# --------------------------------------------------------------------------------------- README snippet
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{value:+.1f} %"
+
+
+def render_readme_snippet(effects: dict[str, Any]) -> str:
+    """The README's effects block (Markdown), generated from an ``effects.json`` payload."""
+    entries = effects.get("effects", [])
+    counts = {v: sum(e["verdict"] == v for e in entries) for v in ("confirmed", "contradicted", "inconclusive")}
+    commit = str(effects.get("commit", "unknown"))
+    lines = [f"Effects measured at commit `{commit[:12]}` (`reproductions/results/effects.json`): "
+             f"**{counts['confirmed']} confirmed, {counts['contradicted']} contradicted, "
+             f"{counts['inconclusive']} inconclusive** of {len(entries)}."]
+    if effects.get("allow_dirty"):
+        lines.append("")
+        lines.append("**Written from a dirty tree** (`--allow-dirty`): "
+                     + ", ".join(effects["allow_dirty"].get("files_written_from_a_dirty_tree", [])) + ".")
+    lines += ["", "Relative change = 100 · (treatment − baseline) / baseline per seed (negative = lower error); "
+              "95 % CI = paired t interval over the seeds; verdict from the CI (the paper's \"no change\" rows are "
+              "confirmed when the CI contains 0).", ""]
+    if not entries:
+        lines.append("No effect has been measured with ≥ 3 seeds at this commit yet.")
+        return "\n".join(lines) + "\n"
+    lines += ["| table | comparison | split | metric | PnS form | seeds | ours (mean) | 95 % CI | paper | verdict |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for e in entries:
+        lo, hi = e["ci95"]
+        lines.append(f"| {e['table']} | {e['comparison']} | {e['split']} | {e['metric']} | {e['pns_form'] or '-'} | "
+                     f"{len(e['seeds'])} | {_pct(e['relative_change_mean'])} | [{lo:+.1f}, {hi:+.1f}] % | "
+                     f"{_pct(e['paper_relative_change'])} | {e['verdict']} |")
+    return "\n".join(lines) + "\n"
+
+
+def readme_block(text: str) -> str | None:
+    """The text between the README's effects markers (``None`` when the markers are missing)."""
+    if README_BEGIN not in text or README_END not in text:
+        return None
+    return text.split(README_BEGIN, 1)[1].split(README_END, 1)[0].strip("\n") + "\n"
+
+
+def update_readme(readme: str | Path, effects: dict[str, Any]) -> bool:
+    """Replace the README's effects block by :func:`render_readme_snippet`; ``False`` without markers."""
+    path = Path(readme)
+    text = path.read_text()
+    if readme_block(text) is None:
+        return False
+    head, rest = text.split(README_BEGIN, 1)
+    _, tail = rest.split(README_END, 1)
+    path.write_text(head + README_BEGIN + "\n" + render_readme_snippet(effects) + README_END + tail)
+    return True

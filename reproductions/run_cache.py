@@ -1,0 +1,128 @@
+"""Cached, resumable training runs keyed by configuration *and* code version.
+
+A run is one ``run_training`` call (= one ``pns train`` command, stored on its card). Its folder is
+``<work-dir>/<label>-<key>/`` where ``key`` hashes the data, model and optimisation settings, the K
+values, the best-of-K rule, the evaluation split and :func:`~pns_reproductions.provenance.code_version`
+(a hash of the training sources). The rules:
+
+- a finished run (``reproduction.json``) is reused only when its key matches **and** it was made
+  from a tree whose training sources were clean (committed); a run made from a dirty tree is never
+  reused by another process. Within one process (or a campaign and its workers, which all run the
+  code loaded at its start) a run is made once and shared by every table that needs it;
+- an unfinished run (``run_info.json`` + ``last.pt``, no ``reproduction.json``) resumes from its
+  checkpoint; ``--no-reuse`` trains from scratch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from pns_reproductions.provenance import code_version, git_commit, training_sources_dirty
+
+__all__ = ["run_key", "run_dir_for", "run_once", "remember", "session_runs", "clear_session"]
+
+#: Runs made (or collected from this process's workers) in this process: ``key_src → record``.
+_SESSION: dict[str, dict[str, Any]] = {}
+_CODE: dict[str, Any] = {}
+
+
+def _code() -> tuple[str, bool]:
+    """``(code_version, training sources clean)``, computed once per process (the code loaded at its start)."""
+    if not _CODE:
+        _CODE["version"], _CODE["clean"] = code_version(), not training_sources_dirty()
+    return _CODE["version"], _CODE["clean"]
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() else "-" for c in text).strip("-").lower()
+
+
+def run_key(data, spec, cfg, ks, rule: str = "per_agent", eval_split: str = "test") -> str:
+    """The JSON text hashed into a run's key (the data root, workers and progress bars are not part of it)."""
+    version, _ = _code()
+    cfg_key = {k: v for k, v in cfg.to_dict().items() if k not in ("progress", "threads")}
+    data_key = {k: v for k, v in data.to_dict().items() if k not in ("num_workers", "data_root")}
+    return json.dumps({"data": data_key, "model": spec.to_dict(), "train": cfg_key, "ks": list(ks), "rule": rule,
+                       "split": eval_split, "code_version": version}, sort_keys=True, default=str)
+
+
+def run_dir_for(work_dir: str | Path, spec, key_src: str) -> Path:
+    return Path(work_dir) / f"{_slug(spec.label)}-{hashlib.sha256(key_src.encode()).hexdigest()[:16]}"
+
+
+def remember(record: dict[str, Any]) -> None:
+    """Make ``record`` (a finished run of this code version, e.g. from a campaign worker) reusable here."""
+    _SESSION[record["key_src"]] = record
+
+
+def session_runs() -> dict[str, dict[str, Any]]:
+    return dict(_SESSION)
+
+
+def clear_session() -> None:
+    _SESSION.clear()
+
+
+def _read(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: bool = True,
+             rule: str = "per_agent", eval_split: str = "test") -> dict[str, Any]:
+    """Train + evaluate one configuration through ``run_training`` (or reuse / resume it, see the module).
+
+    Returns the run record: ``eval``, ``card``, ``wall_s``, ``reused``, ``run_dir``, ``history``, ``key_src``,
+    ``git_commit``, ``code_version``, ``training_sources_clean``, the three specs, ``pns_form`` and
+    ``pns_train`` (the equivalent ``pns train`` command and whether it rebuilds identical specs).
+    """
+    from pns_reproductions.commands import equivalence, eval_command
+    from pns_reproductions.forms import form_of
+
+    from pns_plugin.engine.run import run_training
+    from pns_plugin.utils.atomic import atomic_write_bytes
+
+    key_src = run_key(data, spec, cfg, ks, rule, eval_split)
+    run_dir = run_dir_for(work_dir, spec, key_src)
+    summary, info_path = run_dir / "reproduction.json", run_dir / "run_info.json"
+    if reuse and key_src in _SESSION:
+        return {**_SESSION[key_src], "reused": True}
+    if reuse:
+        stored = _read(summary) if summary.is_file() else None
+        if stored and stored.get("key_src") == key_src and stored.get("training_sources_clean"):
+            stored["reused"] = True
+            _SESSION[key_src] = stored
+            return stored
+    version, clean = _code()
+    info = _read(info_path) if info_path.is_file() else None
+    resume = bool(reuse and not summary.is_file() and info and info.get("key_src") == key_src
+                  and (run_dir / "last.pt").is_file())
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        atomic_write_bytes(info_path, json.dumps({"key_src": key_src, "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+                                                  "git_commit": git_commit()}, indent=2).encode())
+    t0 = time.perf_counter()
+    result = run_training(data, spec, cfg, run_dir, resume=resume, eval_split=eval_split, rule=rule, ks=ks)
+    wall = time.perf_counter() - t0
+    history = result["history"]
+    record = {
+        "eval": result["eval"], "card": result["card"], "wall_s": round(wall, 2), "reused": False, "resumed": resume,
+        "run_dir": str(run_dir), "last_epoch": history[-1] if history else None, "key_src": key_src,
+        "history": [{k: v for k, v in row.items() if k in ("epoch", "step", "loss", "reg", "cls", "pns_loss", "lr",
+                                                              "epoch_time_s") or k.startswith("eval_")}
+                    for row in history],
+        "git_commit": git_commit(), "code_version": version, "training_sources_clean": clean,
+        "data_spec": data.to_dict(), "model_spec": spec.to_dict(), "train_config": cfg.to_dict(),
+        "pns_form": form_of(spec.pns),
+        "pns_train": equivalence(data, spec, cfg, out=str(run_dir)),
+        "pns_eval_command": eval_command(str(run_dir), eval_split, tuple(ks), rule),
+    }
+    atomic_write_bytes(summary, json.dumps(record, indent=2, default=str).encode())
+    _SESSION[key_src] = record
+    return record

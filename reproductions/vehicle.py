@@ -1,0 +1,211 @@
+"""The vehicle tables (2, 4-8, 10): LAformer variants in both PnS forms, measured at K = 10, 5 and 1."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from pns_reproductions.budgets import Budget, resolve_budget
+from pns_reproductions.datasets import NO_HD_MAP_AV1, VEHICLE_PROTOCOL_AV1, vehicle_data
+from pns_reproductions.effects import Effect
+from pns_reproductions.flags import make_parser, parse_args
+from pns_reproductions.forms import LAFORMER_DIFFERENCES, FormUnavailable, form_available, pns_config
+from pns_reproductions.measurements import Measurement, Row, measure
+from pns_reproductions.paper_numbers import table
+from pns_reproductions.rendering import Report, base_setup, finish
+
+__all__ = ["VEHICLE_KS", "DEFAULT_VEHICLE_BUDGET", "Variant", "with_forms", "form_effects", "vehicle_parser",
+           "add_vehicle_args", "laformer_spec", "measure_laformer", "mode_models", "run_vehicle_variants",
+           "vehicle_setup", "simple_vehicle_table", "EXTENDED_SUFFIX"]
+
+#: K values every vehicle run is evaluated at (so one run serves every vehicle table).
+VEHICLE_KS = (10, 5, 1)
+#: Default LAformer budget on this CPU: the whole Argoverse 1 train split (1,382 sequences) per epoch.
+DEFAULT_VEHICLE_BUDGET = Budget("default", epochs=25, max_steps_per_epoch=None, batch_size=16)
+#: Label suffix of the extended-form twin of a paper row.
+EXTENDED_SUFFIX = " [extended]"
+
+
+@dataclass
+class Variant:
+    """One row of a vehicle table: a LAformer configuration.
+
+    ``pns``: ``PnSConfig`` overrides of this row (``None``: no PnS; ``{}``: the form's defaults);
+    ``form``: ``"paper"`` / ``"extended"`` once :func:`with_forms` has expanded the row."""
+
+    label: str
+    paper_row: str | None
+    pns: dict[str, Any] | None = None
+    use_map: bool = False
+    note: str = ""
+    form: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def config(self):
+        return None if self.pns is None else pns_config(self.form or "extended", **self.pns)
+
+
+def with_forms(variants: list[Variant]) -> list[Variant]:
+    """Each PnS row as its paper-form row (the paper's label) followed by its extended twin (``[extended]``)."""
+    out = []
+    for v in variants:
+        if v.pns is None:
+            out.append(v)
+            continue
+        out.append(replace(v, form="paper"))
+        out.append(replace(v, label=v.label + EXTENDED_SUFFIX, form="extended"))
+    return out
+
+
+def form_effects(effects: list[Effect], variants: list[Variant], forms=("paper", "extended")) -> list[Effect]:
+    """Every effect once per form: the extended one compares the ``[extended]`` twins of the PnS rows."""
+    has_pns = {v.label for v in variants if v.pns is not None}
+    out = []
+    for form in ("paper", "extended"):
+        if form not in forms:
+            continue
+        for e in effects:
+            if e.base not in has_pns and e.other not in has_pns:
+                if form == "paper":
+                    out.append(e)
+                continue
+            suffix = "" if form == "paper" else EXTENDED_SUFFIX
+            base = e.base + (suffix if e.base in has_pns else "")
+            other = e.other + (suffix if e.other in has_pns else "")
+            out.append(replace(e, base=base, other=other))
+    return out
+
+
+def add_vehicle_args(p: argparse.ArgumentParser, nuscenes: bool = True) -> None:
+    p.add_argument("--mode-models", choices=["shared", "separate"], default=None,
+                   help="one 10-mode model for K=5 and K=10 (shared, default) or separate 5- and 10-mode models "
+                        "(default with --paper-budget)")
+    if nuscenes:
+        p.add_argument("--nuscenes-version", default="v1.0-trainval")
+
+
+def vehicle_parser(number: int, description: str, datasets=("argoverse1", "nuscenes")) -> argparse.ArgumentParser:
+    p = make_parser(number, description, datasets=datasets, default_dataset=datasets[0])
+    add_vehicle_args(p)
+    return p
+
+
+def mode_models(args: argparse.Namespace) -> str:
+    choice = getattr(args, "mode_models", None)
+    if choice:
+        return choice
+    return "separate" if getattr(args, "paper_budget", False) else "shared"
+
+
+def laformer_spec(data, num_modes: int, use_map: bool = False, pns=None, refinement: bool = False):
+    """A LAformer ``ModelSpec`` for ``data``'s horizon (``pns``: a ``PnSConfig`` or ``None``), as ``pns train``
+    builds it (``lane_top_k`` for +HD is the one setting ``pns train`` cannot express; the card says so)."""
+    from pns_plugin.data.registry import backbone_horizon
+    from pns_plugin.engine.models import ModelSpec
+
+    obs_len, pred_len = backbone_horizon(data)
+    kwargs: dict[str, Any] = dict(hidden_dim=64, num_modes=num_modes, obs_len=obs_len, pred_len=pred_len,
+                                  use_map=use_map, refinement=refinement)
+    if use_map:
+        kwargs["lane_top_k"] = 2 if num_modes <= 5 else 4
+    return ModelSpec("laformer", kwargs, None if pns is None else pns.to_dict())
+
+
+def measure_laformer(data, budget: Budget, args: argparse.Namespace, pns=None, use_map: bool = False,
+                     dataset_label: str = "") -> Measurement:
+    """LAformer (± PnS, ± HD) evaluated at K = 10, 5, 1.
+
+    ``--mode-models shared`` (default): one 10-mode model, K = 5 from its 5 most probable modes.
+    ``--mode-models separate`` (default with ``--paper-budget``): a 5-mode model gives the K = 5 (and
+    K = 1) numbers, a 10-mode model the K = 10 ones, as LAformer trains separate models on nuScenes.
+    """
+    # nuScenes' prediction-challenge splits are train / train_val / val (no public test ground truth)
+    split = "val" if data.dataset == "nuscenes" else "test"
+    ten = measure(data, laformer_spec(data, 10, use_map, pns), budget, args, VEHICLE_KS, "laformer",
+                  eval_split=split, dataset_label=dataset_label)
+    if mode_models(args) != "separate":
+        return ten
+    five = measure(data, laformer_spec(data, 5, use_map, pns), budget, args, (5, 1), "laformer",
+                   eval_split=split, dataset_label=dataset_label)
+    return ten.merged(five, [k for k in five.mean if k.endswith("_5") or k.endswith("_1")])
+
+
+def run_vehicle_variants(args, number: int, variants: list[Variant], budget: Budget, data, data_desc: str,
+                         missing: str | None, standin: bool) -> list[Row]:
+    """Measure every variant (or mark it not run) as :class:`Row` objects."""
+    rows = []
+    forms = getattr(args, "pns_forms", None) or ("paper", "extended")
+    for v in variants:
+        def row(status, m=None, v=v, **kw):
+            return Row(v.label, number, v.paper_row, status, m, standin=standin, note=v.note, pns_form=v.form, **kw)
+
+        if missing:
+            rows.append(row(missing))
+            continue
+        if v.form is not None and v.form not in forms:
+            rows.append(row(f"not run: the {v.form} form was not selected (--pns-forms {' '.join(forms)})"))
+            continue
+        if v.form is not None and not form_available(v.form):
+            rows.append(row("not run: PnSConfig.paper() is not available in this checkout"))
+            continue
+        if v.use_map and data.dataset != "nuscenes":
+            rows.append(row(NO_HD_MAP_AV1))
+            continue
+        try:
+            cfg = v.config()
+        except FormUnavailable as exc:
+            rows.append(row(f"not run: {exc}"))
+            continue
+        m = measure_laformer(data, budget, args, cfg, v.use_map, dataset_label=data_desc)
+        rows.append(row("measured", m,
+                        extra_card={"pns_config": cfg.to_dict() if cfg is not None else None,
+                                    "mode_models": mode_models(args),
+                                    "baseline": "LAformer defaults (already the official loss and optimiser); "
+                                                "differences from the official code: " + "; ".join(
+                                                    LAFORMER_DIFFERENCES)}))
+    return rows
+
+
+def vehicle_setup(args, number: int, budget: Budget, data, data_desc: str, ours: str, **extra) -> dict[str, Any]:
+    info = table(number)
+    if data is not None and data.dataset == "argoverse1":
+        protocol = VEHICLE_PROTOCOL_AV1
+    elif data is not None:
+        protocol = "nuScenes prediction challenge: train split -> val split (the test split has no public ground truth)"
+    else:
+        protocol = "-"
+    k_rule = ("K = 10: all 10 modes; K = 5: the 5 most probable of the same 10-mode model; K = 1: the most "
+              "probable mode" if mode_models(args) == "shared" else
+              "K = 10 from a 10-mode model, K = 5 and K = 1 from a separately trained 5-mode model")
+    return base_setup(args, budget, number=number, ours=ours, dataset=data_desc,
+                      protocol=f"{protocol} Modes: {k_rule}; best-of-K per agent. Paper: {info.protocol}.",
+                      **extra)
+
+
+def simple_vehicle_table(number: int, title: str, variants: list[Variant], effects: list[Effect],
+                         argv: list[str] | None, allow_unknown: bool, ours: str, notes: list[str] | None = None,
+                         description: str = "") -> int:
+    """The whole script of an ablation table (5-8, 10): parse flags, measure every variant in both PnS forms,
+    write the report with each effect per form."""
+    args = parse_args(vehicle_parser(number, description or title), argv, allow_unknown)
+    t0 = time.perf_counter()
+    budget = resolve_budget(args, "laformer", DEFAULT_VEHICLE_BUDGET)
+    data, data_desc, missing = vehicle_data(args, budget)
+    print(f"Table {number}: {title} on {data_desc}, {budget.describe()}", flush=True)
+    standin = data is not None and data.dataset != "nuscenes"
+    rows_in = with_forms(variants)
+    rows = run_vehicle_variants(args, number, rows_in, budget, data, data_desc, missing, standin)
+    info = table(number)
+    setup = vehicle_setup(args, number, budget, data, data_desc, ours)
+    all_notes = list(notes or []) + [
+        "Rows named as in the paper use the paper's PnS form (PnSConfig.paper()); the rows marked [extended] "
+        "are the same configuration with the extended form (PnSConfig() defaults).",
+        "Each configuration is trained from scratch with the same seed(s) and data order; the paper's "
+        "differences between ablation rows are 1-5 %, smaller than the seed-to-seed spread of a short CPU "
+        "budget: a verdict needs >= 3 --seeds (the effects table gives each its 95 % CI).",
+        "Runs that are identical across tables (e.g. the default LAformer+PnS) are trained once and reused.",
+    ]
+    report = Report(number, title, list(info.columns), rows, setup, all_notes, form_effects(effects, variants))
+    return finish(report, args, t0)
