@@ -569,8 +569,11 @@ def test_real_process_prints_one_line_and_exits_2(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "pns_plugin", "train", "--dataset", "nope", "--out", str(tmp_path)],
                           capture_output=True, text=True, env=env, timeout=120, cwd=tmp_path)
     assert proc.returncode == 2 and proc.stdout == ""
-    assert proc.stderr.strip() == ("pns: error: unknown dataset 'nope'; valid datasets are: 'argoverse1', "
-                                   "'argoverse2', 'eth_ucy', 'nuscenes', 'world', 'world_targets'")
+    from pns_plugin.data.catalog import dataset_names
+
+    assert proc.stderr.strip() == ("pns: error: unknown dataset 'nope'; valid datasets are: "
+                                   + ", ".join(repr(n) for n in dataset_names()))
+    assert {"argoverse1", "argoverse2", "eth_ucy", "nuscenes", "world", "world_targets"} <= set(dataset_names())
 
 
 # ============================================================================ never a half-written cache

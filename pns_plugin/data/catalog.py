@@ -53,6 +53,8 @@ class DatasetEntry:
         full_card: optional ``full_card(spec, windows, split, best_of_k_rule, k)`` → the whole card
             (ETH/UCY: dataset version and file checksums), in place of the generic one.
         description: one line for ``pns train --help`` and the docs.
+        default_map: the ``DataSpec.map`` a spec gets when it names none: ``"hd"`` (the data's own
+            lanes, where it has them) or ``None`` (Argoverse 1: no HD map here).
     """
 
     name: str
@@ -64,6 +66,7 @@ class DatasetEntry:
     card: Callable[[Any], dict[str, Any]] | None = None
     full_card: Callable[..., dict[str, Any]] | None = None
     description: str = ""
+    default_map: Literal["hd", "osm_navmap"] | None = "hd"
 
     def __post_init__(self) -> None:
         if self.kind not in ("scene", "vehicle"):

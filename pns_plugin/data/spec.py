@@ -5,13 +5,16 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
-__all__ = ["DataSpec", "TARGETS", "MAPS"]
+__all__ = ["DataSpec", "TARGETS", "MAPS", "DEFAULT_MAP"]
 
 #: ``DataSpec.targets``: ``"focal"`` (the dataset's own focal/AGENT track) or ``"all"`` (every fully
 #: observed vehicle is a training target in its own frame).
 TARGETS = ("focal", "all")
 #: ``DataSpec.map``: ``"hd"`` (the data's own lanes), ``"osm_navmap"`` (road centre lines) or ``None``.
 MAPS = ("hd", "osm_navmap", None)
+#: ``DataSpec.map`` when none is named: replaced by the dataset's ``DatasetEntry.default_map``
+#: (``"hd"`` where the data has lanes; ``None`` for Argoverse 1, which has no HD map here).
+DEFAULT_MAP = "default"
 
 
 @dataclass(frozen=True)
@@ -39,7 +42,9 @@ class DataSpec:
             ``"all"`` (every fully observed vehicle is a target; for training on little data).
             Loaders that have no such choice ignore it.
         map: vehicle data: ``"hd"`` (the data's own lanes), ``"osm_navmap"`` (Argoverse 1 with the
-            OpenStreetMap road graph: road centre lines, not lanes) or ``None`` (no map).
+            OpenStreetMap road graph: road centre lines, not lanes) or ``None`` (no map). Left out
+            (:data:`DEFAULT_MAP`), it is the dataset's default: ``"hd"`` where the data has lanes,
+            ``None`` for Argoverse 1 (where ``"hd"`` is an error: there is no HD map).
         num_workers: DataLoader workers.
         seed: shuffling seed.
     """
@@ -56,7 +61,7 @@ class DataSpec:
     eval_scenes: int | None = None
     nuscenes_version: str = "v1.0-trainval"
     targets: Literal["focal", "all"] = "focal"
-    map: Literal["hd", "osm_navmap"] | None = "hd"
+    map: Literal["hd", "osm_navmap", "default"] | None = DEFAULT_MAP
     num_workers: int = 0
     seed: int = 0
 
@@ -73,6 +78,10 @@ class DataSpec:
             raise DataError(f"eval_scenes must be >= 1, got {self.eval_scenes}")
         if self.targets not in TARGETS:
             raise InvalidChoiceError("targets", self.targets, TARGETS)
+        if self.map == DEFAULT_MAP:
+            from pns_plugin.data.catalog import get_dataset
+
+            object.__setattr__(self, "map", get_dataset(self.dataset).default_map)
         if self.map not in MAPS:
             raise InvalidChoiceError("map", self.map, [m for m in MAPS if m is not None] + ["None"])
 

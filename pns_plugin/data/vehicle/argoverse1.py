@@ -1,4 +1,4 @@
-"""Argoverse 1 motion-forecasting CSVs → :class:`~pns_plugin.data.vehicle.VehicleSample`.
+"""Argoverse 1 motion-forecasting CSVs → :class:`~pns_plugin.data.vehicle.VehicleSample` (AGENT or all targets).
 
 File format: ``TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME`` (``CITY_NAME`` is optional here, it is
 not used). One sequence has 50 timestamps at about 10 Hz. The sequence's time axis is its sorted
@@ -33,9 +33,33 @@ track ids (``"multiple_agents"``) and an ``AGENT`` track without every one of th
 :func:`load_argoverse1` skips every file that raises a ``DataError`` and counts it, by reason, in its
 :class:`~pns_plugin.data.vehicle.LoadReport` (``strict=True`` re-raises instead).
 
+**Targets** (``DataSpec.targets``). ``"focal"`` (the default, the official protocol): the ``AGENT``
+track, one sample per file. ``"all"``: every track observed at all 50 steps — ``AGENT``, ``AV`` and
+``OTHERS`` alike — is a target in its own target-centric frame (its own origin, heading and extent
+box; every other track of the file is its neighbour by the rule above, ``AV`` first, and the
+``AGENT`` a neighbour like any other). The files give ``OTHERS`` no class; a track followed for the
+whole 5 s is taken to be a vehicle (the target row is typed ``vehicle``). Order within a file: the
+``AGENT`` first, then the other complete tracks in order of first appearance; a file with no
+complete track is skipped (``"no_complete_track"``); ``AGENT`` labelling problems
+(``"no_agent"``, ``"multiple_agents"``, ``"incomplete_agent"``) do not apply in this mode.
+Sample ids: the file stem for the ``AGENT``, ``"<stem>_<TRACK_ID>"`` for the others.
+**Evaluation stays on the AGENT**: ``targets`` applies to the ``train`` (and ``all``) split only;
+``val`` and ``test`` use ``eval_targets``, ``"focal"`` unless :func:`load_argoverse1` is asked
+otherwise (``eval_targets="all"``). On the 2,000-file subset, ``"all"`` gives
+:data:`SUBSET_ALL_TARGET_COUNTS` (18,024 complete tracks in all; train 12,414 from 1,382 files).
+
+**Road map** (``DataSpec.map = "osm_navmap"``): the OpenStreetMap road graph of the file's
+``CITY_NAME`` (``<data_root>/argoverse1_navmap_osm/{MIA,PIT}.json``, :mod:`~pns_plugin.data.vehicle.osm_navmap`)
+cut around each target into LAformer lane chunks (1 m spacing, ``P = 10`` points, all attributes 0).
+These are **road centre lines, not lanes** (one line per road, both directions of a two-way road on
+the same geometry). A file without a ``CITY_NAME`` is skipped (``"no_city"``). There is no HD map
+for Argoverse 1 here: ``map="hd"`` is a :class:`~pns_plugin.data.errors.DataError` saying so, and the
+dataset's default map is ``None`` (map-free).
+
 **Cache.** The processed split is written to ``<cache_dir>/argoverse1_<key>.npz`` (atomic rename),
 where ``cache_dir`` is the argument, else ``$PNS_CACHE_DIR``, else ``~/.cache/pns_plugin``, and ``key``
-is the sha256 of the settings and of every input file's (name, sha256 of its bytes).
+is the sha256 of the settings (rate, extent, targets, map) and of every input file's (name, sha256 of
+its bytes), the road graphs included.
 
 **Data root.** ``data_root`` (or ``$PNS_DATA_ROOT``) is the folder that holds
 ``argoverse1_forecasting_subset/data/*.csv``; a folder that directly holds the CSVs, or holds them in
@@ -63,6 +87,7 @@ from pns_plugin.data.types import AGENT_TYPES
 from pns_plugin.data.vehicle.build import build_sample
 from pns_plugin.data.vehicle.cache import load_samples, resolve_cache_dir, save_samples, settings_digest
 from pns_plugin.data.vehicle.frame import target_heading
+from pns_plugin.data.vehicle.osm_navmap import RoadGraph, city_graph_path, extent_radius, load_road_graph, navmap_dir
 from pns_plugin.data.vehicle.report import LoadReport
 from pns_plugin.data.vehicle.resample import gather_steps, resample_indices
 from pns_plugin.data.vehicle.sample import (
@@ -77,6 +102,8 @@ __all__ = [
     "DATASET_DIR",
     "SPLITS",
     "SUBSET_SPLIT_SIZES",
+    "SUBSET_ALL_TARGET_COUNTS",
+    "TARGETS",
     "UnusableSequenceError",
     "Av1Sequence",
     "split_of",
@@ -84,8 +111,11 @@ __all__ = [
     "argoverse1_dir",
     "read_argoverse1_csv",
     "sequence_to_sample",
+    "complete_tracks",
+    "sequence_samples",
     "load_argoverse1_file",
     "load_argoverse1",
+    "effective_targets",
 ]
 
 #: Folder of the subset inside the data root.
@@ -93,6 +123,13 @@ DATASET_DIR = "argoverse1_forecasting_subset"
 SPLITS = ("train", "val", "test", "all")
 #: Split sizes on the 2,000-file subset (``1.csv`` … ``2045.csv``), from the hash rule above.
 SUBSET_SPLIT_SIZES = {"train": 1382, "val": 207, "test": 411}
+#: Samples with ``targets="all"`` on the 2,000-file subset (every track with all 50 steps).
+SUBSET_ALL_TARGET_COUNTS = {"train": 12414, "val": 1868, "test": 3742}
+#: ``targets`` values: the AGENT only, or every complete track.
+TARGETS = ("focal", "all")
+#: Road-map chunks: points per chunk and spacing (m) of the OSM road centre lines.
+ROAD_POINTS_PER_SEGMENT = 10
+ROAD_SPACING = 1.0
 
 OBS_STEPS = 20
 PRED_STEPS = 30
@@ -340,18 +377,33 @@ def sequence_to_sample(
     seq: Av1Sequence,
     rate_hz: int = 10,
     extent: Extent | None = DEFAULT_EXTENT,
+    *,
+    target: int | None = None,
+    road_graph: RoadGraph | None = None,
+    road_radius: float | None = None,
 ) -> tuple[VehicleSample, int]:
-    """Target-centric sample of a parsed sequence; returns ``(sample, n_dropped_neighbours)``."""
+    """Target-centric sample of a parsed sequence; returns ``(sample, n_dropped_neighbours)``.
+
+    Args:
+        seq: the parsed sequence.
+        rate_hz: 10 (``agents [A, 20, 2]``, ``future [30, 2]``) or 2 (``[A, 5, 2]``, ``[6, 2]``).
+        extent: neighbour extent / road clip box.
+        target: row of the target track (default: the ``AGENT``); it needs all 50 steps.
+        road_graph: the city's OSM road graph: adds ``lanes [M, 10, 2]`` (road centre lines, not lanes).
+        road_radius: edges within this distance (m) of the target are cut (default: the farthest
+            extent corner, :func:`~pns_plugin.data.vehicle.osm_navmap.extent_radius`).
+    """
     hist_idx, fut_idx, dt = _window(rate_hz)
-    a = seq.agent_index()
+    a = seq.agent_index() if target is None else int(target)
     t = len(seq.timestamps)
     if t < NUM_STEPS or not seq.mask[a, :NUM_STEPS].all():
         have = int(seq.mask[a, :NUM_STEPS].sum()) if t else 0
+        who = "AGENT" if seq.object_types[a] == "AGENT" else "target"
         raise UnusableSequenceError(
             seq.path,
-            f"the AGENT track {seq.track_ids[a]} has {have} of the {NUM_STEPS} steps of the 2 s history + "
+            f"the {who} track {seq.track_ids[a]} has {have} of the {NUM_STEPS} steps of the 2 s history + "
             f"3 s future (the sequence has {t} timestamps); every step is required",
-            "incomplete_agent",
+            "incomplete_agent" if who == "AGENT" else "incomplete_target",
         )
     others = [i for i in range(len(seq.track_ids)) if i != a]
     others.sort(key=lambda i: 0 if seq.object_types[i] == "AV" else 1)  # stable: AV first
@@ -367,9 +419,15 @@ def sequence_to_sample(
         ],
         dtype=np.int64,
     )
+    codes[0] = AGENT_TYPES["vehicle"]  # a target is a vehicle (an OTHERS target: see "Targets")
     # Heading from the full 10 Hz observed track, so that both rates share one frame.
     heading = target_heading(seq.positions[a, :OBS_STEPS], seq.mask[a, :OBS_STEPS])
     fut, fmask = gather_steps(seq.positions[a], seq.mask[a], fut_idx)
+    lines = attrs = None
+    if road_graph is not None:
+        radius = extent_radius(extent) if road_radius is None else float(road_radius)
+        lines, attrs = road_graph.polylines_near(seq.positions[a, OBS_STEPS - 1], radius)
+    stem = Path(seq.path).stem
     return build_sample(
         hist,
         hmask,
@@ -378,9 +436,50 @@ def sequence_to_sample(
         fmask,
         target_headings=np.full(len(hist_idx), heading),
         extent=extent,
-        sample_id=Path(seq.path).stem,
+        lane_polylines=lines,
+        lane_attrs=attrs,
+        lane_spacing=ROAD_SPACING,
+        points_per_segment=ROAD_POINTS_PER_SEGMENT,
+        sample_id=stem if seq.object_types[a] == "AGENT" else f"{stem}_{seq.track_ids[a]}",
         dt=dt,
     )
+
+
+def complete_tracks(seq: Av1Sequence) -> list[int]:
+    """Rows of the tracks observed at all 50 steps: the ``AGENT`` first, then by first appearance."""
+    if len(seq.timestamps) < NUM_STEPS:
+        return []
+    rows = np.flatnonzero(seq.mask[:, :NUM_STEPS].all(axis=1)).tolist()
+    return sorted(rows, key=lambda i: seq.object_types[i] != "AGENT")  # stable
+
+
+def sequence_samples(
+    seq: Av1Sequence,
+    rate_hz: int = 10,
+    extent: Extent | None = DEFAULT_EXTENT,
+    targets: str = "focal",
+    *,
+    road_graph: RoadGraph | None = None,
+    road_radius: float | None = None,
+) -> tuple[list[VehicleSample], int]:
+    """The samples of one sequence: its ``AGENT`` (``targets="focal"``) or every complete track
+    (``"all"``, see "Targets" in the module docstring); returns ``(samples, n_dropped_neighbours)``."""
+    if targets not in TARGETS:
+        raise InvalidChoiceError("targets", targets, TARGETS)
+    kw = {"road_graph": road_graph, "road_radius": road_radius}
+    if targets == "focal":
+        sample, dropped = sequence_to_sample(seq, rate_hz, extent, **kw)
+        return [sample], dropped
+    rows = complete_tracks(seq)
+    if not rows:
+        raise UnusableSequenceError(seq.path, f"no track has all {NUM_STEPS} steps (targets='all' needs one)",
+                                    "no_complete_track")
+    samples, dropped = [], 0
+    for row in rows:
+        sample, n = sequence_to_sample(seq, rate_hz, extent, target=row, **kw)
+        samples.append(sample)
+        dropped += n
+    return samples, dropped
 
 
 def load_argoverse1_file(
@@ -395,6 +494,21 @@ def load_argoverse1_file(
 # ---------------------------------------------------------------------------------------------
 
 
+NO_HD_MAP = (
+    "argoverse1 has no HD map here: the official Argoverse 1 vector maps (pruned_argoverse_*_vector_map.xml) are a "
+    "separate download that is not shipped; use map='osm_navmap' (the OpenStreetMap road graph: road centre lines, "
+    "not lanes) or map=None (map-free, the default for argoverse1)"
+)
+
+
+def effective_targets(split: str, targets: str = "focal", eval_targets: str = "focal") -> str:
+    """``targets`` for the ``train`` and ``all`` splits, ``eval_targets`` for ``val`` and ``test``."""
+    for kind, value in (("targets", targets), ("eval_targets", eval_targets)):
+        if value not in TARGETS:
+            raise InvalidChoiceError(kind, value, TARGETS)
+    return targets if split in ("train", "all") else eval_targets
+
+
 def load_argoverse1(
     split: str,
     data_root: str | os.PathLike | None = None,
@@ -406,6 +520,10 @@ def load_argoverse1(
     use_cache: bool = True,
     strict: bool = False,
     extent: Extent | None = DEFAULT_EXTENT,
+    targets: str = "focal",
+    eval_targets: str = "focal",
+    map_source: str | None = None,
+    navmap_root: str | os.PathLike | None = None,
 ) -> tuple[list[VehicleSample], LoadReport]:
     """Load one split of the AV1 forecasting CSVs as target-centric samples.
 
@@ -419,6 +537,11 @@ def load_argoverse1(
         use_cache: read/write the cache (``False``: always parse).
         strict: raise on the first unusable file instead of skipping and counting it.
         extent: neighbour extent box (``None``: keep every observed neighbour).
+        targets: ``"focal"`` (the AGENT) or ``"all"`` (every complete track) for ``train`` / ``all``.
+        eval_targets: the same choice for ``val`` / ``test`` (default ``"focal"``: the official protocol).
+        map_source: ``None`` (map-free) or ``"osm_navmap"`` (road centre lines, ``lanes [M, 10, 2]``);
+            ``"hd"`` raises (no HD map here).
+        navmap_root: data root (or folder) of ``argoverse1_navmap_osm/`` (default: ``data_root``).
 
     Returns:
         ``(samples, report)``; ``report.skipped`` counts the skipped files by reason.
@@ -427,23 +550,38 @@ def load_argoverse1(
 
     start = time.perf_counter()
     _window(rate_hz)  # validate
+    chosen = effective_targets(split, targets, eval_targets)
+    if map_source == "hd":
+        raise DataError(NO_HD_MAP)
+    if map_source not in (None, "osm_navmap"):
+        raise InvalidChoiceError("map", map_source, ("osm_navmap", "None"))
     folder = argoverse1_dir(data_root)
     names = split_files([p.name for p in folder.glob("*.csv")], split)
     if limit is not None:
         names = names[: max(int(limit), 0)]
     if not names:
         raise EmptySplitError("no CSV file in this split", split=split, folder=folder)
+    map_folder = navmap_dir(navmap_root if navmap_root is not None else data_root) if map_source else None
     report = LoadReport(dataset="argoverse1", split=split, num_inputs=len(names))
 
-    settings = {"dataset": "argoverse1", "split": split, "rate_hz": rate_hz, "extent": repr(extent)}
+    settings = {"dataset": "argoverse1", "split": split, "rate_hz": rate_hz, "extent": repr(extent),
+                "targets": chosen, "map": map_source}
+    if map_source:
+        settings.update(road_points=ROAD_POINTS_PER_SEGMENT, road_spacing=ROAD_SPACING)
     cache_path = None
     if use_cache:
         digests = []
         for name in tqdm(names, desc=f"argoverse1/{split} hash", disable=not progress, leave=False):
             with open(folder / name, "rb") as fh:
                 digests.append((name, hashlib.sha256(fh.read()).hexdigest()))
+        if map_folder is not None:
+            for graph in sorted(map_folder.glob("*.json")):
+                with open(graph, "rb") as fh:
+                    digests.append((f"navmap/{graph.name}", hashlib.sha256(fh.read()).hexdigest()))
         key = settings_digest(settings, digests)
-        cache_path = resolve_cache_dir(cache_dir) / f"argoverse1_{split}_{rate_hz}hz_{key[:24]}.npz"
+        tag = f"{split}_{rate_hz}hz" + ("" if chosen == "focal" else f"_{chosen}") + (f"_{map_source}" if map_source
+                                                                                     else "")
+        cache_path = resolve_cache_dir(cache_dir) / f"argoverse1_{tag}_{key[:24]}.npz"
         if cache_path.is_file():
             try:
                 samples, meta = load_samples(cache_path)
@@ -456,16 +594,26 @@ def load_argoverse1(
                 return samples, report
 
     samples: list[VehicleSample] = []
-    for name in tqdm(names, desc=f"argoverse1/{split}", disable=not progress):
+    for name in tqdm(names, desc=f"argoverse1/{split}" + (f" targets={chosen}" if chosen != "focal" else ""),
+                     disable=not progress):
         path = folder / name
         try:
-            sample, dropped = sequence_to_sample(read_argoverse1_csv(path), rate_hz=rate_hz, extent=extent)
+            seq = read_argoverse1_csv(path)
+            graph = None
+            if map_folder is not None:
+                if not seq.city:
+                    raise UnusableSequenceError(path, "no CITY_NAME; the road map needs the city (MIA or PIT)",
+                                                "no_city")
+                graph = load_road_graph(city_graph_path(map_folder, seq.city))
+            got, dropped = sequence_samples(seq, rate_hz, extent, chosen, road_graph=graph)
+        except DataRootError:
+            raise  # a missing road graph is a setup problem, not a bad file
         except DataError as exc:
             if strict:
                 raise
             report.skip(getattr(exc, "reason", "bad_format"), str(exc))
             continue
-        samples.append(sample)
+        samples.extend(got)
         report.dropped_neighbours += dropped
     report.num_samples = len(samples)
     if cache_path is not None:
@@ -476,7 +624,10 @@ def load_argoverse1(
 
 
 def _load_split(spec, split: str, progress: bool):
-    return load_argoverse1(split, spec.data_root, rate_hz=spec.rate_hz, progress=progress, limit=spec.limit)
+    if spec.map == "hd":
+        raise DataError(NO_HD_MAP)
+    return load_argoverse1(split, spec.data_root, rate_hz=spec.rate_hz, progress=progress, limit=spec.limit,
+                           targets=spec.targets, map_source=spec.map)
 
 
 def _horizon(spec) -> tuple[int, int]:
@@ -484,11 +635,21 @@ def _horizon(spec) -> tuple[int, int]:
 
 
 def _card(spec) -> dict:
-    return {"rate_hz": spec.rate_hz, "split_rule": "sha256(file name) mod 10: 0-6 train, 7 val, 8-9 test"}
+    card = {"rate_hz": spec.rate_hz, "split_rule": "sha256(file name) mod 10: 0-6 train, 7 val, 8-9 test",
+            "targets": {"train": spec.targets, "val": "focal", "test": "focal"},
+            "target_rule": "focal: the AGENT track; all: every track observed at all 50 steps, each in its own frame "
+                           "(evaluation on the AGENT)",
+            "map": spec.map}
+    if spec.map == "osm_navmap":
+        card["map"] = ("osm_navmap: OpenStreetMap road centre lines (not lanes, not an HD map), 10-point chunks at "
+                       "1 m; CC BY-NC 4.0, OSM data ODbL")
+    return card
 
 
 #: The catalog entry (``DataSpec(dataset="argoverse1")``).
 DATASET = DatasetEntry(
     name="argoverse1", kind="vehicle", load=_load_split, horizon=_horizon, augmentation="flip", card=_card,
-    description="Argoverse 1 motion forecasting CSVs (the AGENT track; 10 Hz or 2 Hz)",
+    default_map=None,
+    description="Argoverse 1 motion forecasting CSVs (the AGENT or every complete track; 10 Hz or 2 Hz; optional "
+                "OSM road centre lines, not lanes)",
 )
