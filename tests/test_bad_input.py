@@ -514,7 +514,8 @@ def _err_line(capsys) -> str:
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--dataset", "nope"], r"unknown dataset 'nope'; valid datasets are: 'argoverse1', 'argoverse2', 'eth_ucy'"),
+    (["--dataset", "nope"], r"unknown dataset 'nope'; valid datasets are: 'argoverse1', 'argoverse2', 'av2_sensor', "
+                               r"'eth_ucy'"),
     (["--subset", "atlantis"], r"unknown subset 'atlantis'; valid subsets are: 'eth', 'hotel', 'zara1'"),
     (["--data-root", "/no/such/folder"], r"data root /no/such/folder \(from the data_root argument\) does not exist"),
     (["--protocol", "sgan", "--subset", "zara1", "--data-root", "{tmp}"], r"dataset folder .*eth_ucy_sgan not found"),

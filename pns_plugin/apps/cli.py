@@ -22,7 +22,7 @@ def _add_data_args(p: argparse.ArgumentParser) -> None:
     # No argparse ``choices``: an unknown name is a one-line ``pns: error:`` (InvalidChoiceError from DataSpec).
     g.add_argument("--dataset", default="eth_ucy",
                    help="eth_ucy, world, world_targets (the world as one sample per agent, for LAformer), "
-                        "argoverse1, argoverse2 or nuscenes")
+                        "argoverse1, argoverse2, av2_sensor or nuscenes")
     g.add_argument("--subset", default="zara2", help="ETH/UCY held-out scene: eth, hotel, zara1, zara2, univ")
     g.add_argument("--protocol", default="gatraj", choices=["gatraj", "sgan"], help="ETH/UCY protocol")
     g.add_argument("--data-root", default=None, help="data folder (default: $PNS_DATA_ROOT)")
@@ -30,6 +30,12 @@ def _add_data_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--min-agents", type=int, default=1, help="ETH/UCY: 2 drops single-agent windows")
     g.add_argument("--rate-hz", type=int, default=10, choices=[2, 10], help="Argoverse 1 sampling rate")
     g.add_argument("--limit", type=int, default=None, help="at most this many vehicle sequences per split")
+    g.add_argument("--targets", default="focal", choices=["focal", "all"],
+                   help="vehicle data: focal (the focal/AGENT track, the official protocol) or all (every fully "
+                        "observed vehicle is a target; av2_sensor is always all)")
+    g.add_argument("--map", default=None, choices=["hd", "osm_navmap", "none"],
+                   help="vehicle data: hd (the data's own lanes), osm_navmap (Argoverse 1 + OpenStreetMap road centre "
+                        "lines, not lanes) or none (default: the dataset's own, hd where the data has lanes)")
     g.add_argument("--world-scenes", type=int, default=None, help="generated world: scenes in the train split")
     g.add_argument("--num-workers", type=int, default=0)
 
@@ -147,9 +153,10 @@ def _specs(args: argparse.Namespace):
     preset = TrainConfig.preset(args.backbone)
     world = {"num_scenes": args.world_scenes} if args.world_scenes is not None else {}
     batch_size = args.batch_size if args.batch_size is not None else preset.batch_size
+    chosen_map = {} if args.map is None else {"map": None if args.map == "none" else args.map}  # else the dataset's
     data = DataSpec(args.dataset, args.subset, args.protocol, args.data_root,
                     batch_size, args.min_agents, args.rate_hz, args.limit, world,
-                    num_workers=args.num_workers, seed=args.seed)
+                    targets=args.targets, num_workers=args.num_workers, seed=args.seed, **chosen_map)
     obs_len, pred_len = backbone_horizon(data)
     if args.backbone == "gatraj":
         if data.kind != "scene":

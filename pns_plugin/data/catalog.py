@@ -26,6 +26,7 @@ BUILTIN: dict[str, str] = {
     "world_targets": "pns_plugin.data.world.entries:WORLD_TARGETS",
     "argoverse1": "pns_plugin.data.vehicle.argoverse1:DATASET",
     "argoverse2": "pns_plugin.data.vehicle.argoverse2:DATASET",
+    "av2_sensor": "pns_plugin.data.vehicle.av2_sensor:DATASET",
     "nuscenes": "pns_plugin.data.vehicle.nuscenes:DATASET",
     "nuscenes_scenarionet": "pns_plugin.data.vehicle.nuscenes_scenarionet:DATASET",
 }
