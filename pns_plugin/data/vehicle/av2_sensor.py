@@ -85,11 +85,11 @@ from pns_plugin.data.roots import resolve_data_root
 from pns_plugin.data.types import AGENT_TYPES
 from pns_plugin.data.vehicle.argoverse2 import (
     Av2Map,
-    wants_lanes,
     count_skipped_lanes,
     read_av2_map,
     run_windows,
     track_window_sample,
+    wants_lanes,
     window_shape,
 )
 from pns_plugin.data.vehicle.report import LoadReport
@@ -470,16 +470,22 @@ def log_samples(
     lane_spacing: float = 1.0,
     points_per_segment: int = 10,
     window_stride: int = WINDOW_STRIDE,
+    bar=None,
 ) -> list[VehicleSample]:
     """One sample per :func:`target_windows` entry, ``sample_id = "<log_id>:<track_uuid>@<now>"``.
 
     Each sample: ``agents [A, T_h, 2]`` (``T_h`` = 20 at 10 Hz, 5 at 2 Hz), ``future [T_f, 2]`` (30 / 6),
-    ``lanes [M, P, 2]`` (``None`` when ``amap`` is ``None``). Dropped neighbours are added to ``report``.
+    ``lanes [M, P, 2]`` (``None`` when ``amap`` is ``None``). Dropped neighbours are added to ``report``;
+    ``bar`` (a tqdm bar) gets the windows as its total grows and one update per sample.
     """
     rep = report if report is not None else LoadReport()
     codes = log.type_codes
     out = []
-    for row, now in target_windows(log, window_stride):
+    windows = target_windows(log, window_stride)
+    if bar is not None:
+        bar.total = (bar.total or 0) + len(windows)
+        bar.refresh()
+    for row, now in windows:
         sample, dropped = track_window_sample(
             log.positions, log.mask, log.yaws, codes, amap, row, now, obs_steps=OBS_STEPS, pred_steps=PRED_STEPS,
             rate_hz=rate_hz, extent=extent, lane_types=lane_types, lane_spacing=lane_spacing,
@@ -488,6 +494,8 @@ def log_samples(
         )
         rep.dropped_neighbours += dropped
         out.append(sample)
+        if bar is not None:
+            bar.update()
     return out
 
 
@@ -597,7 +605,8 @@ def load_av2_sensor(
                 report.seconds = time.perf_counter() - start
                 return samples, report
     samples: list[VehicleSample] = []
-    for d in tqdm(dirs, desc=f"av2_sensor/{split}", disable=not progress):
+    bar = tqdm(total=0, desc=f"av2_sensor/{split} ({len(dirs)} logs)", unit="window", disable=not progress)
+    for d in dirs:
         try:
             log = read_sensor_log(d, add_ego=add_ego)
             amap = None
@@ -609,7 +618,7 @@ def load_av2_sensor(
             part_report = LoadReport()
             part = log_samples(log, amap, part_report, rate_hz=rate_hz, extent=extent, lane_types=lane_types,
                                lane_spacing=lane_spacing, points_per_segment=points_per_segment,
-                               window_stride=window_stride)
+                               window_stride=window_stride, bar=bar)
         except DataError as exc:
             if strict:
                 raise
@@ -618,6 +627,7 @@ def load_av2_sensor(
         count_skipped_lanes(report, amap)
         report.dropped_neighbours += part_report.dropped_neighbours
         samples += part
+    bar.close()
     report.num_samples = len(samples)
     if cache_path is not None:
         save_samples(cache_path, samples, meta={"report": report.to_dict(), "settings": settings})
