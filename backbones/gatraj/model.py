@@ -100,8 +100,9 @@ class GATraj(nn.Module):
         edge_index = self.graph(current, batch.batch)
         _, h, c, x_encoded = self.encoder(velocity)
         h, c = self.interaction(h, c, current, edge_index, batch.batch, batch.num_scenes)
-        loc, scale, pi = self.decoder(h, c, x_encoded)
         target = local[:, self.obs_len :] if has_future else None
+        # with the target, the decoder records a graph only for the modes the loss differentiates
+        loc, scale, pi = self.decoder(h, c, x_encoded, target=target)
         out: dict[str, Any] = {
             "loc": loc, "scale": scale, "pi": pi, "target": target, "target_mask": None, "scene": batch.batch,
         }

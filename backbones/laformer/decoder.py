@@ -7,7 +7,8 @@ Official ``GRUDecoder`` (``research/laformer.md`` §2.5). With ``F`` modes, widt
    over all ``F·D`` features, as in the official checkpoint);
 2. mode logits ``π = MLP(cat[l, E_f])`` with ``2D → D → D → 1`` (``l`` = the target's local embedding);
 3. per-mode noise ``z ∈ R²``: ``E' = ReLU(LN(Linear(D + 2 → D)(cat[E, z])))``;
-4. a 1-layer ``GRU(D, D)`` with initial state ``l`` and the constant input ``E'`` for ``T_f`` steps;
+4. a 1-layer ``GRU(D, D)`` with initial state ``l`` and the constant input ``E'`` for ``T_f`` steps (its input
+   projection computed once, :func:`pns_backbones.common.recurrent.gru_recurrence`);
 5. ``loc = Linear-LN-ReLU-Linear(D → 2)`` (**absolute** positions in the target frame, not offsets) and
    ``scale = ELU(Linear-LN-ReLU-Linear(D → 2)) + 1 + 1e-3`` (per-axis Laplace ``b``).
 
@@ -29,6 +30,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 from pns_backbones.common import MLP, init_weights
+from pns_backbones.common.recurrent import gru_input_gates, gru_recurrence
 from torch import Tensor, nn
 
 __all__ = ["DecoderOutput", "LaplaceGRUDecoder"]
@@ -139,10 +141,11 @@ class LaplaceGRUDecoder(nn.Module):
         modes = self.mode_proj(context).view(b, f, d)  # [B, F, D]
         pi = self.pi_head(torch.cat([local_embed[:, None].expand(b, f, d), modes], dim=-1)).squeeze(-1)
         mode_input = self.noise_proj(torch.cat([modes, self.noise(b, modes)], dim=-1))  # [B, F, D]
-        steps = mode_input.reshape(b * f, 1, d).expand(b * f, t, d)
-        h0 = local_embed[:, None].expand(b, f, d).reshape(1, b * f, d).contiguous()
-        hidden, _ = self.gru(steps, h0)  # [B·F, T_f, D]
-        hidden = hidden.reshape(b, f, t, d)
+        # the GRU's input is constant over the steps: project it once (recurrent.gru_recurrence)
+        gates = gru_input_gates(self.gru, mode_input.reshape(b * f, d))  # [B·F, 3D]
+        h0 = local_embed[:, None].expand(b, f, d).reshape(b * f, d)
+        hidden = gru_recurrence(gates, h0, self.gru.weight_hh_l0, self.gru.bias_hh_l0, t)  # [T_f, B·F, D]
+        hidden = hidden.transpose(0, 1).reshape(b, f, t, d)
         loc = self.loc_head(hidden)
         scale = F.elu(self.scale_head(hidden)) + 1.0 + 1e-3
         return DecoderOutput(loc, scale, pi, hidden, mode_input)

@@ -36,8 +36,8 @@ from dataclasses import dataclass
 
 import torch
 from pns_backbones.common import MLP, init_weights
+from pns_backbones.common.recurrent import gru_layers
 from torch import Tensor, nn
-from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 from pns_plugin.data.types import AGENT_TYPES, VehicleBatch
 
@@ -151,8 +151,16 @@ def lane_features(batch: VehicleBatch, attr_dim: int) -> tuple[Tensor, Tensor]:
 def masked_gru(gru: nn.GRU, x: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
     """Run a batch-first ``nn.GRU`` over the valid steps of each sequence only.
 
-    The valid steps of every row are moved to the front (keeping their order) and packed, so a
-    missing step is skipped (the hidden state carries over it) and padding never enters the GRU.
+    The valid steps of every row are moved to the front (keeping their order), so a missing step is
+    skipped (the hidden state carries over it) and padding never enters the GRU: a row of length
+    ``L`` is the GRU run for ``L`` steps on its valid inputs.
+
+    Computed as one dense recurrence over the rows that have any valid step, for as many steps as
+    the longest of them (:func:`pns_backbones.common.recurrent.gru_layers`: the input products of all
+    steps at once, a hand-written backward); the outputs past a row's length are dropped and its
+    final state is its output at step ``L − 1``. Rows without any valid step never run. The same
+    maths as packing the sequences (``pack_padded_sequence``), whose backward allocates a full-size
+    gradient per step and was most of LAformer's training step.
 
     Args:
         gru: a ``batch_first`` GRU.
@@ -163,21 +171,27 @@ def masked_gru(gru: nn.GRU, x: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
         ``(outputs [N, T, H], last [N, H])``: top-layer outputs at the original step positions (zero
         at invalid steps) and the top layer's final hidden state (zero for a row with no valid step).
     """
-    n, t, _ = x.shape
+    n, t, f = x.shape
     hidden = gru.hidden_size
     if n == 0 or t == 0:
         return x.new_zeros(n, t, hidden), x.new_zeros(n, hidden)
     lengths = mask.sum(dim=1)
-    order = torch.sort((~mask).to(torch.uint8), dim=1, stable=True).indices  # valid steps first
-    compact = torch.gather(x, 1, order.unsqueeze(-1).expand_as(x))
-    packed = pack_padded_sequence(compact, lengths.clamp(min=1).cpu(), batch_first=True, enforce_sorted=False)
-    out, h_n = gru(packed)
-    out, _ = pad_packed_sequence(out, batch_first=True, total_length=t)  # [N, T, H], valid rows first
-    keep = torch.arange(t, device=x.device)[None, :] < lengths[:, None]
+    rows = lengths.nonzero().squeeze(1)  # host sync: the shapes below depend on the data
+    r = rows.numel()
+    if r == 0:
+        return x.new_zeros(n, t, hidden), x.new_zeros(n, hidden)
+    steps = int(lengths.max())
+    length = lengths[rows]
+    order = torch.sort((~mask[rows]).to(torch.uint8), dim=1, stable=True).indices[:, :steps]  # valid first
+    compact = torch.gather(x[rows], 1, order.unsqueeze(-1).expand(r, steps, f))  # [r, steps, F]
+    out = gru_layers(gru, compact.transpose(0, 1)).transpose(0, 1)  # [r, steps, H]
+    last = out[torch.arange(r, device=x.device), length - 1]
+    keep = torch.arange(steps, device=x.device)[None, :] < length[:, None]
     out = torch.where(keep.unsqueeze(-1), out, torch.zeros_like(out))
-    outputs = torch.zeros_like(out).scatter(1, order.unsqueeze(-1).expand_as(out), out)
-    last = torch.where((lengths > 0).unsqueeze(-1), h_n[-1], torch.zeros_like(h_n[-1]))
-    return outputs, last
+    placed = x.new_zeros(r, t, hidden).scatter(1, order.unsqueeze(-1).expand(r, steps, hidden), out)
+    if r == n:
+        return placed, last
+    return (x.new_zeros(n, t, hidden).index_copy(0, rows, placed), x.new_zeros(n, hidden).index_copy(0, rows, last))
 
 
 def safe_key_padding_mask(valid: Tensor) -> tuple[Tensor, Tensor]:
@@ -255,9 +269,17 @@ class AgentSubgraph(nn.Module):
             ``(embedding [N, D], step_states [N, T, D])``: ``h_n[-1]`` and the top layer's output at every
             step (zero at invalid steps and for rows without any valid step).
         """
+        n = x.shape[0]
+        rows = mask.any(dim=1).nonzero().squeeze(1)  # padded polylines are not encoded: their outputs are 0
+        some = 0 < rows.numel() < n
+        if some:
+            x, mask = x[rows], mask[rows]
         h = self.input_mlp(x)
         h = h + self.point_mlp(h) if self.residual else self.point_mlp(h)
         steps, last = masked_gru(self.gru, h, mask)
+        if some:
+            steps = steps.new_zeros(n, *steps.shape[1:]).index_copy(0, rows, steps)
+            last = last.new_zeros(n, last.shape[1]).index_copy(0, rows, last)
         return last, steps
 
     def extra_repr(self) -> str:

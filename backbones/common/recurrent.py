@@ -1,0 +1,234 @@
+"""Fast recurrences for the backbones: LSTM / GRU roll-outs with constant input and a GRU with a hand-written backward.
+
+GATraj's and LAformer's decoders feed every mode's embedding unchanged at each of the ``T_f`` steps, so
+the input projection ``W_ih x + b`` is the same at every step: it is computed once per sequence here
+instead of ``T_f`` times (``nn.LSTM`` / ``nn.GRU`` project the expanded ``[R, T_f, D]`` input), and the
+recurrence only multiplies the state. The weights are the ``nn.LSTM`` / ``nn.GRU`` module's own
+(layer 0, PyTorch's gate order: LSTM ``i, f, g, o``; GRU ``r, z, n``), so state dicts are unchanged.
+
+LSTM (GATraj's decoder), two forms of the same maths:
+
+- :func:`lstm_rollout`: autograd-friendly (out-of-place ops), for the rows whose gradient is needed;
+- :func:`lstm_rollout_` (trailing underscore): in place, for ``torch.no_grad`` / inference only (fewer
+  temporaries, contiguous transposed weights; refuses to run when autograd would record it).
+
+GRU (LAformer's subgraphs, decoder and refinement): :func:`gru_recurrence`, any per-step or constant
+input gates, with a hand-written backward in eager mode; :func:`gru_layers` runs a whole multi-layer
+``nn.GRU`` through it.
+
+All return the hidden states **time-major**, ``[T, R, D]`` (contiguous), so per-step heads run on
+one contiguous block. They agree with ``nn.LSTM`` / ``nn.GRU`` on the expanded input to float rounding
+(``≈ 1e-6``).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+__all__ = [
+    "lstm_input_gates", "lstm_rollout", "lstm_rollout_", "gru_input_gates", "gru_recurrence", "gru_layers",
+]
+
+
+def _no_autograd(*tensors: Tensor) -> None:
+    if torch.is_grad_enabled() and any(t.requires_grad for t in tensors):
+        raise RuntimeError("the in-place roll-out is for no_grad / inference; use the out-of-place one")
+
+
+# --------------------------------------------------------------------------------------------- LSTM
+def lstm_input_gates(lstm: nn.LSTM, x: Tensor) -> Tensor:
+    """``[..., 4D]`` = ``x W_ih^T + b_ih + b_hh`` of layer 0 for a constant input ``x [..., D_in]``."""
+    return torch.nn.functional.linear(x, lstm.weight_ih_l0, lstm.bias_ih_l0 + lstm.bias_hh_l0)
+
+
+def lstm_rollout(gates_in: Tensor, h0: Tensor, c0: Tensor, weight_hh: Tensor, steps: int) -> Tensor:
+    """``T`` LSTM steps with a constant input (autograd-friendly).
+
+    Args:
+        gates_in: ``[R, 4D]`` input gates (:func:`lstm_input_gates`; both biases included).
+        h0, c0: ``[R, D]`` initial state.
+        weight_hh: ``[4D, D]`` the recurrent weight (``lstm.weight_hh_l0``).
+        steps: ``T``.
+
+    Returns:
+        ``[T, R, D]`` hidden states (the LSTM's output sequence, time-major).
+    """
+    d = h0.shape[-1]
+    w = weight_hh.t().contiguous()
+    h, c, out = h0, c0, []
+    for _ in range(steps):
+        g = torch.addmm(gates_in, h, w)
+        i, f = torch.sigmoid(g[:, :d]), torch.sigmoid(g[:, d : 2 * d])
+        c = f * c + i * torch.tanh(g[:, 2 * d : 3 * d])
+        h = torch.sigmoid(g[:, 3 * d :]) * torch.tanh(c)
+        out.append(h)
+    return torch.stack(out, dim=0)
+
+
+def _ifog(x: Tensor, d: int) -> Tensor:
+    """Rows of an LSTM weight / bias reordered from PyTorch's ``i, f, g, o`` to ``i, f, o, g``."""
+    return torch.cat([x[: 2 * d], x[3 * d :], x[2 * d : 3 * d]])
+
+
+def lstm_rollout_(lstm: nn.LSTM, x: Tensor, h0: Tensor, c0: Tensor, steps: int, group: int = 1) -> Tensor:
+    """In-place LSTM roll-out with a constant input (no autograd), with shared initial states.
+
+    The gates are reordered to ``i, f, o, g`` (one sigmoid over three gates, one tanh) and the
+    recurrent weight is transposed once, so each step is one ``addmm`` on contiguous operands and four
+    in-place element-wise passes.
+
+    Args:
+        lstm: the ``nn.LSTM`` whose layer-0 weights are used.
+        x: ``[R, D_in]`` the constant input of each row.
+        h0, c0: ``[R / group, D]``: row ``r`` of the roll-out starts from state ``r // group`` (GATraj's
+            20 modes of one agent share its state), so the first step's recurrent product is computed
+            once per state, not once per row.
+        steps: ``T``.
+        group: rows per initial state.
+
+    Returns:
+        ``[T, R, D]``.
+    """
+    _no_autograd(x, h0, c0, lstm.weight_hh_l0)
+    r, d = x.shape[0], h0.shape[-1]
+    out = x.new_empty(steps, r, d)
+    if steps == 0 or r == 0:
+        return out
+    w = _ifog(lstm.weight_hh_l0, d).t().contiguous()  # [D, 4D]
+    gates_in = torch.addmm(_ifog(lstm.bias_ih_l0 + lstm.bias_hh_l0, d), x, _ifog(lstm.weight_ih_l0, d).t())
+    g = (gates_in.view(-1, group, 4 * d) + (h0 @ w)[:, None]).view(r, 4 * d)
+    c = c0.repeat_interleave(group, dim=0) if group > 1 else c0.clone()  # always a copy (updated in place)
+    tanh_c = torch.empty_like(c)
+    for t in range(steps):
+        if t:  # into the same buffers: a fresh multi-MB tensor per step costs page faults
+            torch.addmm(gates_in, out[t - 1], w, out=g)
+        g[:, : 3 * d].sigmoid_()  # i, f, o
+        g[:, 3 * d :].tanh_()  # g
+        c.mul_(g[:, d : 2 * d]).addcmul_(g[:, :d], g[:, 3 * d :])
+        torch.mul(g[:, 2 * d : 3 * d], torch.tanh(c, out=tanh_c), out=out[t])
+    return out
+
+
+# --------------------------------------------------------------------------------------------- GRU
+def gru_input_gates(gru: nn.GRU, x: Tensor) -> Tensor:
+    """``[..., 3D]`` = ``x W_ih^T + b_ih`` of layer 0 for a constant input ``x [..., D_in]``."""
+    return torch.nn.functional.linear(x, gru.weight_ih_l0, gru.bias_ih_l0)
+
+
+# ------------------------------------------------------------------------------------- GRU, hand-written backward
+class _GRURecurrence(torch.autograd.Function):
+    """``T`` GRU steps given the input gates; the backward is written out (see :func:`gru_recurrence`)."""
+
+    @staticmethod
+    def forward(ctx, gates_in: Tensor, h0: Tensor, weight_hh: Tensor, bias_hh: Tensor, steps: int) -> Tensor:
+        r, d = h0.shape
+        constant = gates_in.dim() == 2
+        w = weight_hh.t().contiguous()
+        out = h0.new_empty(steps, r, d)
+        gh_all, rz_all, n_all = h0.new_empty(steps, r, 3 * d), h0.new_empty(steps, r, 2 * d), h0.new_empty(steps, r, d)
+        h = h0
+        for t in range(steps):
+            gi = gates_in if constant else gates_in[t]
+            gh = torch.addmm(bias_hh, h, w, out=gh_all[t])  # [R, 3D] = W_hh h + b_hh
+            rz = torch.add(gi[:, : 2 * d], gh[:, : 2 * d], out=rz_all[t]).sigmoid_()
+            n = torch.addcmul(gi[:, 2 * d :], rz[:, :d], gh[:, 2 * d :], out=n_all[t]).tanh_()
+            h = torch.addcmul(n, rz[:, d:], h - n, out=out[t])
+        ctx.save_for_backward(h0, weight_hh, out, gh_all, rz_all, n_all)
+        ctx.constant = constant
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out: Tensor):
+        h0, weight_hh, out, gh_all, rz_all, n_all = ctx.saved_tensors
+        steps, r, d = out.shape
+        grad_out = grad_out.contiguous() if grad_out is not None else torch.zeros_like(out)
+        h_prev = torch.cat([h0[None], out[:-1]])  # [T, R, D]
+        rr, z = rz_all[..., :d], rz_all[..., d:]
+        # the per-step Jacobian factors, for all steps at once:
+        #   a = gi_n + r ⊙ gh_n, n = tanh(a), h' = n + z ⊙ (h − n), σ' = σ (1 − σ)
+        da_dh = (1 - z) * (1 - n_all * n_all)  # ∂L/∂a = ∂L/∂h' ⊙ da_dh
+        dr_da = gh_all[..., 2 * d :] * rr * (1 - rr)  # ∂L/∂pre_r = ∂L/∂a ⊙ dr_da
+        dz_dh = (h_prev - n_all) * z * (1 - z)  # ∂L/∂pre_z = ∂L/∂h' ⊙ dz_dh
+        dgh = out.new_empty(steps, r, 3 * d)  # ∂L/∂(W_hh h + b_hh); its r/z part is that of the input gates
+        dgi_n = out.new_empty(steps, r, d)
+        dh = torch.zeros_like(h0)
+        for t in range(steps - 1, -1, -1):
+            dh = dh + grad_out[t]
+            da = torch.mul(dh, da_dh[t], out=dgi_n[t])
+            torch.mul(da, dr_da[t], out=dgh[t, :, :d])
+            torch.mul(dh, dz_dh[t], out=dgh[t, :, d : 2 * d])
+            torch.mul(da, rr[t], out=dgh[t, :, 2 * d :])
+            dh = torch.addmm(dh * z[t], dgh[t], weight_hh)
+        need_gi, need_h0, need_w, need_b = ctx.needs_input_grad[:4]
+        d_gates = None
+        if need_gi:
+            d_gates = torch.cat([dgh[..., : 2 * d], dgi_n], dim=-1)  # [T, R, 3D]
+            if ctx.constant:
+                d_gates = d_gates.sum(0)
+        flat = dgh.view(steps * r, 3 * d)
+        d_w = flat.t() @ h_prev.view(steps * r, d) if need_w else None
+        d_b = flat.sum(0) if need_b else None
+        return d_gates, dh if need_h0 else None, d_w, d_b, None
+
+
+def gru_recurrence(gates_in: Tensor, h0: Tensor, weight_hh: Tensor, bias_hh: Tensor,
+                   steps: int | None = None) -> Tensor:
+    """``T`` steps of PyTorch's GRU recurrence given the input gates, with autograd.
+
+    Eager mode uses a hand-written backward (per step: element-wise terms and one ``[R, 3D] × [3D, D]``
+    product; the weight gradient is one product over all steps) instead of recording ~10 autograd
+    nodes per step; under ``torch.compile`` the plain step loop is traced instead.
+
+    Args:
+        gates_in: ``[T, R, 3D]`` (``x_t W_ih^T + b_ih`` per step) or ``[R, 3D]`` (a constant input).
+        h0: ``[R, D]``.
+        weight_hh: ``[3D, D]``; bias_hh: ``[3D]``.
+        steps: ``T`` (required for a constant input).
+
+    Returns:
+        ``[T, R, D]`` hidden states.
+    """
+    steps = gates_in.shape[0] if gates_in.dim() == 3 else int(steps)
+    if torch.compiler.is_compiling():
+        return _gru_steps(gates_in, h0, weight_hh, bias_hh, steps)
+    return _GRURecurrence.apply(gates_in, h0, weight_hh, bias_hh, steps)
+
+
+def _gru_steps(gates_in: Tensor, h0: Tensor, weight_hh: Tensor, bias_hh: Tensor, steps: int) -> Tensor:
+    d = h0.shape[-1]
+    w = weight_hh.t()
+    h, out = h0, []
+    for t in range(steps):
+        gi = gates_in if gates_in.dim() == 2 else gates_in[t]
+        gh = torch.addmm(bias_hh, h, w)
+        rz = torch.sigmoid(gi[:, : 2 * d] + gh[:, : 2 * d])
+        n = torch.tanh(gi[:, 2 * d :] + rz[:, :d] * gh[:, 2 * d :])
+        h = n + rz[:, d:] * (h - n)
+        out.append(h)
+    return torch.stack(out, dim=0)
+
+
+def gru_layers(gru: nn.GRU, x: Tensor, h0: Tensor | None = None) -> Tensor:
+    """Every layer of a (unidirectional, batch-first, dropout-free) ``nn.GRU`` via :func:`gru_recurrence`.
+
+    Args:
+        gru: the module (its weights are used).
+        x: ``[T, R, D_in]`` **time-major** input.
+        h0: ``[layers, R, D]`` or ``None`` (zeros).
+
+    Returns:
+        ``[T, R, D]`` the top layer's hidden states (``nn.GRU``'s output sequence, time-major).
+    """
+    if gru.bidirectional or (gru.dropout and gru.training and gru.num_layers > 1):
+        raise ValueError("gru_layers: unidirectional GRUs without inter-layer dropout only")
+    steps, r = x.shape[:2]
+    d = gru.hidden_size
+    for layer in range(gru.num_layers):
+        w_ih, w_hh = getattr(gru, f"weight_ih_l{layer}"), getattr(gru, f"weight_hh_l{layer}")
+        b_ih, b_hh = getattr(gru, f"bias_ih_l{layer}"), getattr(gru, f"bias_hh_l{layer}")
+        gates = torch.nn.functional.linear(x, w_ih, b_ih)  # [T, R, 3D], one product for all steps
+        start = x.new_zeros(r, d) if h0 is None else h0[layer]
+        x = gru_recurrence(gates, start, w_hh, b_hh)
+    return x
