@@ -10,7 +10,7 @@ run from its last checkpoint when started again with the same flags. When every 
 campaign writes the same results files as ``pns reproduce 1`` and ``pns reproduce 3`` (``table1``,
 ``table3``, ``effects.json``) from those runs, without training anything again.
 
-``--smoke`` runs the whole plan on the CPU in seconds (one epoch of two steps, a tiny generated world
+``--smoke`` runs the whole plan on the CPU in seconds (one epoch of one step, a tiny generated world
 standing in for each split: it tests the machinery, never the science).
 """
 
@@ -66,6 +66,8 @@ def _argv(argv: list[str]) -> list[str]:
     if "--smoke" in out:
         if "--world-standin" not in out:
             out.append("--world-standin")
+        if "--max-steps-per-epoch" not in out:  # one step per run: the plan's machinery, in seconds
+            out += ["--max-steps-per-epoch", "1"]
     elif "--paper-budget" not in out:
         out.append("--paper-budget")
     return out

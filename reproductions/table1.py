@@ -109,12 +109,12 @@ def world_standin(args) -> bool:
 
 
 def eth_spec(args, subset: str, budget: Budget):
-    if world_standin(args):  # smoke only: a different tiny world per split, 24-40 training scenes
+    if world_standin(args):  # smoke only: a different tiny world per split, 12-20 training scenes
         from pns_reproductions.commands import build_specs
 
-        scenes = 24 + 4 * ETH_UCY_SUBSETS.index(subset)
+        scenes = 12 + 2 * ETH_UCY_SUBSETS.index(subset)
         return build_specs(["--backbone", "gatraj", "--dataset", "world", "--world-scenes", str(scenes),
-                            "--batch-size", str(budget.batch_size)], data_fields={"eval_scenes": 8})[0]
+                            "--batch-size", str(budget.batch_size)], data_fields={"eval_scenes": 4})[0]
     return eth_data(data_root_or_none(args.data_root), subset, args.protocol, budget.batch_size)
 
 

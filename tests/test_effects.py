@@ -1,0 +1,189 @@
+"""Effects statistics, worked by hand: t quantiles, the paired t interval, verdicts, the bootstrap, effects.json
+and the README block generated from it."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from pns_reproductions.effects import (
+    EFFECT_KEYS,
+    README_BEGIN,
+    README_END,
+    Effect,
+    InsufficientSeeds,
+    collect_effects,
+    effect_entry,
+    paired_bootstrap_ci,
+    paired_t_ci,
+    readme_block,
+    relative_changes,
+    render_readme_snippet,
+    t_quantile,
+    update_readme,
+    verdict,
+)
+from pns_reproductions.measurements import Measurement, Row
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# ------------------------------------------------------------------------------------------- t quantiles
+@pytest.mark.parametrize("df, expected", [(1, 12.706204736), (2, 4.302652730), (4, 2.776445105), (9, 2.262157163),
+                                          (30, 2.042272456), (1000, 1.962339081)])
+def test_t_quantile_matches_the_tables(df, expected):
+    assert t_quantile(0.975, df) == pytest.approx(expected, abs=1e-8)
+    assert t_quantile(0.025, df) == pytest.approx(-expected, abs=1e-8)
+
+
+def test_t_quantile_median_and_one_df_closed_form():
+    assert t_quantile(0.5, 3) == pytest.approx(0.0, abs=1e-10)
+    # df = 1 is the Cauchy distribution: F^-1(p) = tan(pi (p - 1/2))
+    for p in (0.6, 0.9, 0.99):
+        assert t_quantile(p, 1) == pytest.approx(math.tan(math.pi * (p - 0.5)), rel=1e-8)
+    with pytest.raises(ValueError):
+        t_quantile(1.0, 3)
+
+
+# ------------------------------------------------------------------------------------------- intervals
+def test_relative_changes_per_seed():
+    assert relative_changes([2.0, 4.0, 5.0], [1.5, 4.0, 6.0]) == pytest.approx([-25.0, 0.0, 20.0])
+    with pytest.raises(ValueError):
+        relative_changes([1.0, 2.0], [1.0])
+    with pytest.raises(ValueError):
+        relative_changes([0.0, 1.0, 1.0], [1.0, 1.0, 1.0])
+
+
+def test_paired_t_ci_by_hand():
+    # mean -8, sd 2, se 2 / sqrt(3); half width t(0.975, 2) * se = 4.302653 * 1.154701 = 4.968275
+    mean, lo, hi = paired_t_ci([-10.0, -8.0, -6.0])
+    assert mean == pytest.approx(-8.0)
+    assert (lo, hi) == (pytest.approx(-12.968275, abs=1e-5), pytest.approx(-3.031725, abs=1e-5))
+
+
+def test_zero_variance_gives_a_point_interval():
+    assert paired_t_ci([-5.0, -5.0, -5.0]) == (pytest.approx(-5.0), pytest.approx(-5.0), pytest.approx(-5.0))
+    assert paired_t_ci([0.0, 0.0, 0.0, 0.0])[1:] == (0.0, 0.0)
+
+
+def test_fewer_than_three_seeds_is_refused():
+    with pytest.raises(InsufficientSeeds):
+        paired_t_ci([-1.0, -2.0])
+    with pytest.raises(InsufficientSeeds):
+        effect_entry(2, "x", "s", "minADE_10", "paper", [0, 1], [1.0, 1.0], [0.9, 0.9], -5.0)
+    with pytest.raises(ValueError):
+        paired_t_ci([1.0, float("nan"), 2.0])
+
+
+# ------------------------------------------------------------------------------------------- verdicts
+@pytest.mark.parametrize("ci, paper, expected", [
+    ((-12.97, -3.03), -5.0, "confirmed"),      # CI on the paper's side (a decrease)
+    ((-12.97, -3.03), +5.0, "contradicted"),   # the paper saw an increase
+    ((1.0, 4.0), +5.0, "confirmed"),
+    ((-4.97, 4.97), -5.0, "inconclusive"),     # contains 0
+    ((0.0, 3.0), -5.0, "inconclusive"),        # touching 0 counts as containing it
+    ((-4.97, 4.97), 0.3, "confirmed"),         # the paper's "no change" (|change| < 0.5 %): CI contains 0
+    ((-5.0, -5.0), 0.0, "contradicted"),       # zero variance away from 0
+    ((0.0, 0.0), 0.0, "confirmed"),
+    ((0.0, 0.0), -3.0, "inconclusive"),
+])
+def test_verdict_from_the_ci(ci, paper, expected):
+    assert verdict(ci, paper) == expected
+
+
+def test_verdict_without_a_paper_number_needs_a_hypothesis():
+    assert verdict((-9.0, -2.0), None, "decrease") == "confirmed"
+    assert verdict((2.0, 9.0), None, "decrease") == "contradicted"
+    assert verdict((-9.0, 2.0), None, "decrease") == "inconclusive"
+    with pytest.raises(ValueError):
+        verdict((-1.0, 1.0), None)
+    with pytest.raises(ValueError):
+        verdict((1.0, -1.0), -3.0)
+
+
+def test_effect_entry_has_exactly_the_schema():
+    entry = effect_entry(2, "LAformer+PnS vs LAformer", "argoverse1/test", "minADE_10", "paper", [0, 1, 2],
+                         [2.0, 2.0, 2.0], [1.8, 1.84, 1.76], -5.1)
+    assert tuple(entry) == EFFECT_KEYS
+    assert entry["relative_change_mean"] == pytest.approx(-10.0)
+    lo, hi = entry["ci95"]
+    assert lo < -10.0 < hi < 0 and entry["verdict"] == "confirmed"
+    json.dumps(entry)  # JSON-ready
+
+
+# ------------------------------------------------------------------------------------------- bootstrap
+def test_paired_bootstrap_ci():
+    base = [[1.0, 2.0, 3.0, 4.0]] * 3
+    same = paired_bootstrap_ci(base, base, resamples=200)
+    assert same == (0.0, 0.0, 0.0)  # identical errors: every resample has change 0
+    lower = [[0.9 * v for v in row] for row in base]
+    est, lo, hi = paired_bootstrap_ci(base, lower, resamples=200)
+    assert est == pytest.approx(-10.0) and lo == pytest.approx(-10.0) and hi == pytest.approx(-10.0)
+    noisy = [[1.0, 2.0, 3.0, 4.0], [1.2, 1.8, 3.3, 4.1], [0.8, 2.2, 2.9, 3.7]]
+    treat = [[v * f for v in row] for row, f in zip(noisy, (0.8, 1.1, 0.95))]
+    est, lo, hi = paired_bootstrap_ci(noisy, treat, resamples=500, seed=1)
+    assert lo <= est <= hi and lo < 0 < hi
+    assert paired_bootstrap_ci(noisy, treat, resamples=500, seed=1) == (est, lo, hi)  # seeded
+    with pytest.raises(InsufficientSeeds):
+        paired_bootstrap_ci(base[:2], base[:2])
+
+
+# ------------------------------------------------------------------------------------------- table effects
+def _row(label, values, seeds=(0, 1, 2), form=None):
+    m = Measurement({"minADE_10": sum(values) / len(values)}, {"minADE_10": None}, {"minADE_10": list(values)},
+                    list(seeds), [], 0.0, [], "argoverse1")
+    return Row(label, 2, label.replace(" [extended]", ""), "measured", m, pns_form=form)
+
+
+def test_table_effect_paired_by_seed():
+    rows = {"LAformer": _row("LAformer", [2.0, 2.1, 1.9]),
+            "LAformer+PnS": _row("LAformer+PnS", [1.9, 2.0, 1.8], form="paper")}
+    e = Effect("LAformer+PnS vs LAformer", "minADE_10", "LAformer", "LAformer+PnS").values(rows, 2)
+    assert e["n"] == 3 and e["pns_form"] == "paper" and e["entry"]["table"] == 2
+    assert e["per_seed_percent"] == pytest.approx([-5.0, -100 * 0.1 / 2.1, -100 * 0.1 / 1.9])
+    assert e["paper_percent"] is not None and e["verdict"] == e["entry"]["verdict"]
+    two = {k: _row(k, v.measurement.per_seed["minADE_10"][:2], seeds=(0, 1), form=v.pns_form) for k, v in rows.items()}
+    e2 = Effect("LAformer+PnS vs LAformer", "minADE_10", "LAformer", "LAformer+PnS").values(two, 2)
+    assert e2["entry"] is None and e2["ci95"] is None and e2["verdict"].startswith("no CI: n = 2")
+
+
+# ------------------------------------------------------------------------------------------- effects.json
+def _results_file(path: Path, commit: str, clean: bool, entries: list[dict]) -> None:
+    path.write_text(json.dumps({"provenance": {"commit": commit, "tree_clean": clean}, "effect_entries": entries}))
+
+
+def test_collect_effects_takes_one_commit(tmp_path):
+    entry = effect_entry(5, "PT off vs PT on", "av1", "minADE_5", "paper", [0, 1, 2], [1.0, 1.0, 1.0],
+                         [1.1, 1.12, 1.08], 3.0)
+    _results_file(tmp_path / "table5.json", "a" * 40, True, [entry])
+    _results_file(tmp_path / "table6.json", "b" * 40, True, [entry])
+    got = collect_effects(tmp_path, head="a" * 40)
+    assert got == {"commit": "a" * 40, "effects": [entry],
+                   "excluded": [{"file": "table6.json", "commit": "b" * 40, "why": "another commit"}]}
+    _results_file(tmp_path / "table6.json", "a" * 40, False, [entry])
+    got = collect_effects(tmp_path, head="a" * 40)
+    assert got["effects"] == [entry, entry] and got["allow_dirty"] == {"files_written_from_a_dirty_tree":
+                                                                       ["table6.json"]}
+
+
+def test_readme_snippet_round_trip(tmp_path):
+    entry = effect_entry("demo", "GATraj+PnS vs GATraj", "world/test", "minFDE_20", "extended", [0, 1, 2],
+                         [0.53, 0.55, 0.52], [0.34, 0.36, 0.33], None, expected="decrease")
+    payload = {"commit": "c" * 40, "effects": [entry]}
+    text = render_readme_snippet(payload)
+    assert "1 confirmed, 0 contradicted, 0 inconclusive" in text and "| demo | GATraj+PnS vs GATraj |" in text
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\n{README_BEGIN}\nold\n{README_END}\n\nrest\n")
+    assert update_readme(readme, payload)
+    assert readme_block(readme.read_text()) == text and readme.read_text().endswith("\n\nrest\n")
+    assert "No effect has been measured" in render_readme_snippet({"commit": "d" * 40, "effects": []})
+
+
+def test_readme_block_equals_the_generated_text():
+    """The README's effects block is exactly what ``effects.json`` renders to (``pns reproduce effects --readme``)."""
+    block = readme_block((REPO / "README.md").read_text())
+    assert block is not None, "README.md lacks the effects markers"
+    effects = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())
+    assert block == render_readme_snippet(effects), "stale: run `pns reproduce effects --readme README.md`"
