@@ -26,7 +26,6 @@ from typing import Any
 from pns_reproductions import run_cache
 from pns_reproductions.budgets import resolve_budget, train_config
 from pns_reproductions.flags import parse_args
-from pns_reproductions.paper_numbers import ETH_UCY_SUBSETS
 
 __all__ = ["build_parser", "plan_jobs", "main"]
 
@@ -49,7 +48,7 @@ def build_parser():
 def _argv(argv: list[str]) -> list[str]:
     """The campaign's arguments with its defaults made explicit (and ``--jobs`` removed) for the table scripts."""
     out, skip = [], False
-    for i, a in enumerate(argv):
+    for a in argv:
         if skip:
             skip = False
             continue

@@ -68,8 +68,8 @@ def run_all(rest: list[str], tables=ORDER) -> int:
 
 def write_summary(out: Path, results: list[dict], rest: list[str], wall: float) -> Path:
     """``summary.md`` + ``summary.json``: per table its status, wall time, row counts and headline effects."""
-    from pns_reproductions.provenance import git_commit
     from pns_reproductions.paper_numbers import table
+    from pns_reproductions.provenance import git_commit
 
     entries = []
     for r in sorted(results, key=lambda r: r["table"]):
@@ -170,8 +170,13 @@ def summarize(rest: list[str]) -> int:
 def effects_command(rest: list[str]) -> int:
     """``pns reproduce effects [--out DIR] [--readme README.md] [--check]``: rebuild ``effects.json`` from DIR's
     results files; ``--readme`` rewrites the README's effects block from it; ``--check`` only compares."""
-    from pns_reproductions.effects import collect_effects, readme_block, render_readme_snippet, update_readme
-    from pns_reproductions.effects import write_effects
+    from pns_reproductions.effects import (
+        collect_effects,
+        readme_block,
+        render_readme_snippet,
+        update_readme,
+        write_effects,
+    )
 
     p = argparse.ArgumentParser(prog="pns reproduce effects")
     p.add_argument("--out", default=None)

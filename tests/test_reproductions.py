@@ -207,3 +207,87 @@ def test_nuscenes_path_runs_every_row_on_the_val_split(tmp_path, monkeypatch):
         expected = sorted(expected + [(False, True), (True, True)])
     assert sorted(c[2:4] for c in calls) == expected
     assert all(c[0] == "nuscenes" and c[1] == "v1.0-trainval" and c[4:] == (5, 12, "val") for c in calls)
+
+
+# ------------------------------------------------------------------------------------------- demo ablation
+def test_fair_control_trains_without_tracing():
+    """The fair control: GATraj + the extended form's extra inputs, pooled, no tracing, no PnS loss."""
+    import copy
+
+    import torch
+    from pns_plugin.apps.demo import FairControl, fair_control_gatraj
+    from pns_plugin.attach import is_attached
+    from pns_plugin.data.registry import build_loader
+    from pns_plugin.data.spec import DataSpec
+
+    torch.manual_seed(0)
+    loader = build_loader(DataSpec("world", None, batch_size=4, world={"num_scenes": 8}), "train", train=True)
+    batch = next(iter(loader))
+    model = fair_control_gatraj(hidden_dim=8, num_modes=3)
+    assert isinstance(model.fair_control, FairControl) and not is_attached(model)
+    assert any(k.startswith("fair_control.trace_encoder") for k in model.state_dict())
+    out = model(batch)
+    assert "pns_loss" not in out and torch.isfinite(out["loss"])
+    out["loss"].backward()
+    assert model.fair_control.token[0].weight.grad.abs().sum() > 0  # the pooled context reaches the loss
+    assert model.fair_control._batch is None and model.fair_control._edges is None  # nothing kept after a pass
+    twin = copy.deepcopy(model)
+    model.eval(), twin.eval()
+    with torch.no_grad():
+        assert torch.equal(model(batch)["loc"], twin(batch)["loc"])
+
+
+def test_demo_ablation_smoke_records_its_effects(tmp_path):
+    """``pns reproduce demo --smoke``: every ablation row on a tiny world, 3 seeds, effects with CIs."""
+    from pns_plugin.apps.demo import ABLATION_ROWS
+    from pns_reproductions.demo_effects import COMPARISONS, METRICS, main
+
+    assert main(["--smoke", "--workers", "0", "--out", str(tmp_path / "results"),
+                 "--demo-out", str(tmp_path / "runs")]) == 0
+    demo = json.loads((tmp_path / "results" / "demo.json").read_text())
+    rows = demo["ablation"]["rows"]
+    assert list(rows) == [r for r in ABLATION_ROWS]
+    paper = "measured" if form_available("paper") else "not run: PnSConfig.paper() is not available in this checkout"
+    assert rows["GATraj+PnS (paper form)"]["status"] == paper
+    assert rows["GATraj + fair control"]["model_spec"]["backbone"] == "gatraj_fair_control"
+    assert rows["GATraj+PnS (extended, λ = 0)"]["model_spec"]["pns"]["loss_weight"] == 0.0
+    done = [c for c in COMPARISONS if "paper form" not in c[0] or form_available("paper")]
+    effects = json.loads((tmp_path / "results" / "effects.json").read_text())["effects"]
+    assert len(effects) == len(done) * len(METRICS) and {e["table"] for e in effects} == {"demo"}
+    assert all(e["seeds"] == [0, 1, 2] and e["paper_relative_change"] is None for e in effects)
+
+
+# ------------------------------------------------------------------------------------------- shipped checkpoints
+@needs_data
+def test_pns_eval_reproduces_the_index_of_a_shipped_checkpoint(tmp_path):
+    """A tiny checkpoint made here, exported for shipping: no absolute path inside, and ``pns eval`` in a fresh
+    process (data from ``$PNS_DATA_ROOT``) prints exactly the metrics INDEX.json records."""
+    from pns_plugin.apps.cli import main as pns
+    from pns_plugin.engine.checkpoint import load_checkpoint_file
+    from pns_reproductions.checkpoints_index import absolute_paths, export_checkpoint, index_entry, update_index
+
+    run = tmp_path / "run"
+    command = ["train", "--backbone", "gatraj", "--dataset", "eth_ucy", "--subset", "hotel", "--data-root", DATA_ROOT,
+               "--hidden-dim", "8", "--num-modes", "3", "--epochs", "1", "--max-steps-per-epoch", "2",
+               "--batch-size", "4", "--device", "cpu", "--no-progress", "--out", str(run)]
+    assert pns(command) == 0
+    shipped = tmp_path / "ship" / "hotel_tiny.pt"
+    export_checkpoint(run / "last.pt", shipped)
+    payload = load_checkpoint_file(shipped)
+    assert payload["data_spec"]["data_root"] is None and "optimizer" not in payload
+    assert absolute_paths({k: v for k, v in payload.items() if k != "model"}) == []
+    raw = shipped.read_bytes()
+    assert str(tmp_path).encode() not in raw and DATA_ROOT.encode() not in raw
+    entry = index_entry("hotel_tiny", shipped, "pns " + " ".join(command), "test", DATA_ROOT)
+    index = json.loads(update_index(entry, shipped.parent).read_text())
+    assert [e["name"] for e in index] == ["hotel_tiny"] and set(index[0]) == {"name", "command", "commit", "dataset",
+                                                                               "split", "metrics"}
+    assert index[0]["dataset"] == "eth_ucy/hotel" and index[0]["metrics"]["minADE_20"] > 0
+    env = {**os.environ, "PNS_DATA_ROOT": DATA_ROOT}
+    proc = subprocess.run([sys.executable, "-m", "pns_plugin", "eval", "hotel_tiny.pt", "--device", "cpu"],
+                          cwd=shipped.parent, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    from pns_reproductions.checkpoints_index import parse_metrics
+
+    line = next(ln for ln in proc.stdout.splitlines() if "=" in ln and not ln.startswith("saved:"))
+    assert parse_metrics(line) == index[0]["metrics"]

@@ -20,7 +20,8 @@ import torch
 
 from pns_plugin.core.errors import InputError
 
-__all__ = ["DemoConfig", "DEMO_WORLD", "compare", "compare_seeds", "run_demo", "run_demo_cli"]
+__all__ = ["DemoConfig", "DEMO_WORLD", "compare", "compare_seeds", "run_demo", "run_demo_cli", "FairControl",
+           "fair_control_gatraj", "ABLATION_ROWS", "ablation_specs", "run_ablation"]
 
 #: The demo's world: :class:`~pns_plugin.data.world.WorldConfig` defaults made predecessor-heavy —
 #: sharp turns of any angle from 30° to 150° either way, 0.3-1.5 m ahead of the successors (long
@@ -261,6 +262,7 @@ def compare(cfg: DemoConfig, verbose: bool = True) -> dict[str, Any]:
         unit = "scenes" if data.dataset == "world" else "target samples"
         print(f"training {' and '.join(specs)} {mode} on the predecessor world ({cfg.scenes} scenes, "
               f"{cfg.epochs} epochs, batches of {cfg.batch_size} {unit}) ...", flush=True)
+        print(f"PnS form: {DEMO_PNS_FORM} (`pns demo --ablation` adds the paper form and a fair control)", flush=True)
     # in parallel only the PnS run draws progress bars (two bars on one terminal would interleave)
     quiet = replace(train, progress=False) if cfg.parallel else train
     jobs = [(name, data, spec, train if spec.pns is not None else quiet, cfg.out) for name, spec in specs.items()]
@@ -340,6 +342,7 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
         "metrics": {k: v["eval"] for k, v in results.items()},
         "improvement_percent": improvement,
         "figures": figures,
+        "pns_form": "extended",
         "checkpoints": {k: v["checkpoint"] for k, v in results.items()},
         "world_overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in data.world.items()},
     }
@@ -386,5 +389,252 @@ def run_demo_cli(args) -> int:
         if getattr(args, name, None) is not None:
             overrides[name] = getattr(args, name)
     cfg = DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
+    if getattr(args, "ablation", False):
+        return ablation_cli(args, cfg)
     run_demo(cfg)
     return 0
+
+
+# ---------------------------------------------------------------------------------------------------- ablation
+#: What plain ``pns demo`` runs: ``PnSConfig(loss_weight=λ)``, the extended form (relative trace, step
+#: embedding, attention pooling, residual fusion, the context also added to GATraj's ``x_encoded``).
+DEMO_PNS_FORM = "extended (PnSConfig() defaults with the demo's λ)"
+#: The backbone name of the fair control in the model registry (registered where it is trained).
+CONTROL_BACKBONE = "gatraj_fair_control"
+#: The rows of ``pns demo --ablation``, in order.
+ABLATION_ROWS = ("GATraj", "GATraj + fair control", "GATraj+PnS (paper form)", "GATraj+PnS (extended)",
+                 "GATraj+PnS (extended, λ = 0)")
+
+
+class FairControl(torch.nn.Module):
+    """The demo's fair control: GATraj given the extended PnS form's extra inputs, without any tracing.
+
+    Each agent gets what the extended form feeds its tracer — every neighbour's encoding ``h_j`` plus the
+    embedding of the neighbour's observed trace seen from the agent (the same
+    :class:`~pns_plugin.core.geometry.RelativeTraceEncoder`) — but pooled by a plain mean over the
+    neighbours (a token MLP first; a learned vector when there is none): no attention over candidates,
+    no top-K, no predecessor labels, no tracing loss. The pooled context enters the decoder as PnS's does,
+    ``h + MLP([h, context])`` (:class:`~pns_plugin.core.aggregate.PredecessorFusion`), and the same change
+    is added to ``x_encoded``, the path into the 20 mode embeddings that the GATraj adapter uses.
+
+    Installed on a plain GATraj by :func:`fair_control_gatraj` through forward hooks (the backbone is
+    unchanged); the captured batch and graph live only for the duration of one forward pass.
+    """
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        from pns_plugin.core.aggregate import PredecessorFusion
+        from pns_plugin.core.geometry import RelativeTraceEncoder
+        from pns_plugin.core.tracer import mlp
+
+        self.trace_encoder = RelativeTraceEncoder(dim)
+        self.token = mlp(dim, dim, dim)
+        self.empty = torch.nn.Parameter(torch.zeros(dim))
+        self.fusion = PredecessorFusion(dim)
+        self._batch: Any = None
+        self._edges: Any = None
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        from pns_plugin.core.tracer import reset_mlp
+
+        self.trace_encoder.reset_parameters()
+        reset_mlp(self.token)
+        torch.nn.init.normal_(self.empty, std=0.02)
+        self.fusion.reset_parameters()
+
+    def context(self, h: torch.Tensor, edge_index: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """``[N, D]``: the mean over each agent's neighbours of ``MLP(h_j + trace_ij)``."""
+        from pns_plugin.core.edges import CandidateEdges
+
+        n = h.shape[0]
+        # PyG convention: edge_index[0] = neighbour j, edge_index[1] = receiver i (the successor)
+        edges = CandidateEdges(edge_index[1], edge_index[0], n, n)
+        tokens = self.token(h[edge_index[0]] + self.trace_encoder(edges, obs, obs))
+        pooled = torch.zeros_like(h).index_add_(0, edge_index[1], tokens)
+        count = torch.zeros(n, dtype=h.dtype, device=h.device).index_add_(
+            0, edge_index[1], torch.ones(edge_index.shape[1], dtype=h.dtype, device=h.device))
+        mean = pooled / count.clamp(min=1.0)[:, None]
+        return torch.where(count[:, None] > 0, mean, self.empty.expand_as(mean))
+
+    # hooks (see fair_control_gatraj)
+    def _model_pre(self, module, args, kwargs):
+        self._batch = args[0] if args else kwargs.get("batch")
+
+    def _model_post(self, module, args, output):
+        self._batch = self._edges = None
+
+    def _graph_post(self, module, args, output):
+        self._edges = output
+
+    def _decoder_pre(self, module, args, kwargs):
+        if self._batch is None or self._edges is None:
+            raise RuntimeError("FairControl: the decoder ran outside a GATraj forward pass")
+        names = ("h", "c", "x_encoded")
+        values = {**dict(zip(names, args)), **kwargs}
+        h = values["h"]
+        fused = self.fusion(h, self.context(h, self._edges, self._batch.obs))
+        values["x_encoded"] = values["x_encoded"] + (fused - h)
+        values["h"] = fused
+        return (), values
+
+
+def fair_control_gatraj(**kwargs: Any) -> torch.nn.Module:
+    """A GATraj (``kwargs`` as for :class:`pns_backbones.gatraj.GATraj`) with :class:`FairControl` installed
+    as ``model.fair_control`` (so its parameters train and are saved with the model)."""
+    from pns_backbones.gatraj import GATraj
+
+    model = GATraj(**kwargs)
+    control = FairControl(model.hidden_dim)
+    model.fair_control = control
+    model.register_forward_pre_hook(control._model_pre, with_kwargs=True)
+    model.register_forward_hook(control._model_post)
+    model.graph.register_forward_hook(control._graph_post)
+    model.decoder.register_forward_pre_hook(control._decoder_pre, with_kwargs=True)
+    return model
+
+
+def _register_control() -> None:
+    from pns_plugin.engine.models import BACKBONES, register_backbone
+
+    if CONTROL_BACKBONE not in BACKBONES:
+        register_backbone(CONTROL_BACKBONE, "pns_plugin.apps.demo:fair_control_gatraj")
+
+
+def ablation_specs(cfg: DemoConfig) -> tuple[Any, Any, dict[str, Any], dict[str, str]]:
+    """``(data, train, {row: ModelSpec}, {row: why not run})`` of the ablation for ``cfg`` (GATraj only)."""
+    from pns_plugin.core.config import PnSConfig
+    from pns_plugin.engine.models import ModelSpec
+
+    if cfg.backbone != "gatraj":
+        raise InputError("pns demo --ablation runs on GATraj (the fair control is built for its scene graph)")
+    data, train, specs = _runs(cfg)
+    base = specs["GATraj"]
+    extra = dict(cfg.pns or {})
+    out = {ABLATION_ROWS[0]: base, ABLATION_ROWS[1]: ModelSpec(CONTROL_BACKBONE, dict(base.kwargs), None)}
+    missing: dict[str, str] = {}
+    if hasattr(PnSConfig, "paper"):
+        out[ABLATION_ROWS[2]] = ModelSpec("gatraj", dict(base.kwargs),
+                                          PnSConfig.paper(**{"loss_weight": cfg.loss_weight, **extra}).to_dict())
+    else:
+        missing[ABLATION_ROWS[2]] = "not run: PnSConfig.paper() is not available in this checkout"
+    out[ABLATION_ROWS[3]] = ModelSpec("gatraj", dict(base.kwargs),
+                                      PnSConfig(**{"loss_weight": cfg.loss_weight, **extra}).to_dict())
+    out[ABLATION_ROWS[4]] = ModelSpec("gatraj", dict(base.kwargs), PnSConfig(**{**extra, "loss_weight": 0.0}).to_dict())
+    return data, train, out, missing
+
+
+def _train_ablation_one(name: str, data, spec, train, out: str) -> dict[str, Any]:
+    """One ablation run (a worker process registers the fair control's backbone name first)."""
+    _register_control()
+    res = _train_one(name, data, spec, train, out)
+    res.pop("spec", None)
+    res["model_spec"] = spec.to_dict()
+    return res
+
+
+def run_ablation(cfg: DemoConfig, seeds: Sequence[int] = (0, 1, 2), workers: int = 2) -> dict[str, Any]:
+    """Train every :data:`ABLATION_ROWS` configuration on the same world, budget and seeds; write
+    ``<cfg.out>/ablation.json`` and return it: per row its per-seed test metrics (or why it did not run)."""
+    from dataclasses import replace
+
+    from pns_plugin.utils.atomic import atomic_write_bytes
+
+    t0 = time.perf_counter()
+    keyed, specs_by_row, missing = [], {}, {}
+    for seed in seeds:
+        data, train, specs, missing = ablation_specs(replace(cfg, seed=seed))
+        train = replace(train, progress=False)
+        for name, spec in specs.items():
+            slug = "".join(c if c.isascii() and c.isalnum() else "_" for c in name).strip("_")
+            keyed.append(((seed, name), (slug, data, spec, train, str(Path(cfg.out) / f"seed{seed}"))))
+            specs_by_row[name] = spec.to_dict()
+    keyed.sort(key=lambda item: item[1][2].pns is None)  # the slower PnS runs first
+    print(f"pns demo --ablation: {len(specs_by_row)} configurations x {len(seeds)} seeds on the predecessor world "
+          f"({cfg.scenes} scenes, {cfg.epochs} epochs, D = {cfg.hidden_dim}, λ = {cfg.loss_weight}), "
+          f"{len(keyed)} trainings in {workers or 1} process(es) ...", flush=True)
+    if workers <= 0:
+        results = [_train_ablation_one(*job) for _, job in keyed]
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(_train_ablation_one, *job) for _, job in keyed]
+            results = [f.result() for f in futures]
+    rows: dict[str, Any] = {name: {"status": "measured", "model_spec": specs_by_row[name], "per_seed": {},
+                                   "wall_time_s": {}} for name in specs_by_row}
+    for (seed, name), res in zip((k for k, _ in keyed), results):
+        rows[name]["per_seed"][str(seed)] = res["eval"]
+        rows[name]["wall_time_s"][str(seed)] = res["wall_time_s"]
+    for name, reason in missing.items():
+        rows[name] = {"status": reason}
+    summary = {
+        "rows": {name: rows[name] for name in ABLATION_ROWS if name in rows},
+        "seeds": list(seeds),
+        "world": {"train_scenes": cfg.scenes, "test_scenes": cfg.test_scenes, "overrides": cfg.world or "DEMO_WORLD",
+                  "dataset": "world", "note": "the world, the initialisation and the batch order follow the seed"},
+        "budget": {"epochs": cfg.epochs, "batch_size": cfg.batch_size, "lr": cfg.lr, "hidden_dim": cfg.hidden_dim,
+                   "loss_weight": cfg.loss_weight, "device": cfg.device, "threads_per_process": cfg.threads,
+                   "workers": workers, "total_wall_time_s": round(time.perf_counter() - t0, 1)},
+        "fair_control": (FairControl.__doc__ or "").split("\n\n")[0].strip(),
+    }
+    atomic_write_bytes(Path(cfg.out) / "ablation.json", json.dumps(summary, indent=2, default=str).encode())
+    _print_ablation(summary)
+    return summary
+
+
+def _print_ablation(summary: dict[str, Any], keys: Sequence[str] = ("minADE_20", "minFDE_20", "minFDE_1")) -> None:
+    import statistics
+
+    rows = summary["rows"]
+    base = rows.get(ABLATION_ROWS[0], {}).get("per_seed", {})
+    print("\n| configuration | " + " | ".join(f"{k} (mean ± std)" for k in keys) + " | minFDE_20 change vs "
+          "GATraj, per seed |")
+    print("|---|" + "---|" * (len(keys) + 1))
+    for name, row in rows.items():
+        if row["status"] != "measured":
+            print(f"| {name} | " + " | ".join("not run" for _ in keys) + f" | {row['status']} |")
+            continue
+        cells = []
+        for k in keys:
+            values = [m[k] for m in row["per_seed"].values()]
+            sd = statistics.stdev(values) if len(values) > 1 else float("nan")
+            cells.append(f"{statistics.fmean(values):.3f} ± {sd:.3f}")
+        change = [100 * (row["per_seed"][s]["minFDE_20"] - base[s]["minFDE_20"]) / base[s]["minFDE_20"]
+                  for s in row["per_seed"] if s in base]
+        print(f"| {name} | " + " | ".join(cells) + " | " + ", ".join(f"{c:+.1f} %" for c in change) + " |")
+    b = summary["budget"]
+    print(f"\n{len(summary['seeds'])} seeds, {b['epochs']} epochs, D = {b['hidden_dim']}, λ = {b['loss_weight']}; "
+          f"wall time {b['total_wall_time_s']:.0f} s")
+
+
+def ablation_cli(args, cfg: DemoConfig) -> int:
+    """``pns demo --ablation [--seeds ...] [--smoke]``: the ablation, then its effects recorded by
+    ``pns reproduce demo --from <out>/ablation.json`` (through the ``pns_plugin.commands`` entry point, so the
+    library never imports the reproductions) when that command is installed."""
+    from dataclasses import replace
+
+    seeds = tuple(getattr(args, "seeds", None) or (0, 1, 2))
+    if getattr(args, "smoke", False):
+        cfg = replace(cfg, **ABLATION_SMOKE)
+    run_ablation(cfg, seeds, workers=0 if args.sequential else 2)
+    import importlib.metadata
+
+    commands = {ep.name: ep for ep in importlib.metadata.entry_points(group="pns_plugin.commands")}
+    if "reproduce" not in commands:
+        print("effects not recorded: `pns reproduce` is not installed")
+        return 0
+    argv = ["demo", "--from", str(Path(cfg.out) / "ablation.json")]
+    if getattr(args, "smoke", False):  # smoke effects stay beside the runs, never in the shipped results
+        argv += ["--smoke", "--out", str(Path(cfg.out) / "results")]
+    try:
+        return int(commands["reproduce"].load()(argv) or 0)
+    except SystemExit as exc:  # a dirty tree: the results folder is not written
+        print(f"effects not recorded in effects.json (exit {exc.code}); once committed, run: pns reproduce demo "
+              f"--from {Path(cfg.out) / 'ablation.json'}")
+        return 0
+
+
+#: ``--smoke``: every ablation path in seconds (a tiny world, one epoch).
+ABLATION_SMOKE = {"scenes": 24, "test_scenes": 8, "epochs": 1, "batch_size": 8, "hidden_dim": 16}
