@@ -304,7 +304,9 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
     effects, excluded, dirty = [], [], []
     for path, stamp, entries in found:
         if stamp.get("commit") != chosen:
-            excluded.append({"file": path.name, "commit": stamp.get("commit"), "why": "another commit"})
+            why = ("another commit" if stamp.get("commit") else
+                   "no commit stamp (written before results files stated it)")
+            excluded.append({"file": path.name, "commit": stamp.get("commit"), "why": why})
             continue
         if not stamp.get("tree_clean", False):
             dirty.append(path.name)
