@@ -215,6 +215,7 @@ def test_fair_control_trains_without_tracing():
     import copy
 
     import torch
+
     from pns_plugin.apps.demo import FairControl, fair_control_gatraj
     from pns_plugin.attach import is_attached
     from pns_plugin.data.registry import build_loader
@@ -239,8 +240,9 @@ def test_fair_control_trains_without_tracing():
 
 def test_demo_ablation_smoke_records_its_effects(tmp_path):
     """``pns reproduce demo --smoke``: every ablation row on a tiny world, 3 seeds, effects with CIs."""
-    from pns_plugin.apps.demo import ABLATION_ROWS
     from pns_reproductions.demo_effects import COMPARISONS, METRICS, main
+
+    from pns_plugin.apps.demo import ABLATION_ROWS
 
     assert main(["--smoke", "--workers", "0", "--out", str(tmp_path / "results"),
                  "--demo-out", str(tmp_path / "runs")]) == 0
@@ -262,9 +264,10 @@ def test_demo_ablation_smoke_records_its_effects(tmp_path):
 def test_pns_eval_reproduces_the_index_of_a_shipped_checkpoint(tmp_path):
     """A tiny checkpoint made here, exported for shipping: no absolute path inside, and ``pns eval`` in a fresh
     process (data from ``$PNS_DATA_ROOT``) prints exactly the metrics INDEX.json records."""
+    from pns_reproductions.checkpoints_index import absolute_paths, export_checkpoint, index_entry, update_index
+
     from pns_plugin.apps.cli import main as pns
     from pns_plugin.engine.checkpoint import load_checkpoint_file
-    from pns_reproductions.checkpoints_index import absolute_paths, export_checkpoint, index_entry, update_index
 
     run = tmp_path / "run"
     command = ["train", "--backbone", "gatraj", "--dataset", "eth_ucy", "--subset", "hotel", "--data-root", DATA_ROOT,
