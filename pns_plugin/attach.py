@@ -18,8 +18,8 @@ from pns_plugin.registry import find_adapter
 
 __all__ = [
     "attach", "detach", "is_attached", "pns_output", "pns_loss_of", "pns_state_dict", "AttachError",
-    "AdapterError", "UnreadableOutputError", "TRACE_CORE_ENV", "forward_signature", "bind_arguments",
-    "unbind_arguments",
+    "AdapterError", "UnreadableOutputError", "TRACE_CORE_ENV", "CallSignature", "forward_signature",
+    "bind_arguments", "unbind_arguments",
 ]
 
 #: Name of the PnS submodule on an attached model (``state_dict`` keys start with ``pns.``).
@@ -31,7 +31,11 @@ _STATE = "_pns_attach_state"
 #: them costs about 30 graph breaks today).
 TRACE_CORE_ENV = "PNS_TRACE_CORE"
 
-_POSITIONAL = (inspect.Parameter.POSITIONAL_ONLY,)
+_POSITIONAL_ONLY = int(inspect.Parameter.POSITIONAL_ONLY)
+_POSITIONAL_OR_KEYWORD = int(inspect.Parameter.POSITIONAL_OR_KEYWORD)
+_VAR_POSITIONAL = int(inspect.Parameter.VAR_POSITIONAL)
+_KEYWORD_ONLY = int(inspect.Parameter.KEYWORD_ONLY)
+_VAR_KEYWORD = int(inspect.Parameter.VAR_KEYWORD)
 
 
 class AttachError(PnSError, RuntimeError):
@@ -39,37 +43,97 @@ class AttachError(PnSError, RuntimeError):
     site called outside the model's forward or twice in one forward)."""
 
 
-def forward_signature(module: nn.Module) -> inspect.Signature:
+class CallSignature:
+    """The parameters of a module's ``forward`` (``inspect.signature`` without ``self``), as a plain tuple.
+
+    :func:`bind_arguments` binds a call to it as ``Signature.bind`` + ``apply_defaults`` would, in plain
+    Python that ``torch.compile`` traces without a graph break (the standard library's ``bind`` reads
+    a ``mappingproxy`` that dynamo cannot always follow). A call that does not fit is handed to
+    ``inspect.signature(...).bind`` for its exact ``TypeError``.
+
+    Attributes:
+        signature: the ``inspect.Signature``.
+        params: ``((name, kind, has_default, default), ...)`` with ``kind`` as ``int(Parameter.kind)``.
+    """
+
+    def __init__(self, signature: inspect.Signature) -> None:
+        self.signature = signature
+        self.params = tuple(
+            (p.name, int(p.kind), p.default is not inspect.Parameter.empty, p.default)
+            for p in signature.parameters.values()
+        )
+        self.var_positional = any(kind == _VAR_POSITIONAL for _, kind, _, _ in self.params)
+        self.names = tuple(name for name, _, _, _ in self.params)
+        self.var_keyword = any(kind == _VAR_KEYWORD for _, kind, _, _ in self.params)
+
+    def __str__(self) -> str:
+        return str(self.signature)
+
+
+def forward_signature(module: nn.Module) -> CallSignature:
     """The signature of ``type(module).forward`` bound to ``module`` (without ``self``)."""
-    return inspect.signature(type(module).forward.__get__(module, type(module)))
+    return CallSignature(inspect.signature(type(module).forward.__get__(module, type(module))))
 
 
-def bind_arguments(sig: inspect.Signature, args: tuple, kwargs: dict) -> dict[str, Any]:
-    """``{name: value}`` of a call (``Signature.bind`` with the defaults applied); a call that does not
-    fit the signature raises the ``TypeError`` the call itself would."""
-    bound = sig.bind(*args, **kwargs)
+def _misfit(sig: CallSignature, args: tuple, kwargs: dict) -> dict[str, Any]:
+    bound = sig.signature.bind(*args, **kwargs)  # raises the TypeError the call itself would
     bound.apply_defaults()
     return dict(bound.arguments)
 
 
-def unbind_arguments(sig: inspect.Signature, arguments: dict[str, Any]) -> tuple[tuple, dict]:
+def bind_arguments(sig: CallSignature, args: tuple, kwargs: dict) -> dict[str, Any]:
+    """``{name: value}`` of a call (``Signature.bind`` with the defaults applied); a call that does not
+    fit the signature raises the ``TypeError`` the call itself would."""
+    out: dict[str, Any] = {}
+    rest = dict(kwargs)
+    i, n = 0, len(args)
+    for name, kind, has_default, default in sig.params:
+        if kind == _POSITIONAL_ONLY or kind == _POSITIONAL_OR_KEYWORD:
+            if i < n:
+                if kind == _POSITIONAL_OR_KEYWORD and name in rest:
+                    return _misfit(sig, args, kwargs)
+                out[name] = args[i]
+                i += 1
+            elif kind == _POSITIONAL_OR_KEYWORD and name in rest:
+                out[name] = rest.pop(name)
+            elif has_default:
+                out[name] = default
+            else:
+                return _misfit(sig, args, kwargs)
+        elif kind == _VAR_POSITIONAL:
+            out[name] = tuple(args[i:])
+            i = n
+        elif kind == _KEYWORD_ONLY:
+            if name in rest:
+                out[name] = rest.pop(name)
+            elif has_default:
+                out[name] = default
+            else:
+                return _misfit(sig, args, kwargs)
+        else:  # **kwargs
+            out[name] = rest
+            rest = {}
+    if i < n or rest:
+        return _misfit(sig, args, kwargs)
+    return out
+
+
+def unbind_arguments(sig: CallSignature, arguments: dict[str, Any]) -> tuple[tuple, dict]:
     """The ``(args, kwargs)`` that call ``forward`` with ``arguments`` (keywords wherever allowed)."""
     args: list[Any] = []
     kwargs: dict[str, Any] = {}
-    params = list(sig.parameters.values())
-    var_positional = any(p.kind is inspect.Parameter.VAR_POSITIONAL for p in params)
-    for p in params:
-        if p.name not in arguments:
+    for name, kind, _, _ in sig.params:
+        if name not in arguments:
             continue
-        value = arguments[p.name]
-        if p.kind is inspect.Parameter.VAR_POSITIONAL:
+        value = arguments[name]
+        if kind == _VAR_POSITIONAL:
             args.extend(value)
-        elif p.kind is inspect.Parameter.VAR_KEYWORD:
+        elif kind == _VAR_KEYWORD:
             kwargs.update(value)
-        elif p.kind in _POSITIONAL or (p.kind is inspect.Parameter.POSITIONAL_OR_KEYWORD and var_positional):
+        elif kind == _POSITIONAL_ONLY or (kind == _POSITIONAL_OR_KEYWORD and sig.var_positional):
             args.append(value)
         else:
-            kwargs[p.name] = value
+            kwargs[name] = value
     return tuple(args), kwargs
 
 
@@ -83,8 +147,17 @@ def _pns_step(adapter: PnSAdapter, version: int, model: nn.Module, pns: PnSModul
     return pns(inputs)
 
 
-#: Under ``torch.compile`` the PnS step runs as one eager call: one graph break, the rest of the model compiled.
+def _combine(adapter: PnSAdapter, model: nn.Module, output: Any, result: PnSOutput) -> Any:
+    return adapter.combine_loss(model, output, result)
+
+
+#: Under ``torch.compile`` the PnS step runs as one eager call (one graph break, the rest of the model
+#: compiled), and so does ``combine_loss`` (after a graph break elsewhere in the forward its one addition
+#: would be a graph of its own). They are called through these wrappers always, not only while dynamo
+#: traces: after an earlier break the wrapper's frame runs eagerly, and a plain call from there would be
+#: compiled as a new frame (with all of the core's host reads). The wrappers cost about 1 µs each.
 _pns_step_eager = torch.compiler.disable(_pns_step)
+_combine_eager = torch.compiler.disable(_combine)
 
 
 class _PatchedForward:
@@ -96,13 +169,13 @@ class _PatchedForward:
     def __init__(self, module: nn.Module, owner: nn.Module, kind: str, site: str = "",
                  capture: Capture | None = None) -> None:
         self.module, self.owner, self.kind, self.site, self.capture = module, owner, kind, site, capture
-        self._sig: inspect.Signature | None = forward_signature(module)
+        self._sig: CallSignature | None = forward_signature(module)
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_sig": None}  # recomputed on first use (signatures may not copy)
 
     @property
-    def signature(self) -> inspect.Signature:
+    def signature(self) -> CallSignature:
         if self._sig is None:
             self._sig = forward_signature(self.module)
         return self._sig
@@ -153,7 +226,7 @@ class _AttachState:
         if result is not None:
             self.last = result
             if pns.config.add_loss_to_output and result.weighted_loss is not None:
-                output = self.adapter.combine_loss(model, output, result)
+                output = (_combine if self.trace_core else _combine_eager)(self.adapter, model, output, result)
         return output
 
     def run_site(self, patch: _PatchedForward, args: tuple, kwargs: dict) -> Any:
@@ -184,7 +257,7 @@ class _AttachState:
             ctx.site = bind_arguments(patch.signature, args, kwargs)
         if fused is None:
             pns: PnSModule = model.get_submodule(PREFIX)
-            step = _pns_step if self.trace_core or not torch.compiler.is_compiling() else _pns_step_eager
+            step = _pns_step if self.trace_core else _pns_step_eager
             ctx.output = step(adapter, self.version, model, pns, ctx, args, kwargs)
             fused = ctx.output.fused
         if self.version == 2:
@@ -220,11 +293,11 @@ def _check_v2(adapter: PnSAdapter, site: nn.Module) -> None:
                 f"{type(site).__name__}.forward that carries the successor encodings (or override inject_fused)"
             )
         return
-    params = forward_signature(site).parameters
-    if name not in params and not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+    sig = forward_signature(site)
+    if name not in sig.names and not sig.var_keyword:
         raise AdapterError(
             f"{type(adapter).__name__}.successor_argument = {name!r} is not an argument of "
-            f"{type(site).__name__}.forward{forward_signature(site)}"
+            f"{type(site).__name__}.forward{sig}"
         )
 
 
@@ -249,8 +322,10 @@ def attach(
     :meth:`PnSAdapter.combine_loss`).
 
     Under ``torch.compile`` the PnS step (the adapter's :meth:`~PnSAdapter.pns_inputs` and the PnS
-    module) runs as one eager call, so the attached model has one graph break more than the plain
-    one (set ``PNS_TRACE_CORE=1`` before attaching to let the compiler trace into it).
+    module) and ``combine_loss`` run as eager calls, so the attached model has at most two graph
+    breaks more than the plain one (the fusion site's remainder and the rest of the model's forward
+    resume as separate graphs); set ``PNS_TRACE_CORE=1`` before attaching to let the compiler trace
+    into the core instead (about 30 breaks today: its segment ops read sizes back to the host).
 
     Args:
         model: the backbone (an ``nn.Module`` with an MDN decoder that some adapter claims).

@@ -11,6 +11,7 @@ import importlib.util
 import io
 import pickle
 import pydoc
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -99,6 +100,52 @@ def test_v2_adapter_is_four_methods_and_its_fused_encoding_reaches_the_decoder()
     defined = {k for k, v in vars(example.TinyAdapter).items() if callable(v) and not k.startswith("__")}
     assert defined == {"encoding_dim", "num_future_steps", "fusion_site", "pns_inputs"}
     out["loss"].backward()
+
+
+class Signatures(nn.Module):
+    def plain(self, a, b=2):
+        return a, b
+
+    def starred(self, a, /, b, *rest, c, d=4, **extra):
+        return a, b, rest, c, d, extra
+
+    def keywords(self, *, a, b=None):
+        return a, b
+
+
+@pytest.mark.parametrize("method, args, kwargs", [
+    ("plain", (1,), {}), ("plain", (1, 3), {}), ("plain", (), {"a": 1, "b": 5}), ("plain", (1,), {"b": 5}),
+    ("starred", (1, 2, 3, 4), {"c": 5}), ("starred", (1,), {"b": 2, "c": 3, "z": 9}), ("starred", (1, 2), {"c": 3}),
+    ("keywords", (), {"a": 1}), ("keywords", (), {"b": 2, "a": 1}),
+])
+def test_binding_agrees_with_inspect_and_round_trips(method, args, kwargs):
+    import inspect
+
+    from pns_plugin.attach import CallSignature, bind_arguments, unbind_arguments
+
+    fn = getattr(Signatures(), method)
+    sig = CallSignature(inspect.signature(fn))
+    bound = inspect.signature(fn).bind(*args, **kwargs)
+    bound.apply_defaults()
+    assert bind_arguments(sig, args, kwargs) == dict(bound.arguments)
+    call_args, call_kwargs = unbind_arguments(sig, bind_arguments(sig, args, kwargs))
+    assert fn(*call_args, **call_kwargs) == fn(*args, **kwargs)
+
+
+@pytest.mark.parametrize("method, args, kwargs", [
+    ("plain", (), {}), ("plain", (1, 2, 3), {}), ("plain", (1,), {"a": 2}), ("plain", (1,), {"c": 3}),
+    ("starred", (1, 2), {}), ("keywords", (1,), {"a": 1}),
+])
+def test_a_call_that_does_not_fit_raises_the_same_type_error_as_the_call(method, args, kwargs):
+    import inspect
+
+    from pns_plugin.attach import CallSignature, bind_arguments
+
+    fn = getattr(Signatures(), method)
+    with pytest.raises(TypeError) as expected:
+        inspect.signature(fn).bind(*args, **kwargs)
+    with pytest.raises(TypeError, match=re.escape(str(expected.value))):
+        bind_arguments(CallSignature(inspect.signature(fn)), args, kwargs)
 
 
 def test_typed_captures_gatraj_encoder_is_a_named_tuple():
@@ -402,21 +449,45 @@ def test_accuracy_counts_stay_tensors_in_the_forward():
     assert trace.labelled == int(trace.label_count) > 0 and 0 <= trace.hits <= trace.labelled
 
 
+class StepEncoder(nn.Module):
+    """A per-step Linear encoder with the GRU's output layout (dynamo traces it; it skips ``nn.GRU`` frames)."""
+
+    def __init__(self, dim=32):
+        super().__init__()
+        self.hidden_size = dim
+        self.step, self.pool = nn.Linear(2, dim), nn.Linear(dim, dim)
+
+    def forward(self, x):
+        steps = torch.relu(self.step(x))  # [N, T_h, D]
+        return steps, self.pool(steps.mean(1))[None]  # and [1, N, D]
+
+
+class Traceable(example.TinyPredictor):
+    """TinyPredictor that ``torch.compile`` captures in one graph (the README adapter fits it unchanged)."""
+
+    def __init__(self):
+        super().__init__()
+        self.encoder = StepEncoder()
+
+
 def test_torch_compile_of_an_attached_model_adds_at_most_two_graph_breaks():
     dynamo = pytest.importorskip("torch._dynamo", reason="torch.compile (dynamo) is not available in this torch")
     obs, mask, future = batch()
     torch.manual_seed(0)
-    model = example.TinyPredictor()
+    model = Traceable()
     try:
         plain = dynamo.explain(model)(obs, mask, future)
     except Exception as exc:  # noqa: BLE001 - a platform without dynamo support
         pytest.skip(f"torch._dynamo.explain does not run here: {type(exc).__name__}: {exc}")
     dynamo.reset()
+    assert plain.graph_break_count == 0  # the whole plain forward is one graph
     pns_plugin.attach(model, adapter=example.TinyAdapter())
     eager = model(obs, mask, future)["loss"]
     explained = dynamo.explain(model)(obs, mask, future)
     dynamo.reset()
     assert explained.graph_break_count <= plain.graph_break_count + 2, explained.break_reasons
+    captured = sum(len(g.graph.nodes) for g in explained.graphs)
+    assert captured >= sum(len(g.graph.nodes) for g in plain.graphs) - 8  # the backbone is still compiled
     compiled = torch.compile(model, backend="eager")(obs, mask, future)["loss"]
     dynamo.reset()
     assert torch.allclose(compiled, eager)
