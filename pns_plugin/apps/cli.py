@@ -7,6 +7,7 @@ constructor; ``pns train --help`` lists them with the published defaults.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -189,6 +190,11 @@ def _specs(args: argparse.Namespace):
     return data, model, train
 
 
+def _data_label(data) -> str:
+    """``eth_ucy/zara2`` for pedestrian scenes (the held-out subset), the dataset name otherwise."""
+    return f"{data.dataset}/{data.subset}" if data.dataset == "eth_ucy" else data.dataset
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     data, model_spec, train_cfg = _specs(args)
     from pns_plugin.engine.run import run_training
@@ -201,7 +207,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if result["history"]:
         last = result["history"][-1]
-        print(f"{model_spec.label} on {data.dataset}/{data.subset if data.kind == 'scene' else ''}: "
+        print(f"{model_spec.label} on {_data_label(data)}: "
               f"{train_cfg.epochs} epochs, last epoch {last['epoch_time_s']:.1f} s")
     print(format_metrics(result["eval"]))
     print(f"checkpoint: {result['checkpoint']}  metrics: {Path(args.out) / 'metrics.csv'}")
@@ -223,7 +229,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     spec = ModelSpec.from_dict(payload["model_spec"])
     data = DataSpec.from_dict(payload["data_spec"])
     if args.data_root:
-        data.data_root = args.data_root
+        data = dataclasses.replace(data, data_root=args.data_root)
     from pns_plugin.engine.checkpoint import CheckpointError
 
     try:
@@ -242,7 +248,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     card.update(model=spec.label, checkpoint=str(args.checkpoint), epoch=payload.get("epoch"), device=str(device))
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_{args.split}.json")
     atomic_write_bytes(out, json.dumps({"metrics": metrics, "protocol_card": card}, indent=2, default=str).encode())
-    print(f"{spec.label}  {data.dataset} {data.subset or ''} {args.split}  ({card.get('best_of_k_rule')})")
+    print(f"{spec.label}  {_data_label(data)} {args.split}  ({card.get('best_of_k_rule')})")
     print(format_metrics(metrics))
     print(f"saved: {out}")
     return 0
