@@ -31,7 +31,8 @@ __all__ = ["PNS_FORMS", "EXTENSIONS", "FormUnavailable", "form_available", "pns_
            "published_gatraj_kwargs", "GATRAJ_LOSS_REDUCTION", "LAFORMER_DIFFERENCES", "form_note"]
 
 PNS_FORMS = ("paper", "extended")
-#: What the extended form adds to the paper's Eq. 1–6 (each switchable in ``PnSConfig``).
+#: What the extended form adds to the paper's Eq. 1–6 (each switchable in ``PnSConfig``; every run's card also
+#: lists ``PnSConfig.extensions()`` of the config it trained).
 EXTENSIONS = (
     "relative_trace: each candidate's observed trace embedded in the successor's frame, added to h^p",
     "step_embedding: a learned embedding of the future step added to each selected token",

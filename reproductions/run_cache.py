@@ -67,6 +67,16 @@ def clear_session() -> None:
     _SESSION.clear()
 
 
+def _extensions(pns: dict[str, Any] | None) -> list[str] | None:
+    """The extensions switched on in a stored ``PnSConfig`` (``[]``: the paper form; ``None``: no PnS)."""
+    if pns is None:
+        return None
+    from pns_plugin.core.config import PnSConfig
+
+    config = PnSConfig.from_dict(pns)
+    return config.extensions() if hasattr(config, "extensions") else None
+
+
 def _read(path: Path) -> dict[str, Any] | None:
     try:
         return json.loads(path.read_text())
@@ -119,7 +129,7 @@ def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: 
                     for row in history],
         "git_commit": git_commit(), "code_version": version, "training_sources_clean": clean,
         "data_spec": data.to_dict(), "model_spec": spec.to_dict(), "train_config": cfg.to_dict(),
-        "pns_form": form_of(spec.pns),
+        "pns_form": form_of(spec.pns), "pns_extensions": _extensions(spec.pns),
         "pns_train": equivalence(data, spec, cfg, out=str(run_dir)),
         "pns_eval_command": eval_command(str(run_dir), eval_split, tuple(ks), rule),
     }
