@@ -33,7 +33,7 @@ class PnSConfig:
     *extended* form, our defaults, which adds five named extensions to it. :attr:`form` says which
     form a configuration is and :meth:`extensions` lists the extensions that are on.
 
-    What each piece implements (equation numbers of ``paper/pns_paper.tex``):
+    What each piece implements (equations numbered in their order in ``paper/pns_paper.tex``):
 
     - Eq. 1: ``s^{i,p} = Softmax(QKᵀ/√d_k) V`` with ``Q`` from ``h^p`` and ``K, V`` from the successor's
       tokens (its per-step motion encodings ``h^i_t`` over the observed horizon; see
@@ -55,8 +55,9 @@ class PnSConfig:
       concatenation to width ``D``, i.e. the decoder's first layer widened to read ``X^K``). The
       paper is also silent on the per-step ``h^i_t`` of a decoder that reads one vector for all
       steps; we concatenate the ``T_f`` steps' ``X^K_t``.
-    - Eq. 7–9 (labels by φ, ``L_PnS = Σ_t CE``, ``L = λ·L_PnS + L_cls + L_NLL``): ``distance`` and
-      ``loss_weight``, the same in both forms.
+    - Training, the same in both forms: ``L_PnS = Σ_t CE`` (Eq. 7), the label rule after it (the
+      candidate nearest to ``Y_t`` under φ, ``distance``) and the overall objective
+      ``L = λ·L_PnS + L_cls + L_NLL`` (the paper's last equation, λ = ``loss_weight``).
 
     The extensions (each a field; :data:`PAPER_VALUES` holds the paper's value of each):
 
@@ -76,8 +77,8 @@ class PnSConfig:
     Args:
         top_k: number of predecessors selected per future step (Eq. 6; paper K = 2). A successor
             with fewer candidates gets zero (concat) or masked (attention) tokens.
-        loss_weight: λ of Eq. 9, ``L = λ·L_PnS + L_cls + L_NLL`` (paper 0.5).
-        distance: φ used for the ground-truth predecessor labels (Eq. 8), ``"l2"`` (paper) or ``"l1"``.
+        loss_weight: λ of the overall objective ``L = λ·L_PnS + L_cls + L_NLL`` (paper 0.5).
+        distance: φ used for the ground-truth predecessor labels, ``"l2"`` (paper) or ``"l1"``.
         num_heads: heads of the scaled dot-product attention of Eq. 1 (paper: one).
         hidden_dim: width of the tracing MLP of Eq. 2 and of the attention aggregation's token MLP;
             ``None`` means the backbone's encoding width ``D``.
