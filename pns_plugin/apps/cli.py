@@ -39,6 +39,8 @@ def _add_data_args(p: argparse.ArgumentParser) -> None:
                         "lines, not lanes) or none (default: the dataset's own, hd where the data has lanes)")
     g.add_argument("--world-scenes", type=int, default=None, help="generated world: scenes in the train split")
     g.add_argument("--num-workers", type=int, default=0)
+    g.add_argument("--nuscenes-version", default="v1.0-trainval",
+                   help="nuScenes table version for --dataset nuscenes (v1.0-trainval or v1.0-mini)")
 
 
 def _add_model_args(p: argparse.ArgumentParser) -> None:
@@ -51,6 +53,8 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
                    help="GATraj: reproduce the official degenerate interaction attention")
     g.add_argument("--use-map", action="store_true", help="LAformer: lanes + lane-aware module (+HD)")
     g.add_argument("--refinement", action="store_true", help="LAformer: stage-two motion refinement")
+    g.add_argument("--lane-top-k", type=int, default=None,
+                   help="LAformer+HD: lane segments kept per mode by the lane-aware scorer (default: the backbone's)")
     g = p.add_argument_group("PnS (PnSConfig)")
     g.add_argument("--top-k", type=int, default=2, help="predecessors per step, K (paper 2)")
     g.add_argument("--lam", "--loss-weight", dest="loss_weight", type=float, default=0.5, help="λ (paper 0.5)")
@@ -119,6 +123,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sequential", action="store_true", help="train the two models one after the other")
     p.add_argument("--threads", type=int, default=1, help="torch threads per training process (default 1)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--ablation", action="store_true",
+                   help="GATraj; the fair control; PnS paper form; PnS extended; extended with λ = 0, over --seeds")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="--ablation: seeds (default 0 1 2)")
+    p.add_argument("--smoke", action="store_true", help="--ablation: every path in seconds on a tiny world")
 
     for ep in _command_entry_points().values():
         p = sub.add_parser(ep.name, add_help=False, help=f"{ep.name} [args] (from {ep.value.partition(':')[0]})")
@@ -157,7 +165,8 @@ def _specs(args: argparse.Namespace):
     chosen_map = {} if args.map is None else {"map": None if args.map == "none" else args.map}  # else the dataset's
     data = DataSpec(args.dataset, args.subset, args.protocol, args.data_root,
                     batch_size, args.min_agents, args.rate_hz, args.limit, world,
-                    targets=args.targets, num_workers=args.num_workers, seed=args.seed, **chosen_map)
+                    targets=args.targets, nuscenes_version=args.nuscenes_version, num_workers=args.num_workers,
+                    seed=args.seed, **chosen_map)
     obs_len, pred_len = backbone_horizon(data)
     if args.backbone == "gatraj":
         if data.kind != "scene":
@@ -172,6 +181,8 @@ def _specs(args: argparse.Namespace):
             )
         kwargs = dict(hidden_dim=args.hidden_dim, num_modes=args.num_modes or 5, obs_len=obs_len, pred_len=pred_len,
                       use_map=args.use_map, refinement=args.refinement)
+        if args.lane_top_k is not None:
+            kwargs["lane_top_k"] = args.lane_top_k
     pns = None
     if args.pns:
         fov = math.radians(args.fov_deg) if args.fov_deg else None
