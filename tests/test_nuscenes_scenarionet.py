@@ -23,7 +23,12 @@ MINI_TRAIN = ["scene-0061", "scene-0553", "scene-0655", "scene-0757", "scene-079
 MINI_VAL = ["scene-0103", "scene-0916"]
 
 
+def _needs_devkit() -> None:
+    pytest.importorskip("nuscenes.utils.splits", reason="the official mini split comes from nuscenes-devkit")
+
+
 def _folder() -> Path:
+    _needs_devkit()
     root = os.environ.get("PNS_DATA_ROOT")
     if not root or not (Path(root) / ns.DATASET_DIR).is_dir():
         pytest.skip(f"needs $PNS_DATA_ROOT/{ns.DATASET_DIR}")
@@ -49,6 +54,7 @@ def val_samples():
 
 
 def test_official_split_comes_from_the_devkit():
+    _needs_devkit()
     assert ns.official_split("train") == MINI_TRAIN
     assert ns.official_split("val") == MINI_VAL == ns.official_split("test")
     assert ns.official_split("all") is None
@@ -242,6 +248,7 @@ def test_nan_where_not_valid_is_ignored(tmp_path):
 
 
 def test_loader_counts_bad_and_missing_scenes_and_refuses_a_code_running_pickle(tmp_path):
+    _needs_devkit()
     root = tmp_path / "root"
     folder = root / ns.DATASET_DIR
     _write(folder / "a", "good.pkl", _scenario("scene-0061"))
@@ -272,6 +279,7 @@ def test_loader_counts_bad_and_missing_scenes_and_refuses_a_code_running_pickle(
 
 
 def test_empty_or_missing_folder_is_a_clear_error(tmp_path):
+    _needs_devkit()
     (tmp_path / ns.DATASET_DIR).mkdir()
     with pytest.raises(EmptySplitError, match=f"{ns.DATASET_DIR}: no ScenarioNet scenario"):
         ns.load_nuscenes_scenarionet("train", tmp_path, progress=False)
