@@ -18,3 +18,26 @@ def test_eval_with_data_root_override(tmp_path, capsys):
                  "--out", str(tmp_path / "eval.json")]) == 0
     saved = json.loads((tmp_path / "eval.json").read_text())
     assert saved["protocol_card"]["dataset"] == "world" and "minFDE_20" in saved["metrics"]
+
+
+def test_use_map_without_a_map_is_one_line(capsys, monkeypatch, tmp_path):
+    """``--use-map`` on data without a map is a one-line error that points at the road map for Argoverse 1."""
+    import os
+
+    if not os.environ.get("PNS_DATA_ROOT"):
+        import pytest
+
+        pytest.skip("PNS_DATA_ROOT is not set (folder with the datasets)")
+    assert main(["train", "--backbone", "laformer", "--dataset", "argoverse1", "--use-map", "--hidden-dim", "32",
+                 "--out", str(tmp_path / "r"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--use-map needs a map" in err[0] and "--map osm_navmap" in err[0]
+
+
+def test_road_map_runs_are_not_labelled_hd():
+    from pns_plugin.data.spec import DataSpec
+    from pns_plugin.engine.models import ModelSpec, run_label
+
+    spec = ModelSpec("laformer", {"use_map": True}, {})
+    assert run_label(spec, DataSpec("argoverse1", None, map="osm_navmap")) == "LAformer+road map+PnS"
+    assert run_label(spec, DataSpec("world_targets", None)) == "LAformer+HD+PnS"

@@ -181,6 +181,12 @@ def _specs(args: argparse.Namespace):
             )
         kwargs = dict(hidden_dim=args.hidden_dim, num_modes=args.num_modes or 5, obs_len=obs_len, pred_len=pred_len,
                       use_map=args.use_map, refinement=args.refinement)
+        if args.use_map and data.map is None:
+            from pns_plugin.core.errors import ConfigError
+
+            hint = " (Argoverse 1 has no HD map here: --map osm_navmap gives its road centre lines)" \
+                if data.dataset == "argoverse1" else ""
+            raise ConfigError(f"--use-map needs a map, but dataset {data.dataset} has map=None{hint}")
         if args.lane_top_k is not None:
             kwargs["lane_top_k"] = args.lane_top_k
     pns = None
@@ -208,6 +214,7 @@ def _data_label(data) -> str:
 
 def cmd_train(args: argparse.Namespace) -> int:
     data, model_spec, train_cfg = _specs(args)
+    from pns_plugin.engine.models import run_label
     from pns_plugin.engine.run import run_training
 
     result = run_training(data, model_spec, train_cfg, args.out, resume=args.resume)
@@ -218,7 +225,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     if result["history"]:
         last = result["history"][-1]
-        print(f"{model_spec.label} on {_data_label(data)}: "
+        print(f"{run_label(model_spec, data)} on {_data_label(data)}: "
               f"{train_cfg.epochs} epochs, last epoch {last['epoch_time_s']:.1f} s")
     print(format_metrics(result["eval"]))
     print(f"checkpoint: {result['checkpoint']}  metrics: {Path(args.out) / 'metrics.csv'}")
@@ -230,7 +237,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from pns_plugin.data.spec import DataSpec
     from pns_plugin.engine.checkpoint import load_checkpoint_file
     from pns_plugin.engine.evaluation import evaluate, format_metrics, protocol_card
-    from pns_plugin.engine.models import ModelSpec, build_model
+    from pns_plugin.engine.models import ModelSpec, build_model, run_label
     from pns_plugin.engine.runtime import resolve_device
     from pns_plugin.utils.atomic import atomic_write_bytes
 
@@ -256,10 +263,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     loader = build_loader(data, args.split, train=False)
     metrics = evaluate(model, loader, ks, args.rule, device, progress=True)
     card = protocol_card(data, loader, args.split, args.rule, ks)
-    card.update(model=spec.label, checkpoint=str(args.checkpoint), epoch=payload.get("epoch"), device=str(device))
+    card.update(model=run_label(spec, data), checkpoint=str(args.checkpoint), epoch=payload.get("epoch"), device=str(device))
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_{args.split}.json")
     atomic_write_bytes(out, json.dumps({"metrics": metrics, "protocol_card": card}, indent=2, default=str).encode())
-    print(f"{spec.label}  {_data_label(data)} {args.split}  ({card.get('best_of_k_rule')})")
+    print(f"{run_label(spec, data)}  {_data_label(data)} {args.split}  ({card.get('best_of_k_rule')})")
     print(format_metrics(metrics))
     print(f"saved: {out}")
     return 0

@@ -12,7 +12,7 @@ from pns_plugin.attach import attach
 from pns_plugin.core.config import PnSConfig
 from pns_plugin.core.errors import InputError
 
-__all__ = ["ModelSpec", "BACKBONES", "build_model", "register_backbone"]
+__all__ = ["ModelSpec", "BACKBONES", "build_model", "register_backbone", "run_label"]
 
 #: name → ``"module:Class"``; imported only when a model is built (the core never imports PyG).
 BACKBONES: dict[str, str] = {
@@ -74,3 +74,12 @@ def build_model(spec: ModelSpec) -> nn.Module:
     if spec.pns is not None:
         attach(model, PnSConfig.from_dict(spec.pns))
     return model
+
+
+def run_label(spec: ModelSpec, data=None) -> str:
+    """``spec.label`` with the map named for what it is: ``+road map`` (not ``+HD``) when the data's map
+    is the OpenStreetMap road graph (``DataSpec.map == "osm_navmap"``: road centre lines, not lanes)."""
+    label = spec.label
+    if data is not None and getattr(data, "map", None) == "osm_navmap":
+        label = label.replace("+HD", "+road map")
+    return label

@@ -41,7 +41,7 @@ def _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, ru
     from pns_plugin.data.registry import build_loader
     from pns_plugin.data.transforms import train_transform
     from pns_plugin.engine.evaluation import default_ks, protocol_card
-    from pns_plugin.engine.models import build_model
+    from pns_plugin.engine.models import build_model, run_label
     from pns_plugin.engine.runtime import seed_everything
     from pns_plugin.engine.trainer import Trainer
 
@@ -61,7 +61,7 @@ def _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, ru
     history = trainer.fit(train_loader, resume=resume)
     metrics = {k[len("eval_"):]: v for k, v in history[-1].items() if k.startswith("eval_")} if history else {}
     card = protocol_card(data, eval_loader, eval_split, rule, ks)
-    card.update(model=model_spec.label, epochs=train_cfg.epochs, seed=train_cfg.seed, device=str(device),
+    card.update(model=run_label(model_spec, data), epochs=train_cfg.epochs, seed=train_cfg.seed, device=str(device),
                 world_size=world)
     result = {"history": history, "eval": metrics, "card": card, "checkpoint": str(Path(out) / "last.pt"),
               "rank": rank}
