@@ -39,3 +39,24 @@ def test_cache_folder_rule(tmp_path, monkeypatch):
     from pns_plugin.data.vehicle import cache as vehicle_cache
 
     assert cache.default_cache_dir is resolve_cache_dir and vehicle_cache.resolve_cache_dir is resolve_cache_dir
+
+
+def test_load_report_guard_is_the_one_skip_rule():
+    from pns_plugin.data.errors import DataFormatError, DataRootError
+    from pns_plugin.data.vehicle.report import LoadReport
+
+    report, done = LoadReport(), []
+    for item in ("a", "bad", "c"):
+        with report.guard():
+            if item == "bad":
+                raise DataFormatError("f.csv", "no TRACK_ID column", line=1)
+            done.append(item)
+    assert done == ["a", "c"] and report.skipped == {"bad_format": 1}
+    assert report.examples["bad_format"] == ["f.csv, line 1: no TRACK_ID column"]
+    with pytest.raises(DataFormatError), report.guard(strict=True):
+        raise DataFormatError("g.csv", "x")
+    with pytest.raises(DataRootError), report.guard(fatal=(DataRootError,)):
+        raise DataRootError("no folder")
+    with pytest.raises(KeyError), report.guard():  # not a data error: never swallowed
+        raise KeyError("bug")
+    assert report.num_skipped == 1

@@ -85,7 +85,7 @@ from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, Em
 from pns_plugin.data.roots import resolve_data_root
 from pns_plugin.data.types import AGENT_TYPES
 from pns_plugin.data.vehicle.build import build_sample
-from pns_plugin.data.vehicle.cache import load_samples, resolve_cache_dir, save_samples, settings_digest
+from pns_plugin.data.vehicle.cache import cached_split, finish_split, resolve_cache_dir, settings_digest
 from pns_plugin.data.vehicle.frame import target_heading
 from pns_plugin.data.vehicle.osm_navmap import RoadGraph, city_graph_path, extent_radius, load_road_graph, navmap_dir
 from pns_plugin.data.vehicle.report import LoadReport
@@ -582,22 +582,15 @@ def load_argoverse1(
         tag = f"{split}_{rate_hz}hz" + ("" if chosen == "focal" else f"_{chosen}") + (f"_{map_source}" if map_source
                                                                                      else "")
         cache_path = resolve_cache_dir(cache_dir) / f"argoverse1_{tag}_{key[:24]}.npz"
-        if cache_path.is_file():
-            try:
-                samples, meta = load_samples(cache_path)
-            except Exception:  # a damaged cache is rebuilt, not trusted
-                samples = None
-            if samples is not None:
-                report = LoadReport.from_dict(meta.get("report", {}))
-                report.from_cache, report.cache_path = True, str(cache_path)
-                report.seconds = time.perf_counter() - start
-                return samples, report
+        cached = cached_split(cache_path, start)
+        if cached is not None:
+            return cached
 
     samples: list[VehicleSample] = []
     for name in tqdm(names, desc=f"argoverse1/{split}" + (f" targets={chosen}" if chosen != "focal" else ""),
                      disable=not progress):
         path = folder / name
-        try:
+        with report.guard(strict, fatal=(DataRootError,)):  # a missing road graph is a setup problem
             seq = read_argoverse1_csv(path)
             graph = None
             if map_folder is not None:
@@ -606,21 +599,9 @@ def load_argoverse1(
                                                 "no_city")
                 graph = load_road_graph(city_graph_path(map_folder, seq.city))
             got, dropped = sequence_samples(seq, rate_hz, extent, chosen, road_graph=graph)
-        except DataRootError:
-            raise  # a missing road graph is a setup problem, not a bad file
-        except DataError as exc:
-            if strict:
-                raise
-            report.skip(getattr(exc, "reason", "bad_format"), str(exc))
-            continue
-        samples.extend(got)
-        report.dropped_neighbours += dropped
-    report.num_samples = len(samples)
-    if cache_path is not None:
-        save_samples(cache_path, samples, meta={"report": report.to_dict(), "settings": settings})
-        report.cache_path = str(cache_path)
-    report.seconds = time.perf_counter() - start
-    return samples, report
+            samples.extend(got)
+            report.dropped_neighbours += dropped
+    return finish_split(samples, report, cache_path, settings, start)
 
 
 def _load_split(spec, split: str, progress: bool):

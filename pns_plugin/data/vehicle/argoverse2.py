@@ -892,7 +892,7 @@ def load_argoverse2_split(
     """
     from tqdm.auto import tqdm
 
-    from pns_plugin.data.vehicle.cache import load_samples, save_samples, settings_digest
+    from pns_plugin.data.vehicle.cache import cached_split, finish_split, settings_digest
     from pns_plugin.utils.paths import resolve_cache_dir
 
     start = time.perf_counter()
@@ -915,33 +915,17 @@ def load_argoverse2_split(
                 digests.append((f"{d.name}/{f.name}", hashlib.sha256(f.read_bytes()).hexdigest()))
         key = settings_digest(settings, digests)
         cache_path = resolve_cache_dir(cache_dir) / f"argoverse2_{split}_{targets}_{rate_hz}hz_{key[:24]}.npz"
-        if cache_path.is_file():
-            try:
-                samples, meta = load_samples(cache_path)
-            except Exception:  # noqa: BLE001 - a damaged cache is rebuilt, not trusted
-                samples = None
-            if samples is not None:
-                report = LoadReport.from_dict(meta.get("report", {}))
-                report.from_cache, report.cache_path = True, str(cache_path)
-                report.seconds = time.perf_counter() - start
-                return samples, report
+        cached = cached_split(cache_path, start)
+        if cached is not None:
+            return cached
     samples: list[VehicleSample] = []
     for d in tqdm(dirs, desc=f"argoverse2/{split} ({targets})", disable=not progress):
-        try:
+        with report.guard(strict):
             samples += scenario_samples(
                 d, targets, report, with_map=with_map, rate_hz=rate_hz, extent=extent, lane_types=lane_types,
                 lane_spacing=lane_spacing, points_per_segment=points_per_segment, window_stride=window_stride,
             )
-        except DataError as exc:
-            if strict:
-                raise
-            report.skip(getattr(exc, "reason", "bad_format"), str(exc))
-    report.num_samples = len(samples)
-    if cache_path is not None:
-        save_samples(cache_path, samples, meta={"report": report.to_dict(), "settings": settings})
-        report.cache_path = str(cache_path)
-    report.seconds = time.perf_counter() - start
-    return samples, report
+    return finish_split(samples, report, cache_path, settings, start)
 
 
 def _load_split(spec, split: str, progress: bool):

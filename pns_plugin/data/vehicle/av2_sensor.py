@@ -80,7 +80,7 @@ import numpy as np
 
 from pns_plugin.data.catalog import DatasetEntry
 from pns_plugin.data.checks import first_duplicate
-from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
+from pns_plugin.data.errors import DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
 from pns_plugin.data.roots import resolve_data_root
 from pns_plugin.data.types import AGENT_TYPES
 from pns_plugin.data.vehicle.argoverse2 import (
@@ -576,7 +576,7 @@ def load_av2_sensor(
     """
     from tqdm.auto import tqdm
 
-    from pns_plugin.data.vehicle.cache import load_samples, save_samples, settings_digest
+    from pns_plugin.data.vehicle.cache import cached_split, finish_split, settings_digest
     from pns_plugin.utils.paths import resolve_cache_dir
 
     start = time.perf_counter()
@@ -594,20 +594,13 @@ def load_av2_sensor(
         digests = [pair for d in dirs for pair in _log_digests(d)]
         key = settings_digest(settings, digests)
         cache_path = resolve_cache_dir(cache_dir) / f"av2_sensor_{split}_{rate_hz}hz_{key[:24]}.npz"
-        if cache_path.is_file():
-            try:
-                samples, meta = load_samples(cache_path)
-            except Exception:  # noqa: BLE001 - a damaged cache is rebuilt, not trusted
-                samples = None
-            if samples is not None:
-                report = LoadReport.from_dict(meta.get("report", {}))
-                report.from_cache, report.cache_path = True, str(cache_path)
-                report.seconds = time.perf_counter() - start
-                return samples, report
+        cached = cached_split(cache_path, start)
+        if cached is not None:
+            return cached
     samples: list[VehicleSample] = []
     bar = tqdm(total=0, desc=f"av2_sensor/{split} ({len(dirs)} logs)", unit="window", disable=not progress)
     for d in dirs:
-        try:
+        with report.guard(strict):
             log = read_sensor_log(d, add_ego=add_ego)
             amap = None
             if with_map:
@@ -619,21 +612,11 @@ def load_av2_sensor(
             part = log_samples(log, amap, part_report, rate_hz=rate_hz, extent=extent, lane_types=lane_types,
                                lane_spacing=lane_spacing, points_per_segment=points_per_segment,
                                window_stride=window_stride, bar=bar)
-        except DataError as exc:
-            if strict:
-                raise
-            report.skip(getattr(exc, "reason", "bad_format"), str(exc))
-            continue
-        count_skipped_lanes(report, amap)
-        report.dropped_neighbours += part_report.dropped_neighbours
-        samples += part
+            count_skipped_lanes(report, amap)
+            report.dropped_neighbours += part_report.dropped_neighbours
+            samples += part
     bar.close()
-    report.num_samples = len(samples)
-    if cache_path is not None:
-        save_samples(cache_path, samples, meta={"report": report.to_dict(), "settings": settings})
-        report.cache_path = str(cache_path)
-    report.seconds = time.perf_counter() - start
-    return samples, report
+    return finish_split(samples, report, cache_path, settings, start)
 
 
 def _load_split(spec, split: str, progress: bool):

@@ -5,16 +5,18 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from pns_plugin.data.vehicle.report import LoadReport
 from pns_plugin.data.vehicle.sample import VehicleSample
 from pns_plugin.utils.atomic import atomic_open
 from pns_plugin.utils.paths import resolve_cache_dir
 
-__all__ = ["save_samples", "load_samples", "resolve_cache_dir", "settings_digest"]
+__all__ = ["save_samples", "load_samples", "resolve_cache_dir", "settings_digest", "cached_split", "finish_split"]
 
 #: Bump when the processing changes, so that old caches are not reused.
 CACHE_FORMAT_VERSION = 1
@@ -100,3 +102,31 @@ def load_samples(path: str | os.PathLike) -> tuple[list[VehicleSample], dict]:
     return samples, meta
 
 
+def cached_split(cache_path: str | os.PathLike | None, start: float) -> tuple[list[VehicleSample], LoadReport] | None:
+    """The samples and report a loader cached at ``cache_path``, or ``None`` when there is none.
+
+    A damaged or unreadable cache file is rebuilt, never trusted (``None`` as well). ``start`` is the
+    loader's ``time.perf_counter()`` at entry (for ``report.seconds``).
+    """
+    if cache_path is None or not Path(cache_path).is_file():
+        return None
+    try:
+        samples, meta = load_samples(cache_path)
+    except Exception:  # noqa: BLE001 - a damaged cache is rebuilt, not trusted
+        return None
+    report = LoadReport.from_dict(meta.get("report", {}))
+    report.from_cache, report.cache_path = True, str(cache_path)
+    report.seconds = time.perf_counter() - start
+    return samples, report
+
+
+def finish_split(samples: list[VehicleSample], report: LoadReport, cache_path: str | os.PathLike | None,
+                 settings: dict, start: float) -> tuple[list[VehicleSample], LoadReport]:
+    """Count the samples, write them to ``cache_path`` (atomically, with the report and the settings)
+    when caching is on, time the load and return ``(samples, report)``."""
+    report.num_samples = len(samples)
+    if cache_path is not None:
+        save_samples(cache_path, samples, meta={"report": report.to_dict(), "settings": settings})
+        report.cache_path = str(cache_path)
+    report.seconds = time.perf_counter() - start
+    return samples, report

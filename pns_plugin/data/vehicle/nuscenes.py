@@ -374,7 +374,6 @@ def load_nuscenes(
     from nuscenes.eval.prediction.splits import get_prediction_challenge_split
     from tqdm.auto import tqdm
 
-    from pns_plugin.data.errors import DataError
 
     start = time.perf_counter()
     if split not in SPLITS:
@@ -411,17 +410,10 @@ def load_nuscenes(
     samples: list[VehicleSample] = []
     for token in tqdm(tokens, desc=f"nuscenes/{split}", disable=not progress):
         instance, _, sample_token = token.partition("_")
-        try:
+        with report.guard(strict, fatal=(DataRootError, MapFileError)):  # map files: a setup problem
             sample, dropped = builder.build(instance, sample_token)
-        except (DataRootError, MapFileError):
-            raise  # a missing or unreadable map file is a setup problem, not a bad sample
-        except DataError as exc:
-            if strict:
-                raise
-            report.skip(getattr(exc, "reason", "bad_format"), str(exc))
-            continue
-        samples.append(sample)
-        report.dropped_neighbours += dropped
+            samples.append(sample)
+            report.dropped_neighbours += dropped
     report.num_samples = len(samples)
     report.seconds = time.perf_counter() - start
     return samples, report

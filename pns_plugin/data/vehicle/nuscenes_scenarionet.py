@@ -89,7 +89,7 @@ from pns_plugin.data.roots import resolve_data_root
 from pns_plugin.data.safe_pickle import UnsafePickleError, safe_load
 from pns_plugin.data.types import AGENT_TYPES
 from pns_plugin.data.vehicle.build import build_sample
-from pns_plugin.data.vehicle.cache import load_samples, resolve_cache_dir, save_samples, settings_digest
+from pns_plugin.data.vehicle.cache import cached_split, finish_split, resolve_cache_dir, settings_digest
 from pns_plugin.data.vehicle.lanes import lane_turn_direction
 from pns_plugin.data.vehicle.report import LoadReport
 from pns_plugin.data.vehicle.sample import (
@@ -455,29 +455,19 @@ def load_nuscenes_scenarionet(
                 digests.append((p.relative_to(folder).as_posix(), hashlib.sha256(fh.read()).hexdigest()))
         key = settings_digest(settings, digests)
         cache_path = resolve_cache_dir(cache_dir) / f"nuscenes_scenarionet_{split}_{key[:24]}.npz"
-        if cache_path.is_file():
-            try:
-                samples, meta = load_samples(cache_path)
-            except Exception:  # a damaged cache is rebuilt, not trusted
-                samples = None
-            if samples is not None:
-                report = LoadReport.from_dict(meta.get("report", {}))
-                report.from_cache, report.cache_path = True, str(cache_path)
-                report.seconds = time.perf_counter() - start
-                return samples, report
+        cached = cached_split(cache_path, start)
+        if cached is not None:
+            return cached
 
     report = LoadReport(dataset="nuscenes_scenarionet", split=split)
     scenes: dict[str, ScenarioNetScene] = {}
     n_bad = 0
     for p in tqdm(files, desc=f"nuscenes_scenarionet/{split} read", disable=not progress, leave=False):
-        try:
+        scene = None
+        # a pickle that tries to run code stops the load: it is never a quiet skip
+        with report.guard(strict, fatal=(UnsafePickleError,)):
             scene = read_scenarionet_scene(p)
-        except UnsafePickleError:
-            raise  # a pickle that tries to run code stops the load; it is never a quiet skip
-        except DataError as exc:
-            if strict:
-                raise
-            report.skip(getattr(exc, "reason", "bad_format"), str(exc))
+        if scene is None:
             n_bad += 1
             continue
         if scene.scene_id in scenes:
@@ -500,24 +490,14 @@ def load_nuscenes_scenarionet(
     samples: list[VehicleSample] = []
     for name in tqdm(names, desc=f"nuscenes_scenarionet/{split}", disable=not progress):
         scene = scenes[name]
-        try:
+        with report.guard(strict):
             got, dropped = scene_samples(scene, with_map=with_map, extent=extent, lane_radius=lane_radius,
                                          points_per_segment=points_per_segment, ego_neighbour=ego_neighbour)
-        except DataError as exc:
-            if strict:
-                raise
-            report.skip(getattr(exc, "reason", "bad_format"), str(exc))
-            continue
-        for _ in range(scene.skipped_lanes):
-            report.skip("lane_under_2_points", f"{scene.path}: a lane polyline with fewer than 2 points left out")
-        samples.extend(got)
-        report.dropped_neighbours += dropped
-    report.num_samples = len(samples)
-    if cache_path is not None:
-        save_samples(cache_path, samples, meta={"report": report.to_dict(), "settings": settings})
-        report.cache_path = str(cache_path)
-    report.seconds = time.perf_counter() - start
-    return samples, report
+            for _ in range(scene.skipped_lanes):
+                report.skip("lane_under_2_points", f"{scene.path}: a lane polyline with fewer than 2 points left out")
+            samples.extend(got)
+            report.dropped_neighbours += dropped
+    return finish_split(samples, report, cache_path, settings, start)
 
 
 def _check_map(spec) -> bool:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 __all__ = ["LoadReport"]
@@ -38,6 +40,30 @@ class LoadReport:
         bucket = self.examples.setdefault(reason, [])
         if len(bucket) < self.max_examples:
             bucket.append(message)
+
+    @contextlib.contextmanager
+    def guard(self, strict: bool = False, fatal: tuple[type[BaseException], ...] = ()) -> Iterator[None]:
+        """The one skip rule of the vehicle loaders, around the work on one input::
+
+            for path in inputs:
+                with report.guard(strict, fatal=(DataRootError,)):
+                    samples += build(path)          # skipped as a whole when it raises
+
+        A :class:`~pns_plugin.data.errors.DataError` inside the block is counted under its ``reason``
+        (``"bad_format"`` when it has none) with its message, and the block is left; with ``strict``
+        it is re-raised instead. Exceptions of the ``fatal`` types (setup problems such as a missing
+        map file, or a pickle that tries to run code) and every non-data error always propagate.
+        """
+        from pns_plugin.data.errors import DataError
+
+        try:
+            yield
+        except fatal:
+            raise
+        except DataError as exc:
+            if strict:
+                raise
+            self.skip(getattr(exc, "reason", "bad_format"), str(exc))
 
     def to_dict(self) -> dict:
         return {
