@@ -1,4 +1,4 @@
-"""The ``pns`` command line: train, eval, params, adapters, demo, reproduce.
+"""The ``pns`` command line: train, eval, params, adapters, demo, plot-sample, reproduce.
 
 Every flag maps to one field of ``TrainConfig``, ``DataSpec``, ``PnSConfig`` or the backbone's
 constructor; ``pns train --help`` lists them with the published defaults.
@@ -128,6 +128,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="--ablation: seeds (default 0 1 2)")
     p.add_argument("--smoke", action="store_true", help="--ablation: every path in seconds on a tiny world")
 
+    p = sub.add_parser("plot-sample",
+                       help="draw one sample: lanes, target, neighbours; a checkpoint's modes and predecessors")
+    _add_data_args(p)
+    p.set_defaults(dataset=None)  # with --checkpoint and no --dataset: the checkpoint's data spec
+    g = p.add_argument_group("sample")
+    g.add_argument("--split", default="test", help="train, val or test")
+    g.add_argument("--index", type=int, default=0, help="sample (vehicle data) or scene (pedestrian data) in the split")
+    g.add_argument("--agent", type=int, default=None, help="scene data: the agent drawn as the target")
+    g.add_argument("--step", type=int, default=None, help="future step (1-based) of the top-K predecessors")
+    g.add_argument("--checkpoint", default=None,
+                   help="pns train checkpoint: draw its modes and PnS predecessors (its data spec unless --dataset)")
+    g.add_argument("--out", default=None, help="PNG to write (default plot_<dataset>_<split>_<index>.png)")
+
     for ep in _command_entry_points().values():
         p = sub.add_parser(ep.name, add_help=False, help=f"{ep.name} [args] (from {ep.value.partition(':')[0]})")
         p.add_argument("rest", nargs=argparse.REMAINDER, help=f"arguments passed to {ep.value}")
@@ -138,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
 #: ``main(argv: list[str]) -> int``. ``pns reproduce`` comes from this group (declared by the
 #: reproductions package), so the library never imports ``pns_reproductions`` itself.
 COMMANDS_GROUP = "pns_plugin.commands"
-_BUILTIN = ("train", "eval", "params", "adapters", "demo")
+_BUILTIN = ("train", "eval", "params", "adapters", "demo", "plot-sample")
 
 
 def _command_entry_points() -> dict:
@@ -307,6 +320,28 @@ def cmd_adapters(_: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plot_sample(args: argparse.Namespace) -> int:
+    """``pns plot-sample``: one sample drawn to a PNG (:func:`pns_plugin.apps.viz.plot_sample`); prints its path."""
+    from pns_plugin.apps.viz import plot_sample
+    from pns_plugin.core.errors import InputError
+
+    if args.dataset is None and args.checkpoint is None:
+        raise InputError("plot-sample needs --dataset or --checkpoint")
+    fields: dict[str, Any] = {}
+    if args.dataset is not None:  # else the checkpoint's DataSpec, whole
+        if args.map is not None:
+            fields["map"] = None if args.map == "none" else args.map
+        fields.update(subset=args.subset, protocol=args.protocol, min_agents=args.min_agents, rate_hz=args.rate_hz,
+                      limit=args.limit, targets=args.targets, nuscenes_version=args.nuscenes_version,
+                      world={"num_scenes": args.world_scenes} if args.world_scenes is not None else {})
+    out = args.out or f"plot_{args.dataset or 'checkpoint'}_{args.split}_{args.index}.png"
+    fig = plot_sample(args.dataset, out, split=args.split, index=args.index, checkpoint=args.checkpoint,
+                      agent=args.agent, step=None if args.step is None else args.step - 1, data_root=args.data_root,
+                      **fields)
+    print(fig.path)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """The ``pns`` entry point. Every error of the package (a :class:`~pns_plugin.core.errors.PnSError`:
     bad data, settings, checkpoints, unknown models) ends in one line, ``pns: error: <message>`` on
@@ -335,6 +370,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         from pns_plugin.apps.demo import run_demo_cli
 
         return run_demo_cli(args)
+    if args.command == "plot-sample":
+        return cmd_plot_sample(args)
     command = _command_entry_points().get(args.command)
     if command is None:
         raise AssertionError(args.command)

@@ -7,13 +7,17 @@ plain numpy arrays or torch tensors.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from pns_plugin.core.errors import InputError
+
+if TYPE_CHECKING:
+    from pns_plugin.apps.plot_sample import SampleFigure
 
 __all__ = [
     "plot_scene",
@@ -22,6 +26,8 @@ __all__ = [
     "save_figure",
     "new_figure",
     "plot_world_scene",
+    "plot_sample_panel",
+    "plot_sample",
 ]
 
 _SUCCESSOR = "#d62728"
@@ -400,3 +406,348 @@ def plot_world_scene(
     right.set_xlim(centre[0] - half, centre[0] + half)
     right.set_ylim(centre[1] - half, centre[1] + half)
     return save_figure(fig, path)
+
+
+# ---------------------------------------------------------------------------- one sample (pns plot-sample)
+_LANES = "#b4b4b4"
+_NEIGHBOURS = "#3f6f8f"
+_TRUE_PRED = "#2ca02c"
+
+
+def _runs(mask: np.ndarray) -> list[slice]:
+    """Contiguous runs of True in the 1-D bool ``mask`` as slices."""
+    runs, start = [], None
+    for i, m in enumerate(mask):
+        if m and start is None:
+            start = i
+        elif not m and start is not None:
+            runs.append(slice(start, i))
+            start = None
+    if start is not None:
+        runs.append(slice(start, len(mask)))
+    return runs
+
+
+def _track(ax, points: np.ndarray, mask: np.ndarray | None, **style) -> bool:
+    """Plot the valid runs of ``points [T, 2]`` (one legend entry at most); ``False`` if none is valid."""
+    mask = np.ones(len(points), bool) if mask is None else np.asarray(mask, bool)
+    label = style.pop("label", None)
+    drawn = False
+    for run in _runs(mask):
+        ax.plot(points[run, 0], points[run, 1], label=None if drawn else label, **style)
+        drawn = True
+    return drawn
+
+
+def plot_sample_panel(
+    ax,
+    history,
+    history_mask=None,
+    *,
+    target: int = 0,
+    future=None,
+    future_mask=None,
+    neighbour_futures=None,
+    lanes=None,
+    lane_mask=None,
+    lane_label: str = "lane centre lines",
+    modes=None,
+    mode_probs=None,
+    predecessors: Sequence[tuple[int, float]] | None = None,
+    step: int | None = None,
+    true_predecessor: int | None = None,
+    title: str | None = None,
+    focus_radius: float = 30.0,
+    min_half_width: float = 10.0,
+):
+    """Draw one sample: its lanes, the target's history and future, its neighbours, predicted modes and
+    the top predecessors at one future step. Every coordinate is in metres, in one frame.
+
+    Args:
+        ax: matplotlib Axes.
+        history: ``[A, T_h, 2]`` observed positions of every agent (the target is row ``target``).
+        history_mask: ``[A, T_h]`` bool valid observations (default: all valid).
+        target: row of the target in ``history``.
+        future: ``[T_f, 2]`` the target's ground-truth future, or ``None``.
+        future_mask: ``[T_f]`` bool valid future steps (default: all valid).
+        neighbour_futures: ``[A, T_f, 2]`` every agent's future (scene data), drawn faint, or ``None``.
+        lanes: ``[M, P, 2]`` lane (or road) centre-line points, or ``None``; ``lane_mask [M, P]``.
+        lane_label: legend entry of the lanes (say what they are: HD lanes, road centre lines …).
+        modes: ``[K, T_f, 2]`` predicted trajectories of the target; ``mode_probs [K]`` their
+            probabilities (the colour; uniform when ``None``).
+        predecessors: ``[(row, probability), ...]`` the predecessors chosen at future step ``step``.
+        step: 0-based future step of ``predecessors`` (marked on the future and the modes).
+        true_predecessor: row of the labelled (generated-data) predecessor at ``step``, or ``None``.
+        title: axes title.
+        focus_radius: neighbours whose last position lies within this distance (m) of the target's
+            are kept inside the view; the view is a square around the target and what it predicts,
+            at least ``2 · min_half_width`` metres wide.
+    Returns:
+        ``ax``.
+    """
+    hist = _np(history, "history", 3)
+    a, t_h = hist.shape[:2]
+    hmask = np.ones((a, t_h), bool) if history_mask is None else np.asarray(
+        history_mask.detach().cpu() if hasattr(history_mask, "detach") else history_mask, bool)
+    if hmask.shape != (a, t_h):
+        raise InputError(f"history_mask must have shape {(a, t_h)}, got {hmask.shape}")
+    if not 0 <= target < a:
+        raise InputError(f"target {target} out of range for {a} agents")
+    fut = _np(future, "future", 2)
+    fmask = None
+    if fut is not None:
+        fmask = np.ones(len(fut), bool) if future_mask is None else np.asarray(
+            future_mask.detach().cpu() if hasattr(future_mask, "detach") else future_mask, bool)
+    now = hist[target, -1] if hmask[target, -1] else hist[target][hmask[target]][-1]
+    focus = [hist[target][hmask[target]], now[None]]
+
+    # lanes: thin grey lines, one LineCollection
+    if lanes is not None:
+        from matplotlib.collections import LineCollection
+
+        ln = _np(lanes, "lanes", 3)
+        lm = np.ones(ln.shape[:2], bool) if lane_mask is None else np.asarray(
+            lane_mask.detach().cpu() if hasattr(lane_mask, "detach") else lane_mask, bool)
+        segments = [ln[m][run] for m in range(len(ln)) for run in _runs(lm[m]) if run.stop - run.start > 1]
+        if segments:
+            ax.add_collection(LineCollection(segments, colors=_LANES, linewidths=0.6, alpha=0.8, zorder=0))
+            ax.plot([], [], color=_LANES, lw=0.8, label=f"{lane_label} ({len(segments)} segments)")
+
+    # neighbours: lighter, history solid (future dotted where known)
+    first = True
+    for i in range(a):
+        if i == target or not hmask[i].any():
+            continue
+        drawn = _track(ax, hist[i], hmask[i], color=_NEIGHBOURS, lw=1.1, alpha=0.55, zorder=1,
+                       label="neighbours (history)" if first else None)
+        if drawn and hmask[i, -1]:
+            ax.scatter(hist[i, -1, 0], hist[i, -1, 1], color=_NEIGHBOURS, alpha=0.6, s=10, zorder=1)
+            if np.hypot(*(hist[i, -1] - now)) <= focus_radius:
+                focus.append(hist[i, -1][None])
+        first = first and not drawn
+    if neighbour_futures is not None:
+        nf = _np(neighbour_futures, "neighbour_futures", 3)
+        shown = False
+        for i in range(min(a, len(nf))):
+            if i == target or not hmask[i, -1]:
+                continue
+            line = np.concatenate([hist[i, -1:], nf[i]], axis=0)
+            ax.plot(line[:, 0], line[:, 1], color=_NEIGHBOURS, lw=0.8, ls=":", alpha=0.5, zorder=1,
+                    label=None if shown else "neighbours (future)")
+            shown = True
+
+    # predicted modes, coloured by probability
+    if modes is not None:
+        import matplotlib as mpl
+
+        m = _np(modes, "modes", 3)
+        probs = (_np(mode_probs, "mode_probs", 1) if mode_probs is not None
+                 else np.full(len(m), 1.0 / max(len(m), 1)))
+        if len(probs) != len(m):
+            raise InputError(f"mode_probs has {len(probs)} entries for {len(m)} modes")
+        cmap = mpl.colormaps["plasma"]
+        lo, hi = (float(probs.min()), float(probs.max())) if len(probs) else (0.0, 1.0)
+        if hi - lo < 1e-3:  # (nearly) uniform: one colour, a 0..max scale
+            lo = 0.0
+        norm = mpl.colors.Normalize(vmin=lo, vmax=max(hi, lo + 1e-6))
+        order = np.argsort(probs)  # most probable drawn last (on top)
+        labelled = set(order[::-1][:5].tolist())
+        for k in order:
+            colour = cmap(0.9 * norm(probs[k]))
+            line = np.concatenate([now[None], m[k]], axis=0)
+            ax.plot(line[:, 0], line[:, 1], color=colour, lw=1.3, alpha=0.9, zorder=3)
+            ax.scatter(m[k, -1, 0], m[k, -1, 1], color=colour, s=12, zorder=3)
+            if k in labelled:
+                ax.annotate(f"{float(probs[k]):.2f}", m[k, -1], textcoords="offset points", xytext=(4, 2),
+                            fontsize=7, color=colour, zorder=6)
+            if step is not None and 0 <= step < m.shape[1]:
+                ax.scatter(m[k, step, 0], m[k, step, 1], marker="|", color=colour, s=30, zorder=3)
+        if len(m):
+            ax.plot([], [], color=cmap(0.6), lw=1.3, label=f"{len(m)} predicted modes (colour, label = probability)")
+            sm = mpl.cm.ScalarMappable(norm=norm, cmap=mpl.colors.ListedColormap(cmap(np.linspace(0, 0.9, 256))))
+            ax.figure.colorbar(sm, ax=ax, fraction=0.04, pad=0.02, label="mode probability")
+        focus.append(m.reshape(-1, 2))
+
+    # top-K predecessors at the chosen step
+    for rank, (row, prob) in enumerate(predecessors or []):
+        row = int(row)
+        if not 0 <= row < a or not hmask[row].any():
+            continue
+        _track(ax, hist[row], hmask[row], color=_PREDECESSOR, lw=2.4, alpha=0.9, zorder=4,
+               label=None if rank else f"top-{len(predecessors)} predecessors (PnS)")
+        end = hist[row][hmask[row]][-1]
+        ax.scatter(end[0], end[1], color=_PREDECESSOR, s=22, zorder=4)
+        ax.annotate(f"#{row} p={float(prob):.2f}", end, textcoords="offset points", xytext=(6, 6 + 14 * rank),
+                    fontsize=8, color=_PREDECESSOR, zorder=6,
+                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": _PREDECESSOR, "alpha": 0.85})
+        focus.append(end[None])
+    if true_predecessor is not None and 0 <= int(true_predecessor) < a and hmask[int(true_predecessor)].any():
+        end = hist[int(true_predecessor)][hmask[int(true_predecessor)]][-1]
+        ax.scatter(end[0], end[1], s=160, facecolor="none", edgecolor=_TRUE_PRED, lw=1.6, zorder=5,
+                   label="labelled predecessor (generated data)")
+        focus.append(end[None])
+
+    # the target: history solid, future dashed
+    _track(ax, hist[target], hmask[target], color=_SUCCESSOR, lw=2.8, zorder=5, label="target (history)")
+    ax.scatter(now[0], now[1], color=_SUCCESSOR, s=34, zorder=6, edgecolor="k", linewidths=0.5)
+    if fut is not None and fmask.any():
+        pts = np.concatenate([now[None], fut], axis=0)
+        _track(ax, pts, np.r_[True, fmask], color=_SUCCESSOR, lw=1.8, ls="--", zorder=5, label="target (future)")
+        last = fut[fmask][-1]
+        ax.scatter(last[0], last[1], color=_SUCCESSOR, marker="x", s=40, zorder=6)
+        if step is not None and 0 <= step < len(fut) and fmask[step]:
+            ax.scatter(fut[step, 0], fut[step, 1], marker="D", s=36, facecolor="white", edgecolor=_SUCCESSOR,
+                       lw=1.4, zorder=6, label=f"future step {step + 1} (predecessors' step)")
+        focus.append(fut[fmask])
+
+    # a square view around what matters (equal axes, metres)
+    pts = np.concatenate([p.reshape(-1, 2) for p in focus if p.size], axis=0)
+    pts = pts[np.isfinite(pts).all(1)]
+    lo, hi = pts.min(0), pts.max(0)
+    centre = 0.5 * (lo + hi)
+    half = max(0.5 * float((hi - lo).max()) + 4.0, float(min_half_width))
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, alpha=0.25)
+    if title:
+        ax.set_title(title, fontsize=9)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=7, framealpha=0.85)
+    return ax
+
+
+def plot_sample(
+    dataset: str | None = None,
+    path: str | os.PathLike = "sample.png",
+    *,
+    split: str = "test",
+    index: int = 0,
+    checkpoint: str | os.PathLike | None = None,
+    agent: int | None = None,
+    step: int | None = None,
+    spec=None,
+    data_root: str | None = None,
+    **spec_fields,
+) -> SampleFigure:
+    """Draw sample ``index`` of ``split`` to the PNG ``path`` (written atomically): what ``pns plot-sample`` does.
+
+    Vehicle data (``VehicleBatch``) is drawn in the target frame (origin at the target's current
+    position, its heading along ``+y``) with its lanes; scene data (``SceneBatch``: ETH/UCY, the
+    generated world) in the dataset's own frame; both in metres with equal axes. Returns a
+    :class:`~pns_plugin.apps.plot_sample.SampleFigure`.
+
+    Args:
+        dataset: a dataset name; with ``checkpoint`` and no ``dataset`` (nor ``spec``), the data
+            spec is the checkpoint's.
+        path: the PNG to write.
+        split: ``train``, ``val`` or ``test``.
+        index: sample (vehicle data) or scene (scene data) index in the split.
+        checkpoint: a ``pns train`` checkpoint: its modes (coloured by probability) and, when PnS
+            is attached, the top-K predecessors of future step ``step`` are drawn.
+        agent: scene data: the row drawn as the target (default:
+            :func:`~pns_plugin.apps.plot_sample.scene_target`).
+        step: 0-based future step of the predecessors (default: the last).
+        spec: a ready :class:`~pns_plugin.data.spec.DataSpec` (in place of ``dataset`` + fields).
+        data_root: replaces the spec's data folder.
+        **spec_fields: other ``DataSpec`` fields (``map``, ``rate_hz``, ``subset``, ``limit`` …).
+    """
+    from pns_plugin.apps.plot_sample import SampleFigure, lane_label, load_model, load_sample, predict, scene_target
+    from pns_plugin.data.spec import DataSpec
+
+    model = model_spec = None
+    if checkpoint is not None:
+        model, model_spec, ckpt_data = load_model(checkpoint)
+        if spec is None and dataset is None:
+            spec = ckpt_data
+    if spec is None:
+        if dataset is None:
+            raise InputError("plot-sample needs --dataset (or a --checkpoint whose data spec is used)")
+        spec = DataSpec(dataset, **{"batch_size": 1, **spec_fields})
+    if data_root is not None:
+        spec = dataclasses.replace(spec, data_root=data_root)
+    spec = dataclasses.replace(spec, batch_size=1, num_workers=0)
+    wants = {"gatraj": "scene", "laformer": "vehicle"}.get(model_spec.backbone) if model_spec else None
+    if wants is not None and wants != spec.kind:
+        data_kind = "pedestrian scene data (eth_ucy, world)" if wants == "scene" else \
+            "target-centric vehicle data (argoverse1, argoverse2, av2_sensor, nuscenes_scenarionet, world_targets)"
+        raise InputError(f"the checkpoint's {model_spec.label} runs on {data_kind}, not {spec.dataset}")
+    batch, n = load_sample(spec, split, index)
+    if step is not None and step < 0:
+        raise InputError(f"--step must be >= 1, got {step + 1}")
+
+    scene = spec.kind == "scene"
+    if scene:
+        target = scene_target(batch) if agent is None else int(agent)
+        if not 0 <= target < batch.num_agents:
+            raise InputError(f"--agent {target} is out of range: the scene has {batch.num_agents} agents, "
+                             f"valid 0..{batch.num_agents - 1}")
+        hist, hmask = batch.obs.numpy(), None
+        fut_all = batch.future.numpy()
+        fut, fmask, t_f = fut_all[target], None, batch.pred_len
+        lanes = lane_mask = None
+        sample_id = (batch.scene_ids or [f"scene {index}"])[0]
+        frame = "dataset frame (world coordinates)"
+        true_ids = batch.predecessor_ids[target].numpy() if batch.predecessor_ids is not None else None
+    else:
+        target = 0
+        hist, hmask = batch.agents[0].numpy(), batch.agent_mask[0].numpy()
+        fut, fmask, fut_all = batch.future[0].numpy(), batch.future_mask[0].numpy(), None
+        t_f = fut.shape[0]
+        lanes = None if batch.lanes is None else batch.lanes[0].numpy()
+        lane_mask = None if batch.lane_mask is None else batch.lane_mask[0].numpy()
+        sample_id = batch.sample_ids[0]
+        frame = "target frame, +y = heading"
+        true_ids = None
+        if batch.predecessor_ids is not None:  # pool index b·A + row with b = 0
+            true_ids = batch.predecessor_ids[0].numpy()
+    t = (t_f - 1) if step is None else int(step)
+    if not 0 <= t < t_f:
+        raise InputError(f"--step {t + 1} is out of range: the future has {t_f} steps, valid 1..{t_f}")
+
+    modes = probs = None
+    preds: list[tuple[int, float]] = []
+    model_line = ""
+    if model is not None:
+        pred = predict(model, batch, target, top_k=(model_spec.pns or {}).get("top_k"))
+        modes, probs = pred["modes"], pred["probs"]
+        model_line = f"{model_spec.label}: {len(modes)} modes"
+        if pred["pred_rows"] is not None:
+            preds = [(int(r), float(p)) for r, p in zip(pred["pred_rows"][t], pred["pred_probs"][t]) if r >= 0]
+            model_line += f"; PnS top-{len(pred['pred_rows'][t])} predecessors at future step {t + 1}"
+            if not preds:
+                model_line += " (no candidate)"
+    true_pred = None
+    if true_ids is not None and int(true_ids[t]) >= 0:
+        true_pred = int(true_ids[t])
+
+    num_lanes = 0
+    if lanes is not None and lane_mask is not None:
+        num_lanes = int(lane_mask.any(-1).sum())
+    neighbours = int((hmask.any(-1).sum() - 1) if hmask is not None else hist.shape[0] - 1)
+    dt = getattr(batch, "dt", None)
+    horizon = f"{hist.shape[1]} + {t_f} steps" + (f" at {1 / dt:g} Hz" if dt else "")
+    map_part = ""
+    if not scene:
+        map_part = f", {num_lanes} {'road segments' if spec.map == 'osm_navmap' else 'lane segments'}" \
+            if lanes is not None else ", no map"
+    title = (f"{spec.dataset} {split} #{index}: {sample_id}\n"
+             f"{frame}; metres; {horizon}; {neighbours} {'neighbour' if neighbours == 1 else 'neighbours'}{map_part}")
+    if model_line:
+        title += f"\n{model_line}"
+    fig, ax = new_figure(size=(7.5, 7.5))
+    plot_sample_panel(
+        ax, hist, hmask, target=target, future=fut, future_mask=fmask, neighbour_futures=fut_all,
+        lanes=lanes, lane_mask=lane_mask, lane_label=lane_label(spec), modes=modes, mode_probs=probs,
+        predecessors=preds, step=t if (preds or modes is not None or true_pred is not None) else None,
+        true_predecessor=true_pred, title=title, min_half_width=8.0 if scene else 25.0,
+    )
+    out = save_figure(fig, path)
+    return SampleFigure(
+        path=out, dataset=spec.dataset, split=split, index=int(index), sample_id=str(sample_id), num_samples=n,
+        kind=spec.kind, target=target, frame=frame, num_lanes=num_lanes,
+        model=None if model_spec is None else model_spec.label,
+        mode_probs=[] if probs is None else [float(p) for p in probs], predecessors=preds, step=t,
+    )
