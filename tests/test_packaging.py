@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
+
+import pytest
+
+tomllib = pytest.importorskip("tomllib", reason="tomllib is in the standard library from Python 3.11")
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = {"pns_plugin": "pns_plugin", "pns_backbones": "backbones", "pns_adapters": "adapters",

@@ -276,7 +276,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     loader = build_loader(data, args.split, train=False)
     metrics = evaluate(model, loader, ks, args.rule, device, progress=True)
     card = protocol_card(data, loader, args.split, args.rule, ks)
-    card.update(model=run_label(spec, data), checkpoint=str(args.checkpoint), epoch=payload.get("epoch"), device=str(device))
+    card.update(model=run_label(spec, data), checkpoint=str(args.checkpoint), epoch=payload.get("epoch"),
+                device=str(device))
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_{args.split}.json")
     atomic_write_bytes(out, json.dumps({"metrics": metrics, "protocol_card": card}, indent=2, default=str).encode())
     print(f"{run_label(spec, data)}  {_data_label(data)} {args.split}  ({card.get('best_of_k_rule')})")

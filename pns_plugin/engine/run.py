@@ -1,4 +1,4 @@
-"""``run_training``: build the data, the model and the trainer from three specs, train, evaluate, write the run folder."""
+"""``run_training``: data, model and trainer from three specs; train, evaluate, write the run folder."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The one cache-folder rule of the package: an explicit folder, else ``$PNS_CACHE_DIR``, else ``~/.cache/pns_plugin``."""
+"""The package's one cache-folder rule: a given folder, else ``$PNS_CACHE_DIR``, else ``~/.cache/pns_plugin``."""
 
 from __future__ import annotations
 

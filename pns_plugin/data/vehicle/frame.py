@@ -8,7 +8,10 @@ import numpy as np
 
 from pns_plugin.core.errors import InputError
 
-__all__ = ["rotation_matrix", "wrap_angle", "circular_mean", "target_heading", "target_frame", "to_target_frame", "from_target_frame", "DEFAULT_MIN_DISPLACEMENT"]
+__all__ = [
+    "rotation_matrix", "wrap_angle", "circular_mean", "target_heading", "target_frame", "to_target_frame",
+    "from_target_frame", "DEFAULT_MIN_DISPLACEMENT",
+]
 
 #: Displacements shorter than this (metres) are ignored when the heading is estimated from motion.
 DEFAULT_MIN_DISPLACEMENT = 0.1
