@@ -28,6 +28,7 @@ from pns_backbones.common.recurrent import (
     lstm_input_gates,
     lstm_rollout,
     lstm_rollout_,
+    lstm_weights,
 )
 from pns_backbones.gatraj import GATraj, LaplaceMDNDecoder
 from pns_backbones.laformer import LAformer
@@ -212,12 +213,12 @@ def test_lstm_rollouts_equal_nn_lstm_on_the_expanded_input():
     h_rows, c_rows = h0.repeat_interleave(group, 0), c0.repeat_interleave(group, 0)
     expected, _ = lstm(x[:, None].expand(-1, steps, -1), (h_rows[None], c_rows[None]))
     with torch.no_grad():
-        fast = lstm_rollout_(lstm, x, h0, c0, steps, group=group)
-    grad = lstm_rollout(lstm_input_gates(lstm, x), h_rows, c_rows, lstm.weight_hh_l0, steps)
+        fast = lstm_rollout_(lstm_weights(lstm), x, h0, c0, steps, group=group)
+    grad = lstm_rollout(lstm_input_gates(lstm_weights(lstm), x), h_rows, c_rows, lstm.weight_hh_l0, steps)
     torch.testing.assert_close(fast.transpose(0, 1), expected, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(grad.transpose(0, 1), expected, rtol=1e-5, atol=1e-6)
     with pytest.raises(RuntimeError, match="no_grad"):
-        lstm_rollout_(lstm, x, h0, c0, steps, group=group)
+        lstm_rollout_(lstm_weights(lstm), x, h0, c0, steps, group=group)
 
 
 @pytest.mark.parametrize("constant", [False, True])
@@ -262,3 +263,29 @@ def test_masked_gru_equals_packed_sequences_including_gaps_and_empty_rows():
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(grads[0], grads[1], rtol=1e-4, atol=1e-6)
     assert outs[0][0][2].abs().sum() == 0 and outs[0][1][2].abs().sum() == 0
+
+
+@pytest.mark.parametrize("published", [False, True])
+def test_interaction_chunks_over_edges_between_receivers(monkeypatch, published):
+    """Inference computes the messages a few edges at a time, cutting only between receivers (so the
+    attention over each receiver's neighbours is unchanged), for edges in any order."""
+    import pns_backbones.gatraj.interaction as interaction
+    from pns_backbones.common.neighbors import box_graph
+    from pns_backbones.gatraj import GATrajInteraction
+
+    torch.manual_seed(0)
+    n = 40
+    pos = torch.rand(n, 2) * 15
+    batch = torch.repeat_interleave(torch.arange(3), torch.tensor([25, 10, 5]))
+    edge_index = box_graph(pos, batch, 10.0)
+    edge_index = edge_index[:, torch.randperm(edge_index.shape[1])]  # not in receiver order
+    h, c = torch.randn(n, 64), torch.randn(n, 64)
+    module = GATrajInteraction(64, 2, published_attention=published).eval()
+    with torch.no_grad():
+        whole = module(h, c, pos, edge_index, batch, 3, return_attention=True)
+        monkeypatch.setattr(interaction, "EDGE_CHUNK", 37)
+        chunked = module(h, c, pos, edge_index, batch, 3, return_attention=True)
+    for a, b in zip(whole[:2], chunked[:2]):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    for a, b in zip(whole[2], chunked[2]):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)

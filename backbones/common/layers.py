@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pns_backbones.common.recurrent import LSTM
 from torch import Tensor, nn
 
 __all__ = ["MLP", "init_weights"]
@@ -45,8 +46,9 @@ def init_weights(module: nn.Module) -> None:
     elif isinstance(module, nn.LayerNorm):
         nn.init.ones_(module.weight)
         nn.init.zeros_(module.bias)
-    elif isinstance(module, (nn.LSTM, nn.GRU)):
-        gates = 4 if isinstance(module, nn.LSTM) else 3
+    elif isinstance(module, (nn.LSTM, nn.GRU, LSTM)):
+        lstm = isinstance(module, (nn.LSTM, LSTM))
+        gates = 4 if lstm else 3
         for name, param in module.named_parameters():
             if "weight_ih" in name:
                 for chunk in param.chunk(gates, 0):
@@ -58,5 +60,5 @@ def init_weights(module: nn.Module) -> None:
                 nn.init.zeros_(param)
             elif "bias_hh" in name:
                 nn.init.zeros_(param)
-                if isinstance(module, nn.LSTM):
+                if lstm:
                     nn.init.ones_(param.chunk(4, 0)[1])

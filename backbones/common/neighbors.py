@@ -9,6 +9,9 @@ Edge convention (PyG, ``flow="source_to_target"``): ``edge_index[0]`` is the sou
 neighbour), ``edge_index[1]`` the target ``i``; messages flow ``j → i``. Pairs never cross scenes.
 The grid version returns the edges sorted by ``(target, source)``.
 
+Both graph builders are excluded from ``torch.compile`` (:func:`torch.compiler.disable`): the number of
+pairs depends on the data at every stage, so tracing them would only split the caller's graph many times.
+
 The grid: agents are hashed into square cells of side ``≥`` the search distance, sorted by
 ``(scene, cell)``; for each agent the 9 cells around its own are looked up with ``searchsorted``,
 the candidate pairs expanded, and the exact test applied. Memory and time grow with the number of
@@ -150,6 +153,7 @@ def _filtered_graph(pos: Tensor, batch: Tensor, cell: float, keep_fn, max_pairs:
 CHUNK_PAIRS = 1 << 20
 
 
+@torch.compiler.disable  # data-dependent sizes throughout: one graph break instead of ten
 def box_graph(pos: Tensor, batch: Tensor | None = None, half_width: float = 10.0, loop: bool = False) -> Tensor:
     """Pairs of agents of the same scene inside an axis-aligned square (L∞ ball), boundary included.
 
@@ -193,6 +197,7 @@ def _pyg_radius_available() -> bool:
     return any(bool(getattr(pyg_typing, flag, False)) for flag in flags)
 
 
+@torch.compiler.disable  # data-dependent sizes throughout: one graph break instead of ten
 def radius_graph(
     pos: Tensor,
     r: float,

@@ -27,7 +27,8 @@ import torch
 from torch import Tensor, nn
 
 __all__ = [
-    "lstm_input_gates", "lstm_rollout", "lstm_rollout_", "gru_input_gates", "gru_recurrence", "gru_layers",
+    "LSTM", "lstm_weights", "lstm_input_gates", "lstm_rollout", "lstm_rollout_", "gru_input_gates",
+    "gru_recurrence", "gru_layers",
 ]
 
 
@@ -37,33 +38,53 @@ def _no_autograd(*tensors: Tensor) -> None:
 
 
 # --------------------------------------------------------------------------------------------- LSTM
-def lstm_input_gates(lstm: nn.LSTM, x: Tensor) -> Tensor:
-    """``[..., 4D]`` = ``x W_ih^T + b_ih + b_hh`` of layer 0 for a constant input ``x [..., D_in]``."""
-    return torch.nn.functional.linear(x, lstm.weight_ih_l0, lstm.bias_ih_l0 + lstm.bias_hh_l0)
+def lstm_weights(lstm: nn.Module) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Layer 0 of ``lstm`` as ``(weight_ih [4D, D_in], weight_hh [4D, D], bias_ih [4D], bias_hh [4D])``.
+
+    The roll-outs take tensors rather than the module, so ``torch.compile`` can trace them (Dynamo does
+    not trace ``nn.LSTM`` itself).
+    """
+    return lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0
 
 
-def lstm_rollout(gates_in: Tensor, h0: Tensor, c0: Tensor, weight_hh: Tensor, steps: int) -> Tensor:
-    """``T`` LSTM steps with a constant input (autograd-friendly).
+def lstm_input_gates(weights: tuple[Tensor, Tensor, Tensor, Tensor], x: Tensor) -> Tensor:
+    """``[..., 4D]`` = ``x W_ih^T + b_ih + b_hh`` for a constant input ``x [..., D_in]`` (``weights``:
+    :func:`lstm_weights`).
+
+    The two biases are added one after the other, not summed first: under ``torch.compile`` the
+    gradients of ``b_ih + b_hh`` come back as one tensor shared by both parameters, and an in-place
+    gradient clip then scales it twice.
+    """
+    return torch.nn.functional.linear(x, weights[0], weights[2]) + weights[3]
+
+
+def lstm_rollout(gates_in: Tensor, h0: Tensor, c0: Tensor, weight_hh: Tensor, steps: int | None = None,
+                 final_cell: bool = False) -> Tensor | tuple[Tensor, Tensor]:
+    """``T`` LSTM steps (autograd-friendly) given the input gates.
 
     Args:
-        gates_in: ``[R, 4D]`` input gates (:func:`lstm_input_gates`; both biases included).
+        gates_in: ``[R, 4D]`` a constant input's gates (:func:`lstm_input_gates`; both biases included)
+            or ``[T, R, 4D]`` one per step.
         h0, c0: ``[R, D]`` initial state.
-        weight_hh: ``[4D, D]`` the recurrent weight (``lstm.weight_hh_l0``).
-        steps: ``T``.
+        weight_hh: ``[4D, D]`` the recurrent weight (``weight_hh_l0``).
+        steps: ``T`` (required for a constant input).
+        final_cell: also return the last cell state ``c_T [R, D]``.
 
     Returns:
-        ``[T, R, D]`` hidden states (the LSTM's output sequence, time-major).
+        ``[T, R, D]`` hidden states (the LSTM's output sequence, time-major), and ``c_T`` when asked.
     """
+    steps = gates_in.shape[0] if gates_in.dim() == 3 else int(steps)
     d = h0.shape[-1]
     w = weight_hh.t().contiguous()
     h, c, out = h0, c0, []
-    for _ in range(steps):
-        g = torch.addmm(gates_in, h, w)
+    for t in range(steps):
+        g = torch.addmm(gates_in if gates_in.dim() == 2 else gates_in[t], h, w)
         i, f = torch.sigmoid(g[:, :d]), torch.sigmoid(g[:, d : 2 * d])
         c = f * c + i * torch.tanh(g[:, 2 * d : 3 * d])
         h = torch.sigmoid(g[:, 3 * d :]) * torch.tanh(c)
         out.append(h)
-    return torch.stack(out, dim=0)
+    out = torch.stack(out, dim=0)
+    return (out, c) if final_cell else out
 
 
 def _ifog(x: Tensor, d: int) -> Tensor:
@@ -71,7 +92,8 @@ def _ifog(x: Tensor, d: int) -> Tensor:
     return torch.cat([x[: 2 * d], x[3 * d :], x[2 * d : 3 * d]])
 
 
-def lstm_rollout_(lstm: nn.LSTM, x: Tensor, h0: Tensor, c0: Tensor, steps: int, group: int = 1) -> Tensor:
+def lstm_rollout_(weights: tuple[Tensor, Tensor, Tensor], x: Tensor, h0: Tensor, c0: Tensor, steps: int,
+                  group: int = 1) -> Tensor:
     """In-place LSTM roll-out with a constant input (no autograd), with shared initial states.
 
     The gates are reordered to ``i, f, o, g`` (one sigmoid over three gates, one tanh) and the
@@ -79,7 +101,7 @@ def lstm_rollout_(lstm: nn.LSTM, x: Tensor, h0: Tensor, c0: Tensor, steps: int, 
     in-place element-wise passes.
 
     Args:
-        lstm: the ``nn.LSTM`` whose layer-0 weights are used.
+        weights: :func:`lstm_weights`.
         x: ``[R, D_in]`` the constant input of each row.
         h0, c0: ``[R / group, D]``: row ``r`` of the roll-out starts from state ``r // group`` (GATraj's
             20 modes of one agent share its state), so the first step's recurrent product is computed
@@ -90,13 +112,14 @@ def lstm_rollout_(lstm: nn.LSTM, x: Tensor, h0: Tensor, c0: Tensor, steps: int, 
     Returns:
         ``[T, R, D]``.
     """
-    _no_autograd(x, h0, c0, lstm.weight_hh_l0)
+    weight_ih, weight_hh, bias_ih, bias_hh = weights
+    _no_autograd(x, h0, c0, weight_hh)
     r, d = x.shape[0], h0.shape[-1]
     out = x.new_empty(steps, r, d)
     if steps == 0 or r == 0:
         return out
-    w = _ifog(lstm.weight_hh_l0, d).t().contiguous()  # [D, 4D]
-    gates_in = torch.addmm(_ifog(lstm.bias_ih_l0 + lstm.bias_hh_l0, d), x, _ifog(lstm.weight_ih_l0, d).t())
+    w = _ifog(weight_hh, d).t().contiguous()  # [D, 4D]
+    gates_in = torch.addmm(_ifog(bias_ih + bias_hh, d), x, _ifog(weight_ih, d).t())
     g = (gates_in.view(-1, group, 4 * d) + (h0 @ w)[:, None]).view(r, 4 * d)
     c = c0.repeat_interleave(group, dim=0) if group > 1 else c0.clone()  # always a copy (updated in place)
     tanh_c = torch.empty_like(c)
@@ -108,6 +131,53 @@ def lstm_rollout_(lstm: nn.LSTM, x: Tensor, h0: Tensor, c0: Tensor, steps: int, 
         c.mul_(g[:, d : 2 * d]).addcmul_(g[:, :d], g[:, 3 * d :])
         torch.mul(g[:, 2 * d : 3 * d], torch.tanh(c, out=tanh_c), out=out[t])
     return out
+
+
+class LSTM(nn.Module):
+    """A one-layer, batch-first LSTM that ``torch.compile`` can trace; otherwise exactly ``nn.LSTM``.
+
+    Dynamo does not trace ``nn.LSTM`` (every access to one is a graph break). This module has the same
+    parameters (``weight_ih_l0 [4H, D_in]``, ``weight_hh_l0 [4H, H]``, ``bias_ih_l0``, ``bias_hh_l0``
+    ``[4H]``: same names, order and default initialisation, so state dicts and seeded models are
+    unchanged), the same call (``lstm(x [B, T, D_in], (h0, c0) [1, B, H]) → (out [B, T, H], (h_n, c_n))``)
+    and in eager mode the same kernel (``torch.lstm``, as ``nn.LSTM``); under ``torch.compile`` it runs
+    the step loop of :func:`lstm_rollout` instead.
+
+    Args:
+        input_size: ``D_in``.
+        hidden_size: ``H``.
+    """
+
+    def __init__(self, input_size: int, hidden_size: int) -> None:
+        super().__init__()
+        self.input_size, self.hidden_size = input_size, hidden_size
+        self.weight_ih_l0 = nn.Parameter(torch.empty(4 * hidden_size, input_size))
+        self.weight_hh_l0 = nn.Parameter(torch.empty(4 * hidden_size, hidden_size))
+        self.bias_ih_l0 = nn.Parameter(torch.empty(4 * hidden_size))
+        self.bias_hh_l0 = nn.Parameter(torch.empty(4 * hidden_size))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """``nn.LSTM``'s default: every parameter ``U(−1/√H, 1/√H)``, in parameter order."""
+        bound = 1.0 / self.hidden_size**0.5 if self.hidden_size > 0 else 0.0
+        for weight in self.parameters():
+            nn.init.uniform_(weight, -bound, bound)
+
+    def forward(self, x: Tensor, state: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, tuple[Tensor, Tensor]]:
+        b, h_size = x.shape[0], self.hidden_size
+        if state is None:
+            zeros = x.new_zeros(1, b, h_size)
+            state = (zeros, zeros)
+        if torch.compiler.is_compiling():
+            gates = lstm_input_gates(lstm_weights(self), x.transpose(0, 1))  # [T, B, 4H]
+            out, c_n = lstm_rollout(gates, state[0][0], state[1][0], self.weight_hh_l0, final_cell=True)  # [T, B, H]
+            return out.transpose(0, 1), (out[-1][None], c_n[None])
+        weights = (self.weight_ih_l0, self.weight_hh_l0, self.bias_ih_l0, self.bias_hh_l0)
+        out, h_n, c_n = torch.lstm(x, state, weights, True, 1, 0.0, self.training, False, True)
+        return out, (h_n, c_n)
+
+    def extra_repr(self) -> str:
+        return f"{self.input_size}, {self.hidden_size}, batch_first=True"
 
 
 # --------------------------------------------------------------------------------------------- GRU

@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from pns_backbones.common import MLP, init_weights
 from pns_backbones.common.laplace import best_mode
-from pns_backbones.common.recurrent import lstm_input_gates, lstm_rollout, lstm_rollout_
+from pns_backbones.common.recurrent import LSTM, lstm_input_gates, lstm_rollout, lstm_rollout_, lstm_weights
 from torch import Tensor, nn
 
 __all__ = ["LaplaceMDNDecoder", "MDNPrediction", "DECODER_CHUNK_ROWS"]
@@ -77,7 +77,7 @@ class LaplaceMDNDecoder(nn.Module):
         super().__init__()
         self.hidden_dim, self.num_modes, self.pred_len, self.min_scale = hidden_dim, num_modes, pred_len, min_scale
         self.mode_proj = MLP(hidden_dim, num_modes * hidden_dim)  # multihead_proj_global
-        self.lstm = nn.LSTM(hidden_dim, hidden_dim, batch_first=True)
+        self.lstm = LSTM(hidden_dim, hidden_dim)  # nn.LSTM that torch.compile can trace
         self.loc = MLP(hidden_dim, 2, hidden_dim=hidden_dim)
         self.scale = MLP(hidden_dim, 2, hidden_dim=hidden_dim)
         self.pi = nn.Sequential(MLP(2 * hidden_dim, hidden_dim), MLP(hidden_dim, 1, hidden_dim=hidden_dim))
@@ -91,7 +91,8 @@ class LaplaceMDNDecoder(nn.Module):
         n, m, d = h.shape[0], self.num_modes, self.hidden_dim
         mode = self.mode_proj(x_encoded).view(n, m, d)  # [N, M, D]
         pi = self.pi(torch.cat([h[:, None].expand(n, m, d), mode], dim=-1)).squeeze(-1)  # [N, M]
-        if not (torch.is_grad_enabled() and any(t.requires_grad for t in (mode, h, c, self.lstm.weight_hh_l0))):
+        tracked = mode.requires_grad or h.requires_grad or c.requires_grad or self.lstm.weight_hh_l0.requires_grad
+        if not (torch.is_grad_enabled() and tracked):
             return MDNPrediction(*self._rollout_no_grad(mode, h, c), pi)
         if target is None:
             return MDNPrediction(*self._rollout_dense(mode, h, c), pi)
@@ -99,8 +100,8 @@ class LaplaceMDNDecoder(nn.Module):
             loc, scale = self._rollout_no_grad(mode, h, c)
             best = best_mode(loc, target, target_mask)  # [N], the mode the NLL of mdn_loss reads
         idx = torch.arange(n, device=h.device)
-        out = lstm_rollout(lstm_input_gates(self.lstm, mode[idx, best]), h, c, self.lstm.weight_hh_l0,
-                           self.pred_len)  # [T_f, N, D]
+        weights = lstm_weights(self.lstm)
+        out = lstm_rollout(lstm_input_gates(weights, mode[idx, best]), h, c, weights[1], self.pred_len)  # [T_f, N, D]
         loc_best = self.loc(out).transpose(0, 1)  # [N, T_f, 2]
         scale_best = self._scale(out).transpose(0, 1)
         loc = loc.index_put((idx, best), loc_best - loc_best.detach(), accumulate=True)
@@ -116,10 +117,11 @@ class LaplaceMDNDecoder(nn.Module):
         loc, scale = h.new_empty(n, m, t, 2), h.new_empty(n, m, t, 2)
         per_chunk = max(DECODER_CHUNK_ROWS // max(m, 1), 1)
         with torch.no_grad():
+            weights = lstm_weights(self.lstm)
             rows = mode.reshape(n * m, d)  # agent-major
             for a0 in range(0, n, per_chunk):
                 a1 = min(a0 + per_chunk, n)
-                out = lstm_rollout_(self.lstm, rows[a0 * m : a1 * m], h[a0:a1], c[a0:a1], t, group=m)  # [T_f, r, D]
+                out = lstm_rollout_(weights, rows[a0 * m : a1 * m], h[a0:a1], c[a0:a1], t, group=m)  # [T_f, r, D]
                 loc[a0:a1] = self.loc(out).transpose(0, 1).reshape(a1 - a0, m, t, 2)
                 scale[a0:a1] = self._scale(out).transpose(0, 1).reshape(a1 - a0, m, t, 2)
         return loc, scale

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pns_backbones.common import MLP
+from pns_backbones.common.recurrent import LSTM
 from torch import Tensor, nn
 
 __all__ = ["TemporalEncoder"]
@@ -49,14 +50,14 @@ class TemporalEncoder(nn.Module):
             hidden_dim, num_heads, dim_feedforward=hidden_dim, dropout=dropout, batch_first=True
         )
         self.transformer = nn.TransformerEncoder(layer, num_layers, enable_nested_tensor=False)
-        self.lstm = nn.LSTM(hidden_dim, hidden_dim, batch_first=True)
+        self.lstm = LSTM(hidden_dim, hidden_dim)  # nn.LSTM that torch.compile can trace
         self.output_mlp = MLP(hidden_dim, hidden_dim)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
         """PyTorch default init everywhere (as the official ``basemodel``), Kaiming for the conv."""
         for module in self.modules():
-            if module is not self and isinstance(module, (nn.Linear, nn.LayerNorm, nn.LSTM)):
+            if module is not self and isinstance(module, (nn.Linear, nn.LayerNorm, LSTM)):
                 module.reset_parameters()
         for module in self.modules():
             if isinstance(module, nn.MultiheadAttention):

@@ -13,6 +13,8 @@ __all__ = ["SceneGraph", "StateRefinementLayer", "GATrajInteraction", "published
 
 #: The official code's fill value for masked attention logits (``Pos[Pos == 0] = -10000``).
 PUBLISHED_MASK_LOGIT = -10000.0
+#: Without autograd (inference), messages are computed this many edges at a time (bounded memory).
+EDGE_CHUNK = 1 << 17
 
 
 class SceneGraph(nn.Module):
@@ -102,6 +104,10 @@ class StateRefinementLayer(MessagePassing):
 
     Initialisation: PyTorch defaults (as in the official ``basemodel``).
 
+    Memory: without autograd (inference) and with more than :data:`EDGE_CHUNK` edges the messages are
+    computed chunk by chunk, the chunks cut between receivers (same result; bounded ``[E, 3D]``
+    temporaries for crowds of thousands of agents).
+
     Args:
         hidden_dim: width ``D``.
         published_attention: reproduce the published (degenerate) attention, see above.
@@ -143,16 +149,50 @@ class StateRefinementLayer(MessagePassing):
             raise ValueError("StateRefinementLayer(published_attention=True) needs scene_size [N]")
         if scene_size is None:
             scene_size = h.new_zeros(h.shape[0])
-        message_sum = self.propagate(edge_index, h=h, pos=pos, scene_size=scene_size)
+        weight = self.gate.net[0].weight
+        tracked = torch.is_grad_enabled() and (h.requires_grad or c.requires_grad or weight.requires_grad)
+        if not tracked and edge_index.shape[1] > EDGE_CHUNK:
+            message_sum, alpha = self._chunked_messages(h, pos, edge_index, scene_size)
+        else:
+            message_sum = self.propagate(edge_index, h=h, pos=pos, scene_size=scene_size)
+            alpha, self._alpha = self._alpha, None
         new_c = self.update_mlp(message_sum) + c
         new_h = h + torch.tanh(new_c)
         if active is not None:
             keep = active[:, None]
             new_h, new_c = torch.where(keep, new_h, h), torch.where(keep, new_c, c)
-        alpha, self._alpha = self._alpha, None
         if return_attention:
             return new_h, new_c, alpha
         return new_h, new_c
+
+    def _chunked_messages(self, h: Tensor, pos: Tensor, edge_index: Tensor,
+                          scene_size: Tensor) -> tuple[Tensor, Tensor]:
+        """``Σ_j a_ij g_ij ⊙ h_j [N, D]`` and ``a [E]`` without autograd, :data:`EDGE_CHUNK` edges at a time.
+
+        The chunks are cut between receivers (edges grouped by receiver, a stable sort when the edge
+        list is not already in receiver order), so each receiver's attention is normalised over all of
+        its neighbours exactly as in one pass; only the temporary per-edge tensors (``[E, 3D]`` and
+        friends, gigabytes for a 10,000-agent crowd) are bounded.
+        """
+        receiver = edge_index[1]
+        order = None
+        if bool((receiver[1:] < receiver[:-1]).any()):
+            order = torch.argsort(receiver, stable=True)
+            edge_index, receiver = edge_index[:, order], receiver[order]
+        e = receiver.numel()
+        # cut points: the first edge of a receiver at or after every multiple of EDGE_CHUNK
+        starts = torch.searchsorted(receiver, receiver[torch.arange(0, e, EDGE_CHUNK, device=receiver.device)])
+        cuts = sorted(set(starts.tolist()) | {e})
+        message_sum = h.new_zeros(h.shape)
+        alphas = []
+        for e0, e1 in zip(cuts[:-1], cuts[1:]):
+            message_sum += self.propagate(edge_index[:, e0:e1], h=h, pos=pos, scene_size=scene_size, size=None)
+            alphas.append(self._alpha)
+            self._alpha = None
+        alpha = torch.cat(alphas) if alphas else h.new_zeros(0)
+        if order is not None:
+            alpha = torch.empty_like(alpha).index_copy_(0, order, alpha)
+        return message_sum, alpha
 
     def message(
         self, h_i: Tensor, h_j: Tensor, pos_i: Tensor, pos_j: Tensor, scene_size_i: Tensor, index: Tensor,

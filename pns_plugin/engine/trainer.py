@@ -38,7 +38,7 @@ from pns_plugin.engine.distributed import (
 from pns_plugin.engine.runtime import resolve_device, seed_everything, step_seed
 from pns_plugin.utils.atomic import atomic_write_bytes
 
-__all__ = ["Trainer"]
+__all__ = ["Trainer", "compile_training_forward"]
 
 
 @dataclass
@@ -86,6 +86,12 @@ class Trainer:
         if self.world_size > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.net = nn.parallel.DistributedDataParallel(self.model, device_ids=ids, find_unused_parameters=True)
+        # ``compile``: the training forward (and the loss the model computes in it) runs through
+        # torch.compile; AOTAutograd compiles the matching backward. Evaluation, checkpoints and the
+        # optimiser keep using the eager module (the compiled one shares its parameters).
+        self.step_net: nn.Module = self.net
+        if cfg.compile:
+            self.step_net = compile_training_forward(self.net)
         self.epoch, self.step, self.step_in_epoch = 0, 0, 0
         self.history: list[dict[str, Any]] = []
         # Running sums of the current epoch's logged step values on this rank, and the (already
@@ -217,12 +223,14 @@ class Trainer:
         torch.manual_seed(step_seed(self.config.seed, self.step, self.rank))
         if self.transform is not None:
             batch = self.transform(batch)
-        out = self.net(batch)
+        out = self.step_net(batch)
         loss = out["loss"]
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite training loss {float(loss)} at epoch {self.epoch} step {self.step}")
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        if self.step_net is not self.net:
+            _unalias_grads(self.model.parameters())
         if self.config.clip:
             nn.utils.clip_grad_norm_(self.model.parameters(), self.config.clip)
         self.optimizer.step()
@@ -288,6 +296,35 @@ class Trainer:
             self._write_logs()
             self.save()
         return self.history
+
+
+def compile_training_forward(net: nn.Module) -> nn.Module:
+    """``torch.compile(net)`` for training steps (inductor; shapes that change from batch to batch, the
+    number of agents, become dynamic after the first recompilation, torch's default).
+
+    The first step compiles (tens of seconds on a CPU); steps after a new shape may recompile once.
+    Raises a clear error where no compiler backend works (inductor on the CPU needs a C++ compiler).
+    """
+    if not hasattr(torch, "compile"):
+        raise RuntimeError("TrainConfig.compile needs torch.compile (torch >= 2.0)")
+    return torch.compile(net)
+
+
+def _unalias_grads(parameters: Iterable[nn.Parameter]) -> None:
+    """Give every parameter its own gradient tensor.
+
+    A compiled backward may return one tensor as the gradient of several parameters (e.g. of two
+    biases that are only used as their sum); the in-place gradient clip and optimiser updates would
+    then apply to it once per parameter.
+    """
+    seen: set[int] = set()
+    for p in parameters:
+        if p.grad is not None:
+            ptr = p.grad.untyped_storage().data_ptr()
+            if ptr in seen:
+                p.grad = p.grad.clone()
+            else:
+                seen.add(ptr)
 
 
 def _model_label(spec: dict[str, Any]) -> str:
