@@ -8,17 +8,18 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from pns_reproductions.budgets import Budget, resolve_budget
-from pns_reproductions.datasets import NO_HD_MAP_AV1, VEHICLE_PROTOCOL_AV1, vehicle_data
+from pns_reproductions.datasets import MAP_DATASETS, NO_HD_MAP_AV1, VEHICLE_PROTOCOL_AV1, vehicle_data
 from pns_reproductions.effects import Effect
 from pns_reproductions.flags import make_parser, parse_args
 from pns_reproductions.forms import LAFORMER_DIFFERENCES, FormUnavailable, form_available, pns_config
-from pns_reproductions.measurements import Measurement, Row, measure
+from pns_reproductions.measurements import Measurement, Row, fmt, measure
 from pns_reproductions.paper_numbers import table
 from pns_reproductions.rendering import Report, base_setup, finish
 
 __all__ = ["VEHICLE_KS", "DEFAULT_VEHICLE_BUDGET", "Variant", "with_forms", "form_effects", "vehicle_parser",
            "add_vehicle_args", "laformer_spec", "measure_laformer", "mode_models", "run_vehicle_variants",
-           "vehicle_setup", "simple_vehicle_table", "EXTENDED_SUFFIX"]
+           "vehicle_setup", "simple_vehicle_table", "EXTENDED_SUFFIX", "VEHICLE_DATASETS", "SeparateDataReport",
+           "DataGroup"]
 
 #: K values every vehicle run is evaluated at (so one run serves every vehicle table).
 VEHICLE_KS = (10, 5, 1)
@@ -82,11 +83,18 @@ def add_vehicle_args(p: argparse.ArgumentParser, nuscenes: bool = True) -> None:
     p.add_argument("--mode-models", choices=["shared", "separate"], default=None,
                    help="one 10-mode model for K=5 and K=10 (shared, default) or separate 5- and 10-mode models "
                         "(default with --paper-budget)")
+    p.add_argument("--targets", choices=["focal", "all"], default="focal",
+                   help="Argoverse 1: focal (the AGENT, 1,382 training samples) or all (every vehicle observed at all "
+                        "50 steps is a training target); evaluation stays on the AGENT")
     if nuscenes:
         p.add_argument("--nuscenes-version", default="v1.0-trainval")
 
 
-def vehicle_parser(number: int, description: str, datasets=("argoverse1", "nuscenes")) -> argparse.ArgumentParser:
+#: ``--dataset`` choices of the vehicle ablation tables (5-8, 10): the first is the default.
+VEHICLE_DATASETS = ("argoverse1", "nuscenes", "nuscenes_scenarionet", "av2_sensor", "argoverse2")
+
+
+def vehicle_parser(number: int, description: str, datasets=VEHICLE_DATASETS) -> argparse.ArgumentParser:
     p = make_parser(number, description, datasets=datasets, default_dataset=datasets[0])
     add_vehicle_args(p)
     return p
@@ -101,7 +109,8 @@ def mode_models(args: argparse.Namespace) -> str:
 
 def laformer_spec(data, num_modes: int, use_map: bool = False, pns=None, refinement: bool = False):
     """A LAformer ``ModelSpec`` for ``data``'s horizon (``pns``: a ``PnSConfig`` or ``None``), as ``pns train``
-    builds it (``lane_top_k`` for +HD is the one setting ``pns train`` cannot express; the card says so)."""
+    builds it; the map rows keep LAformer's top-k lane segments per mode (2 for K <= 5, else 4:
+    ``pns train --lane-top-k``)."""
     from pns_plugin.data.registry import backbone_horizon
     from pns_plugin.engine.models import ModelSpec
 
@@ -114,7 +123,7 @@ def laformer_spec(data, num_modes: int, use_map: bool = False, pns=None, refinem
 
 
 def measure_laformer(data, budget: Budget, args: argparse.Namespace, pns=None, use_map: bool = False,
-                     dataset_label: str = "") -> Measurement:
+                     dataset_label: str = "", eval_split: str | None = None) -> Measurement:
     """LAformer (± PnS, ± HD) evaluated at K = 10, 5, 1.
 
     ``--mode-models shared`` (default): one 10-mode model, K = 5 from its 5 most probable modes.
@@ -122,7 +131,7 @@ def measure_laformer(data, budget: Budget, args: argparse.Namespace, pns=None, u
     K = 1) numbers, a 10-mode model the K = 10 ones, as LAformer trains separate models on nuScenes.
     """
     # nuScenes' prediction-challenge splits are train / train_val / val (no public test ground truth)
-    split = "val" if data.dataset == "nuscenes" else "test"
+    split = eval_split or ("val" if data.dataset == "nuscenes" else "test")
     ten = measure(data, laformer_spec(data, 10, use_map, pns), budget, args, VEHICLE_KS, "laformer",
                   eval_split=split, dataset_label=dataset_label)
     if mode_models(args) != "separate":
@@ -133,35 +142,47 @@ def measure_laformer(data, budget: Budget, args: argparse.Namespace, pns=None, u
 
 
 def run_vehicle_variants(args, number: int, variants: list[Variant], budget: Budget, data, data_desc: str,
-                         missing: str | None, standin: bool) -> list[Row]:
-    """Measure every variant (or mark it not run) as :class:`Row` objects."""
+                         missing: str | None, standin: bool, data_for=None, missing_for=None,
+                         card_extra: dict[str, Any] | None = None, eval_split: str | None = None) -> list[Row]:
+    """Measure every variant (or mark it not run) as :class:`Row` objects.
+
+    ``data_for(variant)`` / ``missing_for(variant)``: the ``DataSpec`` / not-run reason of one variant (Table 2:
+    the map rows of Argoverse 1 need the road map); default ``data`` / ``missing`` for every row.
+    ``card_extra``: fields added to every measured row's card (dataset size, the small-data warning, budget)."""
     rows = []
     forms = getattr(args, "pns_forms", None) or ("paper", "extended")
     for v in variants:
         def row(status, m=None, v=v, **kw):
             return Row(v.label, number, v.paper_row, status, m, standin=standin, note=v.note, pns_form=v.form, **kw)
 
-        if missing:
-            rows.append(row(missing))
+        why = missing_for(v) if missing_for is not None else missing
+        if why:
+            rows.append(row(why))
             continue
+        d = data_for(v) if data_for is not None else data
         if v.form is not None and v.form not in forms:
             rows.append(row(f"not run: the {v.form} form was not selected (--pns-forms {' '.join(forms)})"))
             continue
         if v.form is not None and not form_available(v.form):
             rows.append(row("not run: PnSConfig.paper() is not available in this checkout"))
             continue
-        if v.use_map and data.dataset != "nuscenes":
-            rows.append(row(NO_HD_MAP_AV1))
+        if v.use_map and getattr(d, "map", None) is None:
+            rows.append(row(NO_HD_MAP_AV1 if d.dataset == "argoverse1" else
+                            f"not run: no map in this data ({d.dataset} with map=None)"))
             continue
         try:
             cfg = v.config()
         except FormUnavailable as exc:
             rows.append(row(f"not run: {exc}"))
             continue
-        m = measure_laformer(data, budget, args, cfg, v.use_map, dataset_label=data_desc)
+        m = measure_laformer(d, budget, args, cfg, v.use_map, dataset_label=data_desc, eval_split=eval_split)
         rows.append(row("measured", m,
-                        extra_card={"pns_config": cfg.to_dict() if cfg is not None else None,
+                        extra_card={**(card_extra or {}),
+                                    "pns_config": cfg.to_dict() if cfg is not None else None,
                                     "mode_models": mode_models(args),
+                                    "map": (f"{d.map} (use_map)" if v.use_map else
+                                            "none (map-free model: no lane module; lanes in the batch are never "
+                                            "read)"),
                                     "baseline": "LAformer defaults (already the official loss and optimiser); "
                                                 "differences from the official code: " + "; ".join(
                                                     LAFORMER_DIFFERENCES)}))
@@ -172,6 +193,8 @@ def vehicle_setup(args, number: int, budget: Budget, data, data_desc: str, ours:
     info = table(number)
     if data is not None and data.dataset == "argoverse1":
         protocol = VEHICLE_PROTOCOL_AV1
+    elif data is not None and data.dataset in MAP_DATASETS:
+        protocol = MAP_DATASETS[data.dataset].protocol + "."
     elif data is not None:
         protocol = "nuScenes prediction challenge: train split -> val split (the test split has no public ground truth)"
     else:
@@ -209,3 +232,127 @@ def simple_vehicle_table(number: int, title: str, variants: list[Variant], effec
     ]
     report = Report(number, title, list(info.columns), rows, setup, all_notes, form_effects(effects, variants))
     return finish(report, args, t0)
+
+
+# ------------------------------------------------------------------------------------------- reports by dataset
+@dataclass
+class DataGroup:
+    """The rows of one dataset in a :class:`SeparateDataReport` (``paper_data``: the paper's own dataset)."""
+
+    key: str
+    title: str
+    labels: list[str]
+    paper_data: bool = False
+    lines: list[str] = field(default_factory=list)  # shown under the group's heading (size, budget, warnings)
+    info: dict[str, Any] = field(default_factory=dict)  # the group's entry in the JSON
+
+
+@dataclass
+class SeparateDataReport(Report):
+    """A :class:`Report` whose rows are grouped by dataset, the paper's numbers beside the paper's data only.
+
+    Rows of a group that is not the paper's data keep their ``paper_row`` (each effect still states the
+    paper's relative change, the direction its verdict is read against) but carry no paper value and no
+    "measured − paper" difference, in the JSON or the Markdown: the paper's numbers appear only beside
+    rows measured on the paper's data, or in the paper's own rows (``paper_rows``)."""
+
+    groups: list[DataGroup] = field(default_factory=list)
+    paper_rows: list[str] = field(default_factory=list)  # the paper's row labels shown as the paper's numbers
+    paper_title: str = ""
+    extra_json: dict[str, Any] = field(default_factory=dict)
+
+    def _other_data(self) -> set[str]:
+        return {label for g in self.groups if not g.paper_data for label in g.labels}
+
+    def row_dict(self, row: Row) -> dict[str, Any]:
+        out = super().row_dict(row)
+        group = next((g for g in self.groups if row.label in g.labels), None)
+        out["dataset"] = group.key if group else None
+        if row.label in self._other_data():
+            for cell in out["metrics"].values():
+                cell.update(paper=None, paper_source=None, diff=None)
+            out["paper_comparable"] = False
+            out["source"] = None
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        data = super().to_json()
+        info = table(self.number)
+        data["paper_numbers"] = {
+            "note": f"the paper's numbers ({info.dataset}, its full data): shown as the paper's only, never as a "
+                    "reference for rows measured on other data",
+            "rows": {r: {m: info.rows[r].get(m) for m in self.metrics} for r in self.paper_rows if r in info.rows}}
+        data["datasets"] = [{"key": g.key, "title": g.title, "paper_data": g.paper_data, "rows": g.labels, **g.info}
+                            for g in self.groups]
+        data.update(self.extra_json)
+        return data
+
+    def _cell(self, row: Row, metric: str) -> str:
+        m = row.measurement
+        if row.status == "quoted":
+            return "— (quoted)"
+        if not row.status == "measured" or m is None or m.mean.get(metric) is None:
+            return "not run" if row.status.startswith("not run") else "-"
+        if row.label.startswith("Improvement") or " Improvement" in row.label:
+            return f"{m.mean[metric]:+.1f} %"
+        return self._value(m.mean[metric], m.std.get(metric), row, len(m.seeds))
+
+    def _main_tables(self) -> list[str]:
+        info = table(self.number)
+        by_label = {r.label: r for r in self.rows}
+        cols = [info.columns.get(m, m) for m in self.metrics]
+        lines: list[str] = []
+        if self.paper_rows:
+            lines += [f"**The paper's numbers** ({self.paper_title or info.dataset}; quoted, not measured here):", "",
+                      "| paper row | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+            for name in self.paper_rows:
+                vals = [fmt(info.rows.get(name, {}).get(m), 2) for m in self.metrics]
+                lines.append(f"| {name} | " + " | ".join(vals) + " |")
+            lines.append("")
+        for g in self.groups:
+            lines += [f"**{g.title}**" + ("" if g.paper_data else " — measured here; the paper's numbers do not "
+                                                                   "apply to this data"), ""]
+            lines += [f"- {text}" for text in g.lines]
+            if g.lines:
+                lines.append("")
+            if g.paper_data:
+                head = ["row", "PnS form"] + [f"{c} {w}" for c in cols for w in ("paper", "measured", "Δ")]
+            else:
+                head = ["row", "PnS form"] + cols
+            lines += ["| " + " | ".join(head + ["status"]) + " |", "|" + "---|" * (len(head) + 1)]
+            for label in g.labels:
+                row = by_label[label]
+                cells = [row.label, row.pns_form or "-"]
+                for metric in self.metrics:
+                    if g.paper_data:
+                        pc = row.paper_cell(metric)
+                        value = row.measurement.mean.get(metric) if row.measurement else None
+                        diff = (value - pc.value if value is not None and pc is not None and pc.value is not None
+                                and row.status == "measured" else None)
+                        cells += [fmt(pc.value if pc else None, 2), self._cell(row, metric), fmt(diff, 3)]
+                    else:
+                        cells.append(self._cell(row, metric))
+                lines.append("| " + " | ".join(cells + [row.status]) + " |")
+            lines.append("")
+        quoted = [r for r in self.rows if r.status == "quoted" and r.in_main_table and r.label not in self.paper_rows
+                  and not any(r.label in g.labels for g in self.groups)]
+        if quoted:
+            lines += ["**Other methods** (the paper's numbers for them; nothing of theirs is run here):", "",
+                      "| row | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+            for row in quoted:
+                lines.append(f"| {row.label} | " + " | ".join(
+                    fmt((row.paper_cell(m).value if row.paper_cell(m) else None), 2) for m in self.metrics) + " |")
+            lines.append("")
+        return lines[:-1] if lines and lines[-1] == "" else lines
+
+    def to_markdown(self) -> str:
+        lines = super().to_markdown().split("\n")
+        try:
+            start = next(i for i, line in enumerate(lines) if line.startswith("| row | PnS form | metric |"))
+        except StopIteration:
+            return "\n".join(lines)
+        end = next((i for i in range(start, len(lines)) if lines[i] == ""), len(lines))
+        if end + 1 < len(lines) and lines[end + 1].startswith("† measured on a different dataset"):
+            del lines[end + 1:end + 3]
+        lines[start:end] = self._main_tables()
+        return "\n".join(lines)

@@ -115,7 +115,7 @@ def test_every_script_runs_in_smoke_mode(tmp_path):
         for row in data["rows"]:
             status = row["status"]
             assert status in ("measured", "quoted") or status.startswith(("not run:", "params measured"))
-            if status == "measured" and not row["row"].startswith("Improvement"):  # derived rows have no run
+            if status == "measured" and "Improvement" not in row["row"]:  # derived rows have no run
                 card = row["protocol_card"]
                 assert card["git_commit"] and card["seeds"] == [0] and card["device"]
             if status != "measured":  # never a silently copied paper number
@@ -125,16 +125,21 @@ def test_every_script_runs_in_smoke_mode(tmp_path):
     assert [t["table"] for t in summary["tables"]] == list(range(1, 11))
     assert all(t["rc"] == 0 for t in summary["tables"])
     assert (out / "summary.md").is_file()
-    # measured rows exist where this repository's data allows them
+    # measured rows exist where this repository's data allows them (Table 2 runs every dataset by default: the
+    # paper's nuScenes trainval rows keep the paper's labels, the small real sets' rows are prefixed; the
+    # Argoverse 1 map rows use the OSM road map and are never labelled HD)
     t2 = json.loads((out / "table2.json").read_text())
     status = {r["row"]: r["status"] for r in t2["rows"]}
-    assert status["LAformer+PnS [extended]"] == "measured" and status["LAformer+HD"].startswith("not run: no HD map")
+    assert status["argoverse1: LAformer+PnS [extended]"] == "measured"
+    assert status["LAformer+HD"].startswith("not run: nuScenes")
+    assert status["argoverse1: LAformer+road map"] == "measured" and "argoverse1: LAformer+HD" not in status
+    assert status["av2_sensor: LAformer+HD"] == "measured"
     # the paper form's row is measured where PnSConfig.paper() exists, and says why not where it does not
-    assert status["LAformer+PnS"] == ("measured" if form_available("paper") else
-                                      "not run: PnSConfig.paper() is not available in this checkout")
+    assert status["argoverse1: LAformer+PnS"] == ("measured" if form_available("paper") else
+                                                  "not run: PnSConfig.paper() is not available in this checkout")
     forms = {r["row"]: r["pns_form"] for r in t2["rows"]}
-    assert forms["LAformer"] is None and forms["LAformer+PnS"] == "paper"
-    assert forms["LAformer+PnS [extended]"] == "extended"
+    assert forms["argoverse1: LAformer"] is None and forms["argoverse1: LAformer+PnS"] == "paper"
+    assert forms["argoverse1: LAformer+PnS [extended]"] == "extended"
     t3 = json.loads((out / "table3.json").read_text())
     assert sum(r["status"] == "quoted" for r in t3["rows"]) == 11
     t4 = json.loads((out / "table4.json").read_text())

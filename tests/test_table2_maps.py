@@ -1,0 +1,267 @@
+"""Table 2 on the real map datasets (and Table 4's nuScenes-mini rows): labels, forms, the recovered share,
+budgets, the run cache and the clean-tree rule."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import pytest
+from pns_reproductions import run_cache, table2, table4
+from pns_reproductions.datasets import MAP_DATASETS, MINI_LABEL, dataset_budget, estimated_run_seconds
+from pns_reproductions.forms import form_available
+
+DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
+needs_data = pytest.mark.skipif(not DATA_ROOT or not Path(DATA_ROOT).is_dir(),
+                                reason="PNS_DATA_ROOT is not set to the data folder")
+SMALL = ("av2_sensor", "nuscenes_scenarionet", "argoverse2", "argoverse1")
+MAP_LABEL = {"av2_sensor": "HD", "nuscenes_scenarionet": "HD", "argoverse2": "HD", "argoverse1": "road map"}
+
+
+def expected_rows(key: str) -> dict[str, str | None]:
+    """Row label -> PnS form of one small dataset's group (the improvement rows included)."""
+    p, m = f"{key}: ", MAP_LABEL[key]
+    out: dict[str, str | None] = {}
+    for plain, pns, tag in (("LAformer", "LAformer+PnS", "map-free"), (f"LAformer+{m}", f"LAformer+{m}+PnS",
+                                                                       f"with {m}")):
+        out[p + plain] = None
+        out[p + pns] = "paper"
+        out[p + pns + " [extended]"] = "extended"
+        out[p + f"Improvement (PnS, {tag})"] = "paper"
+        out[p + f"Improvement (PnS, {tag}) [extended]"] = "extended"
+    return out
+
+
+# ------------------------------------------------------------------------------------------- the share, by hand
+def test_recovered_share_by_hand():
+    # seed 0: map gain 1.0, PnS gain 0.2 -> 20 %; seed 1: 0.5 / 0.0 -> 0 %; seed 2: 0.5 / 0.1 -> 20 %;
+    # seed 3: the map is worse (gain -0.2): no share for that seed
+    got = table2.recovered_share([2.0, 1.5, 1.8, 1.0], [1.8, 1.5, 1.7, 1.1], [1.0, 1.0, 1.3, 1.2])
+    assert got["map_gain"] == pytest.approx([1.0, 0.5, 0.5, -0.2])
+    assert got["pns_gain"] == pytest.approx([0.2, 0.0, 0.1, -0.1])
+    assert got["share_percent"][:3] == pytest.approx([20.0, 0.0, 20.0]) and got["share_percent"][3] is None
+    assert got["n"] == 3 and got["seeds_without_map_gain"] == 1
+    assert got["mean_percent"] == pytest.approx(40.0 / 3)
+    # paired t over the 3 shares: sd = sqrt(((20-13.33)^2 * 2 + 13.33^2) / 2) = 11.547, t_{0.975, 2} = 4.302653
+    half = 4.302653 * math.sqrt(((20 - 40 / 3) ** 2 * 2 + (40 / 3) ** 2) / 2) / math.sqrt(3)
+    assert got["ci95"] == pytest.approx([40 / 3 - half, 40 / 3 + half], abs=1e-4)
+    # share of the means: mean PnS gain 0.05 over mean map gain 0.45
+    assert got["share_of_means_percent"] == pytest.approx(100 * 0.05 / 0.45)
+
+
+def test_recovered_share_edge_cases():
+    two = table2.recovered_share([2.0, 2.0], [1.5, 1.0], [1.0, 1.0])
+    assert two["share_percent"] == pytest.approx([50.0, 100.0]) and two["ci95"] is None and two["n"] == 2
+    none = table2.recovered_share([1.0, 1.0, 1.0], [0.9, 0.9, 0.9], [1.1, 1.0, 1.2])  # the map never helps
+    assert none["n"] == 0 and none["mean_percent"] is None and none["share_of_means_percent"] is None
+    with pytest.raises(ValueError):
+        table2.recovered_share([1.0], [1.0, 2.0], [1.0])
+
+
+def test_paper_share_is_the_papers_own_ratio():
+    share = table2.paper_share()  # (LAformer - LAformer+PnS) / (LAformer - LAformer+HD) of the paper's Table 2
+    assert share["minADE_5"] == pytest.approx(100 * (1.57 - 1.49) / (1.57 - 1.19))
+    assert share["minADE_10"] == pytest.approx(100 * (1.32 - 1.19) / (1.32 - 0.93))
+
+
+# ------------------------------------------------------------------------------------------- labels and budgets
+def test_road_map_rows_are_never_hd():
+    rows = table2.variants(MAP_DATASETS["argoverse1"])
+    map_rows = [v for v in rows if v.use_map]
+    assert [v.label for v in map_rows] == ["argoverse1: LAformer+road map", "argoverse1: LAformer+road map+PnS"]
+    assert all("HD" not in v.label and v.paper_row is None for v in map_rows)
+    assert all("HD" not in e.label and "HD" not in e.base and "HD" not in e.other
+               for e in table2.effects_of(MAP_DATASETS["argoverse1"]))
+    assert MAP_DATASETS["argoverse1"].map_flags == ("--map", "osm_navmap")
+    hd = table2.variants(MAP_DATASETS["av2_sensor"])
+    assert [v.paper_row for v in hd] == ["LAformer", "LAformer+PnS", "LAformer+HD", "LAformer+HD+PnS"]
+    paper = table2.variants(MAP_DATASETS["nuscenes"])  # the paper's data keeps the paper's labels
+    assert [v.label for v in paper] == ["LAformer", "LAformer+PnS", "LAformer+HD", "LAformer+HD+PnS"]
+
+
+def test_every_dataset_has_a_smoke_and_a_default_budget():
+    args = table2.parser().parse_args(["--smoke"])
+    for key, plan in MAP_DATASETS.items():
+        smoke = dataset_budget(args, key)
+        assert (smoke.name, smoke.epochs, smoke.max_steps_per_epoch, smoke.batch_size) == ("smoke", 1, 2, 8)
+        assert smoke.limit == plan.smoke_limit
+        default = dataset_budget(table2.parser().parse_args([]), key)
+        assert default.name == "default" and default.max_steps_per_epoch is None and default.limit is None
+        assert default.epochs == plan.default.epochs
+        if key in SMALL:  # the documented default fits this CPU: 3 seeds x 6 rows in at most 5 h, one process
+            free, mapped = (estimated_run_seconds(key, default, m) for m in (False, True))
+            assert free is not None and mapped is not None and 3 * 3 * (free + mapped) <= 5 * 3600
+    over = dataset_budget(table2.parser().parse_args(["--epochs", "3", "--batch-size", "32"]), "av2_sensor")
+    assert (over.name, over.epochs, over.batch_size) == ("default+overrides", 3, 32)
+
+
+# ------------------------------------------------------------------------------------------- plumbing (no training)
+def _fake_runs(calls, tmp_path):
+    """A ``run_once`` that records its arguments and returns metrics that depend on the row and the seed."""
+    def fake(data, spec, cfg, ks, work_dir, reuse=True, rule="per_agent", eval_split="test"):
+        use_map, pns = bool(spec.kwargs.get("use_map")), spec.pns is not None
+        calls.append({"dataset": data.dataset, "map": data.map, "targets": data.targets, "use_map": use_map,
+                      "pns": pns, "seed": cfg.seed, "split": eval_split})
+        # LAformer 2.0, +PnS 1.9, +map 1.6, +map+PnS 1.55 (+ 0.01 * seed): the map's gain 0.4, PnS's 0.1 -> 25 %
+        value = (1.6 if use_map else 2.0) - (0.05 if use_map and pns else 0.1 if pns else 0.0) + 0.01 * cfg.seed
+        value += 0.02 * cfg.seed * pns * (not use_map)  # makes the per-seed shares differ: 25, 20, 15 %
+        metrics = {f"{m}_{k}": value for m in ("minADE", "minFDE") for k in ks}
+        return {"eval": metrics, "card": {"dataset": data.dataset, "split": eval_split}, "wall_s": 0.0,
+                "reused": False, "run_dir": str(tmp_path / "x"), "git_commit": "abc"}
+    return fake
+
+
+def test_all_rows_go_through_the_run_cache(tmp_path, monkeypatch):
+    """``--dataset all``: every row of every small dataset is one ``run_cache.run_once`` per seed, on the right data
+    (map-free rows without lanes on Argoverse 1, its road-map rows with ``map='osm_navmap'``), and the share has
+    its CI from 3 seeds."""
+    calls: list[dict] = []
+    monkeypatch.setattr(run_cache, "run_once", _fake_runs(calls, tmp_path))
+    root = tmp_path / "data"
+    for plan in MAP_DATASETS.values():
+        if plan.key != "nuscenes":
+            (root / plan.folders[0]).mkdir(parents=True)
+            for f in plan.map_folders:
+                (root / f).mkdir(parents=True)
+    out = tmp_path / "out"
+    assert table2.main(["--smoke", "--dataset", "all", "--data-root", str(root), "--seeds", "0", "1", "2",
+                        "--out", str(out), "--work-dir", str(tmp_path / "runs")]) == 0
+    n_forms = 2 if form_available("paper") else 1
+    per_dataset = {key: [c for c in calls if c["dataset"] == key] for key in SMALL}
+    for key, got in per_dataset.items():
+        assert len(got) == 3 * (2 + 2 * n_forms), key  # (LAformer, +map, PnS rows in each form) x 3 seeds
+        assert {c["split"] for c in got} == {"test"}
+    assert not [c for c in calls if c["dataset"] == "nuscenes"]  # no v1.0-trainval under this root
+    av1 = per_dataset["argoverse1"]
+    assert {c["map"] for c in av1 if not c["use_map"]} == {None}
+    assert {c["map"] for c in av1 if c["use_map"]} == {"osm_navmap"}
+    assert {c["map"] for c in per_dataset["av2_sensor"]} == {"hd"}  # the same data for all of its rows
+    assert {c["targets"] for c in per_dataset["argoverse2"]} == {"all"}
+    data = json.loads((out / "table2.json").read_text())
+    shares = [s for s in data["map_gain_recovered"] if s["status"] == "measured"]
+    assert len(shares) == len(SMALL) * n_forms * 2
+    paper_form = next(s for s in shares if s["dataset"] == "av2_sensor" and s["pns_form"] == "paper"
+                      and s["metric"] == "minADE_5")
+    assert paper_form["share_percent"] == pytest.approx([25.0, 20.0, 15.0])
+    assert paper_form["mean_percent"] == pytest.approx(20.0) and paper_form["ci95"] is not None
+    assert paper_form["ci95"][0] < 20.0 < paper_form["ci95"][1]
+    labels = {r["row"] for r in data["rows"]}
+    assert not any(label.startswith("argoverse1:") and "HD" in label for label in labels)
+    # the road map's effects are read against stated hypotheses; the map-free PnS effect against the paper
+    eff = {(e["comparison"], e["metric"], e["pns_form"]): e for e in data["effect_entries"]}
+    assert eff[("argoverse1: LAformer+road map vs LAformer", "minADE_5", None)]["paper_relative_change"] is None
+    assert eff[("av2_sensor: LAformer+PnS vs LAformer", "minADE_5", "paper" if n_forms == 2 else "extended")][
+        "paper_relative_change"] == pytest.approx(100 * (1.49 - 1.57) / 1.57)
+
+
+def test_results_refuse_a_dirty_tree(tmp_path, monkeypatch):
+    """Without ``--smoke``, a dirty tree is refused before anything trains unless ``--allow-dirty`` (then stamped)."""
+    from pns_reproductions import flags
+    from pns_reproductions.provenance import TreeState
+
+    monkeypatch.setattr(flags, "tree_state", lambda: TreeState("a" * 40, True, ("x.py",)))
+    calls: list[dict] = []
+    monkeypatch.setattr(run_cache, "run_once", _fake_runs(calls, tmp_path))
+    root = tmp_path / "data"
+    (root / MAP_DATASETS["argoverse2"].folders[0]).mkdir(parents=True)
+    argv = ["--dataset", "argoverse2", "--data-root", str(root), "--out", str(tmp_path / "out"), "--work-dir",
+            str(tmp_path / "runs")]
+    with pytest.raises(flags.DirtyTreeError):
+        table2.main(argv)
+    assert calls == [] and not (tmp_path / "out").exists()
+    assert table2.main(argv + ["--allow-dirty"]) == 0
+    stamp = json.loads((tmp_path / "out" / "table2.json").read_text())["provenance"]
+    assert stamp["tree_clean"] is False and stamp["allow_dirty"] is True
+
+
+# ------------------------------------------------------------------------------------------- real smoke runs
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    """Each small dataset's ``--smoke`` path run on its own (timed), then ``--dataset all`` and Table 4 (both reuse
+    the runs made in this process)."""
+    tmp = tmp_path_factory.mktemp("table2_maps")
+    work = str(tmp / "runs")
+    run_cache.clear_session()
+    seconds = {}
+    for key in SMALL:
+        t0 = time.perf_counter()
+        assert table2.main(["--smoke", "--dataset", key, "--out", str(tmp / key), "--work-dir", work]) == 0
+        seconds[key] = time.perf_counter() - t0
+    assert table2.main(["--smoke", "--dataset", "all", "--out", str(tmp / "all"), "--work-dir", work]) == 0
+    assert table4.main(["--smoke", "--out", str(tmp / "all"), "--work-dir", work]) == 0
+    print("smoke seconds per dataset:", {k: round(v, 1) for k, v in seconds.items()})  # reported, not asserted
+    return {"dir": tmp, "seconds": seconds, "t2": json.loads((tmp / "all" / "table2.json").read_text()),
+            "t4": json.loads((tmp / "all" / "table4.json").read_text()),
+            "md": (tmp / "all" / "table2.md").read_text()}
+
+
+@needs_data
+@pytest.mark.parametrize("key", SMALL)
+def test_smoke_measures_every_row_with_its_label_and_form(smoke, key):
+    rows = {r["row"]: r for r in smoke["t2"]["rows"] if r["dataset"] == key}
+    want = expected_rows(key)
+    assert set(rows) == set(want)
+    for label, form in want.items():
+        row = rows[label]
+        if form == "paper" and not form_available("paper"):
+            assert row["status"].startswith("not run")
+            continue
+        assert row["status"] == "measured", (label, row["status"])
+        assert row["pns_form"] == form and row["standin"] is True
+        # never compared with the paper's numbers: no paper value, no difference
+        assert all(c["paper"] is None and c["diff"] is None and c["standin"] is not None
+                   for c in row["metrics"].values())
+        if "Improvement" in label:
+            continue
+        card = row["protocol_card"]
+        assert card["budget"].startswith("smoke: 1 epoch(s), at most 2 steps/epoch")
+        assert "SMALL set" in card["small_data"] and card["dataset_size"]
+        run = card["runs"][0]
+        assert run["pns_train_equivalent"] is True and run["pns_train_command"].startswith("pns train ")
+        command = run["pns_train_command"]
+        assert f"--dataset {key}" in command and "--max-steps-per-epoch 2" in command
+        uses_map = "+HD" in label or "+road map" in label
+        assert ("--use-map" in command) == uses_map
+        if key == "argoverse1":
+            assert ("--map osm_navmap" in command) == uses_map
+        else:
+            assert "--map hd" in command
+    # the map-free and the map rows evaluate on the same samples
+    sizes = {rows[label]["protocol_card"]["runs"][0]["num_samples"] for label in want if "Improvement" not in label
+             and rows[label]["status"] == "measured"}
+    assert len(sizes) == 1
+    group = next(g for g in smoke["t2"]["datasets"] if g["key"] == key)
+    assert "SMALL set" in group["small_data"] and group["size"]
+    shares = [s for s in smoke["t2"]["map_gain_recovered"] if s["dataset"] == key]
+    assert {s["status"] for s in shares} <= {"measured", "no share: the map lowers the error for no seed (its gain "
+                                                         "is not positive)"}
+
+
+@needs_data
+def test_smoke_report_separates_the_papers_numbers(smoke):
+    t2, md = smoke["t2"], smoke["md"]
+    assert set(t2["paper_numbers"]["rows"]) == {"LAformer", "LAformer+PnS", "LAformer+HD", "LAformer+HD+PnS"}
+    trainval = [r for r in t2["rows"] if r["dataset"] == "nuscenes"]
+    assert trainval and all(r["status"].startswith(("not run: nuScenes", "not run: needs both")) for r in trainval)
+    assert "argoverse1: LAformer+HD" not in md and "argoverse1: LAformer+road map" in md
+    assert "Share of the map's gain recovered by map-free PnS" in md
+    assert "the paper's numbers do not apply to this data" in md
+
+
+@needs_data
+def test_table4_mini_rows_are_measured_and_labelled(smoke):
+    rows = {r["row"]: r for r in smoke["t4"]["rows"]}
+    mini = {k: r for k, r in rows.items() if k.endswith(f"[{MINI_LABEL}]")}
+    assert len(mini) == 4
+    for row in mini.values():
+        if row["pns_form"] == "paper" and not form_available("paper"):
+            continue
+        assert row["status"] == "measured" and row["standin"] is True and row["dataset"] == "nuscenes_scenarionet"
+        assert all(c["paper"] is None and c["diff"] is None for c in row["metrics"].values())
+        assert "--dataset nuscenes_scenarionet" in row["protocol_card"]["runs"][0]["pns_train_command"]
+    # the trainval rows keep the paper's labels and say why they did not run
+    assert rows["LAformer+PnS"]["status"].startswith("not run: nuScenes")
+    assert rows["AgentFormer"]["status"] == "quoted"
