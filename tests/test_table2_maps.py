@@ -192,7 +192,9 @@ def smoke(tmp_path_factory):
         seconds[key] = time.perf_counter() - t0
     assert table2.main(["--smoke", "--dataset", "all", "--out", str(tmp / "all"), "--work-dir", work]) == 0
     assert table4.main(["--smoke", "--out", str(tmp / "all"), "--work-dir", work]) == 0
-    print("smoke seconds per dataset:", {k: round(v, 1) for k, v in seconds.items()})  # reported, not asserted
+    print("smoke seconds per dataset:", {k: round(v, 1) for k, v in seconds.items()})
+    # seconds here (5-30 s on a loaded 2-core machine); the bound only catches a smoke path that trains for real
+    assert all(v < 300 for v in seconds.values()), seconds
     return {"dir": tmp, "seconds": seconds, "t2": json.loads((tmp / "all" / "table2.json").read_text()),
             "t4": json.loads((tmp / "all" / "table4.json").read_text()),
             "md": (tmp / "all" / "table2.md").read_text()}
