@@ -103,10 +103,12 @@ def train_command(data, spec, cfg, out: str | None = None) -> list[str]:
     if data.world.get("num_scenes") is not None:
         argv += ["--world-scenes", str(data.world["num_scenes"])]
     options = train_options()
-    for name, flag in (("targets", "--targets"), ("map", "--map")):
-        value = getattr(data, name, None)
-        if flag in options and value is not None:
-            argv += [flag, str(value)]
+    if "--targets" in options and getattr(data, "targets", None) is not None:
+        argv += ["--targets", str(data.targets)]
+    if "--map" in options and hasattr(data, "map"):
+        argv += ["--map", "none" if data.map is None else str(data.map)]  # explicit: None is not the default
+    if "--nuscenes-version" in options and getattr(data, "nuscenes_version", "v1.0-trainval") != "v1.0-trainval":
+        argv += ["--nuscenes-version", data.nuscenes_version]
     if data.num_workers:
         argv += ["--num-workers", str(data.num_workers)]
     for name, value in spec.kwargs.items():
