@@ -1,8 +1,10 @@
-"""Frozen copies of the backbones' training computations as they were before issue 12's fast paths (33b4850).
+"""Frozen copies of the backbones' forwards as they were before issue 12's fast training paths (33b4850).
 
-The equivalence tests (``tests/test_training_equivalence.py``) and the training benchmark's "before"
-rows put these back on the classes (``install_frozen``) to compare the current code with the old maths
-on the same model and batch. Nothing here may change: it is the reference.
+``install_frozen()`` puts them back on the classes for the duration of a ``with`` block. The equivalence
+tests (``tests/test_training_equivalence.py``) use them to compare the current code with the old maths on
+the same model and batch, and :mod:`benchmarks.training_throughput` to time the "before" step in the same
+process as the new one (everything else, the PnS core and the trainer included, is the current code).
+Nothing here may change: it is the reference.
 """
 
 from __future__ import annotations

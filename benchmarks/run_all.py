@@ -7,7 +7,8 @@
 
 Writes ``<out>/<benchmark>.{json,md}`` (by the benchmarks), ``<out>/summary.{json,md}`` (every
 target with its value and verdict, per thread setting) and ``<out>/README_performance.md`` (the
-short "Performance" section for the top-level README, with the headline thread setting).
+"Performance" section of the top-level README, :func:`benchmarks.readme.performance_section` of
+``summary.json``); with the default ``--out`` it also rewrites that section of ``README.md``.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import common
+from benchmarks.readme import performance_section, write_readme
 
 BENCHMARKS = ("latency", "scaling", "training_throughput", "label_building")
 
@@ -60,62 +62,6 @@ def _load(out: Path, name: str) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def _ratio(cell: dict, pair: str) -> float:
-    return cell["ratios"][pair]["paired_median_ratio"]
-
-
-def performance_snippet(results: dict[str, dict]) -> str:
-    """The README's "Performance" section (≤ 15 lines), from the benchmark JSON files."""
-    lines = ["## Performance", ""]
-    lat, sca, trn, lab = (results.get(n) for n in BENCHMARKS)
-    env = next((r["environment"][0] for r in results.values() if r), {})
-    head = "threads=1"
-    lines.append(f"CPU, `torch.set_num_threads(1)` (headline; 2 threads on the shared 2-core box are erratic, see "
-                 f"`benchmarks/results/`), {env.get('cpu_model', '?')}, torch {env.get('torch', '?')}; ratios are "
-                 "medians of per-round ratios of interleaved runs. `python -m benchmarks.run_all` reproduces them.")
-    lines.append("")
-    if lat and head in lat["results"]:
-        r = lat["results"][head]
-        g = r.get("gatraj", {})
-        lf = r.get("laformer", {})
-        if g:
-            lines.append("- GATraj+PnS / GATraj inference (zara2 scenes): " + ", ".join(
-                f"{_ratio(c, 'GATraj+PnS / GATraj'):.2f}× at {k.replace('B=', 'B = ')}" for k, c in g.items()))
-        if lf:
-            lines.append("- LAformer+PnS / LAformer (Argoverse 2): " + ", ".join(
-                f"{_ratio(c, 'LAformer+PnS / LAformer'):.2f}× at {k.replace('B=', 'B = ')}" for k, c in lf.items()))
-            sp = [f"{_ratio(lf[k], 'LAformer+HD / LAformer+PnS'):.1f}× at {k.replace('B=', 'B = ')}"
-                  for k in ("B=12", "B=32") if k in lf]
-            p = lat["parameters"].get("LAformer+PnS", {}).get("total", 0)
-            lines.append(f"- LAformer+HD / LAformer+PnS time: {', '.join(sp)} (paper: 3.7×, 2.3×); LAformer+PnS has "
-                         f"{p:,} parameters (paper: 377K).")
-    if sca and head in sca["results"]:
-        rows = {x["agents"]: x for x in sca["results"][head]}
-        if 1000 in rows and 10000 in rows and "time" in rows[10000].get("pns_module", {}):
-            a, b = rows[1000], rows[10000]
-            t = b["pns_module"]["time"]["median_ms"] / a["pns_module"]["time"]["median_ms"]
-            lines.append(f"- One crowd scene (0.5 person/m²), 1,000 → 10,000 agents: PnS module time ×{t:.1f} for "
-                         f"×{b['pairs'] / a['pairs']:.1f} pairs; peak memory at 10,000 agents "
-                         f"{b['pns_module']['peak_mb'] / 1024:.2f} GB (process).")
-    if trn and head in trn["results"]:
-        r = trn["results"][head]
-        m = r["models"]
-        step = r["step_ratio"]["paired_median_ratio"]
-        lines.append(f"- Training (zara2, 32 scenes/step): GATraj+PnS step {step:.2f}× "
-                     f"GATraj's, data loading {100 * m['GATraj+PnS']['data_share']:.1f} % of the iteration, labels "
-                     f"{100 * m['GATraj+PnS'].get('label_share_of_step', 0):.1f} % of the step.")
-    if lab and head in lab["results"]:
-        sp = ", ".join(f"{r['speedup']:.0f}× ({name})" for name, r in lab["results"][head].items())
-        lines.append(f"- Label building vs a plain-Python loop: {sp}.")
-    missed = [t["target"] for r in results.values() if r for t in r.get("targets", [])
-              if not t["met"] and t.get("threads") in (head, None)]
-    if missed:
-        lines += ["", f"Targets missed at 1 thread: {len(missed)} of "
-                  f"{sum(1 for r in results.values() if r for t in r['targets'] if t.get('threads') in (head, None))}"
-                  " (see `benchmarks/results/summary.md`; profiles in `latency.md`)."]
-    return "\n".join(lines[:15]).rstrip() + "\n"
-
-
 def summary(out: Path, runs: dict[str, Any]) -> dict[str, Any]:
     results = {name: _load(out, name) for name in BENCHMARKS}
     targets = []
@@ -137,7 +83,7 @@ def summary(out: Path, runs: dict[str, Any]) -> dict[str, Any]:
         [[t["benchmark"], t["target"], str(t.get("threads")), t["threshold"],
           t["value"] if t["value"] is not None else "–", "yes" if t["met"] else "**no**"] for t in targets], digits=3))
     common.write_results("summary", payload, "\n".join(lines), out)
-    (out / "README_performance.md").write_text(performance_snippet(results))
+    (out / "README_performance.md").write_text(performance_section(json.loads((out / "summary.json").read_text())))
     return payload
 
 
@@ -149,6 +95,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--out", type=Path, default=common.RESULTS_DIR)
     p.add_argument("--data-root", default=None)
     p.add_argument("--summary-only", action="store_true", help="only rebuild summary.* and README_performance.md")
+    p.add_argument("--no-readme", action="store_true",
+                   help="leave README.md alone (it is regenerated only from the committed results folder)")
     args = p.parse_args(argv)
     names = args.only.split(",") if args.only else list(BENCHMARKS)
     unknown = set(names) - set(BENCHMARKS)
@@ -161,9 +109,14 @@ def main(argv: list[str] | None = None) -> dict:
     previous = _load(args.out, "summary")
     if previous and args.summary_only:
         runs = previous.get("runs", {})
+    t_total = sum(r["wall_time_s"] for r in runs.values()) if runs else 0.0
     payload = summary(args.out, runs)
+    if not args.no_readme and Path(args.out).resolve() == common.RESULTS_DIR.resolve():
+        write_readme(args.out / "summary.json")
     print((args.out / "summary.md").read_text())
     print((args.out / "README_performance.md").read_text())
+    if runs and not args.summary_only:
+        print(f"[run_all] benchmarks took {t_total / 60:.1f} min in all", flush=True)
     failed = [n for n, r in runs.items() if r["returncode"]]
     if failed:
         raise SystemExit(f"benchmark(s) failed: {failed}")

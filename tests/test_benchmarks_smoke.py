@@ -22,7 +22,7 @@ TARGET_KEYS = {"target", "threads", "threshold", "value", "met"}
 CASES = {
     "latency": ([], {"parameters", "headline_threads"}),
     "scaling": (["--memory-limit-gb", "0"], {"headline_threads"}),
-    "training_throughput": ([], {"headline_threads"}),
+    "training_throughput": ([], {"headline_threads", "graph_breaks"}),
     "label_building": ([], {"headline_threads"}),
 }
 
@@ -60,11 +60,19 @@ def test_benchmark_smoke_writes_results(name, tmp_path):
             assert {"pairs", "pns_module", "GATraj", "GATraj+PnS"} <= set(r)
             assert {"time", "peak_mb", "delta_mb"} <= set(r["pns_module"])
     elif name == "training_throughput":
-        assert set(res["models"]) == {"GATraj", "GATraj+PnS"}
-        pns = res["models"]["GATraj+PnS"]
-        assert {"step", "data", "scenes_per_s", "data_share", "epoch_time_s_extrapolated", "labels",
+        fams = res["families"]
+        assert set(fams["GATraj"]["models"]) == {"GATraj", "GATraj+PnS", "GATraj+PnS before"}  # smoke: no compile
+        assert set(fams["LAformer"]["models"]) == {"LAformer+PnS", "LAformer+PnS before"}
+        pns = fams["GATraj"]["models"]["GATraj+PnS"]
+        assert {"step", "data", "agents_per_s", "data_share", "epoch_time_s_extrapolated", "labels",
                 "label_share_of_step"} <= set(pns)
-        assert "step_ratio" in res and "profile" in res
+        assert "GATraj+PnS before / GATraj+PnS (speed-up, eager)" in fams["GATraj"]["ratios"]
+        assert res["profile"] and res["profile_before"]
+        breaks = payload["graph_breaks"]
+        assert {"graphs", "graph_breaks", "reasons"} <= set(breaks["GATraj+PnS"])
+        names = {t["target"] for t in payload["targets"]}
+        assert {"graph breaks of the attached model under torch.compile",
+                "LAformer+PnS training step speed-up over 33b4850"} <= names
     else:
         assert res and all(r["same_labels"] for r in res.values())
         assert all({"vectorised", "python_loop", "speedup", "pairs"} <= set(r) for r in res.values())
@@ -79,4 +87,22 @@ def test_run_all_summary_and_readme_snippet(tmp_path):
     assert {"runs", "targets", "environment"} <= set(summary)
     assert all(t["benchmark"] == "label_building" for t in summary["targets"])
     snippet = (tmp_path / "README_performance.md").read_text()
-    assert snippet.startswith("## Performance") and len(snippet.splitlines()) <= 15
+    assert snippet.startswith("## Performance") and "| label_building |" in snippet
+
+
+def test_readme_performance_section_is_generated_from_the_committed_summary():
+    """README.md's "## Performance" section is exactly what benchmarks/results/summary.json gives."""
+    from benchmarks import readme
+
+    summary = json.loads((readme.RESULTS_DIR / "summary.json").read_text())
+    assert readme.current_section(readme.README.read_text()) == readme.performance_section(summary), (
+        "README.md is out of date: run `python -m benchmarks.readme` (or benchmarks.run_all)")
+
+
+def test_readme_section_replacement_keeps_the_rest():
+    from benchmarks.readme import current_section, replace_section
+
+    text = "# T\n\nintro\n\n## Performance\n\nold\nlines\n\n## Next\n\nkeep\n"
+    new = replace_section(text, "## Performance\n\nnew\n")
+    assert new == "# T\n\nintro\n\n## Performance\n\nnew\n\n## Next\n\nkeep\n"
+    assert current_section(new) == "## Performance\n\nnew\n"

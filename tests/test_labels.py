@@ -139,3 +139,54 @@ def test_filter_uses_last_valid_observation_not_padding():
     h = torch.randn(3, 8)
     out = module(PnSInputs(h, h, edges, trace, trace, successor_trace_mask=mask, candidate_trace_mask=mask))
     assert out.edges.candidate_index.tolist() == [2]
+
+
+def exhaustive_labels(edges, future, trace, trace_mask=None, future_mask=None, distance="l2", max_distance=None):
+    """Every (pair, step, vertex) distance, then the first minimum of each successor (vectorised reference)."""
+    from pns_plugin.core.labels import trace_distances
+
+    d = trace_distances(edges, future, trace, trace_mask, distance)  # [E, T_f]
+    s, t = future.shape[:2]
+    labels = torch.full((s, t), -1, dtype=torch.long)
+    for i in range(s):
+        ids = (edges.successor_index == i).nonzero().squeeze(1)
+        if ids.numel() == 0:
+            continue
+        best, arg = d[ids].min(dim=0)  # first minimum in edge order
+        ok = torch.isfinite(best) if max_distance is None else torch.isfinite(best) & (best <= max_distance)
+        labels[i] = torch.where(ok, ids[arg], torch.full_like(arg, -1))
+    if future_mask is not None:
+        labels = labels.masked_fill(~future_mask, -1)
+    return labels
+
+
+@pytest.mark.parametrize("distance", ["l2", "l1"])
+@pytest.mark.parametrize("seed", range(6))
+def test_pruned_labels_equal_the_exhaustive_form_on_crowds_with_ties(monkeypatch, distance, seed):
+    """The bounds only skip work: clustered crowds, static candidates (a box that is a point), exact
+    duplicate traces (ties: the earliest edge), masked vertices, a candidate never observed, chunks."""
+    import pns_plugin.core.labels as labels_mod
+
+    g = torch.Generator().manual_seed(seed)
+    n, t_h, t_f = 60, 8, 12
+    group = torch.randint(0, 3, (n,), generator=g)
+    edges = CandidateEdges.within_groups(group)
+    edges = edges.select(torch.rand(edges.num_edges, generator=g) > 0.2)
+    if seed % 2:  # pairs not grouped by successor
+        perm = torch.randperm(edges.num_edges, generator=g)
+        edges = CandidateEdges(edges.successor_index[perm], edges.candidate_index[perm], n, n)
+    start = torch.randn(n, 1, 2, generator=g) * 4 + 100.0  # far from the origin, as in metres of a map
+    trace = start + (torch.randn(n, 1, 2, generator=g) * 0.4).expand(n, t_h, 2).cumsum(1)
+    trace[:5] = trace[:5, -1:].expand(5, t_h, 2).clone()  # static agents
+    trace[5:8] = trace[8:11].clone()  # duplicates of other agents' traces
+    future = trace[:, -1:] + (torch.randn(n, 1, 2, generator=g) * 0.4).expand(n, t_f, 2).cumsum(1)
+    trace_mask = torch.rand(n, t_h, generator=g) > 0.25
+    trace_mask[11] = False  # never observed
+    future_mask = torch.rand(n, t_f, generator=g) > 0.1
+    for kwargs in ({}, {"trace_mask": trace_mask, "future_mask": future_mask}, {"max_distance": 1.5}):
+        want = exhaustive_labels(edges, future, trace, distance=distance, **kwargs)
+        for chunk in (1 << 15, 7):
+            monkeypatch.setattr(labels_mod, "LABEL_CHUNK_PAIRS", chunk)
+            got = predecessor_labels(edges, future, trace, kwargs.get("trace_mask"), kwargs.get("future_mask"),
+                                     distance, kwargs.get("max_distance"))
+            assert torch.equal(got, want), (kwargs.keys(), chunk)

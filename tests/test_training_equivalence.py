@@ -6,7 +6,7 @@ Two references:
   the optimisations): the plain backbones' training losses, gradients (per parameter: norm and the dot
   product with a fixed random vector) and evaluation outputs on stored real batches (ETH/UCY zara2,
   Argoverse 2), GATraj in both attention modes (the published one included);
-- ``tests/frozen_backbones.py``: frozen copies of the old forwards, put back on the classes to compare
+- ``benchmarks/baseline_forwards.py``: frozen copies of the old forwards, put back on the classes to compare
   old and new on the *same* model, PnS attached (whose core may change under us: comparing at run time
   keeps this test about the backbones).
 
@@ -19,8 +19,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from frozen_backbones import install_frozen
-from frozen_backbones import masked_gru as packed_masked_gru
 from pns_backbones.common.recurrent import (
     gru_input_gates,
     gru_layers,
@@ -35,6 +33,8 @@ from pns_backbones.laformer import LAformer
 from pns_backbones.laformer.encoder import masked_gru
 
 import pns_plugin
+from benchmarks.baseline_forwards import install_frozen
+from benchmarks.baseline_forwards import masked_gru as packed_masked_gru
 from pns_plugin.data.types import SceneBatch, VehicleBatch
 
 REFERENCE = Path(__file__).resolve().parent / "data" / "training_reference.pt"
@@ -221,14 +221,19 @@ def test_lstm_rollouts_equal_nn_lstm_on_the_expanded_input():
         lstm_rollout_(lstm_weights(lstm), x, h0, c0, steps, group=group)
 
 
-@pytest.mark.parametrize("constant", [False, True])
-def test_gru_recurrence_backward_passes_gradcheck(constant):
+@pytest.mark.parametrize("constant, masked", [(False, False), (True, False), (False, True)])
+def test_gru_recurrence_backward_passes_gradcheck(constant, masked):
     torch.manual_seed(0)
     r, d, steps = 4, 3, 5
     gates = torch.randn(r, 3 * d) if constant else torch.randn(steps, r, 3 * d)
     args = [t.double().requires_grad_() for t in (gates, torch.randn(r, d), torch.randn(3 * d, d) * 0.5,
                                                    torch.randn(3 * d))]
-    assert torch.autograd.gradcheck(lambda *a: gru_recurrence(*a, steps), args)
+    mask = (torch.rand(steps, r) > 0.4) if masked else None
+    assert torch.autograd.gradcheck(lambda *a: gru_recurrence(*a, steps, mask=mask), args)
+    if masked:  # a skipped step carries the state
+        out = gru_recurrence(*[a.detach() for a in args], steps, mask=mask)
+        t, i = (~mask[1:]).nonzero()[0].tolist()
+        assert torch.equal(out[t + 1, i], out[t, i])
 
 
 def test_gru_layers_equal_nn_gru_with_and_without_constant_input():

@@ -191,7 +191,8 @@ class _GRURecurrence(torch.autograd.Function):
     """``T`` GRU steps given the input gates; the backward is written out (see :func:`gru_recurrence`)."""
 
     @staticmethod
-    def forward(ctx, gates_in: Tensor, h0: Tensor, weight_hh: Tensor, bias_hh: Tensor, steps: int) -> Tensor:
+    def forward(ctx, gates_in: Tensor, h0: Tensor, weight_hh: Tensor, bias_hh: Tensor, steps: int,
+                mask: Tensor | None) -> Tensor:
         r, d = h0.shape
         constant = gates_in.dim() == 2
         w = weight_hh.t().contiguous()
@@ -203,48 +204,62 @@ class _GRURecurrence(torch.autograd.Function):
             gh = torch.addmm(bias_hh, h, w, out=gh_all[t])  # [R, 3D] = W_hh h + b_hh
             rz = torch.add(gi[:, : 2 * d], gh[:, : 2 * d], out=rz_all[t]).sigmoid_()
             n = torch.addcmul(gi[:, 2 * d :], rz[:, :d], gh[:, 2 * d :], out=n_all[t]).tanh_()
-            h = torch.addcmul(n, rz[:, d:], h - n, out=out[t])
-        ctx.save_for_backward(h0, weight_hh, out, gh_all, rz_all, n_all)
+            if mask is None:
+                h = torch.addcmul(n, rz[:, d:], h - n, out=out[t])
+            else:  # a step that is not valid keeps the state
+                h = torch.where(mask[t, :, None], torch.addcmul(n, rz[:, d:], h - n), h, out=out[t])
+        ctx.save_for_backward(h0, weight_hh, out, gh_all, rz_all, n_all, mask)
         ctx.constant = constant
         return out
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_out: Tensor):
-        h0, weight_hh, out, gh_all, rz_all, n_all = ctx.saved_tensors
+        h0, weight_hh, out, gh_all, rz_all, n_all, mask = ctx.saved_tensors
         steps, r, d = out.shape
         grad_out = grad_out.contiguous() if grad_out is not None else torch.zeros_like(out)
-        h_prev = torch.cat([h0[None], out[:-1]])  # [T, R, D]
         rr, z = rz_all[..., :d], rz_all[..., d:]
         # the per-step Jacobian factors, for all steps at once:
         #   a = gi_n + r ⊙ gh_n, n = tanh(a), h' = n + z ⊙ (h − n), σ' = σ (1 − σ)
         da_dh = (1 - z) * (1 - n_all * n_all)  # ∂L/∂a = ∂L/∂h' ⊙ da_dh
         dr_da = gh_all[..., 2 * d :] * rr * (1 - rr)  # ∂L/∂pre_r = ∂L/∂a ⊙ dr_da
-        dz_dh = (h_prev - n_all) * z * (1 - z)  # ∂L/∂pre_z = ∂L/∂h' ⊙ dz_dh
+        dz_dh = torch.empty_like(n_all)  # ∂L/∂pre_z = ∂L/∂h' ⊙ dz_dh, with dz_dh = (h − n) z (1 − z)
+        torch.sub(h0, n_all[0], out=dz_dh[0])
+        torch.sub(out[:-1], n_all[1:], out=dz_dh[1:])
+        dz_dh.mul_(z * (1 - z))
         dgh = out.new_empty(steps, r, 3 * d)  # ∂L/∂(W_hh h + b_hh); its r/z part is that of the input gates
         dgi_n = out.new_empty(steps, r, d)
+        keep = None if mask is None else mask[..., None].to(out.dtype)  # [T, R, 1]
         dh = torch.zeros_like(h0)
         for t in range(steps - 1, -1, -1):
             dh = dh + grad_out[t]
+            carry = None
+            if keep is not None:  # h_t = m h'_t + (1 − m) h_{t−1}
+                carry = dh * (1 - keep[t])
+                dh = dh * keep[t]
             da = torch.mul(dh, da_dh[t], out=dgi_n[t])
             torch.mul(da, dr_da[t], out=dgh[t, :, :d])
             torch.mul(dh, dz_dh[t], out=dgh[t, :, d : 2 * d])
             torch.mul(da, rr[t], out=dgh[t, :, 2 * d :])
             dh = torch.addmm(dh * z[t], dgh[t], weight_hh)
+            if carry is not None:
+                dh += carry
         need_gi, need_h0, need_w, need_b = ctx.needs_input_grad[:4]
-        d_gates = None
-        if need_gi:
-            d_gates = torch.cat([dgh[..., : 2 * d], dgi_n], dim=-1)  # [T, R, 3D]
-            if ctx.constant:
-                d_gates = d_gates.sum(0)
         flat = dgh.view(steps * r, 3 * d)
-        d_w = flat.t() @ h_prev.view(steps * r, d) if need_w else None
+        d_w = None
+        if need_w:  # Σ_t ∂gh_t^T h_{t−1}, without concatenating h0 and the outputs
+            d_w = torch.addmm(dgh[0].t() @ h0, flat[r:].t(), out[:-1].reshape((steps - 1) * r, d)) if steps > 1 \
+                else dgh[0].t() @ h0
         d_b = flat.sum(0) if need_b else None
-        return d_gates, dh if need_h0 else None, d_w, d_b, None
+        d_gates = None
+        if need_gi:  # the r/z part is dgh's; the n part is ∂L/∂a (dgh is no longer needed: reuse it)
+            dgh[..., 2 * d :] = dgi_n
+            d_gates = dgh.sum(0) if ctx.constant else dgh
+        return d_gates, dh if need_h0 else None, d_w, d_b, None, None
 
 
 def gru_recurrence(gates_in: Tensor, h0: Tensor, weight_hh: Tensor, bias_hh: Tensor,
-                   steps: int | None = None) -> Tensor:
+                   steps: int | None = None, mask: Tensor | None = None) -> Tensor:
     """``T`` steps of PyTorch's GRU recurrence given the input gates, with autograd.
 
     Eager mode uses a hand-written backward (per step: element-wise terms and one ``[R, 3D] × [3D, D]``
@@ -256,17 +271,20 @@ def gru_recurrence(gates_in: Tensor, h0: Tensor, weight_hh: Tensor, bias_hh: Ten
         h0: ``[R, D]``.
         weight_hh: ``[3D, D]``; bias_hh: ``[3D]``.
         steps: ``T`` (required for a constant input).
+        mask: ``[T, R]`` bool, optional: at a ``False`` step the state is carried over unchanged (the
+            step is skipped, as if the sequence had been packed without it).
 
     Returns:
-        ``[T, R, D]`` hidden states.
+        ``[T, R, D]`` hidden states (at a skipped step: the carried state).
     """
     steps = gates_in.shape[0] if gates_in.dim() == 3 else int(steps)
     if torch.compiler.is_compiling():
-        return _gru_steps(gates_in, h0, weight_hh, bias_hh, steps)
-    return _GRURecurrence.apply(gates_in, h0, weight_hh, bias_hh, steps)
+        return _gru_steps(gates_in, h0, weight_hh, bias_hh, steps, mask)
+    return _GRURecurrence.apply(gates_in, h0, weight_hh, bias_hh, steps, mask)
 
 
-def _gru_steps(gates_in: Tensor, h0: Tensor, weight_hh: Tensor, bias_hh: Tensor, steps: int) -> Tensor:
+def _gru_steps(gates_in: Tensor, h0: Tensor, weight_hh: Tensor, bias_hh: Tensor, steps: int,
+               mask: Tensor | None = None) -> Tensor:
     d = h0.shape[-1]
     w = weight_hh.t()
     h, out = h0, []
@@ -275,18 +293,20 @@ def _gru_steps(gates_in: Tensor, h0: Tensor, weight_hh: Tensor, bias_hh: Tensor,
         gh = torch.addmm(bias_hh, h, w)
         rz = torch.sigmoid(gi[:, : 2 * d] + gh[:, : 2 * d])
         n = torch.tanh(gi[:, 2 * d :] + rz[:, :d] * gh[:, 2 * d :])
-        h = n + rz[:, d:] * (h - n)
+        new = n + rz[:, d:] * (h - n)
+        h = new if mask is None else torch.where(mask[t, :, None], new, h)
         out.append(h)
     return torch.stack(out, dim=0)
 
 
-def gru_layers(gru: nn.GRU, x: Tensor, h0: Tensor | None = None) -> Tensor:
+def gru_layers(gru: nn.GRU, x: Tensor, h0: Tensor | None = None, mask: Tensor | None = None) -> Tensor:
     """Every layer of a (unidirectional, batch-first, dropout-free) ``nn.GRU`` via :func:`gru_recurrence`.
 
     Args:
         gru: the module (its weights are used).
         x: ``[T, R, D_in]`` **time-major** input.
         h0: ``[layers, R, D]`` or ``None`` (zeros).
+        mask: ``[T, R]`` bool valid steps, optional (every layer skips the invalid ones).
 
     Returns:
         ``[T, R, D]`` the top layer's hidden states (``nn.GRU``'s output sequence, time-major).
@@ -300,5 +320,5 @@ def gru_layers(gru: nn.GRU, x: Tensor, h0: Tensor | None = None) -> Tensor:
         b_ih, b_hh = getattr(gru, f"bias_ih_l{layer}"), getattr(gru, f"bias_hh_l{layer}")
         gates = torch.nn.functional.linear(x, w_ih, b_ih)  # [T, R, 3D], one product for all steps
         start = x.new_zeros(r, d) if h0 is None else h0[layer]
-        x = gru_recurrence(gates, start, w_hh, b_hh)
+        x = gru_recurrence(gates, start, w_hh, b_hh, mask=mask)
     return x

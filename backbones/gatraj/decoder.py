@@ -112,13 +112,19 @@ class LaplaceMDNDecoder(nn.Module):
         return F.elu(self.scale(out), alpha=1.0) + 1.0 + self.min_scale
 
     def _rollout_no_grad(self, mode: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
-        """``loc, scale [N, M, T_f, 2]`` without autograd, :data:`DECODER_CHUNK_ROWS` sequences at a time."""
+        """``loc, scale [N, M, T_f, 2]`` without autograd, :data:`DECODER_CHUNK_ROWS` sequences at a time
+        (in one piece under ``torch.compile``: a loop over a data-dependent count would specialise the
+        graph on ``N`` and recompile it for every batch)."""
         n, m, d, t = h.shape[0], self.num_modes, self.hidden_dim, self.pred_len
-        loc, scale = h.new_empty(n, m, t, 2), h.new_empty(n, m, t, 2)
-        per_chunk = max(DECODER_CHUNK_ROWS // max(m, 1), 1)
         with torch.no_grad():
             weights = lstm_weights(self.lstm)
             rows = mode.reshape(n * m, d)  # agent-major
+            if torch.compiler.is_compiling():
+                out = lstm_rollout_(weights, rows, h, c, t, group=m)  # [T_f, N·M, D]
+                return (self.loc(out).transpose(0, 1).reshape(n, m, t, 2),
+                        self._scale(out).transpose(0, 1).reshape(n, m, t, 2))
+            loc, scale = h.new_empty(n, m, t, 2), h.new_empty(n, m, t, 2)
+            per_chunk = max(DECODER_CHUNK_ROWS // max(m, 1), 1)
             for a0 in range(0, n, per_chunk):
                 a1 = min(a0 + per_chunk, n)
                 out = lstm_rollout_(weights, rows[a0 * m : a1 * m], h[a0:a1], c[a0:a1], t, group=m)  # [T_f, r, D]

@@ -151,16 +151,14 @@ def lane_features(batch: VehicleBatch, attr_dim: int) -> tuple[Tensor, Tensor]:
 def masked_gru(gru: nn.GRU, x: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
     """Run a batch-first ``nn.GRU`` over the valid steps of each sequence only.
 
-    The valid steps of every row are moved to the front (keeping their order), so a missing step is
-    skipped (the hidden state carries over it) and padding never enters the GRU: a row of length
-    ``L`` is the GRU run for ``L`` steps on its valid inputs.
+    A missing step is skipped (the hidden state carries over it) and padding never enters the GRU: a
+    row with ``L`` valid steps is the GRU run for ``L`` steps on its valid inputs, in order.
 
-    Computed as one dense recurrence over the rows that have any valid step, for as many steps as
-    the longest of them (:func:`pns_backbones.common.recurrent.gru_layers`: the input products of all
-    steps at once, a hand-written backward); the outputs past a row's length are dropped and its
-    final state is its output at step ``L − 1``. Rows without any valid step never run. The same
-    maths as packing the sequences (``pack_padded_sequence``), whose backward allocates a full-size
-    gradient per step and was most of LAformer's training step.
+    Computed as one recurrence over the rows that have any valid step, every layer carrying its state
+    over the invalid steps (:func:`pns_backbones.common.recurrent.gru_layers` with a step mask: the
+    input products of all steps at once, a hand-written backward); rows without any valid step never
+    run. The same maths as packing the valid steps (``pack_padded_sequence``), whose backward
+    allocated a full-size gradient per step and was most of LAformer's training step.
 
     Args:
         gru: a ``batch_first`` GRU.
@@ -171,27 +169,23 @@ def masked_gru(gru: nn.GRU, x: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
         ``(outputs [N, T, H], last [N, H])``: top-layer outputs at the original step positions (zero
         at invalid steps) and the top layer's final hidden state (zero for a row with no valid step).
     """
-    n, t, f = x.shape
+    n, t, _ = x.shape
     hidden = gru.hidden_size
     if n == 0 or t == 0:
         return x.new_zeros(n, t, hidden), x.new_zeros(n, hidden)
-    lengths = mask.sum(dim=1)
-    rows = lengths.nonzero().squeeze(1)  # host sync: the shapes below depend on the data
+    mask = mask.bool()
+    rows = mask.any(dim=1).nonzero().squeeze(1)  # host sync: the shapes below depend on the data
     r = rows.numel()
     if r == 0:
         return x.new_zeros(n, t, hidden), x.new_zeros(n, hidden)
-    steps = int(lengths.max())
-    length = lengths[rows]
-    order = torch.sort((~mask[rows]).to(torch.uint8), dim=1, stable=True).indices[:, :steps]  # valid first
-    compact = torch.gather(x[rows], 1, order.unsqueeze(-1).expand(r, steps, f))  # [r, steps, F]
-    out = gru_layers(gru, compact.transpose(0, 1)).transpose(0, 1)  # [r, steps, H]
-    last = out[torch.arange(r, device=x.device), length - 1]
-    keep = torch.arange(steps, device=x.device)[None, :] < length[:, None]
-    out = torch.where(keep.unsqueeze(-1), out, torch.zeros_like(out))
-    placed = x.new_zeros(r, t, hidden).scatter(1, order.unsqueeze(-1).expand(r, steps, hidden), out)
+    if r < n:
+        x, mask = x[rows], mask[rows]
+    out = gru_layers(gru, x.transpose(0, 1), mask=mask.t()).transpose(0, 1)  # [r, T, H], state carried
+    last = out[:, -1]
+    out = torch.where(mask.unsqueeze(-1), out, torch.zeros_like(out))
     if r == n:
-        return placed, last
-    return (x.new_zeros(n, t, hidden).index_copy(0, rows, placed), x.new_zeros(n, hidden).index_copy(0, rows, last))
+        return out, last
+    return (out.new_zeros(n, t, hidden).index_copy(0, rows, out), last.new_zeros(n, hidden).index_copy(0, rows, last))
 
 
 def safe_key_padding_mask(valid: Tensor) -> tuple[Tensor, Tensor]:

@@ -68,8 +68,12 @@ def trace_distances(
                       candidate_trace_mask, distance)
 
 
-#: Elements of the ``[pairs, T_f, T_h]`` distance tensor computed at once by :func:`predecessor_labels`.
-LABEL_CHUNK_ELEMENTS = 1 << 20
+#: Dense cells (successors × widest successor) handled at once by :func:`predecessor_labels`; each
+#: temporary is ``T_f`` times that.
+LABEL_CHUNK_PAIRS = 1 << 15
+#: Relative slack of the pruning test (bounds computed in float32 may differ from the exact distance
+#: by an ulp; a larger slack only keeps more pairs for the exact test).
+_PRUNE_SLACK = 1e-5
 
 
 @torch.no_grad()
@@ -101,39 +105,78 @@ def predecessor_labels(
         ``[S, T_f]`` long: the *edge index* of the true predecessor, or ``-1`` where the step is
         masked (no candidate, invalid future step, or beyond ``max_distance``).
 
-    The distances are computed per chunk of successors (bounded memory) and reduced with one dense
-    ``min`` over each successor's candidates (first minimum = earliest edge, as the layout keeps the
-    edge order inside a successor).
+    Exact, but most ``(pair, step)`` never meet the ``T_h`` trace vertices (branch and bound, all
+    vectorised, chunk by chunk of successors):
+
+    1. per candidate, the bounding box of its valid trace vertices and one vertex (the last valid);
+    2. per (pair, step): a lower bound of φ, the distance from ``Y_t`` to the box (no vertex can be
+       closer), and an upper bound, φ to that one vertex; per (successor, step) the smallest upper
+       bound, which the true predecessor's φ cannot exceed;
+    3. only the (pair, step) whose lower bound does not exceed it get the exact
+       ``min_τ φ(Y_t − X_τ)``; the label is the earliest edge attaining the minimum among them.
+       Every pair that attains the minimum survives step 2 (its lower bound is at most its φ, which
+       is at most the bound), so the result, ties included, is that of the exhaustive computation.
+
+    So the cost is about ``T_f`` per pair plus ``T_h`` per surviving (pair, step), instead of
+    ``T_f · T_h`` per pair. Squared distances are compared for L2 (same order).
     """
-    num_succ, num_steps = edges.num_successors, successor_future.shape[1]
+    num_succ, num_steps = successor_future.shape[0], successor_future.shape[1]
     labels = successor_future.new_full((num_succ, num_steps), -1, dtype=torch.long)
     if edges.num_edges and distance not in ("l2", "l1"):
         raise ValueError(f"distance must be 'l2' or 'l1', got {distance!r}")
-    if edges.num_edges and candidate_trace.shape[1]:
+    if edges.num_edges and candidate_trace.shape[1] and num_steps:
+        l2 = distance == "l2"
         layout = layout or SegmentLayout(edges.successor_index, num_succ)
-        # Coordinate planes with the pairs innermost ([T, pairs]: every op is vectorised over the pairs).
-        # A masked observation is moved to +inf, so its distance is inf, exactly what masking gives
-        # (only the labels are read from these distances).
-        fx, fy = successor_future.permute(2, 1, 0).contiguous()  # [T_f, S] each
+        inf = float("inf")
         trace = candidate_trace
-        if candidate_trace_mask is not None:
-            trace = torch.where(candidate_trace_mask[..., None], trace, torch.full_like(trace, float("inf")))
-        tx, ty = trace.permute(2, 1, 0).contiguous()  # [T_h, C] each
-        per_edge = max(num_steps * candidate_trace.shape[1], 1)
-        for ch in layout.chunks(max(LABEL_CHUNK_ELEMENTS // per_edge, 1)):
+        mask = candidate_trace_mask.bool() if candidate_trace_mask is not None else None
+        if mask is not None:  # a masked vertex moves to +inf: its distance is inf, as masking gives
+            trace = torch.where(mask[..., None], trace, torch.full_like(trace, inf))
+        # 1. per-candidate box of the valid vertices and one valid vertex (a candidate without any: inf)
+        if mask is None:
+            lo, hi, rep = candidate_trace.amin(1), candidate_trace.amax(1), candidate_trace[:, -1]
+        else:
+            lo = trace.amin(1)
+            hi = torch.where(mask[..., None], candidate_trace, torch.full_like(candidate_trace, -inf)).amax(1)
+            steps = torch.arange(mask.shape[1], device=mask.device).expand_as(mask)
+            last = torch.where(mask, steps, torch.full_like(steps, -1)).amax(1)
+            rep = trace[torch.arange(trace.shape[0], device=trace.device), last.clamp(min=0)]  # inf when none
+        fx, fy = successor_future.permute(2, 1, 0).contiguous()  # [T_f, S] each: pairs innermost below
+        tx, ty = trace.permute(2, 0, 1).contiguous()  # [C, T_h] each
+        lox, loy, hix, hiy, rx, ry = torch.cat([lo, hi, rep], 1).t().contiguous()  # [C] each
+        big = torch.iinfo(torch.long).max
+        for ch in layout.chunks(LABEL_CHUNK_PAIRS):
             succ, cand = ch.take(edges.successor_index), ch.take(edges.candidate_index)
-            dx = fx[:, succ][:, None, :] - tx[:, cand][None, :, :]  # [T_f, T_h, n]
-            dy = fy[:, succ][:, None, :] - ty[:, cand][None, :, :]
-            d = dx.mul_(dx).addcmul_(dy, dy) if distance == "l2" else dx.abs_().add_(dy.abs_())  # in place
-            d = d.amin(dim=1).t()  # [n, T_f]; for L2 the squared distance (same order, same infinities)
-            nearest, cell = ch.dense(d, float("inf")).min(dim=1)  # [s, T_f]
-            lab = ch.edge_of_cell.gather(1, cell)
+            local = succ - ch.s0 if ch.s0 else succ  # successor within the chunk
+            s = ch.num_segments
+            yx, yy = fx[:, ch.s0 : ch.s1].index_select(1, local), fy[:, ch.s0 : ch.s1].index_select(1, local)
+            # 2. bounds, [T_f, n]
+            ux, uy = yx - rx[cand], yy - ry[cand]
+            upper = ux.mul_(ux).addcmul_(uy, uy) if l2 else ux.abs_().add_(uy.abs_())
+            bx = torch.clamp(yx, lox[cand], hix[cand]).sub_(yx)  # ± the distance to the box along x
+            by = torch.clamp(yy, loy[cand], hiy[cand]).sub_(yy)
+            lower = bx.mul_(bx).addcmul_(by, by) if l2 else bx.abs_().add_(by.abs_())
+            bound = upper.new_full((num_steps, s), inf).scatter_reduce_(
+                1, local.expand(num_steps, -1), upper, "amin")  # [T_f, s]: the true minimum is <= this
+            bound = bound.mul_(1 + _PRUNE_SLACK).add_(1e-12)
+            step, pair = (lower <= bound.index_select(1, local)).nonzero(as_tuple=True)
+            # 3. exact distances of the surviving (step, pair), then the first minimum of each successor
+            near = cand[pair]
+            dx = yx[step, pair][:, None] - tx.index_select(0, near)  # [k, T_h]
+            dy = yy[step, pair][:, None] - ty.index_select(0, near)
+            exact = (dx.mul_(dx).addcmul_(dy, dy) if l2 else dx.abs_().add_(dy.abs_())).amin(dim=1)  # [k]
+            cell = step * s + local[pair]  # (step, successor) of each survivor
+            nearest = exact.new_full((num_steps * s,), inf).scatter_reduce_(0, cell, exact, "amin")
+            edge = pair + ch.e0 if ch.edge_ids is None else ch.edge_ids[pair]
+            winner = exact == nearest[cell]
+            first = torch.full((num_steps * s,), big, dtype=torch.long, device=edge.device).scatter_reduce_(
+                0, cell[winner], edge[winner], "amin")  # earliest edge among the minima
             keep = torch.isfinite(nearest)
             if max_distance is not None:
-                keep &= (nearest.sqrt() if distance == "l2" else nearest) <= max_distance
-            lab = lab.masked_fill(~keep, -1)
-            if ch.num_segments == num_succ:
-                labels = lab
+                keep &= (nearest.sqrt() if l2 else nearest) <= max_distance
+            lab = first.masked_fill_(~keep, -1).view(num_steps, s).t()
+            if s == num_succ:
+                labels = lab.contiguous()
             else:
                 labels[ch.s0 : ch.s1] = lab
     if future_mask is not None:
