@@ -17,9 +17,12 @@ over ``tolist()`` floats: for every successor and future step, scan its candidat
 observed positions, keep the smallest distance (strict ``<``, so ties go to the earliest edge),
 apply the future mask and the optional ``max_distance``. Both must give exactly the same labels
 (asserted). Timing: interleaved, one loop call then a batch of vectorised calls, ``--loop-repeats``
-times; medians. For information only, the batches with at most 10,000 pairs are also timed once
-against a loop with one small torch computation per (successor, step, candidate), the shape such
-code often has (much slower than the plain-float loop, so the headline uses the plain-float one).
+times; medians. Second yardstick: :func:`labels_exhaustive`, the plain vectorised form (every
+(pair, step, vertex) distance; the implementation before the branch-and-bound one), timed interleaved
+with it (same labels asserted). For information only, the batches with at most 10,000 pairs are also
+timed once against a loop with one small torch computation per (successor, step, candidate), the
+shape such code often has (much slower than the plain-float loop, so the headline uses the plain-float
+one).
 """
 
 from __future__ import annotations
@@ -96,6 +99,41 @@ def labels_loop_torch(edges, successor_future, candidate_trace, candidate_trace_
     return labels
 
 
+@torch.no_grad()
+def labels_exhaustive(edges, successor_future, candidate_trace, candidate_trace_mask=None, future_mask=None,
+                      distance: str = "l2", max_distance: float | None = None) -> torch.Tensor:
+    """The same rule, vectorised without pruning: every (pair, step, vertex) distance in ``[T_f, T_h, pairs]``
+    blocks (pairs innermost), a dense first-minimum per successor. This was ``predecessor_labels`` before the
+    branch-and-bound form (33b4850); it is the "best plain vectorised form" yardstick of this benchmark."""
+    from pns_plugin.core.segment import SegmentLayout
+
+    num_succ, num_steps = successor_future.shape[0], successor_future.shape[1]
+    labels = successor_future.new_full((num_succ, num_steps), -1, dtype=torch.long)
+    if edges.num_edges and candidate_trace.shape[1]:
+        layout = SegmentLayout(edges.successor_index, num_succ)
+        fx, fy = successor_future.permute(2, 1, 0).contiguous()  # [T_f, S]
+        trace = candidate_trace
+        if candidate_trace_mask is not None:
+            trace = torch.where(candidate_trace_mask[..., None], trace, torch.full_like(trace, float("inf")))
+        tx, ty = trace.permute(2, 1, 0).contiguous()  # [T_h, C]
+        per_edge = max(num_steps * candidate_trace.shape[1], 1)
+        for ch in layout.chunks(max((1 << 20) // per_edge, 1)):
+            succ, cand = ch.take(edges.successor_index), ch.take(edges.candidate_index)
+            dx = fx.index_select(1, succ)[:, None, :] - tx.index_select(1, cand)[None, :, :]  # [T_f, T_h, n]
+            dy = fy.index_select(1, succ)[:, None, :] - ty.index_select(1, cand)[None, :, :]
+            d = dx.mul_(dx).addcmul_(dy, dy) if distance == "l2" else dx.abs_().add_(dy.abs_())
+            d = d.amin(dim=1).t()  # [n, T_f]
+            nearest, cell = ch.dense(d, float("inf")).min(dim=1)
+            lab = ch.edge_of_cell.gather(1, cell)
+            keep = torch.isfinite(nearest)
+            if max_distance is not None:
+                keep &= (nearest.sqrt() if distance == "l2" else nearest) <= max_distance
+            labels[ch.s0 : ch.s1] = lab.masked_fill(~keep, -1)
+    if future_mask is not None:
+        labels = labels.masked_fill(~future_mask.bool(), -1)
+    return labels
+
+
 def _capture(model, batch):
     """The PnSInputs of one forward pass of an attached model."""
     seen = {}
@@ -145,7 +183,9 @@ def run_case(inputs, cfg, vec_repeats: int, loop_repeats: int, torch_loop: bool)
     with torch.inference_mode():
         for _ in range(3):
             predecessor_labels(*args)
-    vec, loop = [], []
+    if not torch.equal(fast, labels_exhaustive(*args)):
+        raise AssertionError("predecessor_labels and the exhaustive vectorised form disagree")
+    vec, loop, exhaustive = [], [], []
     per_round = max(vec_repeats // max(loop_repeats, 1), 1)
     for r in range(loop_repeats):  # interleaved: one loop call, then a batch of vectorised calls
         t0 = time.perf_counter()
@@ -154,14 +194,17 @@ def run_case(inputs, cfg, vec_repeats: int, loop_repeats: int, torch_loop: bool)
         if r == 0 and not torch.equal(fast, slow):
             bad = int((fast != slow).sum())
             raise AssertionError(f"predecessor_labels and the Python loop disagree on {bad} of {fast.numel()} labels")
-        vec += common.interleaved({"v": lambda: predecessor_labels(*args)}, warmup=0, min_repeats=per_round,
-                                  max_repeats=per_round, budget_s=1e9)["v"]
-    v, lp = common.summarize(vec), common.summarize(loop)
+        both = common.interleaved({"v": lambda: predecessor_labels(*args), "x": lambda: labels_exhaustive(*args)},
+                                  warmup=0, min_repeats=per_round, max_repeats=per_round, budget_s=1e9)
+        vec += both["v"]
+        exhaustive += both["x"]
+    v, lp, ex = common.summarize(vec), common.summarize(loop), common.summarize(exhaustive)
     e = inputs.edges
     out = {"successors": e.num_successors, "candidates": e.num_candidates, "pairs": e.num_edges,
            "future_steps": int(inputs.successor_future.shape[1]), "trace_steps": int(inputs.candidate_trace.shape[1]),
            "labelled_steps": int((fast >= 0).sum()), "same_labels": True,
-           "vectorised": v, "python_loop": lp, "speedup": lp["median_ms"] / v["median_ms"]}
+           "vectorised": v, "python_loop": lp, "speedup": lp["median_ms"] / v["median_ms"],
+           "exhaustive_vectorised": ex, "speedup_vs_exhaustive": common.ratio(exhaustive, vec)["paired_median_ratio"]}
     if torch_loop:
         t0 = time.perf_counter()
         slow = labels_loop_torch(*args)
@@ -178,10 +221,13 @@ def markdown(payload: dict) -> str:
         lines += [f"## {threads}", ""]
         rows = [[name, r["successors"], r["pairs"], f"{r['future_steps']} / {r['trace_steps']}",
                  r["vectorised"]["median_ms"], r["python_loop"]["median_ms"], r["speedup"],
+                 r["exhaustive_vectorised"]["median_ms"], r["speedup_vs_exhaustive"],
                  r["torch_op_loop"]["median_ms"] if "torch_op_loop" in r else "–",
                  r["speedup_vs_torch_op_loop"] if "torch_op_loop" in r else "–"] for name, r in res.items()]
-        lines.append(common.md_table(["batch", "successors", "pairs", "T_f / T_h", "vectorised ms", "Python loop ms",
-                                      "speed-up", "torch-op loop ms", "speed-up vs torch-op loop"], rows, digits=3))
+        lines.append(common.md_table(["batch", "successors", "pairs", "T_f / T_h", "predecessor_labels ms",
+                                      "Python loop ms", "speed-up", "exhaustive vectorised ms",
+                                      "speed-up vs exhaustive", "torch-op loop ms", "speed-up vs torch-op loop"],
+                                     rows, digits=3))
         lines.append("")
     lines += ["## Targets", ""]
     lines.append(common.md_table(["target", "threads", "threshold", "value", "met"],
@@ -217,8 +263,9 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"  {key} {name}: pairs {r['pairs']}, vectorised {r['vectorised']['median_ms']:.3f} ms, loop "
                   f"{r['python_loop']['median_ms']:.1f} ms, x{r['speedup']:.0f}", flush=True)
     common.set_threads(common.DEFAULT_THREADS)
-    targets = [{"target": f"label building speed-up, {name}", "threads": threads,
-                "threshold": f">= {TARGET_SPEEDUP:g}x", "value": r["speedup"], "met": r["speedup"] >= TARGET_SPEEDUP}
+    targets = [{"target": f"label building speed-up over the Python loop, {name}", "threads": threads,
+                "threshold": f">= {TARGET_SPEEDUP:g}x", "value": r["speedup"], "met": r["speedup"] >= TARGET_SPEEDUP,
+                "vs_exhaustive_vectorised": r["speedup_vs_exhaustive"]}
                for threads, res in results.items() for name, r in res.items()]
     payload = {"benchmark": "label_building", "headline_threads": threads_list[0], "environment": envs,
                "config": {"vec_repeats": args.vec_repeats, "loop_repeats": args.loop_repeats, "distance": cfg.distance,

@@ -75,7 +75,8 @@ def test_benchmark_smoke_writes_results(name, tmp_path):
                 "LAformer+PnS training step speed-up over 33b4850"} <= names
     else:
         assert res and all(r["same_labels"] for r in res.values())
-        assert all({"vectorised", "python_loop", "speedup", "pairs"} <= set(r) for r in res.values())
+        assert all({"vectorised", "python_loop", "speedup", "pairs", "exhaustive_vectorised", "speedup_vs_exhaustive"}
+                   <= set(r) for r in res.values())
 
 
 def test_run_all_summary_and_readme_snippet(tmp_path):

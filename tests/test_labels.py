@@ -185,8 +185,9 @@ def test_pruned_labels_equal_the_exhaustive_form_on_crowds_with_ties(monkeypatch
     future_mask = torch.rand(n, t_f, generator=g) > 0.1
     for kwargs in ({}, {"trace_mask": trace_mask, "future_mask": future_mask}, {"max_distance": 1.5}):
         want = exhaustive_labels(edges, future, trace, distance=distance, **kwargs)
-        for chunk in (1 << 15, 7):
+        for chunk, small in ((1 << 15, 0), (7, 0), (1 << 15, 1 << 30), (7, 1 << 30)):  # pruned, then exhaustive
             monkeypatch.setattr(labels_mod, "LABEL_CHUNK_PAIRS", chunk)
+            monkeypatch.setattr(labels_mod, "SMALL_LABEL_PROBLEM", small)
             got = predecessor_labels(edges, future, trace, kwargs.get("trace_mask"), kwargs.get("future_mask"),
                                      distance, kwargs.get("max_distance"))
-            assert torch.equal(got, want), (kwargs.keys(), chunk)
+            assert torch.equal(got, want), (kwargs.keys(), chunk, small)

@@ -6,6 +6,7 @@ import torch
 from torch import Tensor
 
 from pns_plugin.core.edges import CandidateEdges
+from pns_plugin.core.errors import InputError
 from pns_plugin.core.segment import SegmentLayout
 
 __all__ = ["trace_distances", "predecessor_labels", "filter_candidates", "heading_from_trace", "last_valid"]
@@ -16,7 +17,7 @@ def _pairwise(diff: Tensor, distance: str) -> Tensor:
         return diff.norm(dim=-1)
     if distance == "l1":
         return diff.abs().sum(dim=-1)
-    raise ValueError(f"distance must be 'l2' or 'l1', got {distance!r}")
+    raise InputError(f"distance must be 'l2' or 'l1', got {distance!r}")
 
 
 def _distances(succ: Tensor, cand: Tensor, successor_future: Tensor, candidate_trace: Tensor,
@@ -28,7 +29,7 @@ def _distances(succ: Tensor, cand: Tensor, successor_future: Tensor, candidate_t
     root is monotone).
     """
     if distance not in ("l2", "l1"):
-        raise ValueError(f"distance must be 'l2' or 'l1', got {distance!r}")
+        raise InputError(f"distance must be 'l2' or 'l1', got {distance!r}")
     y = successor_future[succ]  # [n, T_f, 2]
     x = candidate_trace[cand]  # [n, T_h, 2]
     dx = y[:, :, None, 0] - x[:, None, :, 0]  # [n, T_f, T_h]
@@ -71,6 +72,8 @@ def trace_distances(
 #: Dense cells (successors × widest successor) handled at once by :func:`predecessor_labels`; each
 #: temporary is ``T_f`` times that.
 LABEL_CHUNK_PAIRS = 1 << 15
+#: Chunks with at most this many (pair, step, vertex) distances skip the bounds (fewer, larger ops).
+SMALL_LABEL_PROBLEM = 1 << 17
 #: Relative slack of the pruning test (bounds computed in float32 may differ from the exact distance
 #: by an ulp; a larger slack only keeps more pairs for the exact test).
 _PRUNE_SLACK = 1e-5
@@ -118,12 +121,14 @@ def predecessor_labels(
        is at most the bound), so the result, ties included, is that of the exhaustive computation.
 
     So the cost is about ``T_f`` per pair plus ``T_h`` per surviving (pair, step), instead of
-    ``T_f · T_h`` per pair. Squared distances are compared for L2 (same order).
+    ``T_f · T_h`` per pair. A chunk with at most :data:`SMALL_LABEL_PROBLEM` distances in all (a few
+    hundred pairs) computes them all instead: at that size the number of torch calls, not the
+    arithmetic, sets the time. Squared distances are compared for L2 (same order).
     """
     num_succ, num_steps = successor_future.shape[0], successor_future.shape[1]
     labels = successor_future.new_full((num_succ, num_steps), -1, dtype=torch.long)
     if edges.num_edges and distance not in ("l2", "l1"):
-        raise ValueError(f"distance must be 'l2' or 'l1', got {distance!r}")
+        raise InputError(f"distance must be 'l2' or 'l1', got {distance!r}")
     if edges.num_edges and candidate_trace.shape[1] and num_steps:
         l2 = distance == "l2"
         layout = layout or SegmentLayout(edges.successor_index, num_succ)
@@ -132,45 +137,55 @@ def predecessor_labels(
         mask = candidate_trace_mask.bool() if candidate_trace_mask is not None else None
         if mask is not None:  # a masked vertex moves to +inf: its distance is inf, as masking gives
             trace = torch.where(mask[..., None], trace, torch.full_like(trace, inf))
-        # 1. per-candidate box of the valid vertices and one valid vertex (a candidate without any: inf)
-        if mask is None:
-            lo, hi, rep = candidate_trace.amin(1), candidate_trace.amax(1), candidate_trace[:, -1]
-        else:
-            lo = trace.amin(1)
-            hi = torch.where(mask[..., None], candidate_trace, torch.full_like(candidate_trace, -inf)).amax(1)
-            steps = torch.arange(mask.shape[1], device=mask.device).expand_as(mask)
-            last = torch.where(mask, steps, torch.full_like(steps, -1)).amax(1)
-            rep = trace[torch.arange(trace.shape[0], device=trace.device), last.clamp(min=0)]  # inf when none
         fx, fy = successor_future.permute(2, 1, 0).contiguous()  # [T_f, S] each: pairs innermost below
         tx, ty = trace.permute(2, 0, 1).contiguous()  # [C, T_h] each
-        lox, loy, hix, hiy, rx, ry = torch.cat([lo, hi, rep], 1).t().contiguous()  # [C] each
+        # 1. per-candidate box of the valid vertices and one valid vertex (a candidate without any: inf)
+        prune = edges.num_edges * num_steps * trace.shape[1] > SMALL_LABEL_PROBLEM
+        if prune:
+            if mask is None:
+                lo, hi, rep = candidate_trace.amin(1), candidate_trace.amax(1), candidate_trace[:, -1]
+            else:
+                lo = trace.amin(1)
+                hi = torch.where(mask[..., None], candidate_trace, torch.full_like(candidate_trace, -inf)).amax(1)
+                steps = torch.arange(mask.shape[1], device=mask.device).expand_as(mask)
+                last = torch.where(mask, steps, torch.full_like(steps, -1)).amax(1)
+                rep = trace[torch.arange(trace.shape[0], device=trace.device), last.clamp(min=0)]  # inf when none
+            lox, loy, hix, hiy, rx, ry = torch.cat([lo, hi, rep], 1).t().contiguous()  # [C] each
         big = torch.iinfo(torch.long).max
         for ch in layout.chunks(LABEL_CHUNK_PAIRS):
             succ, cand = ch.take(edges.successor_index), ch.take(edges.candidate_index)
             local = succ - ch.s0 if ch.s0 else succ  # successor within the chunk
-            s = ch.num_segments
+            s, n = ch.num_segments, succ.numel()
             yx, yy = fx[:, ch.s0 : ch.s1].index_select(1, local), fy[:, ch.s0 : ch.s1].index_select(1, local)
-            # 2. bounds, [T_f, n]
-            ux, uy = yx - rx[cand], yy - ry[cand]
-            upper = ux.mul_(ux).addcmul_(uy, uy) if l2 else ux.abs_().add_(uy.abs_())
-            bx = torch.clamp(yx, lox[cand], hix[cand]).sub_(yx)  # ± the distance to the box along x
-            by = torch.clamp(yy, loy[cand], hiy[cand]).sub_(yy)
-            lower = bx.mul_(bx).addcmul_(by, by) if l2 else bx.abs_().add_(by.abs_())
-            bound = upper.new_full((num_steps, s), inf).scatter_reduce_(
-                1, local.expand(num_steps, -1), upper, "amin")  # [T_f, s]: the true minimum is <= this
-            bound = bound.mul_(1 + _PRUNE_SLACK).add_(1e-12)
-            step, pair = (lower <= bound.index_select(1, local)).nonzero(as_tuple=True)
-            # 3. exact distances of the surviving (step, pair), then the first minimum of each successor
-            near = cand[pair]
-            dx = yx[step, pair][:, None] - tx.index_select(0, near)  # [k, T_h]
-            dy = yy[step, pair][:, None] - ty.index_select(0, near)
-            exact = (dx.mul_(dx).addcmul_(dy, dy) if l2 else dx.abs_().add_(dy.abs_())).amin(dim=1)  # [k]
-            cell = step * s + local[pair]  # (step, successor) of each survivor
+            edge_id = torch.arange(ch.e0, ch.e1, device=succ.device) if ch.edge_ids is None else ch.edge_ids
+            if not prune or n * num_steps * tx.shape[1] <= SMALL_LABEL_PROBLEM:  # all distances: fewer ops
+                dx = yx[:, :, None] - tx.index_select(0, cand)[None]  # [T_f, n, T_h]
+                dy = yy[:, :, None] - ty.index_select(0, cand)[None]
+                exact = (dx.mul_(dx).addcmul_(dy, dy) if l2 else dx.abs_().add_(dy.abs_())).amin(dim=2)  # [T_f, n]
+                cell = (torch.arange(num_steps, device=succ.device)[:, None] * s + local).reshape(-1)
+                exact, edge = exact.reshape(-1), edge_id.expand(num_steps, n).reshape(-1)
+            else:
+                # 2. bounds, [T_f, n]
+                ux, uy = yx - rx[cand], yy - ry[cand]
+                upper = ux.mul_(ux).addcmul_(uy, uy) if l2 else ux.abs_().add_(uy.abs_())
+                bx = torch.clamp(yx, lox[cand], hix[cand]).sub_(yx)  # ± the distance to the box along x
+                by = torch.clamp(yy, loy[cand], hiy[cand]).sub_(yy)
+                lower = bx.mul_(bx).addcmul_(by, by) if l2 else bx.abs_().add_(by.abs_())
+                bound = upper.new_full((num_steps, s), inf).scatter_reduce_(
+                    1, local.expand(num_steps, -1), upper, "amin")  # [T_f, s]: the true minimum is <= this
+                bound = bound.mul_(1 + _PRUNE_SLACK).add_(1e-12)
+                step, pair = (lower <= bound.index_select(1, local)).nonzero(as_tuple=True)
+                # 3. exact distances of the surviving (step, pair)
+                near = cand[pair]
+                dx = yx[step, pair][:, None] - tx.index_select(0, near)  # [k, T_h]
+                dy = yy[step, pair][:, None] - ty.index_select(0, near)
+                exact = (dx.mul_(dx).addcmul_(dy, dy) if l2 else dx.abs_().add_(dy.abs_())).amin(dim=1)  # [k]
+                cell, edge = step * s + local[pair], edge_id[pair]  # (step, successor) of each survivor
+            # the first minimum of each (step, successor): the earliest edge among the minima
             nearest = exact.new_full((num_steps * s,), inf).scatter_reduce_(0, cell, exact, "amin")
-            edge = pair + ch.e0 if ch.edge_ids is None else ch.edge_ids[pair]
             winner = exact == nearest[cell]
             first = torch.full((num_steps * s,), big, dtype=torch.long, device=edge.device).scatter_reduce_(
-                0, cell[winner], edge[winner], "amin")  # earliest edge among the minima
+                0, cell[winner], edge[winner], "amin")
             keep = torch.isfinite(nearest)
             if max_distance is not None:
                 keep &= (nearest.sqrt() if l2 else nearest) <= max_distance
@@ -241,7 +256,7 @@ def filter_candidates(
         keep &= rel.norm(dim=-1) <= max_distance
     if field_of_view is not None:
         if successor_heading is None:
-            raise ValueError("filter_candidates: field_of_view needs successor_heading [S]")
+            raise InputError("filter_candidates: field_of_view needs successor_heading [S]")
         heading = successor_heading[edges.successor_index]
         bearing = torch.atan2(rel[:, 1], rel[:, 0])
         offset = torch.remainder(bearing - heading + torch.pi, 2 * torch.pi) - torch.pi

@@ -8,6 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from pns_plugin.core.edges import CandidateEdges
+from pns_plugin.core.errors import InputError
 from pns_plugin.core.segment import CHUNK_CELLS, SegmentChunk, SegmentLayout, _assemble, segment_log_softmax
 
 __all__ = ["PredecessorTracer", "mlp", "reset_mlp"]
@@ -66,7 +67,7 @@ class PredecessorTracer(nn.Module):
     ) -> None:
         super().__init__()
         if dim % num_heads:
-            raise ValueError(f"PredecessorTracer: dim {dim} must be divisible by num_heads {num_heads}")
+            raise InputError(f"PredecessorTracer: dim {dim} must be divisible by num_heads {num_heads}")
         self.dim, self.num_steps, self.num_heads = dim, num_steps, num_heads
         hidden_dim = hidden_dim or dim
         self.query = nn.Linear(dim, dim)
@@ -108,15 +109,15 @@ class PredecessorTracer(nn.Module):
     def _attention_weights(self, chunk: SegmentChunk, edge_candidates: Tensor, keys: tuple) -> Tensor:
         """Eq. 1's attention weights of one chunk's edges, ``[segments, H, L, width]``.
 
-        The queries of a successor's edges are laid out densely (``[segments, H, d, width]``), so the
-        scores against its ``L`` tokens are one batched matmul and the softmax runs over ``L`` along a
-        non-innermost axis (vectorised over the edges); no per-edge copy of the keys is made.
+        The queries of a successor's edges are laid out densely (``[segments, H, d, width]``, a view of
+        the chunk's ``[segments, width, D]`` dense layout), so the scores against its ``L`` tokens are
+        one batched matmul and the softmax runs over ``L`` along a non-innermost axis (vectorised over
+        the edges); no per-edge copy of the keys is made.
         """
         heads, head_dim = self.num_heads, self.dim // self.num_heads
         k_all, _, bias = keys
-        q = self.query(edge_candidates).view(-1, heads, head_dim)
-        dense_q = q.new_zeros(chunk.num_segments, heads, head_dim, chunk.width)
-        dense_q[chunk.row, :, :, chunk.slot] = q
+        q = chunk.dense(self.query(edge_candidates), 0.0)  # [s, width, D]
+        dense_q = q.view(chunk.num_segments, chunk.width, heads, head_dim).permute(0, 2, 3, 1)  # [s, H, d, width]
         sl = slice(chunk.s0, chunk.s1)
         logits = torch.matmul(k_all[sl], dense_q)  # [s, H, L, width]
         if bias is not None:
@@ -127,7 +128,7 @@ class PredecessorTracer(nn.Module):
         """Eq. 1 for the edges of one chunk: ``h^p [n, D]`` → ``s [n, D]``."""
         weights = self._attention_weights(chunk, edge_candidates, keys)
         context = torch.matmul(keys[1][chunk.s0 : chunk.s1], weights)  # [s, H, d, width]
-        return self.out(context[chunk.row, :, :, chunk.slot].reshape(-1, self.dim))  # [n, D]
+        return self.out(chunk.sparse(context.permute(0, 3, 1, 2).reshape(chunk.num_segments, chunk.width, self.dim)))
 
     def attention(
         self,
