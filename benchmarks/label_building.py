@@ -265,7 +265,10 @@ def main(argv: list[str] | None = None) -> dict:
     common.set_threads(common.DEFAULT_THREADS)
     targets = [{"target": f"label building speed-up over the Python loop, {name}", "threads": threads,
                 "threshold": f">= {TARGET_SPEEDUP:g}x", "value": r["speedup"], "met": r["speedup"] >= TARGET_SPEEDUP,
-                "vs_exhaustive_vectorised": r["speedup_vs_exhaustive"]}
+                "vs_exhaustive_vectorised": r["speedup_vs_exhaustive"],
+                "note": f"{r['vectorised']['median_ms']:.2f} ms for {r['pairs']:,} pairs x {r['future_steps']} steps "
+                        f"x {r['trace_steps']} vertices; {r['speedup_vs_exhaustive']:.2f}x the exhaustive vectorised "
+                        "form"}
                for threads, res in results.items() for name, r in res.items()]
     payload = {"benchmark": "label_building", "headline_threads": threads_list[0], "environment": envs,
                "config": {"vec_repeats": args.vec_repeats, "loop_repeats": args.loop_repeats, "distance": cfg.distance,

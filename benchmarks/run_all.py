@@ -82,6 +82,13 @@ def summary(out: Path, runs: dict[str, Any]) -> dict[str, Any]:
         ["benchmark", "target", "threads", "threshold", "value", "met"],
         [[t["benchmark"], t["target"], str(t.get("threads")), t["threshold"],
           t["value"] if t["value"] is not None else "–", "yes" if t["met"] else "**no**"] for t in targets], digits=3))
+    missed = [t for t in targets if not t["met"]]
+    if missed:
+        lines += ["", "## Missed targets, with what was measured", ""]
+        lines += [f"- {t['benchmark']}: {t['target']} ({t.get('threads')}): {t['value']} vs {t['threshold']}"
+                  + (f"; {t['note']}" if t.get("note") else "") for t in missed]
+        lines += ["", "Profiles: `latency.md` (where PnS's time goes, top operators), `training_throughput.md` "
+                  "(top operators of the step before and after issue 12), `label_building.md`."]
     common.write_results("summary", payload, "\n".join(lines), out)
     (out / "README_performance.md").write_text(performance_section(json.loads((out / "summary.json").read_text())))
     return payload

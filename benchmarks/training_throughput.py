@@ -391,8 +391,11 @@ def check_targets(payload: dict) -> list[dict]:
         if g:
             r = g["ratios"]
             v = r["GATraj+PnS / GATraj"]["paired_median_ratio"]
+            ms = {name: x["step"]["median_ms"] for name, x in g["models"].items()}
             targets.append({"target": "GATraj+PnS / GATraj training step time", "threads": threads,
-                            "threshold": f"<= {TARGET_STEP_RATIO}", "value": v, "met": v <= TARGET_STEP_RATIO})
+                            "threshold": f"<= {TARGET_STEP_RATIO}", "value": v, "met": v <= TARGET_STEP_RATIO,
+                            "note": f"step medians: GATraj {ms['GATraj']:.0f} ms, GATraj+PnS "
+                                    f"{ms['GATraj+PnS']:.0f} ms, GATraj+PnS before {ms['GATraj+PnS before']:.0f} ms"})
             eager = r["GATraj+PnS before / GATraj+PnS (speed-up, eager)"]["paired_median_ratio"]
             comp = r.get("GATraj+PnS before / GATraj+PnS compiled (speed-up, compiled)", {}).get("paired_median_ratio")
             best, which = (eager, "eager") if comp is None or eager >= comp else (comp, "compiled")
@@ -403,7 +406,9 @@ def check_targets(payload: dict) -> list[dict]:
             if "GATraj+PnS compiled / GATraj+PnS" in r:
                 v = r["GATraj+PnS compiled / GATraj+PnS"]["paired_median_ratio"]
                 targets.append({"target": "GATraj+PnS compiled / eager training step", "threads": threads,
-                                "threshold": "< 1", "value": v, "met": v < 1.0})
+                                "threshold": "< 1", "value": v, "met": v < 1.0,
+                                "note": f"step medians: compiled {ms.get('GATraj+PnS compiled', float('nan')):.0f} ms, "
+                                        f"eager {ms['GATraj+PnS']:.0f} ms (after warm-up and recompilation)"})
             for name, x in g["models"].items():
                 targets.append({"target": f"{name}: data loading share of the iteration", "threads": threads,
                                 "threshold": f"< {TARGET_DATA_SHARE:.0%}", "value": x["data_share"],
