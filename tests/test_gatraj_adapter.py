@@ -49,7 +49,8 @@ def test_claims_only_gatraj():
 
 
 def test_plugin_import_is_light():
-    code = "import sys, pns_adapters.gatraj; print('pns_backbones.gatraj' in sys.modules, 'torch_geometric' in sys.modules)"
+    code = ("import sys, pns_adapters.gatraj; "
+            "print('pns_backbones.gatraj' in sys.modules, 'torch_geometric' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
 

@@ -10,6 +10,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from pns_plugin.core.errors import InputError
+
 __all__ = ["laplace_nll", "best_mode", "soft_target_cross_entropy", "mdn_loss"]
 
 
@@ -85,7 +87,7 @@ def mdn_loss(
     elif step_reduction == "sum":
         reg = (nll * m).sum(-1)
     else:
-        raise ValueError(f"step_reduction must be 'mean' or 'sum', got {step_reduction!r}")
+        raise InputError(f"step_reduction must be 'mean' or 'sum', got {step_reduction!r}")
     cls = soft_target_cross_entropy(pi, F.softmax(-ade, dim=-1))
     reg, cls = reg.mean() if n else loc.sum() * 0, cls.mean() if n else pi.sum() * 0
     return {"reg": reg, "cls": cls, "loss": reg + cls}

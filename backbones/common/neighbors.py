@@ -25,6 +25,8 @@ from collections.abc import Iterator
 import torch
 from torch import Tensor
 
+from pns_plugin.core.errors import InputError
+
 __all__ = ["box_graph", "radius_graph", "grid_candidate_pairs"]
 
 #: Relative safety margin on the cell size, so that rounding never puts a true pair two cells apart.
@@ -37,12 +39,12 @@ def _empty_edges(device: torch.device) -> Tensor:
 
 def _check_inputs(pos: Tensor, batch: Tensor | None, name: str) -> Tensor:
     if pos.dim() != 2:
-        raise ValueError(f"{name}: pos must be [N, F], got shape {list(pos.shape)}")
+        raise InputError(f"{name}: pos must be [N, F], got shape {list(pos.shape)}")
     n = pos.shape[0]
     if batch is None:
         return torch.zeros(n, dtype=torch.long, device=pos.device)
     if batch.shape != (n,):
-        raise ValueError(f"{name}: batch must be [N] = [{n}], got shape {list(batch.shape)}")
+        raise InputError(f"{name}: batch must be [N] = [{n}], got shape {list(batch.shape)}")
     return batch.to(device=pos.device, dtype=torch.long)
 
 
@@ -56,7 +58,7 @@ def _grid_ranges(pos: Tensor, batch: Tensor, cell: float) -> tuple[Tensor, Tenso
     """
     p = pos.detach().to(torch.float64)
     if not torch.isfinite(p).all():
-        raise ValueError("neighbour graph: positions must be finite (got NaN or inf)")
+        raise InputError("neighbour graph: positions must be finite (got NaN or inf)")
     g = torch.floor((p - p.min(dim=0).values) / cell).long()  # [N, 2] cell coordinates, >= 0
     # Compress each axis to the occupied cell columns/rows, so the key stays small for any extent.
     ux, ix = torch.unique(g[:, 0], return_inverse=True)
@@ -64,7 +66,7 @@ def _grid_ranges(pos: Tensor, batch: Tensor, cell: float) -> tuple[Tensor, Tenso
     kx, ky = ux.numel(), uy.numel()
     num_scenes = int(batch.max()) + 1
     if num_scenes * kx * ky >= 2**62:
-        raise ValueError("neighbour graph: too many occupied cells for a 64-bit cell key")
+        raise InputError("neighbour graph: too many occupied cells for a 64-bit cell key")
     key = (batch * kx + ix) * ky + iy
     order = torch.argsort(key, stable=True)
     sorted_key = key[order]
@@ -173,9 +175,9 @@ def box_graph(pos: Tensor, batch: Tensor | None = None, half_width: float = 10.0
     """
     batch = _check_inputs(pos, batch, "box_graph")
     if pos.shape[-1] != 2:
-        raise ValueError(f"box_graph: pos must be [N, 2], got shape {list(pos.shape)}")
+        raise InputError(f"box_graph: pos must be [N, 2], got shape {list(pos.shape)}")
     if half_width < 0:
-        raise ValueError(f"box_graph: half_width must be >= 0, got {half_width}")
+        raise InputError(f"box_graph: half_width must be >= 0, got {half_width}")
     if pos.shape[0] == 0:
         return _empty_edges(pos.device)
     cell = float(half_width) * (1 + _CELL_MARGIN) if half_width > 0 else 1.0
@@ -227,7 +229,7 @@ def radius_graph(
     """
     batch = _check_inputs(pos, batch, "radius_graph")
     if r <= 0:
-        raise ValueError(f"radius_graph: r must be > 0, got {r}")
+        raise InputError(f"radius_graph: r must be > 0, got {r}")
     n = pos.shape[0]
     if n == 0:
         return _empty_edges(pos.device)

@@ -26,6 +26,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from pns_plugin.core.errors import InputError, StateError
+
 __all__ = [
     "LSTM", "lstm_weights", "lstm_input_gates", "lstm_rollout", "lstm_rollout_", "gru_input_gates",
     "gru_recurrence", "gru_layers",
@@ -34,7 +36,7 @@ __all__ = [
 
 def _no_autograd(*tensors: Tensor) -> None:
     if torch.is_grad_enabled() and any(t.requires_grad for t in tensors):
-        raise RuntimeError("the in-place roll-out is for no_grad / inference; use the out-of-place one")
+        raise StateError("the in-place roll-out is for no_grad / inference; use the out-of-place one")
 
 
 # --------------------------------------------------------------------------------------------- LSTM
@@ -312,7 +314,7 @@ def gru_layers(gru: nn.GRU, x: Tensor, h0: Tensor | None = None, mask: Tensor | 
         ``[T, R, D]`` the top layer's hidden states (``nn.GRU``'s output sequence, time-major).
     """
     if gru.bidirectional or (gru.dropout and gru.training and gru.num_layers > 1):
-        raise ValueError("gru_layers: unidirectional GRUs without inter-layer dropout only")
+        raise InputError("gru_layers: unidirectional GRUs without inter-layer dropout only")
     steps, r = x.shape[:2]
     d = gru.hidden_size
     for layer in range(gru.num_layers):

@@ -6,6 +6,8 @@ from pns_backbones.common import MLP
 from pns_backbones.common.recurrent import LSTM
 from torch import Tensor, nn
 
+from pns_plugin.core.errors import InputError
+
 __all__ = ["TemporalEncoder"]
 
 
@@ -42,7 +44,7 @@ class TemporalEncoder(nn.Module):
     ) -> None:
         super().__init__()
         if hidden_dim % num_heads:
-            raise ValueError(f"TemporalEncoder: hidden_dim {hidden_dim} must be divisible by num_heads {num_heads}")
+            raise InputError(f"TemporalEncoder: hidden_dim {hidden_dim} must be divisible by num_heads {num_heads}")
         self.hidden_dim = hidden_dim
         self.conv = nn.Conv1d(in_dim, hidden_dim, kernel_size=3, padding=1)
         self.input_mlp = MLP(hidden_dim, hidden_dim)

@@ -9,6 +9,8 @@ from torch import Tensor, nn
 from torch_geometric.nn import MessagePassing
 from torch_geometric.utils import scatter, softmax
 
+from pns_plugin.core.errors import InputError
+
 __all__ = ["SceneGraph", "StateRefinementLayer", "GATrajInteraction", "published_softmax"]
 
 #: The official code's fill value for masked attention logits (``Pos[Pos == 0] = -10000``).
@@ -146,7 +148,7 @@ class StateRefinementLayer(MessagePassing):
         return_attention: bool = False,
     ) -> tuple[Tensor, Tensor] | tuple[Tensor, Tensor, Tensor]:
         if self.published_attention and scene_size is None:
-            raise ValueError("StateRefinementLayer(published_attention=True) needs scene_size [N]")
+            raise InputError("StateRefinementLayer(published_attention=True) needs scene_size [N]")
         if scene_size is None:
             scene_size = h.new_zeros(h.shape[0])
         weight = self.gate.net[0].weight

@@ -10,6 +10,7 @@ from pns_backbones.gatraj.encoder import TemporalEncoder
 from pns_backbones.gatraj.interaction import GATrajInteraction, SceneGraph
 from torch import nn
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.types import SceneBatch
 
 __all__ = ["GATraj", "count_parameters", "PUBLISHED_NUM_PARAMETERS"]
@@ -74,7 +75,7 @@ class GATraj(nn.Module):
     ) -> None:
         super().__init__()
         if obs_len < 2:
-            raise ValueError(f"GATraj needs obs_len >= 2 (it encodes velocities), got {obs_len}")
+            raise InputError(f"GATraj needs obs_len >= 2 (it encodes velocities), got {obs_len}")
         self.hidden_dim, self.num_modes, self.obs_len, self.pred_len = hidden_dim, num_modes, obs_len, pred_len
         self.published_attention = published_attention
         self.graph = SceneGraph(neighbor_threshold)
@@ -89,10 +90,10 @@ class GATraj(nn.Module):
 
     def forward(self, batch: SceneBatch) -> dict[str, Any]:
         if batch.obs_len != self.obs_len:
-            raise ValueError(f"GATraj was built for obs_len={self.obs_len}, the batch has obs_len={batch.obs_len}")
+            raise InputError(f"GATraj was built for obs_len={self.obs_len}, the batch has obs_len={batch.obs_len}")
         has_future = batch.pred_len > 0
         if has_future and batch.pred_len != self.pred_len:
-            raise ValueError(f"GATraj was built for pred_len={self.pred_len}, the batch has {batch.pred_len}")
+            raise InputError(f"GATraj was built for pred_len={self.pred_len}, the batch has {batch.pred_len}")
         current = batch.current  # [N, 2] absolute, last observed step
         local = batch.positions - current[:, None]  # translation-normalised per agent
         obs = local[:, : self.obs_len]

@@ -33,6 +33,8 @@ from pns_backbones.common import MLP, init_weights
 from pns_backbones.common.recurrent import gru_input_gates, gru_recurrence
 from torch import Tensor, nn
 
+from pns_plugin.core.errors import InputError
+
 __all__ = ["DecoderOutput", "LaplaceGRUDecoder"]
 
 
@@ -80,7 +82,7 @@ class LaplaceGRUDecoder(nn.Module):
     ) -> None:
         super().__init__()
         if eval_noise not in ("fixed", "zeros"):
-            raise ValueError(f"LaplaceGRUDecoder: eval_noise must be 'fixed' or 'zeros', got {eval_noise!r}")
+            raise InputError(f"LaplaceGRUDecoder: eval_noise must be 'fixed' or 'zeros', got {eval_noise!r}")
         self.hidden_dim, self.num_modes, self.pred_len = hidden_dim, num_modes, pred_len
         self.context_dim = context_dim or hidden_dim
         self.noise_dim, self.eval_noise_kind, self.noise_seed = noise_dim, eval_noise, noise_seed
@@ -133,7 +135,7 @@ class LaplaceGRUDecoder(nn.Module):
         """
         context = global_embed if lane_embed is None else torch.cat([global_embed, lane_embed], dim=-1)
         if context.shape[-1] != self.context_dim:
-            raise ValueError(
+            raise InputError(
                 f"LaplaceGRUDecoder: context width {context.shape[-1]} != context_dim {self.context_dim} "
                 "(map-free: global_embed only; +HD: global_embed and lane_embed)"
             )

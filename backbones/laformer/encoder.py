@@ -39,6 +39,7 @@ from pns_backbones.common import MLP, init_weights
 from pns_backbones.common.recurrent import gru_layers
 from torch import Tensor, nn
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.types import AGENT_TYPES, VehicleBatch
 
 __all__ = [
@@ -114,7 +115,7 @@ def lane_features(batch: VehicleBatch, attr_dim: int) -> tuple[Tensor, Tensor]:
         both of its end points are. Invalid vectors are zero.
     """
     if batch.lanes is None:
-        raise ValueError("lane_features: the batch has no lanes (VehicleBatch.lanes is None)")
+        raise InputError("lane_features: the batch has no lanes (VehicleBatch.lanes is None)")
     lanes = batch.lanes
     b, m, p, _ = lanes.shape
     point_mask = batch.lane_mask.bool() if batch.lane_mask is not None else torch.ones(
@@ -124,7 +125,7 @@ def lane_features(batch: VehicleBatch, attr_dim: int) -> tuple[Tensor, Tensor]:
     if attrs is None:
         attrs = lanes.new_zeros(b, m, attr_dim)
     if attrs.shape[-1] != attr_dim:
-        raise ValueError(
+        raise InputError(
             f"lane_features: the model was built for {attr_dim} lane attributes (lane_attr_dim), the batch has "
             f"{attrs.shape[-1]}"
         )
@@ -416,7 +417,7 @@ class LAformerEncoder(nn.Module):
         if not self.use_map:
             return out
         if batch.lanes is None:
-            raise ValueError("LAformer(use_map=True) needs a batch with lanes (VehicleBatch.lanes is None)")
+            raise InputError("LAformer(use_map=True) needs a batch with lanes (VehicleBatch.lanes is None)")
         lane_feats, vec_mask = lane_features(batch, self.lane_attr_dim)
         _, m, v, lf = lane_feats.shape
         lane_embed, _ = self.lane_subgraph(lane_feats.reshape(b * m, v, lf), vec_mask.reshape(b * m, v))

@@ -22,6 +22,8 @@ import torch
 from pns_backbones.common import init_weights
 from torch import Tensor, nn
 
+from pns_plugin.core.errors import InputError
+
 __all__ = ["SingleHeadSelfAttention", "GlobalGraph"]
 
 
@@ -67,7 +69,7 @@ class GlobalGraph(nn.Module):
     def __init__(self, hidden_dim: int = 64, num_blocks: int = 2) -> None:
         super().__init__()
         if hidden_dim % num_blocks:
-            raise ValueError(f"GlobalGraph: hidden_dim {hidden_dim} must be divisible by num_blocks {num_blocks}")
+            raise InputError(f"GlobalGraph: hidden_dim {hidden_dim} must be divisible by num_blocks {num_blocks}")
         self.hidden_dim = hidden_dim
         self.blocks = nn.ModuleList(
             SingleHeadSelfAttention(hidden_dim, hidden_dim // num_blocks) for _ in range(num_blocks)

@@ -33,6 +33,8 @@ from pns_backbones.common import MLP, init_weights
 from pns_backbones.laformer.encoder import reset_transformer, safe_key_padding_mask, transformer_decoder
 from torch import Tensor, nn
 
+from pns_plugin.core.errors import InputError
+
 __all__ = ["DecoderResCat", "LaneAwareOutput", "LaneAwareModule", "lane_labels", "lane_nll"]
 
 
@@ -96,7 +98,7 @@ class LaneAwareModule(nn.Module):
     ) -> None:
         super().__init__()
         if top_k < 1:
-            raise ValueError(f"LaneAwareModule: top_k must be >= 1, got {top_k}")
+            raise InputError(f"LaneAwareModule: top_k must be >= 1, got {top_k}")
         self.hidden_dim, self.pred_len, self.top_k = hidden_dim, pred_len, top_k
         self.lane_attention = transformer_decoder(hidden_dim, num_heads, 1, dropout)
         self.lane_scorer = DecoderResCat(hidden_dim, 3 * hidden_dim, pred_len)

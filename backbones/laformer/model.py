@@ -64,6 +64,7 @@ from pns_backbones.laformer.lane_aware import LaneAwareModule, lane_labels, lane
 from pns_backbones.laformer.refinement import TrajectoryRefinement, refinement_losses
 from torch import Tensor, nn
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.types import VehicleBatch
 
 __all__ = ["LAformer", "count_parameters"]
@@ -110,7 +111,7 @@ class LAformer(nn.Module):
     ) -> None:
         super().__init__()
         if use_map and hidden_dim % lane_heads:
-            raise ValueError(f"LAformer: hidden_dim {hidden_dim} must be divisible by lane_heads {lane_heads}")
+            raise InputError(f"LAformer: hidden_dim {hidden_dim} must be divisible by lane_heads {lane_heads}")
         self.hidden_dim, self.num_modes = hidden_dim, num_modes
         self.obs_len, self.pred_len = obs_len, pred_len
         self.use_map, self.lane_top_k, self.lane_loss_weight = use_map, lane_top_k, lane_loss_weight
@@ -131,9 +132,9 @@ class LAformer(nn.Module):
     def _check(self, batch: VehicleBatch) -> None:
         t_h, t_f = batch.agents.shape[2], batch.future.shape[1]
         if t_f != self.pred_len:
-            raise ValueError(f"LAformer was built for pred_len={self.pred_len}, the batch has {t_f} future steps")
+            raise InputError(f"LAformer was built for pred_len={self.pred_len}, the batch has {t_f} future steps")
         if t_h != self.obs_len:
-            raise ValueError(f"LAformer was built for obs_len={self.obs_len}, the batch has {t_h} observed steps")
+            raise InputError(f"LAformer was built for obs_len={self.obs_len}, the batch has {t_h} observed steps")
 
     def forward(self, batch: VehicleBatch) -> dict[str, Tensor]:
         """Predict the target's future and compute the training loss.

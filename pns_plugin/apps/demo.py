@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from pns_plugin.core.errors import InputError
+from pns_plugin.core.errors import InputError, StateError
 
 __all__ = ["DemoConfig", "DEMO_WORLD", "compare", "compare_seeds", "run_demo", "run_demo_cli", "FairControl",
            "fair_control_gatraj", "ABLATION_ROWS", "ablation_specs", "run_ablation"]
@@ -469,7 +469,7 @@ class FairControl(torch.nn.Module):
 
     def _decoder_pre(self, module, args, kwargs):
         if self._batch is None or self._edges is None:
-            raise RuntimeError("FairControl: the decoder ran outside a GATraj forward pass")
+            raise StateError("FairControl: the decoder ran outside a GATraj forward pass")
         names = ("h", "c", "x_encoded")
         values = {**dict(zip(names, args)), **kwargs}
         h = values["h"]

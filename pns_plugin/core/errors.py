@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["PnSError", "ConfigError", "InputError", "InputTypeError"]
+__all__ = [
+    "PnSError", "ConfigError", "InputError", "InputTypeError", "StateError", "MissingDependencyError", "NumericalError",
+]
 
 
 class PnSError(Exception):
@@ -24,3 +26,15 @@ class InputError(PnSError, ValueError):
 
 class InputTypeError(PnSError, TypeError):
     """An argument has the wrong type."""
+
+
+class StateError(PnSError, RuntimeError):
+    """A call made in the wrong state or order (a missing compiler, a hook run outside its forward)."""
+
+
+class MissingDependencyError(PnSError, ImportError):
+    """An optional package a feature needs is not installed (the message says how to install it)."""
+
+
+class NumericalError(PnSError, FloatingPointError):
+    """A computation produced a non-finite value where a finite one is required (e.g. the training loss)."""

@@ -6,6 +6,7 @@ import torch
 from torch import Tensor
 
 from pns_plugin.core.edges import CandidateEdges
+from pns_plugin.core.errors import InputError
 from pns_plugin.core.segment import segment_topk
 
 __all__ = ["pns_loss", "tracing_accuracy"]
@@ -28,9 +29,9 @@ def pns_loss(log_probs: Tensor, labels: Tensor, reduction: str = "mean") -> Tens
         A scalar (or ``[S]``); zero, still attached to the graph, when nothing is labelled.
     """
     if labels.dim() != 2:
-        raise ValueError(f"pns_loss: labels must be [S, T_f], got {tuple(labels.shape)}")
+        raise InputError(f"pns_loss: labels must be [S, T_f], got {tuple(labels.shape)}")
     if log_probs.dim() != 2 or (log_probs.shape[0] and log_probs.shape[1] != labels.shape[1]):
-        raise ValueError(
+        raise InputError(
             f"pns_loss: log_probs must be [E, T_f={labels.shape[1]}], got {tuple(log_probs.shape)}"
         )
     valid = labels >= 0
@@ -45,7 +46,7 @@ def pns_loss(log_probs: Tensor, labels: Tensor, reduction: str = "mean") -> Tens
     if reduction == "sum":
         return per_successor.sum() + 0.0 * log_probs.sum()
     if reduction != "mean":
-        raise ValueError(f"pns_loss: reduction must be 'mean', 'sum' or 'none', got {reduction!r}")
+        raise InputError(f"pns_loss: reduction must be 'mean', 'sum' or 'none', got {reduction!r}")
     has_label = valid.any(dim=1)
     count = has_label.sum()
     if int(count) == 0:

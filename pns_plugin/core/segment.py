@@ -21,6 +21,8 @@ from functools import cached_property
 import torch
 from torch import Tensor
 
+from pns_plugin.core.errors import InputError
+
 __all__ = [
     "SegmentLayout", "SegmentChunk", "segment_softmax", "segment_log_softmax", "segment_slots", "segment_topk",
     "segment_count",
@@ -115,7 +117,7 @@ class SegmentLayout:
 
     def __init__(self, index: Tensor, num_segments: int) -> None:
         if index.dim() != 1:
-            raise ValueError(f"SegmentLayout: index must be 1-D, got {tuple(index.shape)}")
+            raise InputError(f"SegmentLayout: index must be 1-D, got {tuple(index.shape)}")
         self.index, self.num_segments, self.num_edges = index, int(num_segments), int(index.numel())
         n = self.num_edges
         self.counts = segment_count(index, self.num_segments)
@@ -168,7 +170,7 @@ def _layout(index: Tensor, num_segments: int, layout: SegmentLayout | None) -> S
     if layout is None:
         return SegmentLayout(index, num_segments)
     if layout.num_edges != index.numel() or layout.num_segments != num_segments:
-        raise ValueError("segment op: the layout was built for another edge list")
+        raise InputError("segment op: the layout was built for another edge list")
     return layout
 
 
@@ -187,7 +189,7 @@ def _assemble(parts: list[tuple[SegmentChunk, Tensor]], like: Tensor, shape: tup
 
 def _check(values: Tensor, index: Tensor) -> None:
     if index.dim() != 1 or values.shape[0] != index.shape[0]:
-        raise ValueError(
+        raise InputError(
             f"segment op: values {tuple(values.shape)} and index {tuple(index.shape)} must agree on dim 0"
         )
 
@@ -263,7 +265,7 @@ def segment_topk(values: Tensor, index: Tensor, num_segments: int, k: int,
     """
     _check(values, index)
     if values.dim() != 2:
-        raise ValueError(f"segment_topk expects values [E, T], got {tuple(values.shape)}")
+        raise InputError(f"segment_topk expects values [E, T], got {tuple(values.shape)}")
     num_cols = values.shape[1]
     empty_edges = index.new_full((num_segments, num_cols, k), -1)
     empty_values = values.new_full((num_segments, num_cols, k), float("-inf"))

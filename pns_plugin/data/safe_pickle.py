@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from pns_plugin.core.errors import PnSError
 from pns_plugin.data.errors import DataFormatError
 
 __all__ = ["UnsafePickleError", "ALLOWED_GLOBALS", "SafeUnpickler", "safe_load", "safe_loads", "pickle_globals"]
@@ -68,7 +69,7 @@ class _Guard:
         self.global_name, self.detail = global_name, detail
 
 
-class _RefusedArgument(Exception):
+class _RefusedArgument(PnSError):
     def __init__(self, guard: _Guard) -> None:
         super().__init__(guard.detail)
         self.guard = guard

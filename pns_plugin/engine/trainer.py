@@ -24,7 +24,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from pns_plugin.core.errors import InputError
+from pns_plugin.core.errors import InputError, NumericalError, StateError
 from pns_plugin.engine.checkpoint import CheckpointError, load_checkpoint_file, save_checkpoint
 from pns_plugin.engine.config import TrainConfig
 from pns_plugin.engine.distributed import (
@@ -226,7 +226,7 @@ class Trainer:
         out = self.step_net(batch)
         loss = out["loss"]
         if not torch.isfinite(loss):
-            raise FloatingPointError(f"non-finite training loss {float(loss)} at epoch {self.epoch} step {self.step}")
+            raise NumericalError(f"non-finite training loss {float(loss)} at epoch {self.epoch} step {self.step}")
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.step_net is not self.net:
@@ -306,7 +306,7 @@ def compile_training_forward(net: nn.Module) -> nn.Module:
     Raises a clear error where no compiler backend works (inductor on the CPU needs a C++ compiler).
     """
     if not hasattr(torch, "compile"):
-        raise RuntimeError("TrainConfig.compile needs torch.compile (torch >= 2.0)")
+        raise StateError("TrainConfig.compile needs torch.compile (torch >= 2.0)")
     return torch.compile(net)
 
 

@@ -96,6 +96,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.catalog import DatasetEntry
 from pns_plugin.data.checks import first_duplicate
 from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
@@ -461,7 +462,7 @@ def window_shape(obs_steps: int, pred_steps: int, rate_hz: int) -> tuple[int, in
     10 Hz steps sampled at ``rate_hz`` (10, or 2: every 5th step aligned on "now", ``obs_steps // 5 + 1``
     history points of which the first may fall before the window)."""
     if obs_steps < 1 or pred_steps < 0:
-        raise ValueError(f"need obs_steps >= 1 and pred_steps >= 0, got {obs_steps}, {pred_steps}")
+        raise InputError(f"need obs_steps >= 1 and pred_steps >= 0, got {obs_steps}, {pred_steps}")
     if rate_hz == 10:
         return obs_steps, pred_steps, 1, 0.1
     if rate_hz == 2:
@@ -647,7 +648,7 @@ def all_target_windows(
     ``obs_steps + pred_steps`` window whose "now" runs ``obs_steps − 1, + window_stride, …`` while
     ``now + pred_steps`` stays inside the scenario; ordered by window, then by track (file order)."""
     if window_stride < 1:
-        raise ValueError(f"window_stride must be >= 1, got {window_stride}")
+        raise InputError(f"window_stride must be >= 1, got {window_stride}")
     out = []
     for now in range(obs_steps - 1, scn.num_steps - pred_steps, window_stride):
         full = scn.mask[:, now - obs_steps + 1 : now + pred_steps + 1].all(axis=1)
@@ -667,7 +668,7 @@ def run_windows(
         mask: ``[N, T]`` bool, recorded steps; eligible: ``[N]`` bool, tracks that may be targets.
     """
     if window_stride < 1:
-        raise ValueError(f"window_stride must be >= 1, got {window_stride}")
+        raise InputError(f"window_stride must be >= 1, got {window_stride}")
     mask = np.asarray(mask, dtype=bool)
     length = obs_steps + pred_steps
     out = []

@@ -56,6 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pns_plugin.core.errors import MissingDependencyError
 from pns_plugin.data.catalog import DatasetEntry
 from pns_plugin.data.errors import DataFormatError, DataRootError, InvalidChoiceError
 from pns_plugin.data.types import AGENT_TYPES
@@ -120,7 +121,7 @@ def _require_devkit():
     try:
         import nuscenes  # noqa: F401
     except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
+        raise MissingDependencyError(
             "the nuScenes loader needs the nuscenes-devkit: pip install nuscenes-devkit "
             "(or the pns_plugin 'nuscenes' extra)"
         ) from exc

@@ -83,6 +83,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pns_plugin.core.errors import MissingDependencyError
 from pns_plugin.data.catalog import DatasetEntry
 from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
 from pns_plugin.data.roots import resolve_data_root
@@ -383,8 +384,8 @@ def official_split(split: str) -> list[str] | None:
     try:
         from nuscenes.utils import splits
     except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError("the official nuScenes-mini split comes from nuscenes-devkit: pip install nuscenes-devkit "
-                          "(or the pns_plugin 'nuscenes' extra)") from exc
+        raise MissingDependencyError("the official nuScenes-mini split comes from nuscenes-devkit: pip install "
+                                     "nuscenes-devkit (or the pns_plugin 'nuscenes' extra)") from exc
     return list(getattr(splits, SPLIT_LISTS[split]))
 
 

@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.errors import DataFormatError, DataRootError
 from pns_plugin.data.roots import resolve_data_root
 from pns_plugin.data.vehicle.sample import LANE_ATTRS, MAX_ABS_COORDINATE, Extent
@@ -99,7 +100,7 @@ class RoadGraph:
     def build_index(self, cell: float = DEFAULT_CELL) -> None:
         """(Re)build the grid: cell ``(i, j)`` → ``[k]`` edges whose bounding box overlaps it."""
         if not cell > 0:
-            raise ValueError(f"cell must be > 0, got {cell}")
+            raise InputError(f"cell must be > 0, got {cell}")
         self.cell = float(cell)
         seg = self.segments
         lo = np.floor(seg.min(axis=1) / self.cell).astype(np.int64)  # [E, 2]
