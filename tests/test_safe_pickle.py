@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from pns_plugin.data.errors import DataError, DataFormatError
@@ -147,6 +147,7 @@ _GOOD = pickle.dumps({"position": np.arange(12.0).reshape(6, 2), "valid": np.one
 @FUZZ
 @given(st.sampled_from([_BASE, _GOOD]), st.lists(st.tuples(st.integers(0, 10_000), st.integers(0, 255)),
                                                  max_size=6), st.integers(0, 10_000))
+@example(_GOOD, [(152, 3)], 365)  # a dtype byte that made numpy raise SystemError (found by this test)
 def test_fuzzed_pickles_load_or_raise_a_data_error_and_never_run(base, flips, cut):
     data = bytearray(base[: max(cut, 1)] if cut < len(base) else base)
     for pos, value in flips:

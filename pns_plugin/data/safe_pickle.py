@@ -174,7 +174,9 @@ def safe_loads(data: bytes, path: str | os.PathLike = "<bytes>") -> Any:
         raise UnsafePickleError(path, f"refused argument of {exc.guard.global_name}: {exc.guard.detail}",
                                 field=exc.guard.global_name) from None
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, IndexError, KeyError,
-            AttributeError, MemoryError, OverflowError, UnicodeDecodeError) as exc:
+            AttributeError, MemoryError, OverflowError, UnicodeDecodeError, SystemError, RuntimeError) as exc:
+        # SystemError / RuntimeError: numpy's array reconstruction fails that way on some corrupt dtype
+        # bytes ("error return without exception set"; found by the fuzz test)
         raise DataFormatError(path, f"not a readable pickle ({type(exc).__name__}: {exc})") from None
 
 
