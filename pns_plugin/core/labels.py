@@ -73,7 +73,7 @@ def trace_distances(
 #: temporary is ``T_f`` times that.
 LABEL_CHUNK_PAIRS = 1 << 15
 #: Chunks with at most this many (pair, step, vertex) distances skip the bounds (fewer, larger ops).
-SMALL_LABEL_PROBLEM = 1 << 17
+SMALL_LABEL_PROBLEM = 1 << 20
 #: Relative slack of the pruning test (bounds computed in float32 may differ from the exact distance
 #: by an ulp; a larger slack only keeps more pairs for the exact test).
 _PRUNE_SLACK = 1e-5
@@ -121,9 +121,10 @@ def predecessor_labels(
        is at most the bound), so the result, ties included, is that of the exhaustive computation.
 
     So the cost is about ``T_f`` per pair plus ``T_h`` per surviving (pair, step), instead of
-    ``T_f · T_h`` per pair. A chunk with at most :data:`SMALL_LABEL_PROBLEM` distances in all (a few
-    hundred pairs) computes them all instead: at that size the number of torch calls, not the
-    arithmetic, sets the time. Squared distances are compared for L2 (same order).
+    ``T_f · T_h`` per pair. A chunk with at most :data:`SMALL_LABEL_PROBLEM` distances in all (a
+    training batch: thousands of pairs) computes them all instead, in ``[T_f, T_h, pairs]`` blocks:
+    at that size the number of torch calls, not the arithmetic, sets the time (measured in
+    ``benchmarks/label_building``). Squared distances are compared for L2 (same order).
     """
     num_succ, num_steps = successor_future.shape[0], successor_future.shape[1]
     labels = successor_future.new_full((num_succ, num_steps), -1, dtype=torch.long)
@@ -139,6 +140,7 @@ def predecessor_labels(
             trace = torch.where(mask[..., None], trace, torch.full_like(trace, inf))
         fx, fy = successor_future.permute(2, 1, 0).contiguous()  # [T_f, S] each: pairs innermost below
         tx, ty = trace.permute(2, 0, 1).contiguous()  # [C, T_h] each
+        txt, tyt = tx.t().contiguous(), ty.t().contiguous()  # [T_h, C] each
         # 1. per-candidate box of the valid vertices and one valid vertex (a candidate without any: inf)
         prune = edges.num_edges * num_steps * trace.shape[1] > SMALL_LABEL_PROBLEM
         if prune:
@@ -157,13 +159,12 @@ def predecessor_labels(
             local = succ - ch.s0 if ch.s0 else succ  # successor within the chunk
             s, n = ch.num_segments, succ.numel()
             yx, yy = fx[:, ch.s0 : ch.s1].index_select(1, local), fy[:, ch.s0 : ch.s1].index_select(1, local)
-            edge_id = torch.arange(ch.e0, ch.e1, device=succ.device) if ch.edge_ids is None else ch.edge_ids
             if not prune or n * num_steps * tx.shape[1] <= SMALL_LABEL_PROBLEM:  # all distances: fewer ops
-                dx = yx[:, :, None] - tx.index_select(0, cand)[None]  # [T_f, n, T_h]
-                dy = yy[:, :, None] - ty.index_select(0, cand)[None]
-                exact = (dx.mul_(dx).addcmul_(dy, dy) if l2 else dx.abs_().add_(dy.abs_())).amin(dim=2)  # [T_f, n]
-                cell = (torch.arange(num_steps, device=succ.device)[:, None] * s + local).reshape(-1)
-                exact, edge = exact.reshape(-1), edge_id.expand(num_steps, n).reshape(-1)
+                dx = yx[:, None, :] - txt.index_select(1, cand)[None]  # [T_f, T_h, n]: pairs innermost
+                dy = yy[:, None, :] - tyt.index_select(1, cand)[None]
+                d = (dx.mul_(dx).addcmul_(dy, dy) if l2 else dx.abs_().add_(dy.abs_())).amin(dim=1)  # [T_f, n]
+                nearest, cell = ch.dense(d.t(), inf).min(dim=1)  # [s, T_f]: the first minimum = earliest edge
+                first = ch.edge_of_cell.gather(1, cell)
             else:
                 # 2. bounds, [T_f, n]
                 ux, uy = yx - rx[cand], yy - ry[cand]
@@ -180,16 +181,18 @@ def predecessor_labels(
                 dx = yx[step, pair][:, None] - tx.index_select(0, near)  # [k, T_h]
                 dy = yy[step, pair][:, None] - ty.index_select(0, near)
                 exact = (dx.mul_(dx).addcmul_(dy, dy) if l2 else dx.abs_().add_(dy.abs_())).amin(dim=1)  # [k]
-                cell, edge = step * s + local[pair], edge_id[pair]  # (step, successor) of each survivor
-            # the first minimum of each (step, successor): the earliest edge among the minima
-            nearest = exact.new_full((num_steps * s,), inf).scatter_reduce_(0, cell, exact, "amin")
-            winner = exact == nearest[cell]
-            first = torch.full((num_steps * s,), big, dtype=torch.long, device=edge.device).scatter_reduce_(
-                0, cell[winner], edge[winner], "amin")
+                edge = pair + ch.e0 if ch.edge_ids is None else ch.edge_ids[pair]
+                cell = step * s + local[pair]  # (step, successor) of each survivor
+                # the first minimum of each (step, successor): the earliest edge among the minima
+                nearest = exact.new_full((num_steps * s,), inf).scatter_reduce_(0, cell, exact, "amin")
+                winner = exact == nearest[cell]
+                first = torch.full((num_steps * s,), big, dtype=torch.long, device=edge.device).scatter_reduce_(
+                    0, cell[winner], edge[winner], "amin").view(num_steps, s).t()
+                nearest = nearest.view(num_steps, s).t()  # [s, T_f]
             keep = torch.isfinite(nearest)
             if max_distance is not None:
                 keep &= (nearest.sqrt() if l2 else nearest) <= max_distance
-            lab = first.masked_fill_(~keep, -1).view(num_steps, s).t()
+            lab = first.masked_fill(~keep, -1)
             if s == num_succ:
                 labels = lab.contiguous()
             else:
