@@ -116,6 +116,8 @@ def main(argv: list[str] | None = None) -> dict:
     previous = _load(args.out, "summary")
     if previous and args.summary_only:
         runs = previous.get("runs", {})
+    elif previous and args.only:  # the other benchmarks' files are the earlier runs': keep their records
+        runs = {**previous.get("runs", {}), **runs}
     t_total = sum(r["wall_time_s"] for r in runs.values()) if runs else 0.0
     payload = summary(args.out, runs)
     if not args.no_readme and Path(args.out).resolve() == common.RESULTS_DIR.resolve():
