@@ -241,3 +241,34 @@ def test_model_uses_the_box_graph_at_the_last_observed_step():
     edges = model.graph(positions[:, 7], batch.batch)
     assert edges.shape[1] == 6
     assert not torch.allclose(near_out["loc"][0], far_out["loc"][0])  # agent 2 was a neighbour of 0
+
+
+# ---------------------------------------------------------------------------------------------- loss reduction
+def test_official_loss_reduction_averages_the_nll_over_agents_steps_and_coordinates():
+    """The official ``mdn_loss`` averages the per-coordinate Laplace NLL over N x T x 2 (brute force)."""
+    torch.manual_seed(0)
+    batch = scene_batch()
+    ours = GATraj(loss_reduction="sum_xy").eval()
+    official = GATraj(loss_reduction="official").eval()
+    official.load_state_dict(ours.state_dict())
+    a, b = ours(batch), official(batch)
+    assert torch.equal(a["loc"], b["loc"]) and torch.allclose(a["cls"], b["cls"])
+    # brute force: best mode by ADE, then the per-coordinate NLL averaged over every (agent, step, coordinate)
+    loc, scale, target = b["loc"], b["scale"], b["target"]
+    ade = (loc - target[:, None]).norm(dim=-1).mean(-1)
+    best = ade.argmin(1)
+    terms = []
+    for i in range(loc.shape[0]):
+        for t in range(loc.shape[2]):
+            for d in range(2):
+                s, mu, y = scale[i, best[i], t, d], loc[i, best[i], t, d], target[i, t, d]
+                terms.append(torch.log(2 * s) + (y - mu).abs() / s)
+    assert torch.allclose(b["reg"], torch.stack(terms).mean(), atol=1e-5)
+    assert torch.allclose(a["reg"], 2 * b["reg"], atol=1e-5)  # the measured 2.000 ratio of the issue
+
+
+def test_unknown_loss_reduction_is_a_config_error():
+    from pns_plugin.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="loss_reduction"):
+        GATraj(loss_reduction="mean")

@@ -56,6 +56,7 @@ def mdn_loss(
     target: Tensor,
     mask: Tensor | None = None,
     step_reduction: str = "mean",
+    coord_reduction: str = "sum",
 ) -> dict[str, Tensor]:
     """``L_NLL + L_cls`` of the paper (Eq. 8–9 context, HiVT's recipe).
 
@@ -70,6 +71,9 @@ def mdn_loss(
         mask: ``[N, T]`` bool valid steps, or ``None``.
         step_reduction: ``"mean"`` over valid steps (paper's ``1/t_f Σ_t``, GATraj) or ``"sum"``
             (LAformer's effective reduction).
+        coord_reduction: ``"sum"`` of the per-coordinate NLL over ``(x, y)`` (HiVT, our default) or
+            ``"mean"`` over them (the official GATraj ``mdn_loss``: the NLL averaged over
+            ``N × T × 2``, so its regression term is half of ``"sum"``'s).
 
     Returns:
         dict with ``reg`` and ``cls`` (means over agents) and ``loss = reg + cls``.
@@ -88,6 +92,10 @@ def mdn_loss(
         reg = (nll * m).sum(-1)
     else:
         raise InputError(f"step_reduction must be 'mean' or 'sum', got {step_reduction!r}")
+    if coord_reduction == "mean":
+        reg = reg / 2
+    elif coord_reduction != "sum":
+        raise InputError(f"coord_reduction must be 'sum' or 'mean', got {coord_reduction!r}")
     cls = soft_target_cross_entropy(pi, F.softmax(-ade, dim=-1))
     reg, cls = reg.mean() if n else loc.sum() * 0, cls.mean() if n else pi.sum() * 0
     return {"reg": reg, "cls": cls, "loss": reg + cls}

@@ -10,13 +10,15 @@ from pns_backbones.gatraj.encoder import TemporalEncoder
 from pns_backbones.gatraj.interaction import GATrajInteraction, SceneGraph
 from torch import nn
 
-from pns_plugin.core.errors import InputError
+from pns_plugin.core.errors import ConfigError, InputError
 from pns_plugin.data.types import SceneBatch
 
-__all__ = ["GATraj", "count_parameters", "PUBLISHED_NUM_PARAMETERS"]
+__all__ = ["GATraj", "count_parameters", "PUBLISHED_NUM_PARAMETERS", "LOSS_REDUCTIONS"]
 
 #: Parameters of the official GATraj (summed over the released checkpoints' tensors).
 PUBLISHED_NUM_PARAMETERS = 293_131
+#: ``GATraj(loss_reduction=...)`` → :func:`~pns_backbones.common.mdn_loss` ``coord_reduction``.
+LOSS_REDUCTIONS = {"sum_xy": "sum", "official": "mean"}
 
 
 class GATraj(nn.Module):
@@ -48,6 +50,10 @@ class GATraj(nn.Module):
         pred_len: predicted steps ``T_f`` (12).
         neighbor_threshold: half-width of the neighbour box in metres (10).
         published_attention: reproduce the official attention exactly (see above).
+        loss_reduction: ``"sum_xy"`` (default: the Laplace NLL summed over ``x`` and ``y``, then averaged
+            over steps and agents, as HiVT) or ``"official"`` (the official ``mdn_loss``: averaged over
+            agents × steps × ``(x, y)``, i.e. half the regression weight, so regression : classification
+            is 1 : 1 as in the paper's λ experiments).
         dropout: transformer dropout (0.1).
 
     Forward:
@@ -57,7 +63,8 @@ class GATraj(nn.Module):
         [N, T_f, 2]`` (future minus last observed position; ``None`` without a future),
         ``target_mask`` (``None``: complete tracks), ``scene [N]``, and — when the batch has a
         future — ``loss = reg + cls`` from :func:`pns_backbones.common.mdn_loss` (Laplace NLL of the
-        best-ADE mode, mean over steps, plus soft-target cross-entropy, weighted 1:1).
+        best-ADE mode, mean over steps, summed or averaged over ``(x, y)`` by ``loss_reduction``,
+        plus soft-target cross-entropy, weighted 1:1).
     """
 
     def __init__(
@@ -72,8 +79,12 @@ class GATraj(nn.Module):
         neighbor_threshold: float = 10.0,
         published_attention: bool = False,
         dropout: float = 0.1,
+        loss_reduction: str = "sum_xy",
     ) -> None:
         super().__init__()
+        if loss_reduction not in LOSS_REDUCTIONS:
+            raise ConfigError(f"GATraj loss_reduction must be one of {sorted(LOSS_REDUCTIONS)}, got {loss_reduction!r}")
+        self.loss_reduction = loss_reduction
         if obs_len < 2:
             raise InputError(f"GATraj needs obs_len >= 2 (it encodes velocities), got {obs_len}")
         self.hidden_dim, self.num_modes, self.obs_len, self.pred_len = hidden_dim, num_modes, obs_len, pred_len
@@ -108,7 +119,8 @@ class GATraj(nn.Module):
             "loc": loc, "scale": scale, "pi": pi, "target": target, "target_mask": None, "scene": batch.batch,
         }
         if has_future:
-            out.update(mdn_loss(loc, scale, pi, target, None, step_reduction="mean"))
+            out.update(mdn_loss(loc, scale, pi, target, None, step_reduction="mean",
+                                coord_reduction=LOSS_REDUCTIONS[self.loss_reduction]))
         return out
 
 

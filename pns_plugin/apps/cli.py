@@ -51,6 +51,9 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--num-modes", type=int, default=None, help="modes (GATraj 20, LAformer 5 or 10)")
     g.add_argument("--published-attention", action="store_true",
                    help="GATraj: reproduce the official degenerate interaction attention")
+    g.add_argument("--loss-reduction", choices=["sum_xy", "official"], default=None,
+                   help="GATraj: the Laplace NLL summed over x, y (sum_xy, the default) or averaged over "
+                        "agents x steps x (x, y) as the official code (official: half the regression weight)")
     g.add_argument("--use-map", action="store_true", help="LAformer: lanes + lane-aware module (+HD)")
     g.add_argument("--refinement", action="store_true", help="LAformer: stage-two motion refinement")
     g.add_argument("--lane-top-k", type=int, default=None,
@@ -186,12 +189,16 @@ def _specs(args: argparse.Namespace):
             raise SystemExit(f"pns: GATraj runs on pedestrian scene data (eth_ucy, world), not {args.dataset}")
         kwargs: dict[str, Any] = dict(hidden_dim=args.hidden_dim, num_modes=args.num_modes or 20,
                                       obs_len=obs_len, pred_len=pred_len, published_attention=args.published_attention)
+        if args.loss_reduction is not None:
+            kwargs["loss_reduction"] = args.loss_reduction
     else:
         if data.kind != "vehicle":
             raise SystemExit(
                 f"pns: LAformer runs on target-centric data (argoverse1, argoverse2, nuscenes, world_targets), "
                 f"not {args.dataset}"
             )
+        if args.loss_reduction is not None:
+            raise SystemExit("pns: --loss-reduction is a GATraj option (LAformer's loss has one reduction)")
         kwargs = dict(hidden_dim=args.hidden_dim, num_modes=args.num_modes or 5, obs_len=obs_len, pred_len=pred_len,
                       use_map=args.use_map, refinement=args.refinement)
         if args.use_map and data.map is None:
