@@ -85,7 +85,13 @@ from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, Em
 from pns_plugin.data.roots import resolve_data_root
 from pns_plugin.data.types import AGENT_TYPES
 from pns_plugin.data.vehicle.build import build_sample
-from pns_plugin.data.vehicle.cache import cached_split, finish_split, resolve_cache_dir, settings_digest
+from pns_plugin.data.vehicle.cache import (
+    cached_split,
+    file_digests,
+    finish_split,
+    resolve_cache_dir,
+    settings_digest,
+)
 from pns_plugin.data.vehicle.frame import target_heading
 from pns_plugin.data.vehicle.osm_navmap import RoadGraph, city_graph_path, extent_radius, load_road_graph, navmap_dir
 from pns_plugin.data.vehicle.report import LoadReport
@@ -570,14 +576,10 @@ def load_argoverse1(
         settings.update(road_points=ROAD_POINTS_PER_SEGMENT, road_spacing=ROAD_SPACING)
     cache_path = None
     if use_cache:
-        digests = []
-        for name in tqdm(names, desc=f"argoverse1/{split} hash", disable=not progress, leave=False):
-            with open(folder / name, "rb") as fh:
-                digests.append((name, hashlib.sha256(fh.read()).hexdigest()))
+        inputs = [(name, folder / name) for name in names]
         if map_folder is not None:
-            for graph in sorted(map_folder.glob("*.json")):
-                with open(graph, "rb") as fh:
-                    digests.append((f"navmap/{graph.name}", hashlib.sha256(fh.read()).hexdigest()))
+            inputs += [(f"navmap/{graph.name}", graph) for graph in sorted(map_folder.glob("*.json"))]
+        digests = file_digests(inputs, f"argoverse1/{split} hash" if progress else None)
         key = settings_digest(settings, digests)
         tag = f"{split}_{rate_hz}hz" + ("" if chosen == "focal" else f"_{chosen}") + (f"_{map_source}" if map_source
                                                                                      else "")

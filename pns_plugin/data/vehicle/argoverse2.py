@@ -85,7 +85,6 @@ out-of-range timestep and a duplicated (``track_id``, ``timestep``) pair; rows m
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -893,7 +892,7 @@ def load_argoverse2_split(
     """
     from tqdm.auto import tqdm
 
-    from pns_plugin.data.vehicle.cache import cached_split, finish_split, settings_digest
+    from pns_plugin.data.vehicle.cache import cached_split, file_digests, finish_split, settings_digest
     from pns_plugin.utils.paths import resolve_cache_dir
 
     start = time.perf_counter()
@@ -910,10 +909,9 @@ def load_argoverse2_split(
                 "window_stride": window_stride}
     cache_path = None
     if use_cache:
-        digests = []
-        for d in dirs:
-            for f in sorted(d.glob("scenario_*.parquet")) + sorted(d.glob("log_map_archive_*.json")):
-                digests.append((f"{d.name}/{f.name}", hashlib.sha256(f.read_bytes()).hexdigest()))
+        files = [(d, f) for d in dirs
+                 for f in sorted(d.glob("scenario_*.parquet")) + sorted(d.glob("log_map_archive_*.json"))]
+        digests = file_digests([(f"{d.name}/{f.name}", f) for d, f in files])
         key = settings_digest(settings, digests)
         cache_path = resolve_cache_dir(cache_dir) / f"argoverse2_{split}_{targets}_{rate_hz}hz_{key[:24]}.npz"
         cached = cached_split(cache_path, start)

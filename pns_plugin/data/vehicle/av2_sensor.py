@@ -92,6 +92,7 @@ from pns_plugin.data.vehicle.argoverse2 import (
     wants_lanes,
     window_shape,
 )
+from pns_plugin.data.vehicle.cache import file_digests
 from pns_plugin.data.vehicle.report import LoadReport
 from pns_plugin.data.vehicle.sample import (
     DEFAULT_EXTENT,
@@ -538,7 +539,7 @@ def split_log_dirs(split: str, data_root: str | os.PathLike | None = None) -> li
 def _log_digests(d: Path) -> list[tuple[str, str]]:
     files = sorted(d.glob("annotations*.feather")) + sorted(d.glob("city_SE3_egovehicle.feather"))
     files += sorted((d / "map").glob("log_map_archive_*.json")) + sorted(d.glob("log_map_archive_*.json"))
-    return [(f"{d.name}/{f.name}", hashlib.sha256(f.read_bytes()).hexdigest()) for f in files]
+    return file_digests([(f"{d.name}/{f.name}", f) for f in files])
 
 
 def load_av2_sensor(

@@ -16,7 +16,8 @@ from pns_plugin.data.vehicle.sample import VehicleSample
 from pns_plugin.utils.atomic import atomic_open
 from pns_plugin.utils.paths import resolve_cache_dir
 
-__all__ = ["save_samples", "load_samples", "resolve_cache_dir", "settings_digest", "cached_split", "finish_split"]
+__all__ = ["save_samples", "load_samples", "resolve_cache_dir", "settings_digest", "file_digests", "cached_split",
+           "finish_split"]
 
 #: Bump when the processing changes, so that old caches are not reused.
 CACHE_FORMAT_VERSION = 1
@@ -29,6 +30,21 @@ def settings_digest(settings: dict, inputs: Sequence[tuple[str, str]] = ()) -> s
     for name, digest in inputs:
         h.update(f"\0{name}\0{digest}".encode())
     return h.hexdigest()
+
+
+def file_digests(files: Sequence[tuple[str, str | os.PathLike]], progress: str | None = None) -> list[tuple[str, str]]:
+    """``[(name, sha256 of the file's bytes)]`` for ``(name, path)`` pairs, in order: the input half of
+    :func:`settings_digest`'s key. ``progress``: a tqdm label (``None``: no bar)."""
+    from tqdm.auto import tqdm
+
+    out = []
+    for name, path in tqdm(files, desc=progress, disable=progress is None, leave=False):
+        h = hashlib.sha256()
+        with open(path, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+        out.append((name, h.hexdigest()))
+    return out
 
 
 def save_samples(path: str | os.PathLike, samples: Sequence[VehicleSample], meta: dict | None = None) -> None:

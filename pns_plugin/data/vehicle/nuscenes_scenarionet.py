@@ -74,7 +74,6 @@ settings and every file's (name, sha256).
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import time
@@ -90,7 +89,13 @@ from pns_plugin.data.roots import resolve_data_root
 from pns_plugin.data.safe_pickle import UnsafePickleError, safe_load
 from pns_plugin.data.types import AGENT_TYPES
 from pns_plugin.data.vehicle.build import build_sample
-from pns_plugin.data.vehicle.cache import cached_split, finish_split, resolve_cache_dir, settings_digest
+from pns_plugin.data.vehicle.cache import (
+    cached_split,
+    file_digests,
+    finish_split,
+    resolve_cache_dir,
+    settings_digest,
+)
 from pns_plugin.data.vehicle.lanes import lane_turn_direction
 from pns_plugin.data.vehicle.report import LoadReport
 from pns_plugin.data.vehicle.sample import (
@@ -450,10 +455,8 @@ def load_nuscenes_scenarionet(
                 "ego_neighbour": bool(ego_neighbour), "limit": limit, "scenes": wanted}
     cache_path = None
     if use_cache:
-        digests = []
-        for p in tqdm(files, desc=f"nuscenes_scenarionet/{split} hash", disable=not progress, leave=False):
-            with open(p, "rb") as fh:
-                digests.append((p.relative_to(folder).as_posix(), hashlib.sha256(fh.read()).hexdigest()))
+        digests = file_digests([(p.relative_to(folder).as_posix(), p) for p in files],
+                               f"nuscenes_scenarionet/{split} hash" if progress else None)
         key = settings_digest(settings, digests)
         cache_path = resolve_cache_dir(cache_dir) / f"nuscenes_scenarionet_{split}_{key[:24]}.npz"
         cached = cached_split(cache_path, start)
