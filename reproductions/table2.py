@@ -188,7 +188,33 @@ def share_markdown(entries: list[dict[str, Any]]) -> str:
 def parser() -> argparse.ArgumentParser:
     p = make_parser(NUMBER, __doc__.splitlines()[0], datasets=TABLE2_DATASETS, default_dataset="all")
     add_vehicle_args(p)
+    p.add_argument("--datasets", nargs="+", default=None, choices=list(MAP_DATASETS), metavar="KEY",
+                   help="several datasets in one results file (replaces --dataset); choices: "
+                        + ", ".join(MAP_DATASETS))
+    p.add_argument("--dataset-epochs", nargs="+", default=None, type=_key_value, metavar="KEY=EPOCHS",
+                   help="per-dataset epochs, e.g. av2_sensor=3 argoverse2=25 (over --epochs and the defaults)")
     return p
+
+
+def _key_value(text: str) -> tuple[str, int]:
+    key, sep, value = text.partition("=")
+    if not sep or key not in MAP_DATASETS or not value.isdigit() or int(value) < 1:
+        raise argparse.ArgumentTypeError(
+            f"expected KEY=EPOCHS with KEY one of {', '.join(MAP_DATASETS)} and EPOCHS >= 1, got {text!r}")
+    return key, int(value)
+
+
+def selected_keys(args: argparse.Namespace) -> list[str]:
+    """The datasets of one run: ``--datasets`` when given, else ``--dataset`` (``all``: every one)."""
+    if getattr(args, "datasets", None):
+        return list(dict.fromkeys(args.datasets))
+    return list(MAP_DATASETS) if args.dataset == "all" else [args.dataset]
+
+
+def dataset_args(args: argparse.Namespace, key: str) -> argparse.Namespace:
+    """``args`` with ``--epochs`` replaced by ``--dataset-epochs``' value for ``key`` (when it has one)."""
+    per = dict(getattr(args, "dataset_epochs", None) or ())
+    return argparse.Namespace(**{**vars(args), "epochs": per[key]}) if key in per else args
 
 
 def _group_lines(plan: MapData, budget, targets: str, eval_split: str, missing: str | None) -> list[str]:
@@ -211,7 +237,7 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
     if plan.key == "nuscenes" and version != "v1.0-trainval":  # the devkit's mini tables: not the paper's data
         plan = replace(plan, title=f"nuScenes {version} (nuscenes-devkit tables)", paper_data=False,
                        folders=(version,))
-    budget = dataset_budget(args, plan.key)
+    budget = dataset_budget(dataset_args(args, plan.key), plan.key)
     root = data_root_or_none(args.data_root)
     targets = getattr(args, "targets", "focal") or "focal"
     base_variants = variants(plan)
@@ -269,7 +295,7 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
 def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
     args = parse_args(parser(), argv, allow_unknown)
     t0 = time.perf_counter()
-    keys = list(MAP_DATASETS) if args.dataset == "all" else [args.dataset]
+    keys = selected_keys(args)
     rows: list[Row] = []
     groups: list[DataGroup] = []
     effects: list[Effect] = []

@@ -98,6 +98,21 @@ def test_every_dataset_has_a_smoke_and_a_default_budget():
     assert (over.name, over.epochs, over.batch_size) == ("default+overrides", 3, 32)
 
 
+def test_several_datasets_with_their_own_epochs():
+    import argparse
+
+    args = table2.parser().parse_args(["--datasets", "av2_sensor", "argoverse2", "--epochs", "7",
+                                       "--dataset-epochs", "av2_sensor=3"])
+    assert table2.selected_keys(args) == ["av2_sensor", "argoverse2"]
+    assert dataset_budget(table2.dataset_args(args, "av2_sensor"), "av2_sensor").epochs == 3
+    assert dataset_budget(table2.dataset_args(args, "argoverse2"), "argoverse2").epochs == 7
+    assert table2.selected_keys(table2.parser().parse_args(["--dataset", "argoverse1"])) == ["argoverse1"]
+    assert table2.selected_keys(table2.parser().parse_args([])) == list(MAP_DATASETS)
+    for bad in ("av2_sensor", "nope=3", "av2_sensor=0", "av2_sensor=x"):
+        with pytest.raises(argparse.ArgumentTypeError, match="KEY=EPOCHS"):
+            table2._key_value(bad)
+
+
 # ------------------------------------------------------------------------------------------- plumbing (no training)
 def _fake_runs(calls, tmp_path):
     """A ``run_once`` that records its arguments and returns metrics that depend on the row and the seed."""
