@@ -299,3 +299,25 @@ def test_pns_eval_reproduces_the_index_of_a_shipped_checkpoint(tmp_path):
 
     line = next(ln for ln in proc.stdout.splitlines() if "=" in ln and not ln.startswith("saved:"))
     assert parse_metrics(line) == index[0]["metrics"]
+
+
+@needs_data
+def test_the_shipped_checkpoints_reproduce_their_index():
+    """Every ``reproductions/checkpoints/<name>.pt`` listed in INDEX.json: no absolute path inside, and
+    ``pns eval`` (data from ``$PNS_DATA_ROOT``) prints the metrics INDEX.json records."""
+    from pns_reproductions.checkpoints_index import CHECKPOINTS, absolute_paths, eval_as_printed
+
+    from pns_plugin.engine.checkpoint import load_checkpoint_file
+
+    index_path = CHECKPOINTS / "INDEX.json"
+    if not index_path.is_file():
+        pytest.skip("no shipped checkpoints in this checkout")
+    entries = json.loads(index_path.read_text())
+    assert entries and all(set(e) == {"name", "command", "commit", "dataset", "split", "metrics"} for e in entries)
+    for e in entries:
+        shipped = CHECKPOINTS / f"{e['name']}.pt"
+        payload = load_checkpoint_file(shipped)
+        assert absolute_paths({k: v for k, v in payload.items() if k != "model"}) == [], e["name"]
+        assert len(e["commit"]) == 40 and e["command"].startswith("pns train ")
+        metrics, _ = eval_as_printed(shipped, e["split"], DATA_ROOT)
+        assert metrics == e["metrics"], e["name"]
