@@ -213,18 +213,12 @@ def profile_steps(r: Runner, steps: int, rows: int = 15) -> list[dict[str, Any]]
 def graph_breaks(spec, seed: int) -> dict[str, Any]:
     """``torch._dynamo.explain`` of the training forward (train mode, one zara2 batch) of GATraj and of
     the attached GATraj+PnS: graphs, breaks and the distinct break reasons with their source lines."""
-    from pns_backbones.gatraj import GATraj
-
-    import pns_plugin
+    from benchmarks.latency import build_gatraj
     from pns_plugin.data.registry import build_loader
 
     batch = next(iter(build_loader(spec, "train", train=True, progress=False)))
     out = {}
-    for name, pns in (("GATraj", False), ("GATraj+PnS", True)):
-        torch.manual_seed(seed)
-        model = GATraj()
-        if pns:
-            pns_plugin.attach(model)
+    for name, model in build_gatraj(seed).items():  # the same seeded pair the latency benchmark times
         model.train()
         torch._dynamo.reset()
         ex = torch._dynamo.explain(model)(batch)
