@@ -6,9 +6,11 @@ the optimiser state dropped — ``pns eval`` needs only the model, its spec and 
 the exported file exactly as ``pns eval <ckpt> --split S`` does, and records
 ``{"name", "command", "commit", "dataset", "split", "metrics"}`` in ``INDEX.json``. ``command`` is the
 ``pns train`` command of the run (read from its ``reproduction.json`` when the run was made by a
-reproduction, else ``--command``); ``metrics`` are the values ``pns eval`` prints (4 decimals), so
-``pns eval reproductions/checkpoints/<name>.pt`` on any machine with the data (``--data-root`` or
-``$PNS_DATA_ROOT``) shows the same line.
+reproduction, else ``--command``), made portable by :func:`portable_command` (no ``--data-root``: the data
+comes from ``$PNS_DATA_ROOT``; ``--out runs/<name>``); ``commit`` is the commit the run was trained at
+(its ``reproduction.json``; the current tree's only for a run without one); ``metrics`` are the values
+``pns eval`` prints (4 decimals), so ``pns eval reproductions/checkpoints/<name>.pt`` on any machine with
+the data (``--data-root`` or ``$PNS_DATA_ROOT``) shows the same line.
 """
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-__all__ = ["CHECKPOINTS", "export_checkpoint", "absolute_paths", "eval_as_printed", "parse_metrics", "index_entry",
-           "update_index", "main"]
+__all__ = ["CHECKPOINTS", "export_checkpoint", "absolute_paths", "portable_command", "eval_as_printed",
+           "parse_metrics", "index_entry", "update_index", "main"]
 
 CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
 #: Payload keys a shipped checkpoint keeps (``pns eval`` reads model, model_spec, data_spec and epoch).
@@ -55,6 +57,31 @@ def export_checkpoint(src: str | Path, dst: str | Path) -> Path:
     if bad:
         raise ValueError(f"{src}: absolute paths left in the checkpoint: {bad}")
     return save_checkpoint(dst, shipped)
+
+
+def portable_command(command: str, name: str) -> str:
+    """``command`` without the machine it ran on: ``--data-root X`` dropped (the data comes from
+    ``$PNS_DATA_ROOT``) and ``--out X`` replaced by ``--out runs/<name>``.
+
+    >>> portable_command("pns train --data-root /data --epochs 2 --out /tmp/r", "a")
+    'pns train --epochs 2 --out runs/a'
+    """
+    import shlex
+
+    words, out, i = shlex.split(command), [], 0
+    while i < len(words):
+        word = words[i]
+        flag, eq, value = word.partition("=")
+        if flag == "--data-root":
+            i += 1 if eq else 2
+            continue
+        if flag == "--out":
+            out += ["--out", f"runs/{name}"]
+            i += 1 if eq else 2
+            continue
+        out.append(word)
+        i += 1
+    return shlex.join(out)
 
 
 def parse_metrics(line: str) -> dict[str, Any]:
@@ -98,16 +125,22 @@ def eval_as_printed(checkpoint: str | Path, split: str = "test", data_root: str 
     return parse_metrics(line), line
 
 
-def _run_command(checkpoint: Path) -> str | None:
+def _reproduction(checkpoint: Path) -> dict[str, Any]:
     summary = checkpoint.parent / "reproduction.json"
-    if summary.is_file():
-        return json.loads(summary.read_text()).get("pns_train", {}).get("pns_train_command")
-    return None
+    return json.loads(summary.read_text()) if summary.is_file() else {}
+
+
+def _run_command(checkpoint: Path) -> str | None:
+    return _reproduction(checkpoint).get("pns_train", {}).get("pns_train_command")
 
 
 def index_entry(name: str, checkpoint: str | Path, command: str, split: str = "test",
-                data_root: str | None = None) -> dict[str, Any]:
-    """The ``INDEX.json`` entry of an (exported) checkpoint, its metrics from :func:`eval_as_printed`."""
+                data_root: str | None = None, commit: str | None = None) -> dict[str, Any]:
+    """The ``INDEX.json`` entry of an (exported) checkpoint, its metrics from :func:`eval_as_printed`.
+
+    ``commit`` is the commit the run was trained at (default: the current tree's); ``command`` is
+    stored through :func:`portable_command`.
+    """
     from pns_reproductions.provenance import tree_state
 
     from pns_plugin.engine.checkpoint import load_checkpoint_file
@@ -115,8 +148,8 @@ def index_entry(name: str, checkpoint: str | Path, command: str, split: str = "t
     data = load_checkpoint_file(checkpoint)["data_spec"]
     metrics, _ = eval_as_printed(checkpoint, split, data_root)
     dataset = data["dataset"] + (f"/{data['subset']}" if data.get("subset") and data["dataset"] == "eth_ucy" else "")
-    return {"name": name, "command": command, "commit": tree_state().commit, "dataset": dataset, "split": split,
-            "metrics": metrics}
+    return {"name": name, "command": portable_command(command, name), "commit": commit or tree_state().commit,
+            "dataset": dataset, "split": split, "metrics": metrics}
 
 
 def update_index(entry: dict[str, Any], folder: str | Path = CHECKPOINTS) -> Path:
@@ -149,8 +182,9 @@ def main(argv: list[str] | None = None) -> int:
         command = args.command or _run_command(Path(src))
         if not command:
             raise SystemExit(f"pns reproduce index: no pns train command for {src} (pass --command)")
+        commit = _reproduction(Path(src)).get("git_commit")
         dst = export_checkpoint(src, Path(args.out) / f"{name}.pt")
-        entry = index_entry(name, dst, command, args.split, args.data_root)
+        entry = index_entry(name, dst, command, args.split, args.data_root, commit)
         print(f"{name}: {entry['metrics']}")
         print(f"index: {update_index(entry, args.out)}")
     return 0

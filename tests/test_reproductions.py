@@ -265,6 +265,15 @@ def test_demo_ablation_smoke_records_its_effects(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------- shipped checkpoints
+def test_portable_command_drops_the_machine():
+    from pns_reproductions.checkpoints_index import portable_command
+
+    assert portable_command("pns train --data-root /d --epochs 2 --out /tmp/r --seed 0", "x") == \
+        "pns train --epochs 2 --out runs/x --seed 0"
+    assert portable_command("pns train --data-root=/d --out=/r", "x") == "pns train --out runs/x"
+    assert portable_command("pns train --epochs 2", "x") == "pns train --epochs 2"
+
+
 @needs_data
 def test_pns_eval_reproduces_the_index_of_a_shipped_checkpoint(tmp_path):
     """A tiny checkpoint made here, exported for shipping: no absolute path inside, and ``pns eval`` in a fresh
@@ -291,6 +300,8 @@ def test_pns_eval_reproduces_the_index_of_a_shipped_checkpoint(tmp_path):
     assert [e["name"] for e in index] == ["hotel_tiny"] and set(index[0]) == {"name", "command", "commit", "dataset",
                                                                                "split", "metrics"}
     assert index[0]["dataset"] == "eth_ucy/hotel" and index[0]["metrics"]["minADE_20"] > 0
+    assert DATA_ROOT not in index[0]["command"] and str(tmp_path) not in index[0]["command"]
+    assert index[0]["command"].endswith("--no-progress --out runs/hotel_tiny")
     env = {**os.environ, "PNS_DATA_ROOT": DATA_ROOT}
     proc = subprocess.run([sys.executable, "-m", "pns_plugin", "eval", "hotel_tiny.pt", "--device", "cpu"],
                           cwd=shipped.parent, env=env, capture_output=True, text=True, timeout=300)
@@ -319,5 +330,6 @@ def test_the_shipped_checkpoints_reproduce_their_index():
         payload = load_checkpoint_file(shipped)
         assert absolute_paths({k: v for k, v in payload.items() if k != "model"}) == [], e["name"]
         assert len(e["commit"]) == 40 and e["command"].startswith("pns train ")
+        assert "--data-root" not in e["command"] and not any(w.startswith("/") for w in e["command"].split()), e
         metrics, _ = eval_as_printed(shipped, e["split"], DATA_ROOT)
         assert metrics == e["metrics"], e["name"]
