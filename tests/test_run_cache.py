@@ -220,3 +220,23 @@ def test_a_difference_is_named():
     info = equivalence(replace(data, eval_scenes=7), spec, cfg)
     assert not info["pns_train_equivalent"]
     assert info["differences"] == ["DataSpec.eval_scenes: run 7, pns train gives None"]
+
+
+def test_commands_leave_out_fields_their_dataset_never_reads():
+    """ETH/UCY's subset / protocol / min-agents appear only on ETH/UCY commands, the vehicle sets' rate /
+    targets / map only on vehicle commands; each command still rebuilds exactly the same specs."""
+    from pns_reproductions.commands import build_specs
+
+    eth_only, vehicle_only = {"--subset", "--protocol", "--min-agents"}, {"--rate-hz", "--targets", "--map"}
+    cases = {
+        ("laformer", "argoverse1"): (["--rate-hz", "2"], vehicle_only, eth_only),
+        ("gatraj", "eth_ucy"): (["--subset", "hotel"], eth_only, vehicle_only),
+        ("gatraj", "world"): ([], set(), eth_only | vehicle_only),
+    }
+    for (backbone, dataset), (extra, present, absent) in cases.items():
+        data, spec, cfg = build_specs(["--backbone", backbone, "--dataset", dataset, *extra])
+        argv = train_command(data, spec, cfg, "runs/x")
+        assert present <= set(argv) and not absent & set(argv), (dataset, argv)
+        assert equivalence(data, spec, cfg, "runs/x")["pns_train_equivalent"], dataset
+    data, spec, cfg = build_specs(["--backbone", "laformer", "--dataset", "argoverse1", "--subset", "hotel"])
+    assert "--subset" in train_command(data, spec, cfg)  # set, so kept, though argoverse1 ignores it
