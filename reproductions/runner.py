@@ -1,10 +1,11 @@
-"""``pns reproduce TABLE|all|campaign|demo|effects|index|summary [args]``.
+"""``pns reproduce TABLE|all|campaign|curves|demo|effects|index|summary [args]``.
 
 ``TABLE`` (1..10) runs one table's script; ``all`` runs all ten and writes ``summary.md`` / ``summary.json``;
 ``campaign`` runs Table 1's full-budget plan as concurrent processes (:mod:`pns_reproductions.campaign`);
 ``demo`` runs the demo's ablation and records its effects (:mod:`pns_reproductions.demo_effects`);
 ``effects`` rebuilds ``effects.json`` (and, with ``--readme``, the README's effects block);
 ``index`` writes ``reproductions/checkpoints/INDEX.json`` (:mod:`pns_reproductions.checkpoints_index`);
+``curves`` plots the training curves of a results file's runs (:mod:`pns_reproductions.curves`);
 ``summary`` only rebuilds the summary from the results files already written. ``all`` passes the same
 arguments to every script (a flag one script does not know, e.g. Table 1's
 ``--subsets`` for Table 9, is ignored by that script and listed in its JSON); the tables run in the
@@ -206,7 +207,7 @@ def effects_command(rest: list[str]) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: pns reproduce TABLE|all|campaign|demo|effects|index|summary [args]   (TABLE = 1..10; "
+        print("usage: pns reproduce TABLE|all|campaign|curves|demo|effects|index|summary [args]   (TABLE = 1..10; "
               "`pns reproduce 2 --help` lists a table's flags; `summary --out DIR` rebuilds summary.md from DIR's "
               "table<N>.json)")
         return 0 if argv else 2
@@ -233,6 +234,10 @@ def main(argv: list[str] | None = None) -> int:
         from pns_reproductions.checkpoints_index import main as index_main
 
         return index_main(rest)
+    if which == "curves":
+        from pns_reproductions.curves import main as curves_main
+
+        return curves_main(rest)
     try:
         number = int(which.removeprefix("table"))
     except ValueError:

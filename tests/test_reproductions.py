@@ -333,3 +333,47 @@ def test_the_shipped_checkpoints_reproduce_their_index():
         assert "--data-root" not in e["command"] and not any(w.startswith("/") for w in e["command"].split()), e
         metrics, _ = eval_as_printed(shipped, e["split"], DATA_ROOT)
         assert metrics == e["metrics"], e["name"]
+
+
+# ------------------------------------------------------------------------------------------- training curves
+def _fake_results(tmp_path, histories):
+    """A ``table<N>.json`` with one measured row per key of ``histories`` and its runs' reproduction.json."""
+    rows = []
+    for r, (label, seeds) in enumerate(histories.items()):
+        runs = []
+        for seed, hist in seeds.items():
+            run_id = f"run-{r}-{seed}"
+            (tmp_path / "work" / "runs" / run_id).mkdir(parents=True)
+            (tmp_path / "work" / "runs" / run_id / "reproduction.json").write_text(json.dumps({"history": hist}))
+            runs.append({"run_id": run_id, "seed": seed})
+        rows.append({"row": label, "status": "measured", "protocol_card": {"runs": runs}})
+    rows.append({"row": "skipped", "status": "not run: no data"})
+    path = tmp_path / "table5.json"
+    path.write_text(json.dumps({"rows": rows, "provenance": {"commit": "a" * 40}}))
+    return path
+
+
+def test_curves_plot_every_seed_of_every_measured_row(tmp_path):
+    from pns_reproductions.curves import collect_curves, main
+
+    hist = lambda *v: [{"epoch": i + 1, "loss": x, "reg": x / 2} for i, x in enumerate(v)]  # noqa: E731
+    path = _fake_results(tmp_path, {"PT on": {0: hist(4, 3, 2, 2.0), 1: hist(5, 4, 3, 2.5)},
+                                    "PT off": {0: hist(6, 5, 4, 4.0)}})
+    data = collect_curves(path, tmp_path / "work")
+    assert data["commit"] == "a" * 40 and set(data["rows"]) == {"PT on", "PT off"}
+    assert data["rows"]["PT on"]["1"]["loss"] == [[1, 5.0], [2, 4.0], [3, 3.0], [4, 2.5]]
+    # tail change: mean over seeds of (v[-1] - v[-4]) / |v[-4]|: (2-4)/4 = -0.5 and (2.5-5)/5 = -0.5
+    assert data["tail_change"]["PT on"]["loss"] == -0.5 and data["tail_change"]["PT off"]["reg"] == round(-1 / 3, 4)
+    assert main([str(path), "--work-dir", str(tmp_path / "work")]) == 0
+    assert (tmp_path / "table5_curves.png").stat().st_size > 1000
+    assert json.loads((tmp_path / "table5_curves.json").read_text()) == data
+
+
+def test_curves_name_the_missing_run(tmp_path, capsys):
+    from pns_reproductions.curves import main
+
+    path = _fake_results(tmp_path, {"PT on": {0: [{"epoch": 1, "loss": 1.0, "reg": 0.5}]}})
+    assert main([str(path), "--work-dir", str(tmp_path / "elsewhere")]) == 1
+    err = capsys.readouterr().err
+    assert "table5.json" in err and "run-0-0" in err and "--work-dir" in err
+    assert not (tmp_path / "table5_curves.png").exists()

@@ -1,0 +1,124 @@
+"""Training curves of a results file's runs: ``pns reproduce curves RESULTS.json [--work-dir DIR]``.
+
+Every measured row of a ``table<N>.json`` names its runs (``protocol_card.runs[*].run_id``); each run's
+``reproduction.json`` in ``<work-dir>/runs/<run_id>/`` holds its per-epoch history. This writes, beside
+the results file (or at ``--out``):
+
+- ``<stem>_curves.png``: one panel per key (default the training ``loss`` and the regression term
+  ``reg``), one line per (row, seed), the rows in distinct colours;
+- ``<stem>_curves.json``: the same numbers, ``{"source", "commit", "keys", "rows": {row: {seed:
+  {key: [[epoch, value], ...]}}}}``, and for each row the last-epoch change of each key over the
+  last three epochs (``"tail_change"``: ``(v[-1] − v[-4]) / |v[-4]|``), a plain plateau indicator.
+
+These are *training* curves: the reproductions evaluate once, at the end, so no validation curve exists
+for them (``pns train --eval-every N`` gives one for a single run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["collect_curves", "write_curves", "main"]
+
+DEFAULT_KEYS = ("loss", "reg")
+
+
+def _runs_of(results: dict[str, Any], path: Path) -> list[tuple[str, int, str]]:
+    """``(row, seed, run_id)`` of every measured row's runs."""
+    out = []
+    for i, row in enumerate(results.get("rows", [])):
+        if row.get("status") != "measured":
+            continue
+        runs = (row.get("protocol_card") or {}).get("runs") or []
+        if not runs:
+            raise ValueError(f"{path}: rows[{i}] ({row.get('row')!r}) is measured but its protocol_card has no runs")
+        for j, run in enumerate(runs):
+            if "run_id" not in run or "seed" not in run:
+                raise ValueError(f"{path}: rows[{i}].protocol_card.runs[{j}]: expected 'run_id' and 'seed'")
+            out.append((row["row"], int(run["seed"]), run["run_id"]))
+    return out
+
+
+def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_KEYS) -> dict[str, Any]:
+    """The curve data of :mod:`pns_reproductions.curves` (see the module docstring)."""
+    results_path = Path(results_path)
+    try:
+        results = json.loads(results_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{results_path}: not a readable results file ({exc})") from exc
+    rows: dict[str, dict[str, dict[str, list]]] = {}
+    for row, seed, run_id in _runs_of(results, results_path):
+        summary = Path(work_dir) / "runs" / run_id / "reproduction.json"
+        if not summary.is_file():
+            raise FileNotFoundError(f"{results_path}: row {row!r} seed {seed}: run {run_id} has no {summary} "
+                                    f"(pass the --work-dir the runs were made in)")
+        history = json.loads(summary.read_text()).get("history") or []
+        if not history:
+            raise ValueError(f"{summary}: field 'history' is empty (expected one entry per epoch)")
+        rows.setdefault(row, {})[str(seed)] = {
+            key: [[int(h.get("epoch", n + 1)), float(h[key])] for n, h in enumerate(history) if h.get(key) is not None]
+            for key in keys}
+    tail: dict[str, dict[str, float | None]] = {}
+    for row, seeds in rows.items():
+        tail[row] = {}
+        for key in keys:
+            changes = [(v[-1][1] - v[-4][1]) / abs(v[-4][1]) for v in (s[key] for s in seeds.values())
+                       if len(v) >= 4 and v[-4][1] != 0]
+            tail[row][key] = round(sum(changes) / len(changes), 4) if changes else None
+    commit = (results.get("provenance") or (results.get("setup") or {}).get("provenance") or {}).get("commit")
+    return {"source": results_path.name, "commit": commit, "keys": list(keys), "rows": rows, "tail_change": tail}
+
+
+def write_curves(results_path: str | Path, work_dir: str | Path, out: str | Path | None = None,
+                 keys=DEFAULT_KEYS) -> tuple[Path, Path]:
+    """Write ``<stem>_curves.png`` and ``<stem>_curves.json``; returns their paths."""
+    from pns_plugin.apps.viz import new_figure, save_figure
+    from pns_plugin.utils.atomic import atomic_write_text
+
+    data = collect_curves(results_path, work_dir, keys)
+    results_path = Path(results_path)
+    png = Path(out) if out else results_path.with_name(f"{results_path.stem}_curves.png")
+    fig, axes = new_figure(ncols=len(keys), size=(5.5 * len(keys), 4.2))
+    axes = list(axes) if len(keys) > 1 else [axes]
+    colours = [f"C{i}" for i in range(10)]
+    for ax, key in zip(axes, keys):
+        for i, (row, seeds) in enumerate(data["rows"].items()):
+            for j, (_seed, curves) in enumerate(sorted(seeds.items())):
+                xs = [e for e, _ in curves[key]]
+                ys = [v for _, v in curves[key]]
+                ax.plot(xs, ys, color=colours[i % 10], lw=1.3, alpha=0.85, marker="o", ms=2.5,
+                        label=row if j == 0 else None)
+        ax.set_xlabel("epoch")
+        ax.set_ylabel(f"training {key}")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{data['source']}: training curves (one line per seed; commit {str(data['commit'])[:12]})",
+                 fontsize=10)
+    save_figure(fig, png)
+    js = png.with_suffix(".json")
+    atomic_write_text(js, json.dumps(data, indent=2) + "\n")
+    return png, js
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="pns reproduce curves", description=__doc__.splitlines()[0])
+    p.add_argument("results", help="a table<N>.json written by pns reproduce")
+    p.add_argument("--work-dir", default="runs/reproductions", help="where its runs are cached (default %(default)s)")
+    p.add_argument("--out", default=None, help="PNG to write (default <results stem>_curves.png beside it)")
+    p.add_argument("--keys", nargs="+", default=list(DEFAULT_KEYS), help="history keys, one panel each")
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        png, js = write_curves(args.results, args.work_dir, args.out, tuple(args.keys))
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"pns reproduce curves: {exc}", file=sys.stderr)
+        return 1
+    print(f"curves: {png}  {js}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
