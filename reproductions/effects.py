@@ -275,7 +275,8 @@ class Effect:
 
 # --------------------------------------------------------------------------------------- effects.json
 def _result_files(results: Path) -> list[Path]:
-    files = sorted(results.glob("table*.json"), key=lambda p: (len(p.name), p.name))
+    files = sorted((p for p in results.glob("table*.json") if not p.name.endswith("_curves.json")),  # curves: data
+                   key=lambda p: (len(p.name), p.name))
     return files + [p for p in (results / "demo.json",) if p.is_file()]
 
 

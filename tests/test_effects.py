@@ -163,7 +163,9 @@ def test_collect_effects_takes_one_commit(tmp_path):
     assert got == {"commit": "a" * 40, "effects": [entry],
                    "excluded": [{"file": "table6.json", "commit": "b" * 40, "why": "another commit"}]}
     _results_file(tmp_path / "table6.json", "a" * 40, False, [entry])
+    (tmp_path / "table5_curves.json").write_text(json.dumps({"source": "table5.json", "rows": {}}))  # not results
     got = collect_effects(tmp_path, head="a" * 40)
+    assert "excluded" not in got
     assert got["effects"] == [entry, entry] and got["allow_dirty"] == {"files_written_from_a_dirty_tree":
                                                                        ["table6.json"]}
 
