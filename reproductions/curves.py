@@ -28,12 +28,12 @@ DEFAULT_KEYS = ("loss", "reg")
 
 
 def _runs_of(results: dict[str, Any], path: Path) -> list[tuple[str, int, str]]:
-    """``(row, seed, run_id)`` of every measured row's runs."""
+    """``(row, seed, run_id)`` of the runs of every measured row that has a protocol card."""
     out = []
     for i, row in enumerate(results.get("rows", [])):
-        if row.get("status") != "measured":
-            continue
-        runs = (row.get("protocol_card") or {}).get("runs") or []
+        if row.get("status") != "measured" or row.get("protocol_card") is None:
+            continue  # not run, or derived from other rows (e.g. Table 1's Improvement rows): nothing trained
+        runs = row["protocol_card"].get("runs") or []
         if not runs:
             raise ValueError(f"{path}: rows[{i}] ({row.get('row')!r}) is measured but its protocol_card has no runs")
         for j, run in enumerate(runs):

@@ -348,6 +348,7 @@ def _fake_results(tmp_path, histories):
             runs.append({"run_id": run_id, "seed": seed})
         rows.append({"row": label, "status": "measured", "protocol_card": {"runs": runs}})
     rows.append({"row": "skipped", "status": "not run: no data"})
+    rows.append({"row": "Improvement", "status": "measured", "protocol_card": None})  # derived from the others
     path = tmp_path / "table5.json"
     path.write_text(json.dumps({"rows": rows, "provenance": {"commit": "a" * 40}}))
     return path
