@@ -189,3 +189,11 @@ def test_readme_block_equals_the_generated_text():
     assert block is not None, "README.md lacks the effects markers"
     effects = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())
     assert block == render_readme_snippet(effects), "stale: run `pns reproduce effects --readme README.md`"
+
+
+def test_every_committed_results_file_is_in_effects_json():
+    """The committed results are of one clean commit: ``effects.json`` excludes none of them and none was
+    written from a dirty tree (the README says so)."""
+    effects = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())
+    assert len(effects["commit"]) == 40
+    assert "excluded" not in effects and "allow_dirty" not in effects, effects.get("excluded")
