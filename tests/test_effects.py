@@ -197,3 +197,25 @@ def test_every_committed_results_file_is_in_effects_json():
     effects = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())
     assert len(effects["commit"]) == 40
     assert "excluded" not in effects and "allow_dirty" not in effects, effects.get("excluded")
+
+
+def test_the_first_screen_quotes_only_effects_json():
+    """Every ``x % [lo, hi]`` the README's "What the evidence says so far" section quotes is an effect of
+    ``effects.json`` (mean and 95 % CI to one decimal; "lowers by 18.2 % [13.0, 23.3]" is the effect
+    −18.2 % [−23.3, −13.0] read with its sign turned)."""
+    import re
+
+    text = (REPO / "README.md").read_text()
+    section = text.split("## What the evidence says so far", 1)[1].split("\n## ", 1)[0]
+    num = r"([+\-−]?\d+\.\d)"
+    quoted = re.findall(num + r" % \[" + num + r", " + num + r"\]", re.sub(r"\s+", " ", section))
+    assert len(quoted) >= 10, quoted
+    effects = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())["effects"]
+    known = set()
+    for e in effects:
+        m, (lo, hi) = e["relative_change_mean"], e["ci95"]
+        known.add((round(m, 1), round(lo, 1), round(hi, 1)))
+        known.add((round(-m, 1), round(-hi, 1), round(-lo, 1)))
+    for q in quoted:
+        value = tuple(float(x.replace("−", "-")) for x in q)
+        assert value in known, f"README quotes {value}, which no effect in effects.json has"
