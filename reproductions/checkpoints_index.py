@@ -126,12 +126,9 @@ def eval_as_printed(checkpoint: str | Path, split: str = "test", data_root: str 
 
 
 def _reproduction(checkpoint: Path) -> dict[str, Any]:
+    """The ``reproduction.json`` beside a run's checkpoint (``{}`` for a run a reproduction did not make)."""
     summary = checkpoint.parent / "reproduction.json"
     return json.loads(summary.read_text()) if summary.is_file() else {}
-
-
-def _run_command(checkpoint: Path) -> str | None:
-    return _reproduction(checkpoint).get("pns_train", {}).get("pns_train_command")
 
 
 def index_entry(name: str, checkpoint: str | Path, command: str, split: str = "test",
@@ -179,10 +176,11 @@ def main(argv: list[str] | None = None) -> int:
     check_tree(args)
     for item in args.checkpoint:
         name, _, src = item.partition("=")
-        command = args.command or _run_command(Path(src))
+        run = _reproduction(Path(src))
+        command = args.command or run.get("pns_train", {}).get("pns_train_command")
         if not command:
             raise SystemExit(f"pns reproduce index: no pns train command for {src} (pass --command)")
-        commit = _reproduction(Path(src)).get("git_commit")
+        commit = run.get("git_commit")
         dst = export_checkpoint(src, Path(args.out) / f"{name}.pt")
         entry = index_entry(name, dst, command, args.split, args.data_root, commit)
         print(f"{name}: {entry['metrics']}")

@@ -94,32 +94,35 @@ def train_command(data, spec, cfg, out: str | None = None) -> list[str]:
     from pns_plugin.data.spec import DataSpec
 
     default = DataSpec()
-    # Fields that only one kind of data reads are left out of the others' commands unless set
-    # (rebuilding the same DataSpec either way): ETH/UCY's subset / protocol / min-agents, and the
-    # vehicle sets' rate / targets / map (the generated world reads neither).
-    pedestrian = data.dataset == "eth_ucy"
-    vehicle = data.dataset not in ("eth_ucy", "world")
+    # A field only one kind of data reads goes on the other kinds' commands only when it is set
+    # (the same DataSpec is rebuilt either way): ETH/UCY's subset / protocol / min-agents, the vehicle
+    # sets' rate / targets / map; the generated world reads neither.
+    reads = {"eth_ucy": {"subset", "protocol", "min_agents"}, "world": set()}.get(
+        data.dataset, {"rate_hz", "targets", "map"})
+
+    def wanted(name: str) -> bool:
+        return name in reads or getattr(data, name) != getattr(default, name)
+
     argv = ["--backbone", spec.backbone, "--dataset", data.dataset]
-    if data.subset is not None and (pedestrian or data.subset != default.subset):
+    if data.subset is not None and wanted("subset"):
         argv += ["--subset", data.subset]
-    if pedestrian or data.protocol != default.protocol:
+    if wanted("protocol"):
         argv += ["--protocol", data.protocol]
     if data.data_root:
         argv += ["--data-root", data.data_root]
     argv += ["--batch-size", str(data.batch_size)]
-    if pedestrian or data.min_agents != default.min_agents:
+    if wanted("min_agents"):
         argv += ["--min-agents", str(data.min_agents)]
-    if vehicle or data.rate_hz != default.rate_hz:
+    if wanted("rate_hz"):
         argv += ["--rate-hz", str(data.rate_hz)]
     if data.limit is not None:
         argv += ["--limit", str(data.limit)]
     if data.world.get("num_scenes") is not None:
         argv += ["--world-scenes", str(data.world["num_scenes"])]
     options = train_options()
-    vehicle_field = lambda name: vehicle or getattr(data, name) != getattr(default, name)  # noqa: E731
-    if "--targets" in options and getattr(data, "targets", None) is not None and vehicle_field("targets"):
+    if "--targets" in options and getattr(data, "targets", None) is not None and wanted("targets"):
         argv += ["--targets", str(data.targets)]
-    if "--map" in options and hasattr(data, "map") and vehicle_field("map"):
+    if "--map" in options and hasattr(data, "map") and wanted("map"):
         argv += ["--map", "none" if data.map is None else str(data.map)]  # explicit: None is not the default
     if "--nuscenes-version" in options and getattr(data, "nuscenes_version", "v1.0-trainval") != "v1.0-trainval":
         argv += ["--nuscenes-version", data.nuscenes_version]

@@ -69,7 +69,9 @@ def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_
             changes = [(v[-1][1] - v[-4][1]) / abs(v[-4][1]) for v in (s[key] for s in seeds.values())
                        if len(v) >= 4 and v[-4][1] != 0]
             tail[row][key] = round(sum(changes) / len(changes), 4) if changes else None
-    commit = (results.get("provenance") or (results.get("setup") or {}).get("provenance") or {}).get("commit")
+    from pns_reproductions.provenance import results_stamp
+
+    commit = results_stamp(results).get("commit")
     return {"source": results_path.name, "commit": commit, "keys": list(keys), "rows": rows, "tail_change": tail}
 
 

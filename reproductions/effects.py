@@ -288,7 +288,7 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
     tree, are listed under ``"excluded"``; when the chosen files were written from a dirty tree (with
     ``--allow-dirty`` or ``--smoke``) the file says so under ``"allow_dirty"``.
     """
-    from pns_reproductions.provenance import tree_state
+    from pns_reproductions.provenance import results_stamp, tree_state
 
     results = Path(results)
     found = []
@@ -297,7 +297,7 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
             data = json.loads(path.read_text())
         except (OSError, ValueError):
             continue
-        stamp = data.get("provenance") or (data.get("setup") or {}).get("provenance") or {}
+        stamp = results_stamp(data)
         found.append((path, stamp, data.get("effect_entries") or []))
     head = head or tree_state().commit
     commits = [s.get("commit") for _, s, _ in found if s.get("commit")]

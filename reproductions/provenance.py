@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 __all__ = ["REPO_ROOT", "TRAINING_SOURCES", "TreeState", "tree_state", "git_commit", "code_version",
-           "training_source_files", "training_sources_dirty"]
+           "training_source_files", "training_sources_dirty", "results_stamp"]
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 #: Folders (relative to the repository) whose ``*.py`` files affect a training run, and the ones left out.
@@ -98,3 +98,8 @@ def training_sources_dirty(root: Path = REPO_ROOT) -> bool:
         if rel.endswith(".py") and not any(rel.startswith(ex + "/") for ex in EXCLUDED_SOURCES):
             return True
     return False
+
+
+def results_stamp(data: dict) -> dict:
+    """The provenance stamp of a results file's payload (top level, else under ``setup``; ``{}`` if none)."""
+    return data.get("provenance") or (data.get("setup") or {}).get("provenance") or {}
