@@ -262,7 +262,7 @@ def test_from_edge_index_follows_pyg_flow_and_drops_self_loops():
 
 def test_from_edge_index_agrees_with_a_pyg_message_passing_layer():
     """A PyG ``MessagePassing`` sum at node i over its edges j → i equals the sum over i's candidates."""
-    pyg = pytest.importorskip("torch_geometric")
+    pyg = pytest.importorskip("torch_geometric", reason="torch-geometric is the optional 'pyg' extra")
     from torch_geometric.nn import MessagePassing
 
     class Sum(MessagePassing):

@@ -5,9 +5,8 @@ from __future__ import annotations
 import ast
 import builtins
 import importlib
+import importlib.util
 from pathlib import Path
-
-import pytest
 
 from pns_plugin.core.errors import PnSError
 
@@ -48,8 +47,8 @@ def test_every_exception_class_of_the_package_is_a_pns_error():
         classes = [n.name for n in ast.parse(path.read_text()).body if isinstance(n, ast.ClassDef)]
         if not classes:
             continue
-        if module in OPTIONAL:
-            pytest.importorskip(OPTIONAL[module])
+        if module in OPTIONAL and importlib.util.find_spec(OPTIONAL[module]) is None:
+            continue  # its optional dependency is missing: check every other module rather than skip them all
         mod = importlib.import_module(module)
         for name in classes:
             cls = getattr(mod, name)

@@ -321,8 +321,7 @@ def test_the_shipped_checkpoints_reproduce_their_index():
     from pns_plugin.engine.checkpoint import load_checkpoint_file
 
     index_path = CHECKPOINTS / "INDEX.json"
-    if not index_path.is_file():
-        pytest.skip("no shipped checkpoints in this checkout")
+    assert index_path.is_file(), f"{index_path} is committed; its absence is a bug, not a reason to skip"
     entries = json.loads(index_path.read_text())
     assert entries and all(set(e) == {"name", "command", "commit", "dataset", "split", "metrics"} for e in entries)
     for e in entries:
