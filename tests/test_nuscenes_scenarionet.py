@@ -42,6 +42,7 @@ def scenes():
 
 @pytest.fixture(scope="module")
 def val_samples():
+    _folder()  # skips with its reason when the mini set is not under $PNS_DATA_ROOT
     cache = tempfile.mkdtemp(prefix="pns_ns_cache_")
     first = ns.load_nuscenes_scenarionet("val", cache_dir=cache, progress=False)
     again = ns.load_nuscenes_scenarionet("val", cache_dir=cache, progress=False)
@@ -80,6 +81,7 @@ def test_keyframes_are_every_fifth_step_and_non_ego_motion_bends_only_there(scen
 
 
 def test_split_sizes_and_no_scene_in_two_splits():
+    _folder()
     got = {}
     for split in ns.SPLITS:
         samples, report = ns.load_nuscenes_scenarionet(split, use_cache=False, progress=False, with_map=False)
