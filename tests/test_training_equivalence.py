@@ -42,7 +42,7 @@ REFERENCE = Path(__file__).resolve().parent / "data" / "training_reference.pt"
 
 @pytest.fixture(scope="module")
 def reference():
-    return torch.load(REFERENCE, weights_only=False)
+    return torch.load(REFERENCE, weights_only=True)
 
 
 def _scene(d: dict) -> SceneBatch:

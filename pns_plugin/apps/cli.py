@@ -106,6 +106,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="auto")
     p.add_argument("--out", default=None, help="JSON file (default: eval_<split>.json beside the checkpoint)")
 
+    p = sub.add_parser("convert-checkpoint",
+                       help="re-save a checkpoint in the safe form (tensors, plain containers and numbers only)")
+    p.add_argument("src")
+    p.add_argument("dst")
+    p.add_argument("--trust", action="store_true",
+                   help="read SRC with torch's full unpickler, which can run code: only for your own old files")
+
     p = sub.add_parser("params", help="parameter counts of the bundled models (± PnS)")
     p.add_argument("--backbone", default="all", choices=["all", "gatraj", "laformer"])
 
@@ -293,6 +300,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_convert_checkpoint(args: argparse.Namespace) -> int:
+    """``pns convert-checkpoint SRC DST [--trust]``: SRC re-saved through the safe writer as DST."""
+    from pns_plugin.engine.checkpoint import convert_checkpoint
+
+    out = convert_checkpoint(args.src, args.dst, trust=args.trust)
+    print(f"wrote {out} (loads with torch.load(weights_only=True))")
+    return 0
+
+
 def cmd_params(args: argparse.Namespace) -> int:
     from pns_plugin.engine.models import ModelSpec, build_model
     from pns_plugin.utils.params import count_parameters
@@ -372,6 +388,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         return cmd_eval(args)
     if args.command == "params":
         return cmd_params(args)
+    if args.command == "convert-checkpoint":
+        return cmd_convert_checkpoint(args)
     if args.command == "adapters":
         return cmd_adapters(args)
     if args.command == "demo":
