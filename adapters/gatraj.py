@@ -13,7 +13,10 @@ Where GATraj keeps what PnS needs:
 - successor tokens for Eq. 1: the temporal encoder's per-step outputs ``[N, obs_len − 1, D]``,
   captured from ``model.encoder`` (its plain tuple typed as :class:`GATrajEncoding` by the capture);
 - geometry: observed absolute positions ``[N, obs_len, 2]`` for successors and candidates and the
-  absolute ground-truth future ``[N, pred_len, 2]``, all in the frame of the input batch.
+  absolute ground-truth future ``[N, pred_len, 2]``, all in the frame of the input batch (the paper
+  form's own encoder re-expresses them in each successor's frame);
+- per-step decoder input (the paper form): ``decoder(..., step_input=u)``, added to the LSTM's input
+  beside the mode embedding at every step.
 
 The plugin module imports nothing heavy at load time: the backbone is recognised by class name and
 module, not by ``isinstance``.
@@ -79,6 +82,12 @@ class GATrajAdapter(PnSAdapter):
             successor_tokens=ctx.last("encoder").tokens,
             successor_future=batch.future if batch.pred_len > 0 else None,
         )
+
+    def inject_step_context(self, model: nn.Module, ctx: ForwardContext, step_context: Tensor) -> bool:
+        """The paper form's ``u_t = MLP([h^i ; X^K_t])`` joins the decoder LSTM's input at step ``t``,
+        beside the mode embedding (``decoder(..., step_input=u)``)."""
+        ctx.site["step_input"] = step_context
+        return True
 
     def inject_fused(self, model: nn.Module, ctx: ForwardContext, fused: Tensor) -> None:
         """Replace ``h`` by the fused encoding; with ``extra_injection`` (extended form) also add the

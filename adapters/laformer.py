@@ -19,6 +19,9 @@ Where PnS plugs into LAformer:
 - **inject** (the default of contract v2, ``successor_argument = "global_embed"``):
   ``global_embed ← fuse(g, context)`` (same width ``D``; with the map the decoder still concatenates the
   lane context ``g_att`` after it). Nothing else is injected, in either PnS form;
+- **per-step decoder input** (the paper form, ``decoder_input="per_step"``): ``u_t = MLP([h^i ; X^K_t])``
+  goes to ``decoder(..., step_input=u)`` and joins the decoder GRU's input at step ``t`` (every mode);
+  ``global_embed`` is then left as it is;
 - **loss**: the core default: ``loss += λ · L_PnS`` and ``pns_loss = L_PnS`` (unweighted).
 
 ``python -m pns_adapters.laformer`` prints the parameter counts of the paper's four configurations.
@@ -102,6 +105,11 @@ class LAformerAdapter(PnSAdapter):
             future_mask=batch.future_mask.bool() if batch.future_mask is not None else torch.ones(
                 batch.future.shape[:2], dtype=torch.bool, device=batch.future.device),
         )
+
+    def inject_step_context(self, model, ctx: ForwardContext, step_context) -> bool:
+        """``u [B, T_f, D]`` into the decoder GRU's per-step input (``decoder(..., step_input=u)``)."""
+        ctx.site["step_input"] = step_context
+        return True
 
 
 @hookimpl

@@ -170,6 +170,7 @@ class PnSAdapter(ABC):
 
     Optional: :meth:`capture_sites` (instead of :attr:`captures`, e.g. for :class:`Capture` converters),
     :meth:`inject_fused` (write the fused encoding somewhere else, or into more arguments),
+    :meth:`inject_step_context` (hand the paper form's per-step decoder input to a recurrent decoder),
     :meth:`combine_loss` (how ``λ·L_PnS`` enters the model's output) and :attr:`repeated_site`.
 
     Contract v1 (``read_batch``, ``build_inputs``, ``inject`` on raw ``(args, kwargs)`` and
@@ -228,6 +229,19 @@ class PnSAdapter(ABC):
                 f"{type(self).__name__} has no successor_argument; set it, or override inject_fused(model, ctx, fused)"
             )
         ctx.site[self.successor_argument] = fused
+
+    def inject_step_context(self, model: nn.Module, ctx: ForwardContext, step_context: Tensor) -> bool:
+        """Hand the paper form's per-step decoder input ``u [S, T_f, D]`` (``u_t = MLP([h^i ; X^K_t])``) to
+        the decoder, so that it joins the decoder's input at future step ``t``; return whether it did.
+
+        The default returns ``False``: the decoder has no per-step input the adapter knows of, and
+        ``attach`` uses the documented fallback, ``h^i ← h^i + mean_t u_t`` through :meth:`inject_fused`
+        (``PnSOutput.decoder_path == "initial_state_fallback"``). An adapter whose fusion site takes a
+        per-step input writes it into ``ctx.site`` (e.g. ``ctx.site["step_input"] = step_context``) and
+        returns ``True``. Called before :meth:`inject_fused`, only for configurations with
+        ``decoder_input="per_step"``.
+        """
+        return False
 
     def combine_loss(self, model: nn.Module, output: Any, pns: PnSOutput) -> Any:
         """Add ``λ·L_PnS`` (``pns.weighted_loss``) to the loss inside the model's output.

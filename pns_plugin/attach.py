@@ -260,6 +260,13 @@ class _AttachState:
             step = _pns_step if self.trace_core else _pns_step_eager
             ctx.output = step(adapter, self.version, model, pns, ctx, args, kwargs)
             fused = ctx.output.fused
+            if ctx.output.step_context is not None and not (
+                    self.version == 2 and adapter.inject_step_context(model, ctx, ctx.output.step_context)):
+                # the decoder has no per-step input: the documented fallback, the steps' mean into h^i
+                fused = fused + ctx.output.step_context.mean(dim=1)
+                ctx.output.fused, ctx.output.decoder_path = fused, "initial_state_fallback"
+        elif ctx.output.decoder_path == "per_step":  # repeated_site="reuse": the same per-step input again
+            adapter.inject_step_context(model, ctx, ctx.output.step_context)
         if self.version == 2:
             adapter.inject_fused(model, ctx, fused)
             args, kwargs = unbind_arguments(patch.signature, ctx.site)
@@ -333,8 +340,9 @@ def attach(
             are applied on top of it.
         adapter: an adapter instance or registered adapter name; by default the plugin manager asks
             every registered plugin (entry-point group ``pns_plugin``) to claim the model.
-        form: ``"paper"`` (:meth:`PnSConfig.paper`, Eq. 1–6 as written) or ``"extended"`` (the
-            default); instead of ``config``.
+        form: ``"paper"`` (:meth:`PnSConfig.paper`, the paper read literally: its own encoder and
+            ``X^K_t`` into the decoder at step ``t``), ``"paper_flat"`` (the earlier reading) or
+            ``"extended"`` (the default); instead of ``config``.
 
     Raises:
         UnknownModelError: no adapter claims the model (the message lists the registered ones).

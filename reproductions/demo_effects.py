@@ -2,10 +2,11 @@
 
 Rows (same world, budget and seeds): GATraj; the **fair control** (GATraj given the extended form's extra
 inputs — the candidates' traces seen from the successor pooled over its neighbours, and the same
-``x_encoded`` path — without tracing); GATraj+PnS **paper form**; GATraj+PnS extended; the extended form
-with λ = 0. Each comparison below is an effect (paired over seeds, 95 % t interval, a verdict against the
-stated hypothesis: the paper has no number for this world). ``--from ablation.json`` records an ablation
-that ``pns demo --ablation`` already ran.
+``x_encoded`` path — without tracing); GATraj+PnS **paper form** (its own encoder in the successor's frame,
+``X^K_t`` into the decoder at step ``t``) at the paper's λ = 0.5 and at the demo's λ; the earlier flat
+reading (``paper_flat``); GATraj+PnS extended; the extended form with λ = 0. Each comparison below is an
+effect (paired over seeds, 95 % t interval, a verdict against the stated hypothesis: the paper has no
+number for this world). ``--from ablation.json`` records an ablation that ``pns demo --ablation`` already ran.
 """
 
 from __future__ import annotations
@@ -20,19 +21,23 @@ from pns_reproductions.flags import DEFAULT_WORK, make_parser, parse_args, prove
 
 __all__ = ["COMPARISONS", "METRICS", "demo_effects", "main"]
 
-_ROWS = ("GATraj", "GATraj + fair control", "GATraj+PnS (paper form)", "GATraj+PnS (extended)",
-         "GATraj+PnS (extended, λ = 0)")
+_ROWS = ("GATraj", "GATraj + fair control", "GATraj+PnS (paper form)", "GATraj+PnS (paper form, demo λ)",
+         "GATraj+PnS (paper_flat)", "GATraj+PnS (extended)", "GATraj+PnS (extended, λ = 0)")
 #: ``(comparison, treatment row, baseline row, hypothesis)``.
 COMPARISONS = (
     ("fair control vs GATraj", _ROWS[1], _ROWS[0], "decrease"),
     ("GATraj+PnS (paper form) vs GATraj", _ROWS[2], _ROWS[0], "decrease"),
-    ("GATraj+PnS (extended) vs GATraj", _ROWS[3], _ROWS[0], "decrease"),
+    ("GATraj+PnS (paper form, demo λ) vs GATraj", _ROWS[3], _ROWS[0], "decrease"),
+    ("GATraj+PnS (paper_flat) vs GATraj", _ROWS[4], _ROWS[0], "decrease"),
+    ("GATraj+PnS (extended) vs GATraj", _ROWS[5], _ROWS[0], "decrease"),
     ("GATraj+PnS (paper form) vs fair control", _ROWS[2], _ROWS[1], "decrease"),
-    ("GATraj+PnS (extended) vs fair control", _ROWS[3], _ROWS[1], "decrease"),
-    ("extended with λ = 0 vs extended", _ROWS[4], _ROWS[3], "increase"),
+    ("GATraj+PnS (extended) vs fair control", _ROWS[5], _ROWS[1], "decrease"),
+    ("GATraj+PnS (paper form) vs paper_flat", _ROWS[2], _ROWS[4], "decrease"),
+    ("extended with λ = 0 vs extended", _ROWS[6], _ROWS[5], "increase"),
 )
 METRICS = ("minFDE_20", "minADE_20", "minFDE_1")
-_FORMS = {_ROWS[0]: None, _ROWS[1]: None, _ROWS[2]: "paper", _ROWS[3]: "extended", _ROWS[4]: "extended"}
+_FORMS = {_ROWS[0]: None, _ROWS[1]: None, _ROWS[2]: "paper", _ROWS[3]: "paper", _ROWS[4]: "paper_flat",
+          _ROWS[5]: "extended", _ROWS[6]: "extended"}
 
 
 def demo_effects(ablation: dict[str, Any]) -> tuple[list[dict[str, Any]], list[str]]:

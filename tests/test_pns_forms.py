@@ -1,4 +1,5 @@
-"""The two PnS forms: ``PnSConfig.paper()`` (Eq. 1–6 as written) and the extended default, each extension switchable."""
+"""The PnS forms: ``PnSConfig.paper()`` (the paper read literally), ``paper_flat`` (the earlier reading) and the
+extended default, each extension switchable."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import torch
 
 import pns_plugin
 from pns_plugin import CandidateEdges, PnSConfig, PnSInputs, PnSModule
-from pns_plugin.core.aggregate import ConcatFusion, PredecessorConcat
+from pns_plugin.core.aggregate import ConcatFusion, PredecessorConcat, StepFusion
 from pns_plugin.core.errors import ConfigError
 
 EXTENSIONS = ["relative_trace", "step_embedding", "attention_aggregation", "residual_fusion", "extra_injection",
@@ -28,8 +29,18 @@ def test_forms_and_their_extensions():
     with pytest.raises(ValueError, match="step_embedding=True needs aggregation='attention'"):
         PnSConfig.paper(step_embedding=True)
     assert PnSConfig.from_dict(paper.to_dict()) == paper
+    assert (paper.encoder, paper.decoder_input) == ("own", "per_step")
+    flat = PnSConfig.paper_flat()
+    assert flat.form == "paper_flat" and flat.extensions() == [] and PnSConfig.from_form("paper_flat") == flat
+    assert (flat.encoder, flat.decoder_input) == ("backbone", "initial_state")
+    assert (extended.encoder, extended.decoder_input) == ("backbone", "initial_state")
+    # a mixed reading is not the paper's
+    assert PnSConfig.paper(decoder_input="initial_state").form == "paper_flat"
+    with pytest.raises(ConfigError, match="decoder_input='per_step' .* needs aggregation='concat'"):
+        PnSConfig.paper(aggregation="attention")
 
 
+@pytest.mark.parametrize("base", ["paper", "paper_flat"])
 @pytest.mark.parametrize("change, names", [
     ({"relative_trace": True}, ["relative_trace"]),
     ({"aggregation": "attention"}, ["attention_aggregation"]),
@@ -39,8 +50,10 @@ def test_forms_and_their_extensions():
     ({"num_heads": 2}, ["multi_head_attention"]),
     ({"label_max_distance": 3.0}, ["label_max_distance"]),
 ])
-def test_each_extension_is_one_named_switch(change, names):
-    cfg = PnSConfig.paper(**change)
+def test_each_extension_is_one_named_switch(base, change, names):
+    if base == "paper" and ("aggregation" in change or "fusion" in change):
+        change = {**change, "decoder_input": "initial_state"}  # one context for all steps: the initial state
+    cfg = PnSConfig.from_form(base, **change)
     assert cfg.form == "extended" and cfg.extensions() == names
 
 
@@ -54,18 +67,34 @@ def _counts(module):
     return {name: p.numel() for name, p in module.named_parameters()}
 
 
-def test_the_paper_form_has_none_of_the_extension_modules_or_parameters():
+def test_the_paper_form_has_its_encoder_tracer_and_step_fusion_only():
     d, t_f, k = 8, 3, 2
     paper = PnSModule(d, t_f, PnSConfig.paper())
     names = set(_counts(paper))
-    assert {n.split(".")[0] for n in names} == {"tracer", "fusion"}
+    assert {n.split(".")[0] for n in names} == {"encoder", "tracer", "fusion"}
     assert paper.trace_encoder is None and isinstance(paper.aggregator, PredecessorConcat)
-    assert not list(paper.aggregator.parameters()) and isinstance(paper.fusion, ConcatFusion)
+    assert not list(paper.aggregator.parameters()) and isinstance(paper.fusion, StepFusion)
+    assert paper.tracer.num_heads == 1 and paper.encoder.attend.num_heads == 1
+    encoder = (3 * d + d) + 2 * d + (d * d + d)  # Eq. 4's MLP: Linear(3 → D), LayerNorm, Linear(D → D)
+    encoder += 2 * (3 * d * d + 3 * d)  # Eq. 4's GRU: W_ih, W_hh and their biases
+    encoder += (3 * d * d + 3 * d) + (d * d + d) + 2 * d  # Eq. 5's self-attention and its LayerNorm
+    tracer = 4 * (d * d + d) + (3 * d * d + d) + 2 * d + (d * t_f + t_f)  # Q, K, V, W_O; Eq. 2's MLP
+    step = (d + k * (d + 1)) * d + d + 2 * d + (d * d + d)  # u_t = MLP([h^i ; X^K_t])
+    assert sum(_counts(paper).values()) == encoder + tracer + step
+
+
+def test_the_flat_reading_has_none_of_the_extension_modules_or_parameters():
+    d, t_f, k = 8, 3, 2
+    flat = PnSModule(d, t_f, PnSConfig.paper_flat())
+    names = set(_counts(flat))
+    assert {n.split(".")[0] for n in names} == {"tracer", "fusion"}
+    assert flat.trace_encoder is None and flat.encoder is None and isinstance(flat.aggregator, PredecessorConcat)
+    assert not list(flat.aggregator.parameters()) and isinstance(flat.fusion, ConcatFusion)
     assert not any(part in n for n in names for part in ("step", "empty", "attend", "net", "trace_encoder"))
-    assert paper.tracer.num_heads == 1
+    assert flat.tracer.num_heads == 1
     tracer = 4 * (d * d + d) + (3 * d * d + d) + 2 * d + (d * t_f + t_f)  # Q, K, V, W_O; Eq. 2's MLP
     fusion = d * (d + t_f * k * (d + 1)) + d  # W [h_i ; X^K] + b
-    assert sum(_counts(paper).values()) == tracer + fusion
+    assert sum(_counts(flat).values()) == tracer + fusion
     extended = set(_counts(PnSModule(d, t_f, PnSConfig())))
     for part in ("trace_encoder.", "aggregator.step.", "aggregator.empty", "aggregator.attend.", "fusion.net."):
         assert any(n.startswith(part) for n in extended), part
@@ -92,14 +121,14 @@ def test_paper_concatenation_and_fusion_by_hand():
     assert torch.equal(identity(successor, context), successor)
 
 
-def test_the_paper_form_module_computes_eq_6_and_the_fusion_of_its_own_selection():
+def test_the_flat_reading_computes_eq_6_and_the_fusion_of_its_own_selection():
     g = torch.Generator().manual_seed(0)
     d, t_f, k, n = 4, 3, 2, 5
     edges = CandidateEdges.within_groups(torch.tensor([0, 0, 0, 1, 2]))  # agent 4 has no candidate
     h, tokens = torch.randn(n, d, generator=g), torch.randn(n, 6, d, generator=g)
     trace, future = torch.randn(n, 6, 2, generator=g), torch.randn(n, t_f, 2, generator=g)
     torch.manual_seed(0)
-    module = PnSModule(d, t_f, PnSConfig.paper(top_k=k))
+    module = PnSModule(d, t_f, PnSConfig.paper_flat(top_k=k))
     out = module(PnSInputs(h, h, edges, trace, trace, successor_tokens=tokens, successor_future=future))
     probs = out.probs
     w, b = module.fusion.linear.weight, module.fusion.linear.bias
@@ -123,7 +152,7 @@ def test_the_paper_form_module_computes_eq_6_and_the_fusion_of_its_own_selection
 
 
 # ------------------------------------------------------------------------------------------ adapters
-@pytest.mark.parametrize("form", ["paper", "extended"])
+@pytest.mark.parametrize("form", ["paper", "paper_flat", "extended"])
 def test_gatraj_injects_x_encoded_only_in_the_extended_form(form, monkeypatch):
     from pns_backbones.gatraj import GATraj
     from test_gatraj_adapter import scene_batch
@@ -136,15 +165,20 @@ def test_gatraj_injects_x_encoded_only_in_the_extended_form(form, monkeypatch):
     real = decoder_cls.forward
 
     def spy(self, h, c, x_encoded, *args, **kwargs):
-        seen.update(h=h, x_encoded=x_encoded)
+        seen.update(h=h, x_encoded=x_encoded, step_input=kwargs.get("step_input"))
         return real(self, h, c, x_encoded, *args, **kwargs)
 
     monkeypatch.setattr(decoder_cls, "forward", spy)
     with torch.no_grad():
         model(scene_batch())
-    fused = pns_plugin.pns_output(model).fused
-    assert torch.equal(seen["h"], fused)
-    if form == "paper":
+    out = pns_plugin.pns_output(model)
+    assert torch.equal(seen["h"], out.fused)
+    if form == "paper":  # h untouched; X^K_t reaches the LSTM's input at every step
+        assert out.decoder_path == "per_step" and torch.equal(seen["step_input"], out.step_context)
+        assert torch.equal(seen["x_encoded"], seen["encoded"])
+    else:
+        assert seen["step_input"] is None and out.decoder_path == "initial_state"
+    if form in ("paper", "paper_flat"):
         assert torch.equal(seen["x_encoded"], seen["encoded"])  # nothing injected that the paper does not describe
     else:
         assert not torch.equal(seen["x_encoded"], seen["encoded"])
@@ -156,8 +190,15 @@ def test_laformer_paper_form_trains_every_pns_parameter():
 
     model = pns_plugin.attach(small_model(False), form="paper")
     assert model.pns.config.extensions() == []
-    out = model(make_batch())
-    out["loss"].backward()
+    batch = make_batch()
+    model(batch)["loss"].backward()
+    # the step fusion's output layer starts at zero: only it gets gradient on the first step ...
+    zero_start = {"fusion.net.0.weight", "fusion.net.0.bias", "fusion.net.1.weight", "fusion.net.1.bias"}
+    for name, p in model.pns.named_parameters():
+        assert p.grad is not None and (p.grad.abs().sum() > 0) != (name in zero_start), name
+    torch.optim.SGD(model.parameters(), lr=0.1).step()
+    model.zero_grad()
+    model(batch)["loss"].backward()  # ... and after one update every parameter does
     for name, p in model.pns.named_parameters():
         assert p.grad is not None and p.grad.abs().sum() > 0, name
 

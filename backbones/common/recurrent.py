@@ -95,7 +95,7 @@ def _ifog(x: Tensor, d: int) -> Tensor:
 
 
 def lstm_rollout_(weights: tuple[Tensor, Tensor, Tensor], x: Tensor, h0: Tensor, c0: Tensor, steps: int,
-                  group: int = 1) -> Tensor:
+                  group: int = 1, step_input: Tensor | None = None) -> Tensor:
     """In-place LSTM roll-out with a constant input (no autograd), with shared initial states.
 
     The gates are reordered to ``i, f, o, g`` (one sigmoid over three gates, one tanh) and the
@@ -110,6 +110,9 @@ def lstm_rollout_(weights: tuple[Tensor, Tensor, Tensor], x: Tensor, h0: Tensor,
             once per state, not once per row.
         steps: ``T``.
         group: rows per initial state.
+        step_input: ``[T, R / group, D_in]`` optional, added to the input of every row of its group at
+            step ``t`` (the input is then ``x_r + step_input[t, r // group]``; its projection is computed
+            once per group and step).
 
     Returns:
         ``[T, R, D]``.
@@ -122,12 +125,18 @@ def lstm_rollout_(weights: tuple[Tensor, Tensor, Tensor], x: Tensor, h0: Tensor,
         return out
     w = _ifog(weight_hh, d).t().contiguous()  # [D, 4D]
     gates_in = torch.addmm(_ifog(bias_ih + bias_hh, d), x, _ifog(weight_ih, d).t())
+    step_gates = None
+    if step_input is not None:
+        _no_autograd(step_input)
+        step_gates = torch.matmul(step_input, _ifog(weight_ih, d).t())  # [T, R / group, 4D], no bias
     g = (gates_in.view(-1, group, 4 * d) + (h0 @ w)[:, None]).view(r, 4 * d)
     c = c0.repeat_interleave(group, dim=0) if group > 1 else c0.clone()  # always a copy (updated in place)
     tanh_c = torch.empty_like(c)
     for t in range(steps):
         if t:  # into the same buffers: a fresh multi-MB tensor per step costs page faults
             torch.addmm(gates_in, out[t - 1], w, out=g)
+        if step_gates is not None:
+            g.view(-1, group, 4 * d).add_(step_gates[t][:, None])
         g[:, : 3 * d].sigmoid_()  # i, f, o
         g[:, 3 * d :].tanh_()  # g
         c.mul_(g[:, d : 2 * d]).addcmul_(g[:, :d], g[:, 3 * d :])

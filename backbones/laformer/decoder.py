@@ -122,13 +122,16 @@ class LaplaceGRUDecoder(nn.Module):
             return torch.randn(batch_size, self.num_modes, self.noise_dim, device=like.device, dtype=like.dtype)
         return self.eval_noise.to(like.dtype).expand(batch_size, self.num_modes, self.noise_dim)
 
-    def forward(self, local_embed: Tensor, global_embed: Tensor, lane_embed: Tensor | None = None) -> DecoderOutput:
+    def forward(self, local_embed: Tensor, global_embed: Tensor, lane_embed: Tensor | None = None,
+                step_input: Tensor | None = None) -> DecoderOutput:
         """Decode the target's future.
 
         Args:
             local_embed: ``[B, D]`` target after the encoder (``l``: GRU initial state, π-head input).
             global_embed: ``[B, D]`` target after the global graph (``g``; PnS replaces it).
             lane_embed: ``[B, D]`` ``g_att`` of the lane-aware module, or ``None`` (map-free).
+            step_input: ``[B, T_f, D]`` optional, added to the GRU's input at each step (``E' + u_t`` for
+                every mode; the paper form of PnS feeds ``u_t = MLP([h^i ; X^K_t])`` here).
 
         Returns:
             :class:`DecoderOutput`.
@@ -145,6 +148,12 @@ class LaplaceGRUDecoder(nn.Module):
         mode_input = self.noise_proj(torch.cat([modes, self.noise(b, modes)], dim=-1))  # [B, F, D]
         # the GRU's input is constant over the steps: project it once (recurrent.gru_recurrence)
         gates = gru_input_gates(self.gru, mode_input.reshape(b * f, d))  # [B·F, 3D]
+        if step_input is not None:
+            if tuple(step_input.shape) != (b, t, d):
+                raise InputError(f"LaplaceGRUDecoder: step_input must be [B, T_f, D] = [{b}, {t}, {d}], "
+                                 f"got {list(step_input.shape)}")
+            per_step = F.linear(step_input, self.gru.weight_ih_l0).transpose(0, 1)  # [T_f, B, 3D] (no bias)
+            gates = (gates.view(1, b, f, 3 * d) + per_step[:, :, None]).reshape(t, b * f, 3 * d)
         h0 = local_embed[:, None].expand(b, f, d).reshape(b * f, d)
         hidden = gru_recurrence(gates, h0, self.gru.weight_hh_l0, self.gru.bias_hh_l0, t)  # [T_f, B·F, D]
         hidden = hidden.transpose(0, 1).reshape(b, f, t, d)

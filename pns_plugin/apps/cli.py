@@ -64,7 +64,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--distance", default="l2", choices=["l2", "l1"], help="φ for the labels")
     g.add_argument("--max-distance", type=float, default=None, help="candidate filter, metres (Table 10: 20)")
     g.add_argument("--fov-deg", type=float, default=None, help="candidate filter, full field of view (Table 10: 180)")
-    g.add_argument("--pns-form", default="extended", choices=["paper", "extended"],
+    g.add_argument("--pns-form", default="extended", choices=["paper", "paper_flat", "extended"],
                    help="paper: Eq. 1-6 as written (PnSConfig.paper()); extended: our defaults with every extension")
 
 
@@ -105,6 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rule", default="per_agent", choices=["per_agent", "per_agent_fde", "per_scene"])
     p.add_argument("--device", default="auto")
     p.add_argument("--out", default=None, help="JSON file (default: eval_<split>.json beside the checkpoint)")
+
+    p = sub.add_parser("interventions", help="does a trained model's decoder read X^K? (shuffle / mean / oracle)")
+    from pns_plugin.apps.interventions import add_arguments as _intervention_args
+
+    _intervention_args(p)
 
     p = sub.add_parser("convert-checkpoint",
                        help="re-save a checkpoint in the safe form (tensors, plain containers and numbers only)")
@@ -388,6 +393,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         return cmd_eval(args)
     if args.command == "params":
         return cmd_params(args)
+    if args.command == "interventions":
+        from pns_plugin.apps.interventions import run_cli
+
+        return run_cli(args)
     if args.command == "convert-checkpoint":
         return cmd_convert_checkpoint(args)
     if args.command == "adapters":

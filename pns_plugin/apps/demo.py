@@ -262,7 +262,9 @@ def compare(cfg: DemoConfig, verbose: bool = True) -> dict[str, Any]:
         unit = "scenes" if data.dataset == "world" else "target samples"
         print(f"training {' and '.join(specs)} {mode} on the predecessor world ({cfg.scenes} scenes, "
               f"{cfg.epochs} epochs, batches of {cfg.batch_size} {unit}) ...", flush=True)
-        print(f"PnS form: {DEMO_PNS_FORM} (`pns demo --ablation` adds the paper form and a fair control)", flush=True)
+        print(f"PnS form: {DEMO_PNS_FORM}, λ = {cfg.loss_weight} (`pns demo --ablation` adds the paper form at the "
+              f"paper's λ = {PAPER_LOSS_WEIGHT} and at λ = {cfg.loss_weight}, its earlier flat reading and a fair "
+              "control)", flush=True)
     # in parallel only the PnS run draws progress bars (two bars on one terminal would interleave)
     quiet = replace(train, progress=False) if cfg.parallel else train
     jobs = [(name, data, spec, train if spec.pns is not None else quiet, cfg.out) for name, spec in specs.items()]
@@ -402,8 +404,12 @@ DEMO_PNS_FORM = "extended (PnSConfig() defaults with the demo's λ)"
 #: The backbone name of the fair control in the model registry (registered where it is trained).
 CONTROL_BACKBONE = "gatraj_fair_control"
 #: The rows of ``pns demo --ablation``, in order.
-ABLATION_ROWS = ("GATraj", "GATraj + fair control", "GATraj+PnS (paper form)", "GATraj+PnS (extended)",
-                 "GATraj+PnS (extended, λ = 0)")
+#: The paper form runs at the paper's λ = 0.5 and at the demo's λ (0.01) as a second row; ``paper_flat`` (the
+#: earlier reading of the paper) and the extended form at the demo's λ.
+ABLATION_ROWS = ("GATraj", "GATraj + fair control", "GATraj+PnS (paper form)", "GATraj+PnS (paper form, demo λ)",
+                 "GATraj+PnS (paper_flat)", "GATraj+PnS (extended)", "GATraj+PnS (extended, λ = 0)")
+#: λ of the paper form's first row: the paper's value.
+PAPER_LOSS_WEIGHT = 0.5
 
 
 class FairControl(torch.nn.Module):
@@ -513,14 +519,15 @@ def ablation_specs(cfg: DemoConfig) -> tuple[Any, Any, dict[str, Any], dict[str,
     extra = dict(cfg.pns or {})
     out = {ABLATION_ROWS[0]: base, ABLATION_ROWS[1]: ModelSpec(CONTROL_BACKBONE, dict(base.kwargs), None)}
     missing: dict[str, str] = {}
-    if hasattr(PnSConfig, "paper"):
-        out[ABLATION_ROWS[2]] = ModelSpec("gatraj", dict(base.kwargs),
-                                          PnSConfig.paper(**{"loss_weight": cfg.loss_weight, **extra}).to_dict())
-    else:
-        missing[ABLATION_ROWS[2]] = "not run: PnSConfig.paper() is not available in this checkout"
-    out[ABLATION_ROWS[3]] = ModelSpec("gatraj", dict(base.kwargs),
-                                      PnSConfig(**{"loss_weight": cfg.loss_weight, **extra}).to_dict())
-    out[ABLATION_ROWS[4]] = ModelSpec("gatraj", dict(base.kwargs), PnSConfig(**{**extra, "loss_weight": 0.0}).to_dict())
+    configs = (
+        PnSConfig.paper(**{"loss_weight": PAPER_LOSS_WEIGHT, **extra}),
+        PnSConfig.paper(**{"loss_weight": cfg.loss_weight, **extra}),
+        PnSConfig.paper_flat(**{"loss_weight": cfg.loss_weight, **extra}),
+        PnSConfig(**{"loss_weight": cfg.loss_weight, **extra}),
+        PnSConfig(**{**extra, "loss_weight": 0.0}),
+    )
+    for name, pns in zip(ABLATION_ROWS[2:], configs):
+        out[name] = ModelSpec("gatraj", dict(base.kwargs), pns.to_dict())
     return data, train, out, missing
 
 

@@ -17,7 +17,8 @@ from pns_plugin.core.edges import CandidateEdges
 from pns_plugin.core.segment import SegmentLayout, segment_topk
 from pns_plugin.core.tracer import mlp, reset_mlp
 
-__all__ = ["select_top_k", "PredecessorConcat", "PredecessorAggregator", "ConcatFusion", "PredecessorFusion"]
+__all__ = ["select_top_k", "PredecessorConcat", "PredecessorAggregator", "ConcatFusion", "PredecessorFusion",
+           "StepFusion"]
 
 
 def select_top_k(probs: Tensor, edges: CandidateEdges, k: int,
@@ -59,19 +60,9 @@ class PredecessorConcat(nn.Module):
     def reset_parameters(self) -> None:
         """No parameters."""
 
-    def forward(self, successor: Tensor, candidates: Tensor, top_edges: Tensor, top_probs: Tensor,
-                edges: CandidateEdges, edge_features: Tensor | None = None) -> Tensor:
-        """Context ``[S, T_f · K · (D + 1)]``.
-
-        Args:
-            successor: ``[S, D]`` (only its row count and dtype are read).
-            candidates: ``[C, D]``.
-            top_edges: ``[S, T_f, K]`` selected edge ids (``-1`` = none).
-            top_probs: ``[S, T_f, K]`` their probabilities (``0`` for none).
-            edges: the pairs the edge ids refer to.
-            edge_features: ``[E, D]`` optional per-pair features added to ``h^p`` (the relative-trace
-                extension); ``None`` in the paper's form.
-        """
+    def step_tokens(self, successor: Tensor, candidates: Tensor, top_edges: Tensor, top_probs: Tensor,
+                    edges: CandidateEdges, edge_features: Tensor | None = None) -> Tensor:
+        """``X^K_t`` of every step, ``[S, T_f, K · (D + 1)]`` (arguments as :meth:`forward`)."""
         num_succ, num_steps, k = top_edges.shape
         valid = top_edges >= 0
         if edges.num_edges == 0:
@@ -84,7 +75,23 @@ class PredecessorConcat(nn.Module):
             h_p = h_p * valid.unsqueeze(-1).to(h_p.dtype)
         probs = torch.where(valid, top_probs, torch.zeros_like(top_probs))
         tokens = torch.cat([h_p, probs.unsqueeze(-1).to(h_p.dtype)], dim=-1)  # [S, T_f, K, D + 1]
-        return tokens.reshape(num_succ, num_steps * k * (self.dim + 1))
+        return tokens.reshape(num_succ, num_steps, k * (self.dim + 1))
+
+    def forward(self, successor: Tensor, candidates: Tensor, top_edges: Tensor, top_probs: Tensor,
+                edges: CandidateEdges, edge_features: Tensor | None = None) -> Tensor:
+        """Context ``[S, T_f · K · (D + 1)]``: :meth:`step_tokens` flattened in step order.
+
+        Args:
+            successor: ``[S, D]`` (only its row count and dtype are read).
+            candidates: ``[C, D]``.
+            top_edges: ``[S, T_f, K]`` selected edge ids (``-1`` = none).
+            top_probs: ``[S, T_f, K]`` their probabilities (``0`` for none).
+            edges: the pairs the edge ids refer to.
+            edge_features: ``[E, D]`` optional per-pair features added to ``h^p`` (the relative-trace
+                extension); ``None`` in the paper's form.
+        """
+        tokens = self.step_tokens(successor, candidates, top_edges, top_probs, edges, edge_features)
+        return tokens.reshape(tokens.shape[0], self.out_dim)
 
     def __repr__(self) -> str:
         return f"{self.__class__.__name__}({self.dim}, steps={self.num_steps}, top_k={self.top_k})"
@@ -301,3 +308,38 @@ class PredecessorFusion(nn.Module):
     def forward(self, successor: Tensor, context: Tensor) -> Tensor:
         """``[S, D]``, ``[S, context_dim]`` → ``[S, D]``."""
         return successor + self.net(torch.cat([successor, context], dim=-1))
+
+
+class StepFusion(nn.Module):
+    r"""The paper's decoder input at future step ``t``: ``u_t = MLP([h^i ; X^K_t])``, for every step at once.
+
+    "The decoder takes as input the motion encoding ``h^i_t`` of the successor and ``X^K_t`` of the ``K``
+    most influencing predecessors"; "a MLP layer followed by a GRU layer". ``u_t`` joins the backbone's
+    recurrent decoder input at step ``t`` (the adapter's
+    :meth:`~pns_plugin.PnSAdapter.inject_step_context`). The MLP is ``Linear → LayerNorm → ReLU →
+    Linear``: the LayerNorm keeps the hidden layer at unit scale whatever the width of ``X^K_t``
+    (``K (D + 1)``), and the output layer starts at zero, so ``u_t = 0`` and the attached model's
+    outputs equal the plain model's at initialisation; its weights get gradient from the first step
+    (the hidden activations are not zero), so training moves it.
+
+    Args:
+        dim: width of ``h^i`` (PnS's encoding width ``D``).
+        token_dim: width of ``X^K_t``, ``K (D + 1)``.
+        out_dim: width of the decoder's per-step input (default ``D``).
+        dropout: dropout after the hidden layer.
+    """
+
+    def __init__(self, dim: int, token_dim: int, out_dim: int | None = None, dropout: float = 0.0) -> None:
+        super().__init__()
+        self.dim, self.token_dim, self.out_dim = dim, token_dim, out_dim or dim
+        self.net = mlp(dim + token_dim, dim, self.out_dim, dropout)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        reset_mlp(self.net)
+        nn.init.zeros_(self.net[-1].weight)  # u_t = 0 at initialisation (the bias is zero already)
+
+    def forward(self, successor: Tensor, step_tokens: Tensor) -> Tensor:
+        """``[S, D]``, ``[S, T_f, K (D + 1)]`` → ``[S, T_f, out_dim]``."""
+        s, t, _ = step_tokens.shape
+        return self.net(torch.cat([successor[:, None].expand(s, t, successor.shape[-1]), step_tokens], dim=-1))

@@ -8,12 +8,14 @@ from typing import Any, Literal
 
 from pns_plugin.core.errors import ConfigError, InputTypeError
 
-__all__ = ["PnSConfig", "PAPER_VALUES", "FORMS"]
+__all__ = ["PnSConfig", "PAPER_VALUES", "PAPER_FLAT_VALUES", "FORMS"]
 
-#: The two named forms (:attr:`PnSConfig.form`).
-FORMS = ("paper", "extended")
+#: The named forms (:attr:`PnSConfig.form`): the paper's, read literally; the earlier reading of it
+#: (``paper_flat``: backbone encodings, ``X^K`` of all steps flattened into the decoder's initial state),
+#: kept so that results made with it stay explainable; and our extended form.
+FORMS = ("paper", "paper_flat", "extended")
 
-#: The value each extension field takes in the paper's form (:meth:`PnSConfig.paper`).
+#: The value each extension and reading field takes in the paper's form (:meth:`PnSConfig.paper`).
 PAPER_VALUES: dict[str, Any] = {
     "relative_trace": False,
     "step_embedding": False,
@@ -22,16 +24,26 @@ PAPER_VALUES: dict[str, Any] = {
     "extra_injection": False,
     "num_heads": 1,
     "label_max_distance": None,
+    "encoder": "own",
+    "decoder_input": "per_step",
 }
+
+#: The earlier reading of the paper (:meth:`PnSConfig.paper_flat`): no extension, but the backbone's
+#: encodings as ``h^i``/``h^p`` and the ``T_f`` steps' ``X^K_t`` flattened into one linear map to the
+#: decoder's initial state.
+PAPER_FLAT_VALUES: dict[str, Any] = {**PAPER_VALUES, "encoder": "backbone", "decoder_input": "initial_state"}
 
 
 @dataclass(frozen=True)
 class PnSConfig:
     r"""Configuration of predecessor tracing (paper Sec. 3, implementation details and Tables 5–10).
 
-    There are two forms. :meth:`paper` is the paper's Eq. 1–6 as written; ``PnSConfig()`` is the
-    *extended* form, our defaults, which adds five named extensions to it. :attr:`form` says which
-    form a configuration is and :meth:`extensions` lists the extensions that are on.
+    There are three named forms. :meth:`paper` is the paper's Eq. 1–8, read literally where the paper
+    is explicit (its own encoder, ``X^K_t`` per future step); :meth:`paper_flat` is the earlier reading
+    of the two points the paper leaves open (the backbone's encodings; every step's ``X^K_t`` flattened
+    into the decoder's initial state), kept as a named variant; ``PnSConfig()`` is the *extended* form,
+    our defaults, which adds five named extensions to the flat reading. :attr:`form` says which form a
+    configuration is and :meth:`extensions` lists the extensions that are on.
 
     What each piece implements (equations numbered in their order in ``paper/pns_paper.tex``):
 
@@ -74,6 +86,9 @@ class PnSConfig:
     - ``label_max_distance`` — a step whose nearest candidate trace is farther than this has no
       predecessor (the paper always takes the arg-min).
 
+    ``encoder`` and ``decoder_input`` are readings of the paper, not extensions: the paper form takes
+    ``("own", "per_step")``, ``paper_flat`` and the extended form ``("backbone", "initial_state")``.
+
     Args:
         top_k: number of predecessors selected per future step (Eq. 6; paper K = 2). A successor
             with fewer candidates gets zero (concat) or masked (attention) tokens.
@@ -102,6 +117,9 @@ class PnSConfig:
         aggregation: ``"concat"`` (paper, Eq. 6) or ``"attention"`` (extension).
         fusion: ``"concat"`` (paper) or ``"residual"`` (extension).
         extra_injection: extension, see above.
+        encoder: ``"own"`` (paper, Eq. 4–5 in the successor's frame) or ``"backbone"``.
+        decoder_input: ``"per_step"`` (paper, ``X^K_t`` at step ``t``; needs ``aggregation="concat"``
+            and ``fusion="concat"``) or ``"initial_state"``.
     """
 
     top_k: int = 2
@@ -120,6 +138,8 @@ class PnSConfig:
     aggregation: Literal["attention", "concat"] = "attention"
     fusion: Literal["residual", "concat"] = "residual"
     extra_injection: bool = True
+    encoder: Literal["own", "backbone"] = "backbone"
+    decoder_input: Literal["per_step", "initial_state"] = "initial_state"
 
     def __post_init__(self) -> None:
         if not isinstance(self.top_k, int) or self.top_k < 1:
@@ -144,6 +164,19 @@ class PnSConfig:
             )
         if self.fusion not in ("residual", "concat"):
             raise ConfigError(f"PnSConfig.fusion must be 'concat' (paper) or 'residual', got {self.fusion!r}")
+        if self.encoder not in ("own", "backbone"):
+            raise ConfigError(f"PnSConfig.encoder must be 'own' (paper) or 'backbone', got {self.encoder!r}")
+        if self.decoder_input not in ("per_step", "initial_state"):
+            raise ConfigError(
+                f"PnSConfig.decoder_input must be 'per_step' (paper) or 'initial_state', got {self.decoder_input!r}"
+            )
+        if self.decoder_input == "per_step" and (self.aggregation != "concat" or self.fusion != "concat"):
+            raise ConfigError(
+                "PnSConfig.decoder_input='per_step' feeds each step's X^K_t to the decoder at step t and needs "
+                f"aggregation='concat' and fusion='concat' (got {self.aggregation!r}, {self.fusion!r}); the "
+                "attention aggregation and the residual fusion make one context for all steps: use "
+                "decoder_input='initial_state' with them"
+            )
         if self.step_embedding and self.aggregation != "attention":
             raise ConfigError(
                 "PnSConfig.step_embedding=True needs aggregation='attention': in the paper's concatenation "
@@ -157,15 +190,24 @@ class PnSConfig:
         return cls(**{**PAPER_VALUES, **overrides})
 
     @classmethod
+    def paper_flat(cls, **overrides: Any) -> PnSConfig:
+        """The earlier reading of the paper (:data:`PAPER_FLAT_VALUES`): backbone encodings, every step's
+        ``X^K_t`` flattened into the decoder's initial state; ``overrides`` on top."""
+        return cls(**{**PAPER_FLAT_VALUES, **overrides})
+
+    @classmethod
     def extended(cls, **overrides: Any) -> PnSConfig:
         """Our extended form (the defaults, every extension on); same as ``PnSConfig(**overrides)``."""
         return cls(**overrides)
 
     @classmethod
     def from_form(cls, form: str, **overrides: Any) -> PnSConfig:
-        """``"paper"`` → :meth:`paper`, ``"extended"`` → ``PnSConfig()``, with ``overrides`` on top."""
+        """``"paper"`` → :meth:`paper`, ``"paper_flat"`` → :meth:`paper_flat`, ``"extended"`` →
+        ``PnSConfig()``, with ``overrides`` on top."""
         if form == "paper":
             return cls.paper(**overrides)
+        if form == "paper_flat":
+            return cls.paper_flat(**overrides)
         if form == "extended":
             return cls(**overrides)
         raise ConfigError(f"unknown PnS form {form!r}; expected one of {list(FORMS)}")
@@ -190,9 +232,12 @@ class PnSConfig:
         return on
 
     @property
-    def form(self) -> Literal["paper", "extended"]:
-        """``"paper"`` when no extension is on, else ``"extended"``."""
-        return "extended" if self.extensions() else "paper"
+    def form(self) -> Literal["paper", "paper_flat", "extended"]:
+        """``"extended"`` when an extension is on; else ``"paper"`` for the literal reading (own encoder,
+        per-step decoder input) and ``"paper_flat"`` for any other."""
+        if self.extensions():
+            return "extended"
+        return "paper" if (self.encoder, self.decoder_input) == ("own", "per_step") else "paper_flat"
 
     @classmethod
     def paper_thresholds(cls, **overrides: Any) -> PnSConfig:

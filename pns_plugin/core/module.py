@@ -13,11 +13,13 @@ from pns_plugin.core.aggregate import (
     PredecessorAggregator,
     PredecessorConcat,
     PredecessorFusion,
+    StepFusion,
     select_top_k,
 )
 from pns_plugin.core.config import PnSConfig
 from pns_plugin.core.edges import CandidateEdges
-from pns_plugin.core.errors import InputError
+from pns_plugin.core.encoder import SuccessorFrameEncoder
+from pns_plugin.core.errors import ConfigError, InputError
 from pns_plugin.core.geometry import RelativeTraceEncoder
 from pns_plugin.core.labels import filter_candidates, heading_from_trace, last_valid, predecessor_labels
 from pns_plugin.core.loss import pns_loss
@@ -31,7 +33,18 @@ from pns_plugin.core.segment import (
 )
 from pns_plugin.core.tracer import PredecessorTracer
 
-__all__ = ["PnSInputs", "PnSOutput", "PnSModule", "NoSuccessorTokensWarning"]
+__all__ = ["PnSInputs", "PnSOutput", "PnSModule", "NoSuccessorTokensWarning", "INTERVENTIONS", "DECODER_PATHS"]
+
+#: What :attr:`PnSModule.intervention` may be (analysis only; ``None`` in training and evaluation):
+#: ``"shuffle"`` gives every successor another successor's ``X^K`` (a fixed permutation of the batch),
+#: ``"mean"`` replaces ``X^K`` by its batch mean, ``"oracle"`` puts the true predecessor (the label) in the
+#: first slot of every labelled step.
+INTERVENTIONS = ("shuffle", "mean", "oracle")
+
+#: :attr:`PnSOutput.decoder_path` values: ``X^K_t`` entered the decoder at step ``t`` (``per_step``); the
+#: backbone's decoder has no per-step input, so the steps' mean was added to ``h^i`` (``initial_state_fallback``);
+#: or the configuration feeds the decoder's initial state (``initial_state``).
+DECODER_PATHS = ("per_step", "initial_state_fallback", "initial_state")
 
 
 def _check_shape(name: str, t: Tensor | None, shape: tuple, where: str = "PnSInputs") -> None:
@@ -122,6 +135,10 @@ class PnSOutput:
         hit_count, label_count: 0-dim long tensors of the top-1 tracing accuracy counts (kept on the
             device: the forward never reads them back); :attr:`hits` / :attr:`labelled` are their
             Python ints (reading them syncs).
+        step_context: ``[S, T_f, D]`` the per-step decoder input ``MLP([h^i ; X^K_t])`` of the paper's
+            form (``decoder_input="per_step"``), else ``None``.
+        decoder_path: which way ``X^K`` reached the decoder (:data:`DECODER_PATHS`); ``attach`` sets
+            ``"initial_state_fallback"`` when the adapter's decoder has no per-step input.
     """
 
     fused: Tensor
@@ -135,6 +152,8 @@ class PnSOutput:
     weighted_loss: Tensor | None = None
     hit_count: Tensor | None = None
     label_count: Tensor | None = None
+    step_context: Tensor | None = None
+    decoder_path: str = "initial_state"
 
     @property
     def hits(self) -> int:
@@ -163,10 +182,14 @@ class PnSOutput:
 class PnSModule(nn.Module):
     """The predecessor-tracing plug-in: one ``nn.Module`` that an adapter calls at the fusion site.
 
-    Submodules: ``tracer`` (Eq. 1–3), ``aggregator`` (Eq. 6: :class:`PredecessorConcat` in the paper's
-    form, :class:`PredecessorAggregator` with ``aggregation="attention"``), ``fusion`` (paper:
-    :class:`ConcatFusion`; ``fusion="residual"``: :class:`PredecessorFusion`) and, with
-    ``relative_trace``, ``trace_encoder``. The paper's form has no other module or parameter.
+    Submodules: ``encoder`` (Eq. 4–5, :class:`~pns_plugin.core.encoder.SuccessorFrameEncoder`, with
+    ``encoder="own"``), ``tracer`` (Eq. 1–3), ``aggregator`` (Eq. 6: :class:`PredecessorConcat` in the
+    paper's forms, :class:`PredecessorAggregator` with ``aggregation="attention"``), ``fusion`` (paper:
+    :class:`StepFusion`, the per-step decoder input; ``paper_flat``: :class:`ConcatFusion`;
+    ``fusion="residual"``: :class:`PredecessorFusion`) and, with ``relative_trace``, ``trace_encoder``.
+
+    ``intervention`` (analysis only, default ``None``): one of :data:`INTERVENTIONS`, applied to ``X^K``
+    before it reaches the decoder (``pns interventions`` uses it to ask whether the decoder reads ``X^K``).
 
     Args:
         dim: the backbone's encoding width ``D``.
@@ -179,6 +202,7 @@ class PnSModule(nn.Module):
         self.config = config or PnSConfig()
         self.dim, self.num_steps = dim, num_steps
         cfg = self.config
+        self.encoder = SuccessorFrameEncoder(dim, cfg.num_heads, dropout=cfg.dropout) if cfg.encoder == "own" else None
         self.tracer = PredecessorTracer(dim, num_steps, cfg.num_heads, cfg.hidden_dim, cfg.dropout)
         if cfg.aggregation == "attention":
             self.aggregator = PredecessorAggregator(
@@ -186,14 +210,19 @@ class PnSModule(nn.Module):
             )
         else:
             self.aggregator = PredecessorConcat(dim, num_steps, cfg.top_k)
-        if cfg.fusion == "residual":
+        if cfg.decoder_input == "per_step":
+            self.fusion = StepFusion(dim, cfg.top_k * (dim + 1), dim, cfg.dropout)
+        elif cfg.fusion == "residual":
             self.fusion = PredecessorFusion(dim, cfg.zero_init_fusion, self.aggregator.out_dim)
         else:
             self.fusion = ConcatFusion(dim, self.aggregator.out_dim, cfg.zero_init_fusion)
         self.trace_encoder = RelativeTraceEncoder(dim) if cfg.relative_trace else None
         self._warned_tokens = False
+        self.intervention: str | None = None
 
     def reset_parameters(self) -> None:
+        if self.encoder is not None:
+            self.encoder.reset_parameters()
         if self.trace_encoder is not None:
             self.trace_encoder.reset_parameters()
         self.tracer.reset_parameters()
@@ -224,36 +253,49 @@ class PnSModule(nn.Module):
         features included, so the memory stays bounded; every realistic batch is a single chunk.
         """
         inputs.validate(self.dim, self.num_steps)
-        if not self._warned_tokens and (inputs.successor_tokens is None or inputs.successor_tokens.shape[1] < 2):
-            self._warned_tokens = True
-            warnings.warn(
-                "PnSInputs.successor_tokens has fewer than 2 tokens per successor (None or [S, 1, D]): Eq. 1 then "
-                "attends over a single key, its output is W_V h_i for every candidate, and the tracer's query and "
-                "key projections get zero gradient. Pass the successor's per-step encodings [S, L, D], L >= 2 "
-                "(e.g. the encoder's outputs over the observed steps).",
-                NoSuccessorTokensWarning, stacklevel=2,
-            )
+        if self.intervention is not None and self.intervention not in INTERVENTIONS:
+            raise ConfigError(
+                f"PnSModule.intervention must be None or one of {INTERVENTIONS}, got {self.intervention!r}")
         edges = self.filtered_edges(inputs)
         layout = SegmentLayout(edges.successor_index, edges.num_successors)
         chunks = layout.chunks(CHUNK_CELLS)
-        successor, candidates = inputs.successor, inputs.candidates
-        tokens = inputs.successor_tokens if inputs.successor_tokens is not None else successor[:, None]
+        if self.encoder is not None:  # Eq. 4–5: PnS's own encodings, each pair in its successor's frame
+            enc = self.encoder(edges, inputs.successor_trace, inputs.candidate_trace, inputs.successor_trace_mask,
+                               inputs.candidate_trace_mask, layout=layout)
+            successor, candidates, tokens, token_mask = enc.successor, enc.candidates, enc.tokens, enc.token_mask
+            # each pair is its own candidate row in the pool (same edge order, same layout)
+            pool_edges = CandidateEdges(edges.successor_index, torch.arange(edges.num_edges, device=successor.device),
+                                        edges.num_successors, edges.num_edges)
+        else:
+            self._warn_tokens(inputs)
+            successor, candidates = inputs.successor, inputs.candidates
+            tokens = inputs.successor_tokens if inputs.successor_tokens is not None else successor[:, None]
+            token_mask, pool_edges = inputs.token_mask, edges
         edge_features = None
         chunked_features = self.trace_encoder is not None and len(chunks) > 1
         if not chunked_features:
             if self.trace_encoder is not None:
                 edge_features = self._edge_features(inputs, edges)
-            logits = self.tracer.edge_logits(successor, candidates, edges, tokens, inputs.token_mask, edge_features,
+            logits = self.tracer.edge_logits(successor, candidates, pool_edges, tokens, token_mask, edge_features,
                                              layout)
         else:
-            keys = self.tracer.successor_keys(tokens, inputs.token_mask)
+            keys = self.tracer.successor_keys(tokens, token_mask)
             parts = []
             for ch in chunks:
                 features = self._edge_features(inputs, _chunk_edges(edges, ch))
-                parts.append((ch, self.tracer.chunk_logits(ch, successor, candidates, edges, keys, features)))
+                parts.append((ch, self.tracer.chunk_logits(ch, successor, candidates, pool_edges, keys, features)))
             logits = _assemble(parts, successor, (edges.num_edges, self.num_steps))
         log_probs = segment_log_softmax(logits, edges.successor_index, edges.num_successors, layout)
         top_edges, top_probs = select_top_k(log_probs.exp(), edges, self.config.top_k, layout)
+        labels = None
+        if inputs.successor_future is not None:
+            labels = predecessor_labels(
+                edges, inputs.successor_future, inputs.candidate_trace, inputs.candidate_trace_mask,
+                inputs.future_mask, self.config.distance, self.config.label_max_distance, layout=layout,
+            )
+        if self.intervention == "oracle":
+            top_edges, top_probs = _oracle_first(top_edges, top_probs, labels, log_probs)
+        agg_edges = pool_edges
         if chunked_features:  # the features of the selected pairs only
             chosen = top_edges >= 0
             picked, local = torch.unique(top_edges[chosen], return_inverse=True)
@@ -261,16 +303,24 @@ class PnSModule(nn.Module):
             top_local[chosen] = local
             sub = CandidateEdges(edges.successor_index[picked], edges.candidate_index[picked], edges.num_successors,
                                  edges.num_candidates)
-            features = self._edge_features(inputs, sub)
-            context = self.aggregator(successor, candidates, top_local, top_probs, sub, features)
+            edge_features = self._edge_features(inputs, sub)
+            agg_edges = CandidateEdges(edges.successor_index[picked], pool_edges.candidate_index[picked],
+                                       edges.num_successors, pool_edges.num_candidates)
+            top_sel = top_local
         else:
-            context = self.aggregator(successor, candidates, top_edges, top_probs, edges, edge_features)
-        out = PnSOutput(self.fusion(successor, context), edges, logits, log_probs, top_edges, top_probs)
-        if inputs.successor_future is not None:
-            out.labels = predecessor_labels(
-                edges, inputs.successor_future, inputs.candidate_trace, inputs.candidate_trace_mask,
-                inputs.future_mask, self.config.distance, self.config.label_max_distance, layout=layout,
-            )
+            top_sel = top_edges
+        step_context = None
+        if self.config.decoder_input == "per_step":
+            x_k = self.aggregator.step_tokens(successor, candidates, top_sel, top_probs, agg_edges, edge_features)
+            step_context = self.fusion(successor, self._intervene(x_k))  # [S, T_f, D]
+            fused, path = inputs.successor, "per_step"
+        else:
+            context = self.aggregator(successor, candidates, top_sel, top_probs, agg_edges, edge_features)
+            fused, path = self.fusion(inputs.successor, self._intervene(context)), "initial_state"
+        out = PnSOutput(fused, edges, logits, log_probs, top_edges, top_probs, step_context=step_context,
+                        decoder_path=path)
+        if labels is not None:
+            out.labels = labels
             out.loss = pns_loss(log_probs, out.labels)
             out.weighted_loss = self.config.loss_weight * out.loss
             # = loss.tracing_accuracy(log_probs, labels, edges), sharing the layout
@@ -278,6 +328,26 @@ class PnSModule(nn.Module):
             valid = out.labels >= 0
             out.hit_count, out.label_count = ((top1 == out.labels) & valid).sum(), valid.sum()
         return out
+
+    def _warn_tokens(self, inputs: PnSInputs) -> None:
+        if not self._warned_tokens and (inputs.successor_tokens is None or inputs.successor_tokens.shape[1] < 2):
+            self._warned_tokens = True
+            warnings.warn(
+                "PnSInputs.successor_tokens has fewer than 2 tokens per successor (None or [S, 1, D]): Eq. 1 then "
+                "attends over a single key, its output is W_V h_i for every candidate, and the tracer's query and "
+                "key projections get zero gradient. Pass the successor's per-step encodings [S, L, D], L >= 2 "
+                "(e.g. the encoder's outputs over the observed steps).",
+                NoSuccessorTokensWarning, stacklevel=3,
+            )
+
+    def _intervene(self, x_k: Tensor) -> Tensor:
+        """``X^K`` (``[S, T_f, K (D + 1)]`` per step, or the flat ``[S, *]`` context) under :attr:`intervention`."""
+        if self.intervention == "shuffle" and x_k.shape[0] > 1:
+            perm = torch.randperm(x_k.shape[0], generator=torch.Generator().manual_seed(0)).to(x_k.device)
+            return x_k[perm]
+        if self.intervention == "mean":
+            return x_k.mean(dim=0, keepdim=True).expand_as(x_k)
+        return x_k
 
     def extra_repr(self) -> str:
         return (f"dim={self.dim}, steps={self.num_steps}, top_k={self.config.top_k}, λ={self.config.loss_weight}, "
@@ -288,3 +358,24 @@ def _chunk_edges(edges: CandidateEdges, chunk: SegmentChunk) -> CandidateEdges:
     """The pairs of one chunk (in the chunk's order) as a :class:`CandidateEdges` over the same pools."""
     return CandidateEdges(chunk.take(edges.successor_index), chunk.take(edges.candidate_index), edges.num_successors,
                           edges.num_candidates)
+
+
+def _oracle_first(top_edges: Tensor, top_probs: Tensor, labels: Tensor | None,
+                  log_probs: Tensor) -> tuple[Tensor, Tensor]:
+    """The true predecessor (``labels [S, T_f]``) in slot 1 of every labelled step, with its own probability;
+    a label already in another slot swaps with slot 1 (so no predecessor appears twice)."""
+    if labels is None:
+        raise InputError("PnSModule.intervention='oracle' needs the successor's future (the labels)")
+    labelled = labels >= 0
+    if not bool(labelled.any()):
+        return top_edges, top_probs
+    top_edges, top_probs = top_edges.clone(), top_probs.clone()
+    steps = torch.arange(labels.shape[1], device=labels.device).expand_as(labels)
+    label_prob = log_probs[labels.clamp(min=0), steps].exp()
+    same = (top_edges == labels[..., None]) & labelled[..., None]  # where the label already sits
+    first_edge, first_prob = top_edges[..., 0].clone(), top_probs[..., 0].clone()
+    top_edges = torch.where(same, first_edge[..., None], top_edges)
+    top_probs = torch.where(same, first_prob[..., None], top_probs)
+    top_edges[..., 0] = torch.where(labelled, labels, top_edges[..., 0])
+    top_probs[..., 0] = torch.where(labelled, label_prob, top_probs[..., 0])
+    return top_edges, top_probs

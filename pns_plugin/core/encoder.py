@@ -1,0 +1,195 @@
+"""``SuccessorFrameEncoder``: PnS's own motion encoder (Eq. 4–5), every trace seen from the successor.
+
+The paper extracts ``h^i``, ``h^j`` and ``h^p`` with "a stack of MLP, GRU, and self-attention layers"
+(Fig. 2): ``h^o_t = GRU(MLP(X^o_t))`` (Eq. 4), then ``h^o_t = h^o_t + SelfAtt(h^o_t)`` (Eq. 5). This
+module is that stack, owned by PnS, so the tracer reads encodings that say *where* each candidate
+moved relative to the successor (a backbone that encodes each agent's own velocities, as GATraj does,
+says almost nothing about it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from pns_plugin.core.edges import CandidateEdges
+from pns_plugin.core.errors import InputError
+from pns_plugin.core.labels import heading_from_trace, last_valid
+from pns_plugin.core.segment import SegmentLayout
+from pns_plugin.core.tracer import mlp, reset_mlp
+
+__all__ = ["SuccessorFrameEncoder", "SuccessorFrameEncoding", "to_successor_frame"]
+
+
+def to_successor_frame(points: Tensor, origin: Tensor, heading: Tensor) -> Tensor:
+    """Points in the frame centred on ``origin`` with ``+x`` along ``heading``.
+
+    Args:
+        points: ``[R, T, 2]``.
+        origin: ``[R, 2]``.
+        heading: ``[R]`` radians (0 = no rotation).
+
+    Returns:
+        ``[R, T, 2]``: ``Rot(-heading) (points - origin)``.
+    """
+    rel = points - origin[:, None]
+    cos, sin = torch.cos(heading)[:, None], torch.sin(heading)[:, None]
+    return torch.stack([cos * rel[..., 0] + sin * rel[..., 1], -sin * rel[..., 0] + cos * rel[..., 1]], dim=-1)
+
+
+@dataclass
+class SuccessorFrameEncoding:
+    """What :class:`SuccessorFrameEncoder` returns.
+
+    Attributes:
+        successor: ``[S, D]`` ``h^i``: the successor's state at the current (last observed) step.
+        candidates: ``[E, D]`` ``h^p`` of every pair: candidate ``p`` encoded in its successor's frame,
+            at the current step (one row per edge, in edge order).
+        tokens: ``[S, T_h, D]`` the successor's per-step states ``h^i_t`` (Eq. 1's keys and values).
+        token_mask: ``[S, T_h]`` bool, the steps at which the successor was observed.
+    """
+
+    successor: Tensor
+    candidates: Tensor
+    tokens: Tensor
+    token_mask: Tensor
+
+
+class SuccessorFrameEncoder(nn.Module):
+    r"""Eq. 4–5 over each successor's scene as the successor sees it.
+
+    For successor ``i`` with candidates ``p ∈ N(i)``, every observed position is expressed in ``i``'s
+    frame (origin: ``i``'s last valid position; ``+x``: ``i``'s heading from its last observed
+    displacement, no rotation when static) and divided by ``scale``. Then, per observed step ``t``:
+
+    .. math::
+        h^o_t = \mathrm{GRU}(\mathrm{MLP}([\tilde x^o_t, m^o_t]))                 \qquad \text{(Eq. 4)}
+
+        h^o_t \leftarrow h^o_t + \mathrm{SelfAtt}(\{h^i_t\} \cup \{h^p_t\}_{p \in N(i)})  \qquad \text{(Eq. 5)}
+
+    where ``m^o_t`` is 1 at an observed step and 0 (with ``x̃ = 0``) at a missing one, and the
+    self-attention runs over the successor and its candidates at the same step (a candidate not
+    observed at ``t`` is no key there; the successor always is, so no row is empty). ``h^i`` and
+    ``h^p`` are the states at the last observed step, and the successor's per-step states are the
+    tokens of Eq. 1. A candidate is encoded once per successor that sees it (``E`` sequences), since
+    its frame is that successor's.
+
+    Cost: ``S + E`` GRU sequences of ``T_h`` steps and one attention over ``[S, T_h, 1 + W]`` tokens
+    (``W`` = the most candidates of any successor).
+
+    Args:
+        dim: output width ``D`` (the backbone's, so the tracer and the decoder widths match).
+        num_heads: heads of the self-attention (the paper: one).
+        scale: metres per input unit (10).
+        dropout: dropout in the input MLP.
+    """
+
+    def __init__(self, dim: int, num_heads: int = 1, scale: float = 10.0, dropout: float = 0.0) -> None:
+        super().__init__()
+        if dim % num_heads:
+            raise InputError(f"SuccessorFrameEncoder: dim {dim} must be divisible by num_heads {num_heads}")
+        self.dim, self.scale = dim, scale
+        self.embed = mlp(3, dim, dim, dropout)
+        self.gru = nn.GRU(dim, dim, batch_first=True)
+        self.attend = nn.MultiheadAttention(dim, num_heads, batch_first=True)
+        self.norm = nn.LayerNorm(dim)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        reset_mlp(self.embed)
+        self.gru.reset_parameters()
+        self.attend._reset_parameters()
+        self.norm.reset_parameters()
+
+    def _sequences(self, trace: Tensor, mask: Tensor) -> Tensor:
+        """``[R, T, 2]`` (successor frame, metres), ``[R, T]`` → per-step GRU states ``[R, T, D]``."""
+        x = torch.where(mask[..., None], trace / self.scale, torch.zeros_like(trace))
+        feats = torch.cat([x, mask[..., None].to(trace.dtype)], dim=-1)
+        out, _ = self.gru(self.embed(feats))
+        return out
+
+    def forward(self, edges: CandidateEdges, successor_trace: Tensor, candidate_trace: Tensor,
+                successor_trace_mask: Tensor | None = None,
+                candidate_trace_mask: Tensor | None = None,
+                layout: SegmentLayout | None = None) -> SuccessorFrameEncoding:
+        """Encode every successor and every (successor, candidate) pair.
+
+        Args:
+            edges: the pairs (``E``), over ``S`` successors and ``C`` candidates.
+            successor_trace: ``[S, T_h, 2]`` observed positions (last step = now).
+            candidate_trace: ``[C, T_h', 2]`` same frame; both horizons end at the current step (a shorter
+                one is padded at its start with unobserved steps, since Eq. 5 attends across agents step
+                by step).
+            successor_trace_mask, candidate_trace_mask: bool masks or ``None`` (all observed).
+            layout: the :class:`~pns_plugin.core.segment.SegmentLayout` of ``edges.successor_index``
+                (optional; built when not given).
+
+        Returns:
+            :class:`SuccessorFrameEncoding` (its ``tokens`` span ``max(T_h, T_h')`` steps).
+        """
+        device = successor_trace.device
+        s_mask = successor_trace_mask if successor_trace_mask is not None else torch.ones(
+            successor_trace.shape[:2], dtype=torch.bool, device=device)
+        c_mask = candidate_trace_mask if candidate_trace_mask is not None else torch.ones(
+            candidate_trace.shape[:2], dtype=torch.bool, device=device)
+        # both horizons end now: the shorter one is padded at its start with unobserved steps
+        t_h = max(successor_trace.shape[1], candidate_trace.shape[1])
+        successor_trace, s_mask = _left_pad(successor_trace, s_mask.bool(), t_h)
+        candidate_trace, c_mask = _left_pad(candidate_trace, c_mask.bool(), t_h)
+        s = successor_trace.shape[0]
+        origin = torch.nan_to_num(last_valid(successor_trace, s_mask), nan=0.0)  # [S, 2] (never observed: 0)
+        heading = torch.nan_to_num(heading_from_trace(successor_trace, s_mask), nan=0.0)  # [S]
+        succ, cand = edges.successor_index, edges.candidate_index
+        own = to_successor_frame(successor_trace, origin, heading)
+        seen = to_successor_frame(candidate_trace[cand], origin[succ], heading[succ])  # [E, T_h, 2]
+        e_mask = c_mask[cand]
+        states = self._sequences(torch.cat([own, seen]), torch.cat([s_mask, e_mask]))  # [S + E, T_h, D]
+        h_succ, h_edge = states[:s], states[s:]
+        # Eq. 5, per step, over {successor} ∪ candidates: a dense [S, 1 + W] view of the pairs
+        layout = layout if layout is not None else SegmentLayout(succ, s)
+        width = int(layout.width)
+        rows = torch.arange(s, device=device)
+        cells = h_succ.new_zeros(s, 1 + width, t_h, self.dim)
+        valid = torch.zeros(s, 1 + width, t_h, dtype=torch.bool, device=device)
+        cells[rows, 0] = h_succ
+        valid[rows, 0] = True  # the successor is always a key: no row is empty
+        slot = None
+        if edges.num_edges:
+            slot = layout.slot
+            cells[succ, 1 + slot] = h_edge
+            valid[succ, 1 + slot] = e_mask
+        group = cells.permute(0, 2, 1, 3).reshape(s * t_h, 1 + width, self.dim)
+        keep = valid.permute(0, 2, 1).reshape(s * t_h, 1 + width)
+        att, _ = self.attend(group, group, group, key_padding_mask=~keep, need_weights=False)
+        group = self.norm(group + att)  # h + SelfAtt(h), normalised so the tracer sees unit-scale inputs
+        group = group.view(s, t_h, 1 + width, self.dim)
+        tokens = group[:, :, 0]  # [S, T_h, D]
+        per_edge = group[succ, :, 1 + slot] if slot is not None else h_edge.new_zeros(0, t_h, self.dim)
+        last_s = _last_index(s_mask)
+        last_e = _last_index(e_mask)
+        successor = tokens[rows, last_s]
+        candidates = per_edge[torch.arange(edges.num_edges, device=device), last_e] if edges.num_edges else \
+            h_edge.new_zeros(0, self.dim)
+        return SuccessorFrameEncoding(successor, candidates, tokens, s_mask)
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}, scale={self.scale}"
+
+
+def _left_pad(trace: Tensor, mask: Tensor, steps: int) -> tuple[Tensor, Tensor]:
+    """``trace [R, T, 2]`` and ``mask [R, T]`` padded at the start to ``steps`` (unobserved, zeros)."""
+    missing = steps - trace.shape[1]
+    if missing <= 0:
+        return trace, mask
+    return (torch.cat([trace.new_zeros(trace.shape[0], missing, 2), trace], dim=1),
+            torch.cat([mask.new_zeros(mask.shape[0], missing), mask], dim=1))
+
+
+def _last_index(mask: Tensor) -> Tensor:
+    """``[R]`` the last ``True`` step of each row of ``mask [R, T]`` (the last step when none is)."""
+    t = mask.shape[1]
+    steps = torch.arange(t, device=mask.device).expand_as(mask)
+    last = torch.where(mask, steps, torch.full_like(steps, -1)).amax(dim=1)
+    return torch.where(last >= 0, last, torch.full_like(last, t - 1))
