@@ -1,4 +1,4 @@
-"""The ``pns`` command line: train, eval, params, adapters, demo, plot-sample, reproduce.
+"""The ``pns`` command line: train, eval, baselines, params, adapters, demo, plot-sample, reproduce.
 
 Every flag maps to one field of ``TrainConfig``, ``DataSpec``, ``PnSConfig`` or the backbone's
 constructor; ``pns train --help`` lists them with the published defaults.
@@ -144,6 +144,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pns train checkpoint: draw its modes and PnS predecessors (its data spec unless --dataset)")
     g.add_argument("--out", default=None, help="PNG to write (default plot_<dataset>_<split>_<index>.png)")
 
+    p = sub.add_parser("baselines", help="trivial baselines (stationary, constant velocity, multi-modal CV "
+                                         "fitted on train) scored like a model on one split")
+    _add_data_args(p)
+    g = p.add_argument_group("baselines")
+    g.add_argument("--split", default="test", help="split to evaluate (the multi-modal CV is fitted on train)")
+    g.add_argument("--k", type=int, nargs="+", default=None,
+                   help="K values (default: 20 1 for scene data, 10 5 1 for vehicle data)")
+    g.add_argument("--rule", default="per_agent", choices=["per_agent", "per_agent_fde", "per_scene"])
+    g.add_argument("--seed", type=int, default=0, help="DataSpec seed (the generated world follows it)")
+    g.add_argument("--out", default=None, help="JSON file: every baseline's metrics and the protocol card")
+    g.add_argument("--no-progress", dest="progress", action="store_false")
+
     for ep in _command_entry_points().values():
         p = sub.add_parser(ep.name, add_help=False, help=f"{ep.name} [args] (from {ep.value.partition(':')[0]})")
         p.add_argument("rest", nargs=argparse.REMAINDER, help=f"arguments passed to {ep.value}")
@@ -154,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
 #: ``main(argv: list[str]) -> int``. ``pns reproduce`` comes from this group (declared by the
 #: reproductions package), so the library never imports ``pns_reproductions`` itself.
 COMMANDS_GROUP = "pns_plugin.commands"
-_BUILTIN = ("train", "eval", "params", "adapters", "demo", "plot-sample")
+_BUILTIN = ("train", "eval", "params", "adapters", "demo", "plot-sample", "baselines")
 
 
 def _command_entry_points() -> dict:
@@ -350,6 +362,40 @@ def cmd_plot_sample(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_baselines(args: argparse.Namespace) -> int:
+    """``pns baselines``: every trivial baseline's metrics on ``--split`` (:func:`~pns_plugin.engine.baselines.
+    evaluate_baselines`), printed; with ``--out``, written as JSON with the protocol card."""
+    from pns_plugin.core.errors import ConfigError
+    from pns_plugin.data.spec import DataSpec
+    from pns_plugin.engine.baselines import evaluate_baselines
+    from pns_plugin.engine.evaluation import format_metrics
+    from pns_plugin.utils.atomic import atomic_write_bytes
+
+    if args.k is not None and min(args.k) < 1:
+        raise ConfigError(f"--k: every K must be >= 1, got {args.k}")
+    if args.batch_size is not None and args.batch_size < 1:
+        raise ConfigError(f"--batch-size must be >= 1, got {args.batch_size}")
+    chosen_map = {} if args.map is None else {"map": None if args.map == "none" else args.map}
+    world = {"num_scenes": args.world_scenes} if args.world_scenes is not None else {}
+    data = DataSpec(args.dataset, args.subset, args.protocol, args.data_root, args.batch_size or 32,
+                    args.min_agents, args.rate_hz, args.limit, world, targets=args.targets,
+                    nuscenes_version=args.nuscenes_version, num_workers=args.num_workers, seed=args.seed,
+                    **chosen_map)
+    ks = tuple(args.k) if args.k else ((20, 1) if data.kind == "scene" else (10, 5, 1))
+    result = evaluate_baselines(data, args.split, ks, args.rule, progress=args.progress)
+    card = result["protocol_card"]
+    print(f"trivial baselines  {_data_label(data)} {args.split}  ({card.get('best_of_k_rule')}; "
+          f"multi-modal CV fitted on {card['fitted_on']}, {card['num_fit_targets']} targets)")
+    keys = [f"{m}_{k}" for k in ks for m in ("minADE", "minFDE")]
+    width = max(len(n) for n in result["metrics"])
+    for name, metrics in result["metrics"].items():
+        print(f"{name:<{width}}  {format_metrics(metrics, keys)}  num_agents={metrics['num_agents']:.0f}")
+    if args.out:
+        atomic_write_bytes(Path(args.out), json.dumps(result, indent=2, default=str).encode())
+        print(f"saved: {args.out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """The ``pns`` entry point. Every error of the package (a :class:`~pns_plugin.core.errors.PnSError`:
     bad data, settings, checkpoints, unknown models) ends in one line, ``pns: error: <message>`` on
@@ -380,6 +426,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         return run_demo_cli(args)
     if args.command == "plot-sample":
         return cmd_plot_sample(args)
+    if args.command == "baselines":
+        return cmd_baselines(args)
     command = _command_entry_points().get(args.command)
     if command is None:
         raise AssertionError(args.command)

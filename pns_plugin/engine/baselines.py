@@ -52,7 +52,7 @@ from pns_plugin.data.types import SceneBatch, VehicleBatch
 from pns_plugin.engine.metrics import BEST_OF_K_RULES, displacement_errors
 
 __all__ = ["TrackView", "track_view", "last_velocity", "ConstantVelocityModes", "stationary", "constant_velocity",
-           "default_grid", "fit_multimodal_cv", "greedy_select", "BASELINE_NAMES"]
+           "default_grid", "fit_multimodal_cv", "greedy_select", "evaluate_baselines", "BASELINE_NAMES"]
 
 #: The baselines' names, as commands and results files print them.
 BASELINE_NAMES = ("stationary", "constant velocity", "multi-modal CV (fitted on train)")
@@ -149,6 +149,7 @@ class ConstantVelocityModes(nn.Module):
             raise InputError("baseline modes need finite values and speed factors >= 0")
         self.register_buffer("pairs", pairs)
         self.name = name
+        self.num_fit_targets: int | None = None  # set by fit_multimodal_cv
 
     @property
     def num_modes(self) -> int:
@@ -266,4 +267,45 @@ def fit_multimodal_cv(loader: Iterable, k: int, rule: str = "per_agent", grid: T
     grid = default_grid() if grid is None else torch.as_tensor(grid, dtype=torch.float64)
     ade, fde, scene = _candidate_errors(loader, grid, progress)
     chosen = greedy_select(ade, fde, k, rule, scene)
-    return ConstantVelocityModes(grid[chosen], f"multi-modal CV (fitted on train, K = {k})")
+    model = ConstantVelocityModes(grid[chosen], f"multi-modal CV (fitted on train, K = {k})")
+    model.num_fit_targets = int(ade.shape[0])
+    return model
+
+
+def evaluate_baselines(spec: Any, split: str = "test", ks: Sequence[int] = (20, 1), rule: str = "per_agent",
+                       progress: bool = False, fit_split: str = "train") -> dict[str, Any]:
+    """Every trivial baseline on one split of a :class:`~pns_plugin.data.spec.DataSpec`.
+
+    The multi-modal CV is fitted once on ``fit_split`` with ``max(ks)`` modes (its top-``k`` modes are the
+    ``k``-mode fit, see the module docstring) and every baseline is scored by
+    :func:`~pns_plugin.engine.evaluation.evaluate` on ``split``.
+
+    Returns:
+        ``{"metrics": {name: evaluate's dict}, "modes": {name: [{speed_factor, heading_offset_deg}]},
+        "best": {"minADE_k": {"name", "value"}, ...}, "protocol_card": {...}}``; ``best`` names, for every
+        metric, the baseline with the lowest value at that ``K``.
+    """
+    from pns_plugin.data.registry import build_loader
+    from pns_plugin.engine.evaluation import evaluate, protocol_card
+
+    ks = tuple(int(k) for k in ks)
+    if not ks or min(ks) < 1:
+        raise InputError(f"baselines: every K must be >= 1, got {list(ks)}")
+    if rule not in BEST_OF_K_RULES:
+        raise InputError(f"unknown best-of-K rule {rule!r}; valid: {sorted(BEST_OF_K_RULES)}")
+    if split == fit_split:
+        raise InputError(f"baselines: the multi-modal CV is fitted on {fit_split!r}; evaluate another split")
+    fit_loader = build_loader(spec, fit_split, train=False, progress=False)
+    eval_loader = build_loader(spec, split, train=False, progress=False)
+    models = [stationary(), constant_velocity(), fit_multimodal_cv(fit_loader, max(ks), rule, progress=progress)]
+    models[-1].name = BASELINE_NAMES[2]
+    metrics = {m.name: evaluate(m, eval_loader, ks, rule) for m in models}
+    best: dict[str, dict[str, Any]] = {}
+    for key in (f"{m}_{k}" for k in ks for m in ("minADE", "minFDE")):
+        name = min(metrics, key=lambda n: metrics[n][key])  # ties: the simpler baseline (listed first)
+        best[key] = {"name": name, "value": metrics[name][key]}
+    card = protocol_card(spec, eval_loader, split, rule, ks)
+    card.update(fitted_on=fit_split, num_fit_targets=models[-1].num_fit_targets,
+                fit_rule="greedy over 741 (speed factor, heading offset) pairs minimising minADE_K + minFDE_K "
+                         "on the fit split (pns_plugin.engine.baselines)")
+    return {"metrics": metrics, "modes": {m.name: m.describe() for m in models}, "best": best, "protocol_card": card}
