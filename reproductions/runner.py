@@ -1,9 +1,11 @@
-"""``pns reproduce TABLE|all|campaign|curves|demo|effects|index|summary [args]``.
+"""``pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|index|summary [args]``.
 
 ``TABLE`` (1..10) runs one table's script; ``all`` runs all ten and writes ``summary.md`` / ``summary.json``;
 ``campaign`` runs Table 1's full-budget plan as concurrent processes (:mod:`pns_reproductions.campaign`);
 ``demo`` runs the demo's ablation and records its effects (:mod:`pns_reproductions.demo_effects`);
-``effects`` rebuilds ``effects.json`` (and, with ``--readme``, the README's effects block);
+``baselines`` writes ``baselines.json``, the trivial baselines of every split the results evaluate on
+(:mod:`pns_reproductions.baselines`); ``effects`` rebuilds ``effects.json`` (and, with ``--readme``, the
+README's effects block);
 ``index`` writes ``reproductions/checkpoints/INDEX.json`` (:mod:`pns_reproductions.checkpoints_index`);
 ``curves`` plots the training curves of a results file's runs (:mod:`pns_reproductions.curves`);
 ``summary`` only rebuilds the summary from the results files already written. ``all`` passes the same
@@ -207,9 +209,9 @@ def effects_command(rest: list[str]) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: pns reproduce TABLE|all|campaign|curves|demo|effects|index|summary [args]   (TABLE = 1..10; "
-              "`pns reproduce 2 --help` lists a table's flags; `summary --out DIR` rebuilds summary.md from DIR's "
-              "table<N>.json)")
+        print("usage: pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|index|summary [args]   "
+              "(TABLE = 1..10; `pns reproduce 2 --help` lists a table's flags; `summary --out DIR` rebuilds "
+              "summary.md from DIR's table<N>.json)")
         return 0 if argv else 2
     which, rest = argv[0], argv[1:]
     if which == "all" and ("-h" in rest or "--help" in rest):
@@ -222,6 +224,10 @@ def main(argv: list[str] | None = None) -> int:
         return summarize(rest)
     if which == "effects":
         return effects_command(rest)
+    if which == "baselines":
+        from pns_reproductions.baselines import main as baselines_main
+
+        return baselines_main(rest)
     if which == "campaign":
         from pns_reproductions.campaign import main as campaign_main
 
@@ -243,8 +249,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:
         number = -1
     if number not in TABLES:
-        print(f"pns reproduce: unknown table {which!r}; use 1..10, all, campaign, demo, effects, index or summary",
-              file=sys.stderr)
+        print(f"pns reproduce: unknown table {which!r}; use 1..10, all, baselines, campaign, demo, effects, index "
+              "or summary", file=sys.stderr)
         return 2
     return int(_module(number).main(rest) or 0)
 
