@@ -111,6 +111,7 @@ def build_baselines(results: str | Path, progress: bool = True) -> dict[str, Any
 
     from pns_plugin.engine.baselines import evaluate_baselines
 
+    state = tree_state()  # at the start: the code and results files the numbers come from
     wanted: dict[str, dict[str, Any]] = {}
     effects = []
     for name, entry, specs in effect_data(results):
@@ -131,7 +132,6 @@ def build_baselines(results: str | Path, progress: bool = True) -> dict[str, Any
         result["data_spec"] = _canonical(slot["spec"])
         result["wall_s"] = round(time.perf_counter() - t0, 1)
         evaluations[key] = result
-    state = tree_state()
     return {
         "provenance": {"commit": state.commit, "tree_clean": not state.dirty},
         "command": "pns reproduce baselines",
