@@ -13,10 +13,30 @@ seed by seed. The statistics, and where each is used:
   implemented and tested for evaluations that export per-sample errors; ``pns eval`` reports only
   aggregates today, so no effect in ``effects.json`` uses it (each entry's CI is the t interval).
 
-Verdicts (:func:`verdict`): when the paper reports a change, ``confirmed`` if the CI lies on the paper's
-side of 0, ``contradicted`` if it lies on the other side, ``inconclusive`` if it contains 0. When the
-paper reports no change (|paper change| < :data:`NO_CHANGE_PERCENT`), ``confirmed`` if the CI contains 0
-and ``contradicted`` otherwise. Effects without a paper number (the demo) state the expected direction.
+Verdicts v2 (:func:`verdict`, then :func:`judge`; the same text is the ``rules`` block of ``effects.json``,
+:data:`RULES`):
+
+- when the paper reports a change, ``confirmed`` if the CI lies on the paper's side of 0, ``contradicted``
+  if it lies on the other side, ``inconclusive`` if it contains 0 (touching counts);
+- when the paper reports no change (|paper change| < :data:`NO_CHANGE_PERCENT`): ``confirmed`` only if the
+  whole CI lies within ``±m`` of 0, ``m`` the declared equivalence margin (:data:`EQUIVALENCE_MARGIN` = 3 %,
+  stored per effect as ``equivalence_margin``); ``contradicted`` if the CI excludes 0; otherwise
+  ``inconclusive`` (a CI containing 0 but wider than the margin is absence of evidence, not evidence);
+- effects without a paper number (the demo) state the expected direction (``expected``);
+- **competence gate**: an effect counts only if its baseline arm (the model without the change) is
+  competent on the effect's metric: the mean of its per-seed values is at most :data:`COMPETENCE_FACTOR`
+  (0.9) × the best trivial baseline (``pns reproduce baselines``: stationary, constant velocity,
+  multi-modal CV fitted on train) at the same K on the same evaluated targets (the mean over the seeds'
+  worlds for the generated world). Otherwise the verdict is ``not competent`` (the CI's own verdict stays
+  in ``ci_verdict``). Each effect records ``competent_baseline`` ``{name, value}`` and ``competence_ratio``
+  (baseline-arm mean / that value); without a baselines file the gate is not applied (``None``);
+- ``seeds_needed`` (:func:`seeds_needed`): the paired seeds that detect the paper's change at the measured
+  seed spread with 80 % power (two-sided α = 0.05), by the t-based iteration: the smallest ``n ≥ 3`` with
+  ``n ≥ ((t_{1−α/2, n−1} + t_{power, n−1}) · sd / |δ|)²``, ``sd`` the sample standard deviation of the
+  per-seed relative changes and ``δ`` the paper's change (percent). For the paper's "no change" rows, the
+  seeds for the 95 % CI to fall within ``±m`` with 80 % power when the true change is 0 (two one-sided
+  tests): ``n ≥ ((t_{1−α/2, n−1} + t_{1−(1−power)/2, n−1}) · sd / m)²``. ``None`` without a paper number;
+  ``ci_seeds`` is the number of seeds the CI rests on.
 """
 
 from __future__ import annotations
@@ -31,15 +51,44 @@ from typing import Any
 
 __all__ = [
     "NO_CHANGE_PERCENT", "InsufficientSeeds", "t_quantile", "relative_changes", "paired_t_ci", "paired_bootstrap_ci",
-    "verdict", "effect_entry", "Effect", "collect_effects", "write_effects", "render_readme_snippet",
+    "verdict", "effect_entry", "EQUIVALENCE_MARGIN", "COMPETENCE_FACTOR", "RULES", "seeds_needed", "competence",
+    "judge", "Effect", "collect_effects", "write_effects", "render_readme_snippet",
     "README_BEGIN", "README_END", "readme_block", "update_readme", "EFFECT_KEYS",
 ]
 
 #: A paper change smaller than this (percent) is the paper's "no change".
 NO_CHANGE_PERCENT = 0.5
 MIN_SEEDS = 3
+#: Percent: a "no change" row is confirmed only when the whole 95 % CI lies within ± this of 0.
+EQUIVALENCE_MARGIN = 3.0
+#: The baseline arm is competent when its mean is at most this × the best trivial baseline.
+COMPETENCE_FACTOR = 0.9
+POWER = 0.8
+ALPHA = 0.05
 EFFECT_KEYS = ("table", "comparison", "split", "metric", "pns_form", "seeds", "baseline", "treatment",
-               "relative_change_mean", "ci95", "paper_relative_change", "verdict")
+               "relative_change_mean", "ci95", "paper_relative_change", "verdict", "ci_verdict", "expected",
+               "equivalence_margin", "ci_seeds", "seeds_needed", "baseline_mean", "competent_baseline",
+               "competence_ratio")
+#: The rules block of ``effects.json`` (the module docstring says the same).
+RULES = {
+    "ci": "paired Student-t 95 % interval of the per-seed relative changes 100 (treatment - baseline) / baseline; "
+          "n >= 3 seeds",
+    "verdict_change": "the paper reports a change: confirmed if the CI lies on the paper's side of 0, contradicted "
+                      "if on the other side, inconclusive if it contains 0",
+    "verdict_no_change": f"the paper reports no change (|change| < {NO_CHANGE_PERCENT} %): confirmed only if the "
+                         "whole CI lies within +-equivalence_margin of 0 (declared per effect; "
+                         f"{EQUIVALENCE_MARGIN:g} % unless argued), contradicted if the CI excludes 0, otherwise "
+                         "inconclusive",
+    "competence_gate": f"an effect counts only if its baseline arm's mean is <= {COMPETENCE_FACTOR} x the best "
+                       "trivial baseline (stationary, constant velocity, multi-modal CV fitted on train; "
+                       "baselines.json) at the same K on the same evaluated targets; otherwise the verdict is "
+                       "'not competent' and ci_verdict keeps the CI's verdict",
+    "seeds_needed": f"paired seeds to detect the paper's change delta at the measured per-seed sd with "
+                    f"{POWER:.0%} power, two-sided alpha = {ALPHA}: smallest n >= 3 with n >= ((t_(1-alpha/2, n-1) "
+                    "+ t_(power, n-1)) sd / |delta|)^2 (t-based iteration); no-change rows: the CI within "
+                    "+-margin with that power at a true change of 0, n >= ((t_(1-alpha/2, n-1) + "
+                    "t_(1-(1-power)/2, n-1)) sd / margin)^2; null without a paper number",
+}
 README_BEGIN = "<!-- effects:begin (generated from reproductions/results/effects.json; do not edit) -->"
 README_END = "<!-- effects:end -->"
 
@@ -181,7 +230,17 @@ def paired_bootstrap_ci(baseline: Sequence[Sequence[float]], treatment: Sequence
     return estimate, float(lo), float(hi)
 
 
-def verdict(ci: tuple[float, float], paper_change: float | None, expected: str | None = None) -> str:
+def _direction(paper_change: float | None, expected: str | None) -> str:
+    if paper_change is not None:
+        return "no change" if abs(paper_change) < NO_CHANGE_PERCENT else (
+            "decrease" if paper_change < 0 else "increase")
+    if expected in ("decrease", "increase", "no change"):
+        return expected
+    raise ValueError("a verdict needs the paper's change or an expected direction")
+
+
+def verdict(ci: tuple[float, float], paper_change: float | None, expected: str | None = None,
+            margin: float = EQUIVALENCE_MARGIN) -> str:
     """``confirmed`` / ``contradicted`` / ``inconclusive`` from a CI of a relative change (see the module).
 
     Args:
@@ -189,36 +248,94 @@ def verdict(ci: tuple[float, float], paper_change: float | None, expected: str |
         paper_change: the paper's relative change in percent (``None``: the paper has no such number).
         expected: without a paper number, the hypothesis: ``"decrease"`` or ``"increase"``
             (``"no change"`` for a null hypothesis).
+        margin: the equivalence margin (percent) of a "no change" row.
     """
     lo, hi = ci
     if lo > hi:
         raise ValueError(f"a CI needs lo <= hi, got {ci}")
-    if paper_change is not None:
-        direction = "no change" if abs(paper_change) < NO_CHANGE_PERCENT else (
-            "decrease" if paper_change < 0 else "increase")
-    elif expected in ("decrease", "increase", "no change"):
-        direction = expected
-    else:
-        raise ValueError("a verdict needs the paper's change or an expected direction")
+    direction = _direction(paper_change, expected)
     contains_zero = lo <= 0.0 <= hi
     if direction == "no change":
-        return "confirmed" if contains_zero else "contradicted"
+        if -margin <= lo and hi <= margin:
+            return "confirmed"
+        return "inconclusive" if contains_zero else "contradicted"
     if contains_zero:
         return "inconclusive"
     on_decrease_side = hi < 0.0
     return "confirmed" if on_decrease_side == (direction == "decrease") else "contradicted"
 
 
+def seeds_needed(sd: float, paper_change: float | None, margin: float = EQUIVALENCE_MARGIN,
+                 power: float = POWER, alpha: float = ALPHA, cap: int = 100_000) -> int | None:
+    """Paired seeds for the paper's change at per-seed spread ``sd`` (percent), by the t-based iteration.
+
+    A change ``δ`` (|δ| ≥ :data:`NO_CHANGE_PERCENT`): the smallest ``n ≥ 3`` with ``n ≥ ((t_{1−α/2, n−1} +
+    t_{power, n−1}) · sd / |δ|)²``. A "no change" row: the smallest ``n ≥ 3`` with ``n ≥ ((t_{1−α/2, n−1} +
+    t_{1−(1−power)/2, n−1}) · sd / margin)²`` (the 95 % CI within ``±margin`` with that power when the true
+    change is 0). ``None`` without a paper number; ``cap`` when even that many are not enough."""
+    if paper_change is None:
+        return None
+    if sd < 0 or not math.isfinite(sd):
+        raise ValueError(f"sd must be finite and >= 0, got {sd}")
+    no_change = abs(paper_change) < NO_CHANGE_PERCENT
+    target = margin if no_change else abs(paper_change)
+    beta_q = 1.0 - (1.0 - power) / 2.0 if no_change else power
+    for n in range(MIN_SEEDS, cap + 1):
+        need = ((t_quantile(1.0 - alpha / 2.0, n - 1) + t_quantile(beta_q, n - 1)) * sd / target) ** 2
+        if n >= need:
+            return n
+    return cap
+
+
+def competence(baseline_mean: float, trivial_value: float, factor: float = COMPETENCE_FACTOR) -> bool:
+    """Whether a baseline arm with mean error ``baseline_mean`` is competent against the best trivial
+    baseline's ``trivial_value`` (same metric, K and targets): ``baseline_mean <= factor · trivial_value``."""
+    return baseline_mean <= factor * trivial_value
+
+
 def effect_entry(table: int | str, comparison: str, split: str, metric: str, pns_form: str | None, seeds: Sequence[int],
                  baseline: Sequence[float], treatment: Sequence[float], paper_relative_change: float | None,
-                 expected: str | None = None) -> dict[str, Any]:
-    """One ``effects.json`` entry (exactly :data:`EFFECT_KEYS`); :class:`InsufficientSeeds` below 3 seeds."""
+                 expected: str | None = None, margin: float = EQUIVALENCE_MARGIN) -> dict[str, Any]:
+    """One ``effects.json`` entry (exactly :data:`EFFECT_KEYS`); :class:`InsufficientSeeds` below 3 seeds.
+
+    The competence gate needs the trivial baselines: :func:`judge` applies it (``competent_baseline`` and
+    ``competence_ratio`` are ``None`` here)."""
     changes = relative_changes(baseline, treatment)
     mean, lo, hi = paired_t_ci(changes)
+    ci_verdict = verdict((lo, hi), paper_relative_change, expected, margin)
+    no_change = paper_relative_change is not None and abs(paper_relative_change) < NO_CHANGE_PERCENT
     values = [table, comparison, split, metric, pns_form, list(seeds), [float(b) for b in baseline],
-              [float(t) for t in treatment], mean, [lo, hi], paper_relative_change,
-              verdict((lo, hi), paper_relative_change, expected)]
+              [float(t) for t in treatment], mean, [lo, hi], paper_relative_change, ci_verdict, ci_verdict,
+              expected, margin if no_change else None, len(changes),
+              seeds_needed(statistics.stdev(changes), paper_relative_change, margin),
+              statistics.fmean(float(b) for b in baseline), None, None]
     return dict(zip(EFFECT_KEYS, values))
+
+
+def _expected_of(entry: dict[str, Any]) -> str | None:
+    """The stated hypothesis of an entry without a paper number (entries written before v2 lack the key)."""
+    if entry.get("expected") is not None or entry.get("paper_relative_change") is not None:
+        return entry.get("expected")
+    if entry.get("table") == "demo":
+        from pns_reproductions.demo_effects import COMPARISONS
+
+        return {c[0]: c[3] for c in COMPARISONS}.get(entry["comparison"])
+    return None
+
+
+def judge(entry: dict[str, Any], trivial: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The v2 entry of any ``effects.json`` entry (v1 ones included), recomputed from its per-seed numbers, with
+    the competence gate applied when ``trivial`` (``{"name", "value"}``: the best trivial baseline) is given."""
+    margin = entry.get("equivalence_margin") or EQUIVALENCE_MARGIN
+    new = effect_entry(entry["table"], entry["comparison"], entry["split"], entry["metric"], entry["pns_form"],
+                       entry["seeds"], entry["baseline"], entry["treatment"], entry["paper_relative_change"],
+                       _expected_of(entry), margin)
+    if trivial is not None:
+        new["competent_baseline"] = {"name": trivial["name"], "value": float(trivial["value"])}
+        new["competence_ratio"] = new["baseline_mean"] / float(trivial["value"])
+        if not competence(new["baseline_mean"], float(trivial["value"])):
+            new["verdict"] = "not competent"
+    return new
 
 
 # --------------------------------------------------------------------------------------- table effects
@@ -312,12 +429,38 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
         if not stamp.get("tree_clean", False):
             dirty.append(path.name)
         effects += entries
-    payload: dict[str, Any] = {"commit": chosen, "effects": effects}
+    baselines = _load_baselines(results)
+    effects = [judge(e, _best_trivial(baselines, e)) for e in effects]
+    payload: dict[str, Any] = {"commit": chosen, "rules": RULES, "effects": effects}
+    if baselines:
+        payload["baselines"] = {"file": "baselines.json", "commit": results_stamp(baselines).get("commit"),
+                                "tree_clean": results_stamp(baselines).get("tree_clean")}
     if dirty:
         payload["allow_dirty"] = {"files_written_from_a_dirty_tree": dirty}
     if excluded:
         payload["excluded"] = excluded
     return payload
+
+
+def _load_baselines(results: Path) -> dict[str, Any]:
+    path = Path(results) / "baselines.json"
+    try:
+        return json.loads(path.read_text()) if path.is_file() else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def _best_trivial(baselines: dict[str, Any], entry: dict[str, Any]) -> dict[str, Any] | None:
+    """``{"name", "value"}`` of the best trivial baseline of an entry's metric (mean over its seeds' evaluations
+    where each seed has its own data, as the generated world); ``None`` when ``baselines`` has none."""
+    from pns_reproductions.baselines import lookup
+
+    metric = entry["metric"].rsplit(":", 1)[-1]  # Table 1 names its metrics "hotel:minADE_20"
+    found = [ev["best"][metric] for ev in lookup(baselines, entry) if metric in ev.get("best", {})]
+    if not found:
+        return None
+    names = sorted({f["name"] for f in found})
+    return {"name": " / ".join(names), "value": statistics.fmean(float(f["value"]) for f in found)}
 
 
 def write_effects(results: str | Path, head: str | None = None) -> Path:
@@ -337,28 +480,40 @@ def _pct(value: float | None) -> str:
 def render_readme_snippet(effects: dict[str, Any]) -> str:
     """The README's effects block (Markdown), generated from an ``effects.json`` payload."""
     entries = effects.get("effects", [])
-    counts = {v: sum(e["verdict"] == v for e in entries) for v in ("confirmed", "contradicted", "inconclusive")}
+    counts = {v: sum(e["verdict"] == v for e in entries)
+              for v in ("confirmed", "contradicted", "inconclusive", "not competent")}
     commit = str(effects.get("commit", "unknown"))
     lines = [f"Effects measured at commit `{commit[:12]}` (`reproductions/results/effects.json`): "
              f"**{counts['confirmed']} confirmed, {counts['contradicted']} contradicted, "
-             f"{counts['inconclusive']} inconclusive** of {len(entries)}."]
+             f"{counts['inconclusive']} inconclusive, {counts['not competent']} not competent** of {len(entries)}."]
     if effects.get("allow_dirty"):
         lines.append("")
         lines.append("**Written from a dirty tree** (`--allow-dirty`): "
                      + ", ".join(effects["allow_dirty"].get("files_written_from_a_dirty_tree", [])) + ".")
     lines += ["", "Relative change = 100 · (treatment − baseline) / baseline per seed (negative = lower error); "
               "95 % CI = paired t interval over the seeds; verdict from the CI (the paper's \"no change\" rows are "
-              "confirmed when the CI contains 0).", ""]
+              f"confirmed only when the whole CI lies within ± the equivalence margin, {EQUIVALENCE_MARGIN:g} %). "
+              f"**Competence gate**: an effect counts only when its baseline arm's mean is at most "
+              f"{COMPETENCE_FACTOR} × the best trivial baseline (stationary, constant velocity, multi-modal CV fitted "
+              "on train; `baselines.json`) at the same K on the same targets; otherwise it reads *not competent* "
+              "and no conclusion is drawn from it (the CI's own verdict is kept as `ci_verdict`). \"arm / trivial\" "
+              "is that ratio; \"seeds needed\": paired seeds to detect the paper's change at the measured spread "
+              "(80 % power, two-sided α = 0.05, t-based).", ""]
     if not entries:
         lines.append("No effect has been measured with ≥ 3 seeds at this commit yet.")
         return "\n".join(lines) + "\n"
-    lines += ["| table | comparison | split | metric | PnS form | seeds | ours (mean) | 95 % CI | paper | verdict |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["| table | comparison | split | metric | PnS form | seeds | ours (mean) | 95 % CI | paper | "
+              "arm / trivial | seeds needed | verdict |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for e in entries:
         lo, hi = e["ci95"]
+        ratio = e.get("competence_ratio")
+        needed = e.get("seeds_needed")
+        verdict_text = e["verdict"] + (f" (CI: {e['ci_verdict']})" if e["verdict"] == "not competent" else "")
         lines.append(f"| {e['table']} | {e['comparison']} | {e['split']} | {e['metric']} | {e['pns_form'] or '-'} | "
                      f"{len(e['seeds'])} | {_pct(e['relative_change_mean'])} | [{lo:+.1f}, {hi:+.1f}] % | "
-                     f"{_pct(e['paper_relative_change'])} | {e['verdict']} |")
+                     f"{_pct(e['paper_relative_change'])} | {'-' if ratio is None else f'{ratio:.2f}'} | "
+                     f"{'-' if needed is None else needed} | {verdict_text} |")
     return "\n".join(lines) + "\n"
 
 

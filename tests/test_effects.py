@@ -12,6 +12,7 @@ from pns_reproductions.effects import (
     EFFECT_KEYS,
     README_BEGIN,
     README_END,
+    RULES,
     Effect,
     InsufficientSeeds,
     collect_effects,
@@ -84,7 +85,11 @@ def test_fewer_than_three_seeds_is_refused():
     ((1.0, 4.0), +5.0, "confirmed"),
     ((-4.97, 4.97), -5.0, "inconclusive"),     # contains 0
     ((0.0, 3.0), -5.0, "inconclusive"),        # touching 0 counts as containing it
-    ((-4.97, 4.97), 0.3, "confirmed"),         # the paper's "no change" (|change| < 0.5 %): CI contains 0
+    ((-2.9, 2.5), 0.3, "confirmed"),           # the paper's "no change" (|change| < 0.5 %): CI within ±3 %
+    ((-4.97, 4.97), 0.3, "inconclusive"),      # contains 0 but wider than the margin: absence of evidence
+    ((0.5, 2.0), 0.0, "confirmed"),            # excludes 0 yet within the margin: equivalent
+    ((-3.0, 3.0), 0.0, "confirmed"),           # touching the margin counts as within
+    ((-3.5, 1.0), 0.0, "inconclusive"),        # straddles the margin
     ((-5.0, -5.0), 0.0, "contradicted"),       # zero variance away from 0
     ((0.0, 0.0), 0.0, "confirmed"),
     ((0.0, 0.0), -3.0, "inconclusive"),
@@ -160,6 +165,7 @@ def test_collect_effects_takes_one_commit(tmp_path):
     _results_file(tmp_path / "table5.json", "a" * 40, True, [entry])
     _results_file(tmp_path / "table6.json", "b" * 40, True, [entry])
     got = collect_effects(tmp_path, head="a" * 40)
+    assert got.pop("rules") == RULES
     assert got == {"commit": "a" * 40, "effects": [entry],
                    "excluded": [{"file": "table6.json", "commit": "b" * 40, "why": "another commit"}]}
     _results_file(tmp_path / "table6.json", "a" * 40, False, [entry])
@@ -219,3 +225,94 @@ def test_the_first_screen_quotes_only_effects_json():
     for q in quoted:
         value = tuple(float(x.replace("−", "-")) for x in q)
         assert value in known, f"README quotes {value}, which no effect in effects.json has"
+
+
+# ------------------------------------------------------------------------------------------- verdicts v2
+def test_no_change_rows_declare_their_margin_and_contradict_only_when_the_ci_excludes_zero():
+    from pns_reproductions.effects import EQUIVALENCE_MARGIN
+
+    assert EQUIVALENCE_MARGIN == 3.0
+    assert verdict((-9.0, -4.0), 0.0) == "contradicted" and verdict((4.0, 9.0), 0.2) == "contradicted"
+    assert verdict((-4.0, 4.0), 0.0, margin=5.0) == "confirmed"  # a margin argued for one effect
+    e = effect_entry(6, "k=1 vs k=2", "av1", "minADE_10", "paper", [0, 1, 2], [2.0, 2.0, 2.0],
+                     [2.0, 2.02, 1.98], 0.0)
+    assert e["equivalence_margin"] == 3.0 and e["ci_seeds"] == 3
+    assert effect_entry(6, "x", "av1", "minADE_10", "paper", [0, 1, 2], [2.0, 2.0, 2.0], [1.8, 1.84, 1.76],
+                        -5.0)["equivalence_margin"] is None  # not a no-change row
+
+
+def test_the_competence_gate():
+    from pns_reproductions.effects import competence, judge
+
+    assert competence(0.9, 1.0) and not competence(0.95, 1.0)
+    e = effect_entry(2, "LAformer+PnS vs LAformer", "av1", "minADE_10", "paper", [0, 1, 2], [0.95, 0.95, 0.95],
+                     [0.8, 0.82, 0.78], -5.0)
+    assert e["verdict"] == "confirmed" and e["competent_baseline"] is None
+    gated = judge(e, {"name": "multi-modal CV (fitted on train)", "value": 1.0})  # arm at 0.95 x trivial
+    assert gated["verdict"] == "not competent" and gated["ci_verdict"] == "confirmed"
+    assert gated["competence_ratio"] == pytest.approx(0.95)
+    assert gated["competent_baseline"] == {"name": "multi-modal CV (fitted on train)", "value": 1.0}
+    ok = judge(e, {"name": "constant velocity", "value": 1.2})  # 0.95 / 1.2 = 0.79 <= 0.9
+    assert ok["verdict"] == "confirmed" and tuple(ok) == EFFECT_KEYS
+    assert judge(e) == e  # no baselines: no gate, v2 entries are a fixed point
+
+
+def test_judge_upgrades_a_v1_entry():
+    from pns_reproductions.effects import judge
+
+    v1 = {"table": 6, "comparison": "k=1 vs k=2", "split": "av1", "metric": "minFDE_10", "pns_form": "paper",
+          "seeds": [0, 1, 2], "baseline": [2.0, 2.0, 2.0], "treatment": [1.6, 2.4, 2.0], "relative_change_mean": 0.0,
+          "ci95": [-49.7, 49.7], "paper_relative_change": 0.0, "verdict": "confirmed"}
+    v2 = judge(v1)
+    assert v2["verdict"] == "inconclusive" and v2["equivalence_margin"] == 3.0 and tuple(v2) == EFFECT_KEYS
+
+
+def _normal_quantile(p):
+    lo, hi = -10.0, 10.0
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        if 0.5 * (1 + math.erf(mid / math.sqrt(2))) < p:
+            lo = mid
+        else:
+            hi = mid
+    return (lo + hi) / 2
+
+
+def test_seeds_needed_against_brute_force_and_the_normal_formula():
+    from pns_reproductions.effects import seeds_needed, t_quantile
+
+    # brute force of the stated rule
+    for sd, delta in ((10.0, 5.0), (3.0, 6.0), (20.0, 2.0)):
+        n = seeds_needed(sd, delta)
+        assert n >= 3
+        assert n >= ((t_quantile(0.975, n - 1) + t_quantile(0.8, n - 1)) * sd / delta) ** 2
+        if n > 3:
+            m = n - 1
+            assert m < ((t_quantile(0.975, m - 1) + t_quantile(0.8, m - 1)) * sd / delta) ** 2
+        # the t iteration needs a little more than the normal approximation ((1.96 + 0.84) sd / delta)^2
+        normal = ((_normal_quantile(0.975) + _normal_quantile(0.8)) * sd / delta) ** 2
+        assert normal <= n <= normal + 3 or n == 3
+    assert seeds_needed(10.0, 5.0) == 34  # (2.80 x 2)^2 = 31.4 by the normal formula; t: 34
+    assert seeds_needed(0.0, 5.0) == 3 and seeds_needed(1.0, None) is None
+    assert seeds_needed(10.0, -5.0) == seeds_needed(10.0, 5.0)  # the sign does not matter
+    # a no-change row: the CI within ±3 % with 80 % power at a true change of 0
+    n = seeds_needed(3.0, 0.0)
+    assert n >= ((t_quantile(0.975, n - 1) + t_quantile(0.9, n - 1)) * 3.0 / 3.0) ** 2
+
+
+def test_collect_effects_applies_the_gate_from_baselines_json(tmp_path):
+    entry = effect_entry(5, "PT off vs PT on", "av1", "minADE_5", "paper", [0, 1, 2], [2.0, 2.0, 2.0],
+                         [2.2, 2.24, 2.16], 3.0)
+    _results_file(tmp_path / "table5.json", "a" * 40, True, [entry])
+    baselines = {"provenance": {"commit": "c" * 40, "tree_clean": True},
+                 "evaluations": {"av1:test:x": {"best": {"minADE_5": {"name": "multi-modal CV (fitted on train)",
+                                                                      "value": 1.98}}}},
+                 "effects": [{"file": "table5.json", "effect": [5, "PT off vs PT on", "av1", "minADE_5", "paper"],
+                              "evaluations": ["av1:test:x"]}]}
+    (tmp_path / "baselines.json").write_text(json.dumps(baselines))
+    got = collect_effects(tmp_path, head="a" * 40)
+    (e,) = got["effects"]
+    assert e["verdict"] == "not competent" and e["ci_verdict"] == "confirmed"
+    assert e["competent_baseline"] == {"name": "multi-modal CV (fitted on train)", "value": 1.98}
+    assert got["baselines"] == {"file": "baselines.json", "commit": "c" * 40, "tree_clean": True}
+    assert "not competent" in render_readme_snippet(got)
