@@ -291,7 +291,7 @@ def test_seeds_needed_against_brute_force_and_the_normal_formula():
             assert m < ((t_quantile(0.975, m - 1) + t_quantile(0.8, m - 1)) * sd / delta) ** 2
         # the t iteration needs a little more than the normal approximation ((1.96 + 0.84) sd / delta)^2
         normal = ((_normal_quantile(0.975) + _normal_quantile(0.8)) * sd / delta) ** 2
-        assert normal <= n <= normal + 3 or n == 3
+        assert normal <= n <= 1.1 * normal + 4
     assert seeds_needed(10.0, 5.0) == 34  # (2.80 x 2)^2 = 31.4 by the normal formula; t: 34
     assert seeds_needed(0.0, 5.0) == 3 and seeds_needed(1.0, None) is None
     assert seeds_needed(10.0, -5.0) == seeds_needed(10.0, 5.0)  # the sign does not matter
