@@ -37,6 +37,12 @@ def _add_data_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--map", default=None, choices=["hd", "osm_navmap", "none"],
                    help="vehicle data: hd (the data's own lanes), osm_navmap (Argoverse 1 + OpenStreetMap road centre "
                         "lines, not lanes) or none (default: the dataset's own, hd where the data has lanes)")
+    g.add_argument("--min-target-displacement", type=float, default=None, metavar="METRES",
+                   help="vehicle data: train only on targets that reach this distance from their current position "
+                        "over --target-displacement-span (val/test keep every target; default: all targets)")
+    g.add_argument("--target-displacement-span", default="future", choices=["future", "window"],
+                   help="future: over the future (the label; the rule of the 'moving' evaluation stratum); window: "
+                        "over observed + future (keeps cars that stop, drops cars that never move)")
     g.add_argument("--world-scenes", type=int, default=None, help="generated world: scenes in the train split")
     g.add_argument("--num-workers", type=int, default=0)
     g.add_argument("--nuscenes-version", default="v1.0-trainval",
@@ -73,13 +79,31 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--epochs", type=int, default=None)
     g.add_argument("--lr", type=float, default=None)
     g.add_argument("--eta-min", type=float, default=None)
-    g.add_argument("--clip", type=float, default=None)
+    g.add_argument("--clip", type=float, default=None, help="gradient-norm clip (0: off; default: the preset's)")
     g.add_argument("--weight-decay", type=float, default=0.0)
-    g.add_argument("--scheduler", default=None, choices=["cosine", "multistep", "none"])
+    g.add_argument("--scheduler", default=None, choices=["cosine", "multistep", "none"],
+                   help="cosine (to --eta-min over the run), multistep (x--gamma at milestones) or none")
+    g.add_argument("--milestones", type=int, nargs="+", default=None, metavar="EPOCH",
+                   help="multistep milestones in epochs (LAformer preset: 16 32 48)")
+    g.add_argument("--milestones-frac", type=float, nargs="+", default=None, metavar="FRACTION",
+                   help="multistep milestones as fractions of the run, e.g. 0.32 0.64 0.96 (LAformer's 16/32/48 of "
+                        "50 epochs, scaled to any length); replaces the preset's epoch milestones")
+    g.add_argument("--gamma", type=float, default=None, help="multistep factor (LAformer preset 0.3)")
+    g.add_argument("--warmup-frac", type=float, default=0.0, help="linear warm-up over this fraction of the run")
+    g.add_argument("--schedule-unit", default="epoch", choices=["epoch", "step"],
+                   help="advance the schedule after each epoch (the published presets) or each optimiser step")
+    g.add_argument("--val-every", type=int, default=0,
+                   help="evaluate the val split every N epochs and after the last, keep best.pt (lowest "
+                        "--select-metric) and evaluate the test split with it at the end (0: no validation)")
+    g.add_argument("--select-metric", default=None, help="validation metric to minimise (default minADE_<largest K>)")
+    g.add_argument("--patience", type=int, default=0,
+                   help="stop after N validations without a relative improvement of --min-delta (0: never)")
+    g.add_argument("--min-delta", type=float, default=0.0, help="relative improvement that resets --patience")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda, cuda:1 ...")
     g.add_argument("--max-steps-per-epoch", type=int, default=None)
-    g.add_argument("--eval-every", type=int, default=0, help="evaluate every N epochs (0: at the end)")
+    g.add_argument("--eval-every", type=int, default=0,
+                   help="evaluate the test split every N epochs (0: at the end); not with --val-every")
     g.add_argument("--checkpoint-every-steps", type=int, default=0)
     g.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
     g.add_argument("--compile", action="store_true", help="torch.compile the training step's forward and loss")
@@ -182,7 +206,8 @@ def _specs(args: argparse.Namespace):
     data = DataSpec(args.dataset, args.subset, args.protocol, args.data_root,
                     batch_size, args.min_agents, args.rate_hz, args.limit, world,
                     targets=args.targets, nuscenes_version=args.nuscenes_version, num_workers=args.num_workers,
-                    seed=args.seed, **chosen_map)
+                    seed=args.seed, min_target_displacement=args.min_target_displacement,
+                    target_displacement_span=args.target_displacement_span, **chosen_map)
     obs_len, pred_len = backbone_horizon(data)
     if args.backbone == "gatraj":
         if data.kind != "scene":
@@ -216,13 +241,19 @@ def _specs(args: argparse.Namespace):
                                   max_distance=args.max_distance, field_of_view=fov).to_dict()
     model = ModelSpec(args.backbone, kwargs, pns)
     given = {"epochs": args.epochs, "lr": args.lr, "eta_min": args.eta_min, "scheduler": args.scheduler,
-             "clip": args.clip}
+             "gamma": args.gamma, "select_metric": args.select_metric,
+             "milestones": None if args.milestones is None else tuple(args.milestones)}
+    if args.clip is not None:
+        given["clip"] = None if args.clip == 0 else args.clip
+    if args.milestones_frac is not None:  # fractions replace the preset's epoch milestones
+        given.update(milestones_frac=tuple(args.milestones_frac), milestones=given["milestones"] or ())
     train = TrainConfig.preset(
-        args.backbone, **{k: v for k, v in given.items() if v is not None}, batch_size=batch_size,
+        args.backbone, **{k: v for k, v in given.items() if v is not None or k == "clip"}, batch_size=batch_size,
         weight_decay=args.weight_decay, seed=args.seed, device=args.device,
         max_steps_per_epoch=args.max_steps_per_epoch, eval_every=args.eval_every,
         checkpoint_every_steps=args.checkpoint_every_steps, progress=args.progress, threads=args.threads,
-        compile=args.compile,
+        compile=args.compile, warmup_frac=args.warmup_frac, schedule_unit=args.schedule_unit,
+        val_every=args.val_every, patience=args.patience, min_delta=args.min_delta,
     )
     return data, model, train
 
@@ -243,11 +274,28 @@ def cmd_train(args: argparse.Namespace) -> int:
     if result.get("rank", 0) != 0:
         return 0  # under torchrun rank 0 alone reports
 
+    from pns_plugin.engine.evaluation import split_strata
+
+    card = result["card"]
     if result["history"]:
         last = result["history"][-1]
         print(f"{run_label(model_spec, data)} on {_data_label(data)}: "
-              f"{train_cfg.epochs} epochs, last epoch {last['epoch_time_s']:.1f} s")
-    print(format_metrics(result["eval"]))
+              f"{last['epoch']} of {train_cfg.epochs} epochs, last epoch {last['epoch_time_s']:.1f} s, "
+              f"{card['environment']['torch_threads']} thread(s)")
+    if "training_targets" in card:
+        t = card["training_targets"]
+        print(f"training targets: {t['kept']} reach >= {t['min_target_displacement']:g} m over the {t['span']} "
+              f"({t['dropped']} dropped)")
+    selection = card.get("selection")
+    if selection is not None:
+        stop = ", stopped on the plateau rule" if selection["stopped_early"] else ""
+        print(f"selected on val: epoch {selection['selected_epoch']} of {selection['epochs_trained']} "
+              f"({selection['metric'].split()[0]} = {selection['value']:.4f}{stop}); test with that model:")
+    every, moving = split_strata(result["eval"])
+    print(format_metrics(every))
+    if moving:
+        print(f"moving targets ({card.get('moving_targets')}; n = {moving.get('num_agents')}): "
+              + format_metrics({k: v for k, v in moving.items() if k != "num_agents"}))
     print(f"checkpoint: {result['checkpoint']}  metrics: {Path(args.out) / 'metrics.csv'}")
     return 0
 
@@ -281,14 +329,26 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     ks = tuple(args.k) if args.k else default_ks(spec)
     loader = build_loader(data, args.split, train=False)
-    metrics = evaluate(model, loader, ks, args.rule, device, progress=True)
+    from pns_plugin.data.vehicle.moving import MOVING_THRESHOLD, moving_rule
+    from pns_plugin.engine.environment import run_environment
+    from pns_plugin.engine.evaluation import split_strata
+
+    moving_at = MOVING_THRESHOLD if data.kind == "vehicle" else None
+    metrics = evaluate(model, loader, ks, args.rule, device, progress=True, moving_threshold=moving_at)
     card = protocol_card(data, loader, args.split, args.rule, ks)
     card.update(model=run_label(spec, data), checkpoint=str(args.checkpoint), epoch=payload.get("epoch"),
-                device=str(device))
+                device=str(device), environment=run_environment(device),
+                trained_with=payload.get("environment"))
+    if moving_at is not None:
+        card.update(moving_targets=moving_rule(moving_at), num_moving=metrics.get("num_moving"))
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_{args.split}.json")
     atomic_write_bytes(out, json.dumps({"metrics": metrics, "protocol_card": card}, indent=2, default=str).encode())
     print(f"{run_label(spec, data)}  {_data_label(data)} {args.split}  ({card.get('best_of_k_rule')})")
-    print(format_metrics(metrics))
+    every, moving = split_strata(metrics)
+    print(format_metrics(every))  # all targets: the line INDEX.json records
+    if moving:
+        print(f"moving targets ({card['moving_targets']}; n = {moving.get('num_agents')}): "
+              + format_metrics({k: v for k, v in moving.items() if k != "num_agents"}))
     print(f"saved: {out}")
     return 0
 

@@ -48,9 +48,29 @@ def build_loader(
     progress: bool = True,
 ) -> DataLoader:
     """A DataLoader over one split; training loaders reshuffle per epoch (``set_epoch``) and shard
-    across ``world_size`` ranks; evaluation loaders keep the order (and shard without padding)."""
+    across ``world_size`` ranks; evaluation loaders keep the order (and shard without padding).
+
+    The loader carries ``split`` and ``target_filter`` (``None``, or for a ``train`` split filtered
+    by ``spec.min_target_displacement``: ``{"min_target_displacement", "span", "kept", "dropped"}``).
+    """
     entry = get_dataset(spec.dataset)
     data = load_split(spec, split, progress)
+    target_filter = None
+    if spec.min_target_displacement is not None:
+        if entry.kind != "vehicle":
+            from pns_plugin.data.errors import DataError
+
+            raise DataError(f"min_target_displacement filters vehicle targets; {spec.dataset} is scene data")
+        if split == "train":
+            from pns_plugin.data.vehicle.moving import filter_moving_targets
+
+            data, dropped = filter_moving_targets(data, float(spec.min_target_displacement),
+                                                  spec.target_displacement_span)
+            target_filter = {"min_target_displacement": float(spec.min_target_displacement),
+                             "span": spec.target_displacement_span, "kept": len(data), "dropped": dropped}
+            if not data:
+                raise EmptySplitError(f"no training target moves >= {spec.min_target_displacement} m over the "
+                                      f"{spec.target_displacement_span} ({dropped} dropped)", split=split)
     if entry.kind == "scene":
         from pns_plugin.data.pedestrian.eth_ucy import SceneDataset
 
@@ -70,4 +90,6 @@ def build_loader(
     loader = DataLoader(dataset, batch_sampler=sampler, collate_fn=collate, num_workers=spec.num_workers)
     if entry.kind == "scene":
         loader.windows = data  # type: ignore[attr-defined]
+    loader.split = split  # type: ignore[attr-defined]
+    loader.target_filter = target_filter  # type: ignore[attr-defined]
     return loader

@@ -45,6 +45,12 @@ class DataSpec:
             OpenStreetMap road graph: road centre lines, not lanes) or ``None`` (no map). Left out
             (:data:`DEFAULT_MAP`), it is the dataset's default: ``"hd"`` where the data has lanes,
             ``None`` for Argoverse 1 (where ``"hd"`` is an error: there is no HD map).
+        min_target_displacement: vehicle data: keep as *training* targets only those that reach
+            this many metres from their current position over ``target_displacement_span``
+            (:mod:`pns_plugin.data.vehicle.moving`; ``None`` = every target). Validation and test
+            are never filtered.
+        target_displacement_span: ``"future"`` (the label; the evaluation stratum's rule) or
+            ``"window"`` (observed + future: keeps cars that stop, drops cars that never move).
         num_workers: DataLoader workers.
         seed: shuffling seed.
     """
@@ -62,6 +68,8 @@ class DataSpec:
     nuscenes_version: str = "v1.0-trainval"
     targets: Literal["focal", "all"] = "focal"
     map: Literal["hd", "osm_navmap", "default"] | None = DEFAULT_MAP
+    min_target_displacement: float | None = None
+    target_displacement_span: Literal["future", "window"] = "future"
     num_workers: int = 0
     seed: int = 0
 
@@ -82,6 +90,10 @@ class DataSpec:
             from pns_plugin.data.catalog import get_dataset
 
             object.__setattr__(self, "map", get_dataset(self.dataset).default_map)
+        if self.min_target_displacement is not None and not float(self.min_target_displacement) >= 0:
+            raise DataError(f"min_target_displacement must be >= 0 metres or None, got {self.min_target_displacement}")
+        if self.target_displacement_span not in ("future", "window"):
+            raise InvalidChoiceError("target_displacement_span", self.target_displacement_span, ("future", "window"))
         if self.map not in MAPS:
             raise InvalidChoiceError("map", self.map, [m for m in MAPS if m is not None] + ["None"])
 

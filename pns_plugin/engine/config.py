@@ -7,10 +7,14 @@ from typing import Any
 
 from pns_plugin.core.errors import ConfigError, InputTypeError
 
-__all__ = ["TrainConfig", "SCHEDULERS"]
+__all__ = ["TrainConfig", "SCHEDULERS", "SCHEDULE_UNITS", "LAFORMER_MILESTONES_FRAC"]
 
 #: ``TrainConfig.scheduler`` values.
 SCHEDULERS = ("cosine", "multistep", "none")
+#: ``TrainConfig.schedule_unit`` values: the schedule advances once per epoch or once per optimiser step.
+SCHEDULE_UNITS = ("epoch", "step")
+#: LAformer's published milestones (epochs 16, 32, 48 of 50) as fractions of the run.
+LAFORMER_MILESTONES_FRAC = (0.32, 0.64, 0.96)
 
 
 @dataclass
@@ -25,15 +29,30 @@ class TrainConfig:
         epochs: number of epochs.
         lr: initial learning rate (Adam).
         eta_min: final learning rate of the cosine schedule.
-        scheduler: ``"cosine"`` (stepped per epoch, T_max = epochs), ``"multistep"`` or ``"none"``.
+        scheduler: ``"cosine"`` (T_max = the run's length), ``"multistep"`` or ``"none"``
+            (:mod:`pns_plugin.engine.schedules` gives the formulas).
         milestones: epochs at which ``multistep`` multiplies the rate by ``gamma``.
+        milestones_frac: the same as fractions of the run, in (0, 1), increasing (``round(f · N)``
+            of the run's ``N`` epochs or steps; exclusive with ``milestones``). LAformer's published
+            16/32/48 of 50 epochs are :data:`LAFORMER_MILESTONES_FRAC`.
         gamma: multistep factor.
-        weight_decay: Adam weight decay.
+        warmup_frac: linear warm-up over this fraction of the run, in [0, 1) (0 = none).
+        schedule_unit: ``"epoch"`` (the schedule advances after each epoch; the published presets)
+            or ``"step"`` (after each optimiser step, so a 1-3-epoch run decays smoothly too).
+        weight_decay: Adam weight decay (L2 added to the gradient, torch's ``Adam``).
         clip: gradient-norm clip (``None`` = off).
         seed: seed of everything.
         device: ``"auto"`` (CUDA when present), ``"cpu"``, ``"cuda"``, ``"cuda:1"``...
         max_steps_per_epoch: cap on batches per epoch (short CPU budgets).
-        eval_every: evaluate every this many epochs (0 = only after the last epoch).
+        eval_every: evaluate (the evaluation split, by default test) every this many epochs (0 = only
+            after the last epoch). Not with ``val_every``: a validated run reads its test split once.
+        val_every: evaluate the *validation* split every this many epochs and after the last one (0 =
+            no validation); the best epoch on ``select_metric`` is saved as ``best.pt`` and it is the
+            model the test split is evaluated with at the end.
+        select_metric: the validation metric to minimise (``None``: ``minADE_<largest K>``).
+        patience: stop when ``select_metric`` has not improved by a relative ``min_delta`` for this
+            many validations in a row (0 = never stop early).
+        min_delta: relative improvement that counts for ``patience`` (0.01 = 1 %).
         checkpoint_every_steps: also checkpoint every this many steps inside an epoch (0 = off).
         progress: tqdm progress bars.
         threads: torch intra-op threads (``None`` keeps torch's default). On a shared or
@@ -48,13 +67,20 @@ class TrainConfig:
     eta_min: float = 1e-5
     scheduler: str = "cosine"
     milestones: tuple[int, ...] = ()
+    milestones_frac: tuple[float, ...] = ()
     gamma: float = 0.3
+    warmup_frac: float = 0.0
+    schedule_unit: str = "epoch"
     weight_decay: float = 0.0
     clip: float | None = 1.0
     seed: int = 0
     device: str = "auto"
     max_steps_per_epoch: int | None = None
     eval_every: int = 0
+    val_every: int = 0
+    select_metric: str | None = None
+    patience: int = 0
+    min_delta: float = 0.0
     checkpoint_every_steps: int = 0
     progress: bool = True
     threads: int | None = None
@@ -76,8 +102,21 @@ class TrainConfig:
         self.milestones = tuple(int(m) for m in self.milestones)
         if any(m < 1 for m in self.milestones) or list(self.milestones) != sorted(self.milestones):
             raise bad("milestones", "increasing epochs >= 1")
+        self.milestones_frac = tuple(float(f) for f in self.milestones_frac)
+        fracs = self.milestones_frac
+        if any(not 0 < f < 1 for f in fracs) or any(a >= b for a, b in zip(fracs, fracs[1:])):
+            raise bad("milestones_frac", "increasing fractions of the run in (0, 1)")
+        if fracs and self.milestones:
+            raise ConfigError(f"TrainConfig: give milestones (epochs) or milestones_frac (fractions of the run), "
+                              f"not both; got {self.milestones} and {fracs}")
+        if fracs and self.scheduler != "multistep":
+            raise ConfigError(f"TrainConfig.milestones_frac applies to scheduler='multistep', got {self.scheduler!r}")
         if not 0 < self.gamma <= 1:
             raise bad("gamma", "in (0, 1]")
+        if not 0 <= self.warmup_frac < 1:
+            raise bad("warmup_frac", "in [0, 1)")
+        if self.schedule_unit not in SCHEDULE_UNITS:
+            raise bad("schedule_unit", f"one of {SCHEDULE_UNITS}")
         if self.weight_decay < 0:
             raise bad("weight_decay", ">= 0")
         if self.clip is not None and not self.clip > 0:
@@ -86,6 +125,19 @@ class TrainConfig:
             raise bad("max_steps_per_epoch", "an integer >= 1 or None")
         if int(self.eval_every) < 0:
             raise bad("eval_every", ">= 0")
+        if int(self.val_every) < 0:
+            raise bad("val_every", ">= 0")
+        if self.val_every and self.eval_every:
+            raise ConfigError("TrainConfig: eval_every (test-split curve) and val_every (validation) exclude each "
+                              "other: a validated run reads its test split once, at the end, with the selected model")
+        if self.select_metric is not None and not (isinstance(self.select_metric, str) and self.select_metric):
+            raise bad("select_metric", "a metric name such as 'minADE_10', or None")
+        if int(self.patience) < 0:
+            raise bad("patience", ">= 0")
+        if self.patience and not self.val_every:
+            raise ConfigError("TrainConfig.patience needs val_every > 0 (the plateau rule reads the validation curve)")
+        if not 0 <= self.min_delta < 1:
+            raise bad("min_delta", "a relative improvement in [0, 1)")
         if int(self.checkpoint_every_steps) < 0:
             raise bad("checkpoint_every_steps", ">= 0")
         if self.threads is not None and int(self.threads) < 1:
@@ -106,6 +158,13 @@ class TrainConfig:
                       "scheduler": "multistep", "milestones": (16, 32, 48), "gamma": 0.3, **overrides})
 
     @classmethod
+    def laformer_scaled(cls, **overrides: Any) -> TrainConfig:
+        """LAformer's run with its milestones as fractions of the run (:data:`LAFORMER_MILESTONES_FRAC`):
+        at the published 50 epochs the rate is the published one at every epoch; shorter runs decay
+        at the same fractions (``pns train --milestones-frac 0.32 0.64 0.96``)."""
+        return cls.laformer(**{"milestones": (), "milestones_frac": LAFORMER_MILESTONES_FRAC, **overrides})
+
+    @classmethod
     def preset(cls, backbone: str, **overrides: Any) -> TrainConfig:
         """The published preset of ``backbone`` (``"gatraj"`` or ``"laformer"``) with ``overrides``."""
         presets = {"gatraj": cls.gatraj, "laformer": cls.laformer}
@@ -116,6 +175,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         values = asdict(self)
         values["milestones"] = list(self.milestones)
+        values["milestones_frac"] = list(self.milestones_frac)
         return values
 
     @classmethod
@@ -126,7 +186,5 @@ class TrainConfig:
             raise InputTypeError(f"unknown TrainConfig field(s) {unknown}; valid fields: {sorted(known)}")
         values = dict(values)
         values["milestones"] = tuple(values.get("milestones", ()))
+        values["milestones_frac"] = tuple(values.get("milestones_frac", ()))
         return cls(**values)
-
-
-

@@ -13,7 +13,7 @@ from pns_plugin.attach import is_attached, pns_output
 from pns_plugin.engine.metrics import BEST_OF_K_RULES, MetricAccumulator, displacement_errors, top_k_modes
 from pns_plugin.engine.runtime import unwrap
 
-__all__ = ["evaluate", "format_metrics", "protocol_card", "default_ks"]
+__all__ = ["evaluate", "format_metrics", "protocol_card", "default_ks", "split_strata"]
 
 
 @torch.no_grad()
@@ -25,15 +25,22 @@ def evaluate(
     device: torch.device | str = "cpu",
     progress: bool = False,
     miss_threshold: float = 2.0,
+    moving_threshold: float | None = None,
 ) -> dict[str, float]:
     """minADE_K / minFDE_K / miss rates over a loader, plus PnS tracing accuracy when attached.
 
     For ``K`` smaller than the number of modes, the ``K`` most probable modes (softmax of ``pi``) are
     used; ``K = 1`` is the most probable mode. Under ``torch.distributed`` the sums are reduced.
 
+    ``moving_threshold`` (vehicle batches, one target per sample): the same metrics again over the
+    *moving* targets only, those whose future reaches that many metres from their current position
+    (:func:`pns_plugin.data.vehicle.moving.moving_mask`), as ``moving_<metric>``, with their count
+    ``num_moving``. Scene batches (pedestrians) have no such stratum.
+
     Returns:
         ``{"minADE_20": ..., "minFDE_20": ..., "MR_20": ..., "MRmax_20": ..., "num_agents": ...,
-        "pns_top1_acc": ..., "world_pred_acc": ...}`` (PnS keys only with PnS attached).
+        "pns_top1_acc": ..., "world_pred_acc": ...}`` (PnS keys only with PnS attached; ``moving_*``
+        and ``num_moving`` only with ``moving_threshold`` on vehicle data).
     """
     from tqdm.auto import tqdm
 
@@ -48,15 +55,17 @@ def evaluate(
         # ranks' evaluation shards have different numbers of batches.
         out = inner(batch)
         modes, probs = out["loc"], out["pi"].softmax(-1)
+        moving = _moving_of(batch, out, moving_threshold)
         for k in ks:
             sel, _ = top_k_modes(modes, probs, k) if k < modes.shape[1] else (modes, probs)
             err = displacement_errors(sel, out["target"], out.get("target_mask"), rule, out.get("scene"),
                                       miss_threshold)
-            acc.update(f"minADE_{k}", err["ade"])
-            acc.update(f"minFDE_{k}", err["fde"])
-            acc.update(f"MR_{k}", err["miss_fde"])
-            acc.update(f"MRmax_{k}", err["miss_max"])
+            for prefix, rows in [("", None)] + ([("moving_", moving)] if moving is not None else []):
+                for name, key in (("minADE", "ade"), ("minFDE", "fde"), ("MR", "miss_fde"), ("MRmax", "miss_max")):
+                    acc.update(f"{prefix}{name}_{k}", err[key] if rows is None else err[key][rows])
         acc.add("num_agents", out["target"].shape[0], 1)
+        if moving is not None:
+            acc.add("num_moving", int(moving.sum()), 1)
         if is_attached(inner) and pns_output(inner) is not None:
             trace = pns_output(inner)
             acc.add("pns_top1_acc", trace.hits, trace.labelled)
@@ -68,8 +77,29 @@ def evaluate(
     acc.all_reduce()
     result = acc.compute()
     result["num_agents"] = acc.sums.get("num_agents", 0)
+    if moving_threshold is not None and "num_moving" in acc.sums:
+        result["num_moving"] = acc.sums["num_moving"]
     model.train(was_training)
     return result
+
+
+def _moving_of(batch: Any, out: dict[str, Any], threshold: float | None):
+    """``[N]`` bool moving targets of a vehicle batch (``None``: no threshold, or not one target per sample)."""
+    future = getattr(batch, "future", None)
+    if threshold is None or future is None or future.dim() != 3 or out["target"].shape[0] != future.shape[0]:
+        return None
+    from pns_plugin.data.vehicle.moving import moving_mask
+
+    return moving_mask(future, getattr(batch, "future_mask", None), threshold)
+
+
+def split_strata(metrics: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``(all targets, moving targets)`` of :func:`evaluate`'s result (``moving_`` prefix removed)."""
+    moving = {k[len("moving_"):]: v for k, v in metrics.items() if k.startswith("moving_")}
+    if "num_moving" in metrics:
+        moving["num_agents"] = metrics["num_moving"]
+    rest = {k: v for k, v in metrics.items() if not k.startswith("moving_") and k != "num_moving"}
+    return rest, moving
 
 
 

@@ -6,7 +6,11 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["run_training"]
+from pns_plugin.core.errors import ConfigError, StateError
+from pns_plugin.data.vehicle.moving import MOVING_THRESHOLD, moving_rule
+from pns_plugin.engine.environment import run_environment
+
+__all__ = ["run_training", "describe_schedule"]
 
 
 def run_training(data, model_spec, train_cfg, out: str | Path, resume: bool = False, eval_split: str = "test",
@@ -40,7 +44,7 @@ def run_training(data, model_spec, train_cfg, out: str | Path, resume: bool = Fa
 def _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, rule, ks, device, rank, world):
     from pns_plugin.data.registry import build_loader
     from pns_plugin.data.transforms import train_transform
-    from pns_plugin.engine.evaluation import default_ks, protocol_card
+    from pns_plugin.engine.evaluation import default_ks, evaluate, protocol_card
     from pns_plugin.engine.models import build_model, run_label
     from pns_plugin.engine.runtime import seed_everything
     from pns_plugin.engine.trainer import Trainer
@@ -49,25 +53,98 @@ def _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, ru
     model = build_model(model_spec)
     train_loader = build_loader(data, "train", train=True, rank=rank, world_size=world,
                                 progress=train_cfg.progress and rank == 0)
-    eval_loader = build_loader(data, eval_split, train=False, rank=rank, world_size=world, progress=False)
     ks = ks or default_ks(model_spec)
-    from pns_plugin.engine.evaluation import evaluate
+    moving = MOVING_THRESHOLD if data.kind == "vehicle" else None
+    validating = bool(train_cfg.val_every)
+    eval_fn = val_fn = None
+    val_loader = None
+    if validating:
+        if eval_split == "val":
+            raise ConfigError("a validated run selects on the val split; evaluate it on another split (test)")
+        val_loader = build_loader(data, "val", train=False, rank=rank, world_size=world, progress=False)
 
-    def eval_fn(net):
-        return evaluate(net, eval_loader, ks, rule, device)
+        def val_fn(net):
+            return evaluate(net, val_loader, ks, rule, device)
+    # Built now so that a val split that overlaps it fails before training; with validation it is
+    # evaluated once, at the end, with the selected model.
+    eval_loader = build_loader(data, eval_split, train=False, rank=rank, world_size=world, progress=False)
+    if validating:
+        _check_disjoint(val_loader, eval_loader, data, eval_split)
+    else:
+        def eval_fn(net):
+            return evaluate(net, eval_loader, ks, rule, device, moving_threshold=moving)
 
-    trainer = Trainer(model, train_cfg, out, transform=train_transform(data), eval_fn=eval_fn,
+    trainer = Trainer(model, train_cfg, out, transform=train_transform(data), eval_fn=eval_fn, val_fn=val_fn,
                       extra_state={"model_spec": model_spec.to_dict(), "data_spec": data.to_dict()})
     history = trainer.fit(train_loader, resume=resume)
-    metrics = {k[len("eval_"):]: v for k, v in history[-1].items() if k.startswith("eval_")} if history else {}
+    selection = None
+    if validating:
+        selection = _load_selected(trainer, Path(out))
+        metrics = evaluate(trainer.model, eval_loader, ks, rule, device, moving_threshold=moving)
+    else:
+        metrics = {k[len("eval_"):]: v for k, v in history[-1].items() if k.startswith("eval_")} if history else {}
     card = protocol_card(data, eval_loader, eval_split, rule, ks)
     card.update(model=run_label(model_spec, data), epochs=train_cfg.epochs, seed=train_cfg.seed, device=str(device),
-                world_size=world)
-    result = {"history": history, "eval": metrics, "card": card, "checkpoint": str(Path(out) / "last.pt"),
-              "rank": rank}
+                world_size=world, environment=run_environment(device), schedule=describe_schedule(train_cfg))
+    if moving is not None:
+        card.update(moving_targets=moving_rule(moving), num_moving=metrics.get("num_moving"))
+    if getattr(train_loader, "target_filter", None):
+        card["training_targets"] = train_loader.target_filter
+    if selection is not None:
+        card["selection"] = selection
+    checkpoint = Path(out) / ("best.pt" if selection is not None else "last.pt")
+    result = {"history": history, "eval": metrics, "card": card, "checkpoint": str(checkpoint), "rank": rank}
     if rank == 0:
         from pns_plugin.utils.atomic import atomic_write_bytes
 
         atomic_write_bytes(Path(out) / f"eval_{eval_split}.json", json.dumps(
             {"metrics": metrics, "protocol_card": card}, indent=2, default=str).encode())
     return result
+
+
+def describe_schedule(cfg) -> str:
+    """One line: the learning-rate schedule of a ``TrainConfig`` (for cards)."""
+    parts = [f"{cfg.scheduler} from lr {cfg.lr:g}", f"per {cfg.schedule_unit}"]
+    if cfg.scheduler == "cosine":
+        parts.append(f"to {cfg.eta_min:g}")
+    if cfg.scheduler == "multistep":
+        ms = (f"milestones {list(cfg.milestones_frac)} of the run" if cfg.milestones_frac
+              else f"milestones at epochs {list(cfg.milestones)}")
+        parts.append(f"{ms}, x{cfg.gamma:g}")
+    if cfg.warmup_frac:
+        parts.append(f"warm-up {cfg.warmup_frac:g} of the run")
+    parts.append(f"weight decay {cfg.weight_decay:g}")
+    parts.append("no clip" if cfg.clip is None else f"clip {cfg.clip:g}")
+    return ", ".join(parts)
+
+
+def _load_selected(trainer, out: Path) -> dict[str, Any]:
+    """Put the best-validation weights into ``trainer.model``; returns the card's ``selection`` entry."""
+    sel = trainer.selection
+    if sel.best_epoch is None:
+        raise StateError("no validation gave a finite selection metric: there is no best epoch to evaluate")
+    from pns_plugin.engine.checkpoint import load_checkpoint_file
+
+    payload = load_checkpoint_file(out / "best.pt", map_location="cpu")
+    if payload.get("epoch") != sel.best_epoch:
+        raise StateError(f"{out / 'best.pt'} holds epoch {payload.get('epoch')}, the selection says {sel.best_epoch}")
+    trainer.model.load_state_dict(payload["model"])
+    curve = [[row["epoch"], row.get(f"val_{sel.metric}")] for row in trainer.history if f"val_{sel.metric}" in row]
+    return {"split": "val", "metric": f"{sel.metric} (lower is better)", "selected_epoch": sel.best_epoch,
+            "value": sel.best, "checkpoint": "best.pt", "epochs_trained": trainer.epoch,
+            "stopped_early": sel.stopped, "patience": sel.patience, "min_delta": sel.min_delta,
+            "val_num_agents": next((row.get("val_num_agents") for row in reversed(trainer.history)
+                                    if "val_num_agents" in row), None),
+            "val_curve": curve}
+
+
+def _check_disjoint(val_loader, test_loader, data, eval_split: str) -> None:
+    """Refuse to select on a validation split that shares samples with the evaluated split."""
+    val = getattr(val_loader.dataset, "samples", None)
+    test = getattr(test_loader.dataset, "samples", None)
+    if val is None or test is None:
+        return
+    shared = {s.sample_id for s in val} & {s.sample_id for s in test}
+    if shared:
+        raise ConfigError(f"{data.dataset}: its val and {eval_split} splits share {len(shared)} samples (e.g. "
+                          f"{sorted(shared)[0]}); selecting on val would select on {eval_split}")

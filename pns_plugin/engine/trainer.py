@@ -6,9 +6,14 @@ Models follow one output contract: ``model(batch)`` returns a dict with ``loc [N
 
 Determinism and resumption: every step re-seeds torch from ``(seed, global_step)`` and every epoch's
 batch order comes from ``(seed, epoch)``, so a run resumed from any checkpoint (epoch end or
-mid-epoch) takes exactly the steps an uninterrupted run takes. Under ``torchrun`` the loop uses
+mid-epoch) takes exactly the steps an uninterrupted run takes; with the same thread count on the same
+machine two runs of one command give the same weights bit for bit. Under ``torchrun`` the loop uses
 DistributedDataParallel (gloo on CPU, NCCL on CUDA); rank 0 alone writes logs and checkpoints, and
 evaluation reduces sums of errors and counts across ranks.
+
+Validation and selection: with ``val_every`` and a ``val_fn``, the validation metrics go into the
+history as ``val_<metric>`` and the epoch with the lowest ``select_metric`` is saved as ``best.pt``
+(:mod:`pns_plugin.engine.selection`); with ``patience`` the run stops on a plateau.
 """
 
 from __future__ import annotations
@@ -35,7 +40,10 @@ from pns_plugin.engine.distributed import (
     reduce_sums,
     set_epoch,
 )
+from pns_plugin.engine.environment import run_environment
 from pns_plugin.engine.runtime import resolve_device, seed_everything, step_seed
+from pns_plugin.engine.schedules import RunSchedule, uses_run_schedule
+from pns_plugin.engine.selection import ValidationSelection
 from pns_plugin.utils.atomic import atomic_write_bytes
 
 __all__ = ["Trainer", "compile_training_forward"]
@@ -48,10 +56,14 @@ class Trainer:
     Args:
         model: the model (± PnS); wrapped in DDP automatically under ``torchrun``.
         config: :class:`TrainConfig`.
-        out_dir: where ``metrics.csv``, ``metrics.json``, ``last.pt`` go (``None`` = nothing written).
+        out_dir: where ``metrics.csv``, ``metrics.json``, ``last.pt`` (and ``best.pt``) go (``None`` =
+            nothing written).
         extra_state: JSON-serialisable metadata stored in checkpoints (model spec, data settings).
         transform: applied to each training batch on the device (e.g. random rotation).
-        eval_fn: ``eval_fn(model) -> dict`` run every ``eval_every`` epochs and after the last.
+        eval_fn: ``eval_fn(model) -> dict`` run every ``eval_every`` epochs and after the last
+            (logged as ``eval_<metric>``; never used for selection).
+        val_fn: ``val_fn(model) -> dict`` on the validation split, run every ``val_every`` epochs and
+            after the last (logged as ``val_<metric>``); selects ``best.pt``.
     """
 
     model: nn.Module
@@ -60,6 +72,7 @@ class Trainer:
     extra_state: dict[str, Any] = field(default_factory=dict)
     transform: Callable[[Any], Any] | None = None
     eval_fn: Callable[[nn.Module], dict[str, float]] | None = None
+    val_fn: Callable[[nn.Module], dict[str, float]] | None = None
 
     def __post_init__(self) -> None:
         if self.config.threads:
@@ -74,7 +87,9 @@ class Trainer:
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr,
                                           weight_decay=self.config.weight_decay, foreach=True)
         cfg = self.config
-        if cfg.scheduler == "cosine":
+        if uses_run_schedule(cfg):
+            self.scheduler = RunSchedule(self.optimizer, cfg)
+        elif cfg.scheduler == "cosine":
             self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(self.optimizer, max(cfg.epochs, 1), cfg.eta_min)
         elif cfg.scheduler == "multistep":
             self.scheduler = torch.optim.lr_scheduler.MultiStepLR(self.optimizer, list(cfg.milestones), cfg.gamma)
@@ -94,6 +109,7 @@ class Trainer:
             self.step_net = compile_training_forward(self.net)
         self.epoch, self.step, self.step_in_epoch = 0, 0, 0
         self.history: list[dict[str, Any]] = []
+        self.selection = ValidationSelection(cfg.select_metric, int(cfg.patience), float(cfg.min_delta))
         # Running sums of the current epoch's logged step values on this rank, and the (already
         # reduced over ranks) sums of its steps taken before a mid-epoch resume.
         self._sums: dict[str, float] = {}
@@ -120,6 +136,8 @@ class Trainer:
             # The RNG-derived state is (seed, step, epoch): every step re-seeds from (seed, step, rank)
             # and every epoch's order comes from (seed, epoch), so nothing else needs storing.
             "epoch_partial": self._epoch_partial(reduce=False),
+            "selection": self.selection.state_dict(),
+            "environment": run_environment(self.device),
             **self.extra_state,
         }
 
@@ -156,7 +174,9 @@ class Trainer:
         if "data_spec" in self.extra_state and "data_spec" in payload:
             ignore = {"data_root", "num_workers"}
             ours = {k: v for k, v in self.extra_state["data_spec"].items() if k not in ignore}
-            theirs = {k: v for k, v in payload["data_spec"].items() if k not in ignore}
+            # A field added after the checkpoint was written has its default there.
+            theirs = {**{k: v for k, v in _data_spec_defaults().items() if k in ours},
+                      **{k: v for k, v in payload["data_spec"].items() if k not in ignore}}
             diffs = _differences(theirs, ours)
             if diffs:
                 problems.append("data: " + "; ".join(diffs))
@@ -196,7 +216,13 @@ class Trainer:
         except RuntimeError as exc:
             raise CheckpointError(f"{path} does not fit this model: {exc}") from exc
         self.optimizer.load_state_dict(payload["optimizer"])
-        self.scheduler.load_state_dict(payload["scheduler"])
+        try:
+            self.scheduler.load_state_dict(payload["scheduler"])
+        except (StateError, KeyError, TypeError) as exc:
+            raise CheckpointError(f"{path}: its learning-rate schedule does not fit this run's "
+                                  f"({self.config.scheduler}, per {self.config.schedule_unit}): {exc}") from exc
+        if payload.get("selection"):
+            self.selection.load_state_dict(payload["selection"])
         self.epoch, self.step = payload["epoch"], payload["step"]
         self.step_in_epoch = payload.get("step_in_epoch", 0)
         self.history = list(payload.get("history", []))
@@ -245,7 +271,13 @@ class Trainer:
         if resume:
             self.resume()
         cfg = self.config
-        while self.epoch < cfg.epochs:
+        per_step = isinstance(self.scheduler, RunSchedule) and self.scheduler.unit == "step"
+        if isinstance(self.scheduler, RunSchedule):
+            steps = agreed_num_batches(train_loader, cfg.max_steps_per_epoch)
+            if steps is None and per_step:
+                raise InputError("schedule_unit='step' needs a loader with a length (or max_steps_per_epoch)")
+            self.scheduler.set_length(steps or 1)
+        while self.epoch < cfg.epochs and not self.selection.stopped:
             set_epoch(train_loader, self.epoch)
             self.net.train()
             data_time, step_time, t_epoch = 0.0, 0.0, time.perf_counter()
@@ -268,6 +300,8 @@ class Trainer:
                     self._sums[k] = self._sums.get(k, 0.0) + v
                 self._n_steps += 1
                 self.step += 1
+                if per_step:
+                    self.scheduler.step()
                 self.step_in_epoch = i + 1
                 bar.update(1 if i >= skip else 0)
                 bar.set_postfix(loss=f"{row['loss']:.3f}")
@@ -275,7 +309,8 @@ class Trainer:
                     self.save()
                 t_data = time.perf_counter()
             bar.close()
-            self.scheduler.step()
+            if not per_step:
+                self.scheduler.step()
             self.epoch += 1
             self.step_in_epoch = 0
             elapsed = time.perf_counter() - t_epoch
@@ -292,9 +327,19 @@ class Trainer:
             last = self.epoch == cfg.epochs
             if self.eval_fn is not None and (last or (cfg.eval_every and self.epoch % cfg.eval_every == 0)):
                 record.update({f"eval_{k}": v for k, v in self.eval_fn(self.net).items()})
+            is_best = False
+            if self.val_fn is not None and cfg.val_every and (last or self.epoch % cfg.val_every == 0):
+                metrics = self.val_fn(self.net)
+                record.update({f"val_{k}": v for k, v in metrics.items()})
+                is_best = self.selection.update(self.epoch, metrics)
+                record.update(val_selected=is_best, val_best_epoch=self.selection.best_epoch)
+                if self.selection.stopped:
+                    record["stopped_early"] = True
             self.history.append(record)
             self._write_logs()
             self.save()
+            if is_best:
+                self.save("best.pt")
         return self.history
 
 
@@ -325,6 +370,14 @@ def _unalias_grads(parameters: Iterable[nn.Parameter]) -> None:
                 p.grad = p.grad.clone()
             else:
                 seen.add(ptr)
+
+
+def _data_spec_defaults() -> dict[str, Any]:
+    from dataclasses import MISSING, fields
+
+    from pns_plugin.data.spec import DataSpec
+
+    return {f.name: f.default for f in fields(DataSpec) if f.default is not MISSING}
 
 
 def _model_label(spec: dict[str, Any]) -> str:
