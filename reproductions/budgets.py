@@ -6,7 +6,7 @@ import argparse
 from dataclasses import asdict, dataclass
 from typing import Any
 
-__all__ = ["Budget", "BUDGETS", "resolve_budget", "train_config"]
+__all__ = ["Budget", "BUDGETS", "SCHEDULES", "resolve_budget", "train_config"]
 
 
 @dataclass
@@ -60,15 +60,38 @@ def resolve_budget(args: argparse.Namespace, backbone: str, default: Budget) -> 
     return budget
 
 
-def train_config(backbone: str, budget: Budget, seed: int, device: str, progress: bool = False):
+#: ``train_config(schedule=...)`` values.
+SCHEDULES = ("published", "scaled")
+
+
+def train_config(backbone: str, budget: Budget, seed: int, device: str, progress: bool = False,
+                 threads: int | None = None, schedule: str = "published"):
     """The backbone's published preset (``TrainConfig.preset``) with the budget's epochs, steps and batch.
 
-    Exactly what ``pns train --backbone B --epochs E [--max-steps-per-epoch S] --batch-size N --seed s``
-    builds: the preset's schedule is kept as it is (LAformer's ×0.3 milestones stay at epochs 16, 32
-    and 48, so a 25-epoch budget decays once, as ``pns train --epochs 25`` does). Earlier versions
-    scaled the milestones to the budget, which made reproduction rows differ from ``pns train``.
-    """
-    from pns_plugin.engine.config import TrainConfig
+    Exactly what ``pns train --backbone B --epochs E [--max-steps-per-epoch S] --batch-size N --seed s
+    --threads T`` builds.
 
+    Args:
+        threads: the torch thread count the run computes with, stored in its config and so in its
+            ``pns train`` command (``--threads``): float rounding, and so a run's numbers, depend on
+            it. ``None``: this process's ``torch.get_num_threads()`` (``pns reproduce`` pins it from
+            its ``--threads``, default 1).
+        schedule: ``"published"`` keeps the preset's schedule as it is (LAformer's ×0.3 milestones
+            stay at epochs 16, 32 and 48, so a 25-epoch budget decays once and a 3-epoch one never);
+            ``"scaled"`` gives LAformer its milestones as fractions of the run
+            (``--milestones-frac 0.32 0.64 0.96``: the published epochs at 50 epochs, the same
+            fractions of any other budget). GATraj's cosine already spans the run either way.
+    """
+    import torch
+
+    from pns_plugin.core.errors import ConfigError
+    from pns_plugin.engine.config import LAFORMER_MILESTONES_FRAC, TrainConfig
+
+    if schedule not in SCHEDULES:
+        raise ConfigError(f"train_config: schedule must be one of {SCHEDULES}, got {schedule!r}")
+    extra = {}
+    if schedule == "scaled" and backbone == "laformer":
+        extra = {"milestones": (), "milestones_frac": LAFORMER_MILESTONES_FRAC}
     return TrainConfig.preset(backbone, epochs=budget.epochs, batch_size=budget.batch_size, seed=seed, device=device,
-                              max_steps_per_epoch=budget.max_steps_per_epoch, progress=progress)
+                              max_steps_per_epoch=budget.max_steps_per_epoch, progress=progress,
+                              threads=int(threads) if threads is not None else torch.get_num_threads(), **extra)

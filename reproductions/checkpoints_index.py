@@ -7,10 +7,12 @@ the exported file exactly as ``pns eval <ckpt> --split S`` does, and records
 ``{"name", "command", "commit", "dataset", "split", "metrics"}`` in ``INDEX.json``. ``command`` is the
 ``pns train`` command of the run (read from its ``reproduction.json`` when the run was made by a
 reproduction, else ``--command``), made portable by :func:`portable_command` (no ``--data-root``: the data
-comes from ``$PNS_DATA_ROOT``; ``--out runs/<name>``); ``commit`` is the commit the run was trained at
-(its ``reproduction.json``; the current tree's only for a run without one); ``metrics`` are the values
-``pns eval`` prints (4 decimals), so ``pns eval reproductions/checkpoints/<name>.pt`` on any machine with
-the data (``--data-root`` or ``$PNS_DATA_ROOT``) shows the same line.
+comes from ``$PNS_DATA_ROOT``; ``--out runs/<name>``; ``--threads N`` added when the command lacks it,
+N being the thread count the run trained with, :func:`run_threads`: float rounding depends on it);
+``commit`` is the commit the run was trained at (its ``reproduction.json``; the current tree's only for a
+run without one); ``metrics`` are the values ``pns eval`` prints (4 decimals), so ``pns eval
+reproductions/checkpoints/<name>.pt`` on any machine with the data (``--data-root`` or ``$PNS_DATA_ROOT``)
+shows the same line.
 """
 
 from __future__ import annotations
@@ -25,11 +27,12 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["CHECKPOINTS", "export_checkpoint", "absolute_paths", "portable_command", "eval_as_printed",
-           "parse_metrics", "index_entry", "update_index", "main"]
+           "parse_metrics", "run_threads", "index_entry", "update_index", "main"]
 
 CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
 #: Payload keys a shipped checkpoint keeps (``pns eval`` reads model, model_spec, data_spec and epoch).
-_KEEP = ("model", "model_spec", "data_spec", "train_config", "epoch", "step", "history", "world_size")
+_KEEP = ("model", "model_spec", "data_spec", "train_config", "epoch", "step", "history", "world_size", "environment",
+         "selection")
 
 
 def absolute_paths(value: Any, where: str = "") -> list[str]:
@@ -59,16 +62,22 @@ def export_checkpoint(src: str | Path, dst: str | Path) -> Path:
     return save_checkpoint(dst, shipped)
 
 
-def portable_command(command: str, name: str) -> str:
+def portable_command(command: str, name: str, threads: int | None = None) -> str:
     """``command`` without the machine it ran on: ``--data-root X`` dropped (the data comes from
-    ``$PNS_DATA_ROOT``) and ``--out X`` replaced by ``--out runs/<name>``.
+    ``$PNS_DATA_ROOT``) and ``--out X`` replaced by ``--out runs/<name>``; with ``threads``, a command
+    that has no ``--threads`` gets ``--threads <threads>`` before its ``--out``.
 
     >>> portable_command("pns train --data-root /data --epochs 2 --out /tmp/r", "a")
     'pns train --epochs 2 --out runs/a'
+    >>> portable_command("pns train --epochs 2 --out /tmp/r", "a", threads=1)
+    'pns train --epochs 2 --threads 1 --out runs/a'
     """
     import shlex
 
     words, out, i = shlex.split(command), [], 0
+    if threads is not None and not any(w == "--threads" or w.startswith("--threads=") for w in words):
+        at = next((j for j, w in enumerate(words) if w == "--out" or w.startswith("--out=")), len(words))
+        words = words[:at] + ["--threads", str(int(threads))] + words[at:]
     while i < len(words):
         word = words[i]
         flag, eq, value = word.partition("=")
@@ -131,21 +140,43 @@ def _reproduction(checkpoint: Path) -> dict[str, Any]:
     return json.loads(summary.read_text()) if summary.is_file() else {}
 
 
+def run_threads(payload: dict[str, Any], reproduction: dict[str, Any] | None = None) -> int | None:
+    """The torch thread count a checkpoint's run trained with: its ``TrainConfig.threads``, else the count
+    its trainer recorded (``environment.torch_threads``), else the count on its ``reproduction.json``
+    card; ``None`` when none of them says."""
+    threads = (payload.get("train_config") or {}).get("threads")
+    if threads is None:
+        threads = (payload.get("environment") or {}).get("torch_threads")
+    if threads is None and reproduction:
+        card = reproduction.get("card") or {}
+        threads = (card.get("environment") or {}).get("torch_threads", card.get("torch_threads"))
+    return None if threads is None else int(threads)
+
+
 def index_entry(name: str, checkpoint: str | Path, command: str, split: str = "test",
-                data_root: str | None = None, commit: str | None = None) -> dict[str, Any]:
+                data_root: str | None = None, commit: str | None = None,
+                threads: int | None = None) -> dict[str, Any]:
     """The ``INDEX.json`` entry of an (exported) checkpoint, its metrics from :func:`eval_as_printed`.
 
     ``commit`` is the commit the run was trained at (default: the current tree's); ``command`` is
-    stored through :func:`portable_command`.
+    stored through :func:`portable_command` with ``--threads`` (``threads``, default
+    :func:`run_threads` of the checkpoint). A command without ``--threads`` whose thread count is
+    unknown is refused: it would not say how to re-make the numbers.
     """
     from pns_reproductions.provenance import tree_state
 
     from pns_plugin.engine.checkpoint import load_checkpoint_file
 
-    data = load_checkpoint_file(checkpoint)["data_spec"]
+    payload = load_checkpoint_file(checkpoint)
+    data = payload["data_spec"]
+    threads = threads if threads is not None else run_threads(payload)
+    portable = portable_command(command, name, threads)
+    if "--threads" not in portable.split():
+        raise ValueError(f"{checkpoint}: its command has no --threads and the checkpoint does not record its thread "
+                         f"count; pass --threads (pns reproduce index) with the count it trained with")
     metrics, _ = eval_as_printed(checkpoint, split, data_root)
     dataset = data["dataset"] + (f"/{data['subset']}" if data.get("subset") and data["dataset"] == "eth_ucy" else "")
-    return {"name": name, "command": portable_command(command, name), "commit": commit or tree_state().commit,
+    return {"name": name, "command": portable, "commit": commit or tree_state().commit,
             "dataset": dataset, "split": split, "metrics": metrics}
 
 
@@ -168,6 +199,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="a run's last.pt to ship as <out>/NAME.pt (repeatable)")
     p.add_argument("--command", default=None, help="its pns train command (default: from the run's reproduction.json)")
     p.add_argument("--split", default="test")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads the run trained with, for a command without --threads (default: recorded in "
+                        "the checkpoint or its reproduction.json)")
     p.add_argument("--data-root", default=None)
     p.add_argument("--out", default=str(CHECKPOINTS), help=f"folder of the shipped files (default {CHECKPOINTS})")
     p.add_argument("--allow-dirty", action="store_true")
@@ -181,8 +215,11 @@ def main(argv: list[str] | None = None) -> int:
         if not command:
             raise SystemExit(f"pns reproduce index: no pns train command for {src} (pass --command)")
         commit = run.get("git_commit")
+        from pns_plugin.engine.checkpoint import load_checkpoint_file
+
+        threads = args.threads if args.threads is not None else run_threads(load_checkpoint_file(src), run)
         dst = export_checkpoint(src, Path(args.out) / f"{name}.pt")
-        entry = index_entry(name, dst, command, args.split, args.data_root, commit)
+        entry = index_entry(name, dst, command, args.split, args.data_root, commit, threads)
         print(f"{name}: {entry['metrics']}")
         print(f"index: {update_index(entry, args.out)}")
     return 0

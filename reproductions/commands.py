@@ -126,6 +126,10 @@ def train_command(data, spec, cfg, out: str | None = None) -> list[str]:
         argv += ["--map", "none" if data.map is None else str(data.map)]  # explicit: None is not the default
     if "--nuscenes-version" in options and getattr(data, "nuscenes_version", "v1.0-trainval") != "v1.0-trainval":
         argv += ["--nuscenes-version", data.nuscenes_version]
+    if getattr(data, "min_target_displacement", None) is not None:
+        argv += ["--min-target-displacement", _fmt(float(data.min_target_displacement))]
+    if getattr(data, "target_displacement_span", "future") != "future":
+        argv += ["--target-displacement-span", data.target_displacement_span]
     if data.num_workers:
         argv += ["--num-workers", str(data.num_workers)]
     for name, value in spec.kwargs.items():
@@ -155,8 +159,31 @@ def train_command(data, spec, cfg, out: str | None = None) -> list[str]:
     argv += ["--epochs", str(cfg.epochs), "--lr", _fmt(cfg.lr), "--eta-min", _fmt(cfg.eta_min),
              "--scheduler", cfg.scheduler, "--weight-decay", _fmt(cfg.weight_decay), "--seed", str(cfg.seed),
              "--device", cfg.device]
+    from pns_plugin.engine.config import TrainConfig
+
+    preset = TrainConfig.preset(spec.backbone) if spec.backbone in ("gatraj", "laformer") else TrainConfig()
     if cfg.clip is not None:
         argv += ["--clip", _fmt(cfg.clip)]
+    elif preset.clip is not None:
+        argv += ["--clip", "0"]  # off
+    if cfg.milestones_frac:
+        argv += ["--milestones-frac", *[_fmt(float(f)) for f in cfg.milestones_frac]]
+    elif cfg.milestones and tuple(cfg.milestones) != tuple(preset.milestones):
+        argv += ["--milestones", *[str(m) for m in cfg.milestones]]
+    if cfg.gamma != preset.gamma:
+        argv += ["--gamma", _fmt(cfg.gamma)]
+    if cfg.warmup_frac:
+        argv += ["--warmup-frac", _fmt(cfg.warmup_frac)]
+    if cfg.schedule_unit != "epoch":
+        argv += ["--schedule-unit", cfg.schedule_unit]
+    if cfg.val_every:
+        argv += ["--val-every", str(cfg.val_every)]
+    if cfg.select_metric is not None:
+        argv += ["--select-metric", cfg.select_metric]
+    if cfg.patience:
+        argv += ["--patience", str(cfg.patience)]
+    if cfg.min_delta:
+        argv += ["--min-delta", _fmt(cfg.min_delta)]
     if cfg.max_steps_per_epoch is not None:
         argv += ["--max-steps-per-epoch", str(cfg.max_steps_per_epoch)]
     if cfg.eval_every:

@@ -10,8 +10,11 @@ the results file (or at ``--out``):
   {key: [[epoch, value], ...]}}}}``, and for each row the last-epoch change of each key over the
   last three epochs (``"tail_change"``: ``(v[-1] − v[-4]) / |v[-4]|``), a plain plateau indicator.
 
-These are *training* curves: the reproductions evaluate once, at the end, so no validation curve exists
-for them (``pns train --eval-every N`` gives one for a single run).
+When a run's history has a validation curve (``pns train --val-every N``: ``val_<metric>`` per
+validated epoch), the panel of its selection metric (``val_minADE_<largest K>``) is drawn beside the
+training panels, each seed's selected (lowest) epoch marked with a star; the JSON lists it under
+``"val_keys"`` and the rows' curves carry it like any other key. Runs without validation (the
+reproductions so far evaluate once, at the end) have training panels only.
 """
 
 from __future__ import annotations
@@ -25,6 +28,13 @@ from typing import Any
 __all__ = ["collect_curves", "write_curves", "main"]
 
 DEFAULT_KEYS = ("loss", "reg")
+
+
+def validation_key(history: list[dict[str, Any]]) -> str | None:
+    """``val_minADE_<largest K>`` when ``history`` has a validation curve, else ``None``."""
+    ks = {int(k.rsplit("_", 1)[1]) for h in history for k in h
+          if k.startswith("val_minADE_") and k.rsplit("_", 1)[1].isdigit()}
+    return f"val_minADE_{max(ks)}" if ks else None
 
 
 def _runs_of(results: dict[str, Any], path: Path) -> list[tuple[str, int, str]]:
@@ -51,6 +61,7 @@ def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_
     except (OSError, ValueError) as exc:
         raise ValueError(f"{results_path}: not a readable results file ({exc})") from exc
     rows: dict[str, dict[str, dict[str, list]]] = {}
+    val_keys: list[str] = []
     for row, seed, run_id in _runs_of(results, results_path):
         summary = Path(work_dir) / "runs" / run_id / "reproduction.json"
         if not summary.is_file():
@@ -59,9 +70,12 @@ def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_
         history = json.loads(summary.read_text()).get("history") or []
         if not history:
             raise ValueError(f"{summary}: field 'history' is empty (expected one entry per epoch)")
+        val_key = validation_key(history)
+        if val_key is not None and val_key not in val_keys:
+            val_keys.append(val_key)
         rows.setdefault(row, {})[str(seed)] = {
             key: [[int(h.get("epoch", n + 1)), float(h[key])] for n, h in enumerate(history) if h.get(key) is not None]
-            for key in keys}
+            for key in (*keys, *([val_key] if val_key else []))}
     tail: dict[str, dict[str, float | None]] = {}
     for row, seeds in rows.items():
         tail[row] = {}
@@ -72,7 +86,8 @@ def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_
     from pns_reproductions.provenance import results_stamp
 
     commit = results_stamp(results).get("commit")
-    return {"source": results_path.name, "commit": commit, "keys": list(keys), "rows": rows, "tail_change": tail}
+    return {"source": results_path.name, "commit": commit, "keys": list(keys), "val_keys": val_keys, "rows": rows,
+            "tail_change": tail}
 
 
 def write_curves(results_path: str | Path, work_dir: str | Path, out: str | Path | None = None,
@@ -84,22 +99,28 @@ def write_curves(results_path: str | Path, work_dir: str | Path, out: str | Path
     data = collect_curves(results_path, work_dir, keys)
     results_path = Path(results_path)
     png = Path(out) if out else results_path.with_name(f"{results_path.stem}_curves.png")
-    fig, axes = new_figure(ncols=len(keys), size=(5.5 * len(keys), 4.2))
-    axes = list(axes) if len(keys) > 1 else [axes]
+    panels = [*keys, *data["val_keys"]]
+    fig, axes = new_figure(ncols=len(panels), size=(5.5 * len(panels), 4.2))
+    axes = list(axes) if len(panels) > 1 else [axes]
     colours = [f"C{i}" for i in range(10)]
-    for ax, key in zip(axes, keys):
+    for ax, key in zip(axes, panels):
+        validation = key in data["val_keys"]
         for i, (row, seeds) in enumerate(data["rows"].items()):
             for j, (_seed, curves) in enumerate(sorted(seeds.items())):
-                xs = [e for e, _ in curves[key]]
-                ys = [v for _, v in curves[key]]
+                points = curves.get(key) or []
+                xs = [e for e, _ in points]
+                ys = [v for _, v in points]
                 ax.plot(xs, ys, color=colours[i % 10], lw=1.3, alpha=0.85, marker="o", ms=2.5,
                         label=row if j == 0 else None)
+                if validation and points:
+                    best = min(points, key=lambda p: p[1])
+                    ax.plot([best[0]], [best[1]], marker="*", ms=10, color=colours[i % 10])
         ax.set_xlabel("epoch")
-        ax.set_ylabel(f"training {key}")
+        ax.set_ylabel(f"validation {key[len('val_'):]} (star: selected epoch)" if validation else f"training {key}")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
-    fig.suptitle(f"{data['source']}: training curves (one line per seed; commit {str(data['commit'])[:12]})",
-                 fontsize=10)
+    kind = "training and validation curves" if data["val_keys"] else "training curves"
+    fig.suptitle(f"{data['source']}: {kind} (one line per seed; commit {str(data['commit'])[:12]})", fontsize=10)
     save_figure(fig, png)
     js = png.with_suffix(".json")
     atomic_write_text(js, json.dumps(data, indent=2) + "\n")

@@ -257,8 +257,12 @@ def base_setup(args: argparse.Namespace, budget: Budget | None, **extra: Any) ->
     device = str(resolve_device(args.device))
     stamp = provenance_stamp(args)
     commit = stamp["commit"] + ("" if stamp["tree_clean"] else "+dirty")
+    from pns_plugin.engine.environment import run_environment
+
+    env = run_environment(device)  # float rounding depends on the threads, the torch build and the CPU
     card: dict[str, Any] = {"device": device, "git_commit": commit, "seeds": list(args.seeds),
-                            "torch_threads": torch.get_num_threads()}
+                            "torch_threads": torch.get_num_threads(), "torch_version": env["torch_version"],
+                            "torch_build": env["torch_build"], "cpu": env["cpu"]}
     if budget is not None:
         card["budget"] = budget.describe()
     tree = "clean" if stamp["tree_clean"] else (

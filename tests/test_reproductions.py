@@ -272,12 +272,68 @@ def test_portable_command_drops_the_machine():
         "pns train --epochs 2 --out runs/x --seed 0"
     assert portable_command("pns train --data-root=/d --out=/r", "x") == "pns train --out runs/x"
     assert portable_command("pns train --epochs 2", "x") == "pns train --epochs 2"
+    # a command without --threads gets the run's thread count (before --out); one with it keeps its own
+    assert portable_command("pns train --epochs 2 --out /r", "x", threads=2) == \
+        "pns train --epochs 2 --threads 2 --out runs/x"
+    assert portable_command("pns train --threads 1 --epochs 2", "x", threads=2) == "pns train --threads 1 --epochs 2"
+
+
+def test_index_commands_record_the_threads_a_run_trained_with():
+    from pns_reproductions.checkpoints_index import run_threads
+
+    assert run_threads({"train_config": {"threads": 3}, "environment": {"torch_threads": 1}}) == 3
+    assert run_threads({"train_config": {"threads": None}, "environment": {"torch_threads": 1}}) == 1
+    assert run_threads({"train_config": {}}, {"card": {"environment": {"torch_threads": 4}}}) == 4
+    assert run_threads({"train_config": {}}, {"card": {"torch_threads": 2}}) == 2
+    assert run_threads({"train_config": {}}) is None
+
+
+def test_reproduction_configs_carry_their_threads_and_the_scaled_schedule():
+    import torch
+    from pns_reproductions.budgets import BUDGETS, Budget, train_config
+    from pns_reproductions.commands import build_specs, equivalence
+
+    from pns_plugin.engine.schedules import milestone_positions
+
+    cfg = train_config("laformer", BUDGETS[("laformer", "smoke")], 0, "cpu")
+    assert cfg.threads == torch.get_num_threads() and cfg.milestones == (16, 32, 48)
+    assert train_config("gatraj", BUDGETS[("gatraj", "smoke")], 0, "cpu", threads=2).threads == 2
+    scaled = train_config("laformer", Budget("default", 50, None, 16), 0, "cpu", schedule="scaled")
+    assert milestone_positions(scaled, 50) == (16, 32, 48) and milestone_positions(scaled, 25) == (8, 16, 24)
+    data, spec, _ = build_specs(["--backbone", "laformer", "--dataset", "argoverse1", "--rate-hz", "2",
+                                 "--batch-size", "16"])
+    info = equivalence(data, spec, scaled, "runs/x")
+    assert info["pns_train_equivalent"], info["differences"]
+    words = info["pns_train_command"].split()
+    assert words[words.index("--threads") + 1] == str(torch.get_num_threads())
+    assert words[words.index("--milestones-frac") + 1: words.index("--milestones-frac") + 4] == ["0.32", "0.64", "0.96"]
+
+
+def test_recipe_flags_round_trip_through_the_generated_command():
+    from pns_reproductions.commands import build_specs, equivalence
+
+    cases = [
+        ["--backbone", "laformer", "--dataset", "argoverse1", "--rate-hz", "2", "--targets", "all",
+         "--min-target-displacement", "2.0", "--target-displacement-span", "window", "--scheduler", "cosine",
+         "--eta-min", "1e-05", "--weight-decay", "0.0001", "--schedule-unit", "step", "--warmup-frac", "0.05",
+         "--val-every", "2", "--select-metric", "minFDE_10", "--patience", "4", "--min-delta", "0.01",
+         "--threads", "1"],
+        ["--backbone", "laformer", "--dataset", "argoverse1", "--milestones", "5", "9", "--gamma", "0.5"],
+        ["--backbone", "gatraj", "--dataset", "eth_ucy", "--clip", "0", "--scheduler", "multistep",
+         "--milestones-frac", "0.5", "0.75"],
+    ]
+    for argv in cases:
+        data, spec, cfg = build_specs(argv)
+        info = equivalence(data, spec, cfg, "runs/x")
+        assert info["pns_train_equivalent"], (argv, info["differences"])
+    assert cfg.clip is None and "--clip 0" in info["pns_train_command"]
 
 
 @needs_data
 def test_pns_eval_reproduces_the_index_of_a_shipped_checkpoint(tmp_path):
     """A tiny checkpoint made here, exported for shipping: no absolute path inside, and ``pns eval`` in a fresh
     process (data from ``$PNS_DATA_ROOT``) prints exactly the metrics INDEX.json records."""
+    import torch
     from pns_reproductions.checkpoints_index import absolute_paths, export_checkpoint, index_entry, update_index
 
     from pns_plugin.apps.cli import main as pns
@@ -301,7 +357,8 @@ def test_pns_eval_reproduces_the_index_of_a_shipped_checkpoint(tmp_path):
                                                                                "split", "metrics"}
     assert index[0]["dataset"] == "eth_ucy/hotel" and index[0]["metrics"]["minADE_20"] > 0
     assert DATA_ROOT not in index[0]["command"] and str(tmp_path) not in index[0]["command"]
-    assert index[0]["command"].endswith("--no-progress --out runs/hotel_tiny")
+    # the command had no --threads: the index adds the count the run trained with (conftest: one)
+    assert index[0]["command"].endswith(f"--no-progress --threads {torch.get_num_threads()} --out runs/hotel_tiny")
     env = {**os.environ, "PNS_DATA_ROOT": DATA_ROOT}
     proc = subprocess.run([sys.executable, "-m", "pns_plugin", "eval", "hotel_tiny.pt", "--device", "cpu"],
                           cwd=shipped.parent, env=env, capture_output=True, text=True, timeout=300)
@@ -367,6 +424,22 @@ def test_curves_plot_every_seed_of_every_measured_row(tmp_path):
     assert main([str(path), "--work-dir", str(tmp_path / "work")]) == 0
     assert (tmp_path / "table5_curves.png").stat().st_size > 1000
     assert json.loads((tmp_path / "table5_curves.json").read_text()) == data
+
+
+def test_curves_show_the_validation_curve_beside_the_training_curve(tmp_path):
+    from pns_reproductions.curves import collect_curves, write_curves
+
+    def hist(*vals):
+        return [{"epoch": i + 1, "loss": 3.0 - i, "reg": 1.0, **({} if v is None else
+                 {"val_minADE_10": v, "val_minADE_5": v + 1, "val_minADE_1": v + 2})} for i, v in enumerate(vals)]
+
+    path = _fake_results(tmp_path, {"val": {0: hist(None, 2.0, None, 1.5)}, "no val": {0: hist(None, None)}})
+    data = collect_curves(path, tmp_path / "work")
+    assert data["val_keys"] == ["val_minADE_10"]
+    assert data["rows"]["val"]["0"]["val_minADE_10"] == [[2, 2.0], [4, 1.5]]
+    assert "val_minADE_10" not in data["rows"]["no val"]["0"]
+    png, _ = write_curves(path, tmp_path / "work")
+    assert png.stat().st_size > 1000
 
 
 def test_curves_name_the_missing_run(tmp_path, capsys):
