@@ -78,7 +78,7 @@ def evaluate(
     result = acc.compute()
     result["num_agents"] = acc.sums.get("num_agents", 0)
     if moving_threshold is not None and "num_moving" in acc.sums:
-        result["num_moving"] = acc.sums["num_moving"]
+        result["num_moving"] = int(acc.sums["num_moving"])
     model.train(was_training)
     return result
 
