@@ -82,7 +82,7 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--clip", type=float, default=None, help="gradient-norm clip (0: off; default: the preset's)")
     g.add_argument("--weight-decay", type=float, default=0.0)
     g.add_argument("--scheduler", default=None, choices=["cosine", "multistep", "none"],
-                   help="cosine (to --eta-min over the run), multistep (x--gamma at milestones) or none")
+                   help="cosine (to --eta-min over the run), multistep (times --gamma at each milestone) or none")
     g.add_argument("--milestones", type=int, nargs="+", default=None, metavar="EPOCH",
                    help="multistep milestones in epochs (LAformer preset: 16 32 48)")
     g.add_argument("--milestones-frac", type=float, nargs="+", default=None, metavar="FRACTION",
