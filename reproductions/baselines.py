@@ -21,6 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pns_reproductions.effects import _result_files, effect_key, lookup
+
 __all__ = ["effect_data", "evaluation_id", "build_baselines", "main", "BASELINES_FILE", "lookup"]
 
 BASELINES_FILE = "baselines.json"
@@ -91,7 +93,6 @@ def _demo_effects(data: dict) -> list[tuple[dict, list[tuple[Any, str, str, tupl
 def effect_data(results: str | Path) -> list[tuple[str, dict, list]]:
     """``(file name, effect entry, [(DataSpec, split, rule, ks) per seed run of its baseline arm])`` for every
     effect entry of the results files in ``results``."""
-    from pns_reproductions.effects import _result_files
 
     found = []
     for path in _result_files(Path(results)):
@@ -99,10 +100,6 @@ def effect_data(results: str | Path) -> list[tuple[str, dict, list]]:
         pairs = _demo_effects(data) if data.get("table") == "demo" else _table_effects(data)
         found += [(path.name, entry, specs) for entry, specs in pairs]
     return found
-
-
-def _effect_key(entry: dict) -> list:
-    return [entry["table"], entry["comparison"], entry["split"], entry["metric"], entry.get("pns_form")]
 
 
 def build_baselines(results: str | Path, progress: bool = True) -> dict[str, Any]:
@@ -121,7 +118,7 @@ def build_baselines(results: str | Path, progress: bool = True) -> dict[str, Any
             slot = wanted.setdefault(key, {"spec": spec, "split": split, "rule": rule, "ks": set()})
             slot["ks"] |= set(ks) | {1}
             ids.append(key)
-        effects.append({"file": name, "effect": _effect_key(entry), "evaluations": ids})
+        effects.append({"file": name, "effect": effect_key(entry), "evaluations": ids})
     evaluations = {}
     for key, slot in sorted(wanted.items()):
         ks = tuple(sorted(slot["ks"], reverse=True))
@@ -148,19 +145,10 @@ def build_baselines(results: str | Path, progress: bool = True) -> dict[str, Any
     }
 
 
-def lookup(baselines: dict[str, Any], entry: dict[str, Any]) -> list[dict[str, Any]]:
-    """The evaluations (one per seed run, or one shared) of an effect entry; ``[]`` when ``baselines`` has none."""
-    key = _effect_key(entry)
-    for item in baselines.get("effects", []):
-        if item["effect"] == key:
-            return [baselines["evaluations"][i] for i in item["evaluations"] if i in baselines["evaluations"]]
-    return []
-
-
 def main(argv: list[str] | None = None) -> int:
     """``pns reproduce baselines [--out DIR] [--allow-dirty]``: write ``DIR/baselines.json`` (default: the
     committed results folder) from the data at ``PNS_DATA_ROOT``."""
-    from pns_reproductions.common import DEFAULT_RESULTS
+    from pns_reproductions.flags import DEFAULT_RESULTS
     from pns_reproductions.provenance import tree_state
 
     from pns_plugin.utils.atomic import atomic_write_text

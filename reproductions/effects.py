@@ -316,10 +316,8 @@ def _expected_of(entry: dict[str, Any]) -> str | None:
     """The stated hypothesis of an entry without a paper number (entries written before v2 lack the key)."""
     if entry.get("expected") is not None or entry.get("paper_relative_change") is not None:
         return entry.get("expected")
-    if entry.get("table") == "demo":
-        from pns_reproductions.demo_effects import COMPARISONS
-
-        return {c[0]: c[3] for c in COMPARISONS}.get(entry["comparison"])
+    if entry.get("table") == "demo":  # demo_effects.COMPARISONS: λ = 0 should raise the error, every other row lower it
+        return "increase" if "λ = 0" in entry["comparison"] else "decrease"
     return None
 
 
@@ -391,6 +389,21 @@ class Effect:
 
 
 # --------------------------------------------------------------------------------------- effects.json
+def effect_key(entry: dict[str, Any]) -> list:
+    """``[table, comparison, split, metric, pns_form]``: how ``baselines.json`` names an effect."""
+    return [entry["table"], entry["comparison"], entry["split"], entry["metric"], entry.get("pns_form")]
+
+
+def lookup(baselines: dict[str, Any], entry: dict[str, Any]) -> list[dict[str, Any]]:
+    """The evaluations (one per seed run, or one shared) of an effect entry in a ``baselines.json`` payload;
+    ``[]`` when it has none."""
+    key = effect_key(entry)
+    for item in baselines.get("effects", []):
+        if item["effect"] == key:
+            return [baselines["evaluations"][i] for i in item["evaluations"] if i in baselines["evaluations"]]
+    return []
+
+
 def _result_files(results: Path) -> list[Path]:
     files = sorted((p for p in results.glob("table*.json") if not p.name.endswith("_curves.json")),  # curves: data
                    key=lambda p: (len(p.name), p.name))
@@ -453,8 +466,6 @@ def _load_baselines(results: Path) -> dict[str, Any]:
 def _best_trivial(baselines: dict[str, Any], entry: dict[str, Any]) -> dict[str, Any] | None:
     """``{"name", "value"}`` of the best trivial baseline of an entry's metric (mean over its seeds' evaluations
     where each seed has its own data, as the generated world); ``None`` when ``baselines`` has none."""
-    from pns_reproductions.baselines import lookup
-
     metric = entry["metric"].rsplit(":", 1)[-1]  # Table 1 names its metrics "hotel:minADE_20"
     found = [ev["best"][metric] for ev in lookup(baselines, entry) if metric in ev.get("best", {})]
     if not found:

@@ -230,3 +230,53 @@ def test_a_decoder_without_per_step_input_gets_the_documented_fallback():
         assert torch.equal(seen["h"], out.fused)
     finally:
         pns_plugin.unregister(name="tiny_paper_fallback")
+
+
+# ------------------------------------------------------------------------------------------ can PnS be used at all?
+@pytest.fixture(scope="module")
+def tiny_trained_paper_form(tmp_path_factory):
+    """The paper form trained briefly on a tiny predecessor world (96 scenes, 12 epochs of 12 batches, D = 16)."""
+    from dataclasses import replace
+
+    from pns_plugin.apps.demo import DemoConfig, ablation_specs
+    from pns_plugin.apps.plot_sample import load_model
+    from pns_plugin.data.registry import build_loader
+    from pns_plugin.engine.run import run_training
+
+    cfg = DemoConfig(out=str(tmp_path_factory.mktemp("tiny")), progress=False, threads=1, seed=0, scenes=96,
+                     test_scenes=19, epochs=12, hidden_dim=16, batch_size=8)
+    data, train, specs, _ = ablation_specs(cfg)
+    res = run_training(data, specs["GATraj+PnS (paper form)"], replace(train, progress=False, device="cpu"),
+                       cfg.out, ks=(20, 1))
+    model, _, _ = load_model(res["checkpoint"])
+    return model, build_loader(data, "test", train=False)
+
+
+def test_the_trained_decoder_reads_x_k_and_the_tracer_beats_chance(tiny_trained_paper_form):
+    """Measured at this budget: shuffling X^K across successors moves minFDE_20 by 0.4 % and the most probable
+    mode's endpoint by 7.5 cm on average; the tracer's top-1 accuracy is 0.74 against a chance level of 0.17. The
+    thresholds (0.1 %, 1 cm, twice chance) leave room for float rounding across machines."""
+    from pns_plugin.apps.interventions import INTERVENTION_ROWS, run_interventions
+
+    model, loader = tiny_trained_paper_form
+    rows = {r["intervention"]: r["metrics"] for r in run_interventions(model, loader, (20, 1))}
+    assert [label for label, _ in INTERVENTION_ROWS][0] == "as trained" and set(rows) == {None, "shuffle", "mean",
+                                                                                         "oracle"}
+    base, shuffled = rows[None]["minFDE_20"], rows["shuffle"]["minFDE_20"]
+    assert abs(shuffled - base) / base > 1e-3
+    batch = next(iter(loader))
+    with torch.no_grad():
+        plain = model(batch)
+        model.pns.intervention = "shuffle"
+        moved = model(batch)
+        model.pns.intervention = None
+    best = plain["pi"].argmax(-1)
+    rows_ = torch.arange(best.shape[0])
+    shift = (plain["loc"][rows_, best, -1] - moved["loc"][rows_, best, -1]).norm(dim=-1).mean()
+    assert shift > 0.01
+    model(batch)  # labels and the candidate counts of this batch
+    trace = pns_plugin.pns_output(model)
+    degree = torch.bincount(trace.edges.successor_index, minlength=trace.edges.num_successors).float()
+    labelled = trace.labels >= 0
+    chance = (1.0 / degree.clamp(min=1))[:, None].expand_as(trace.labels)[labelled].mean()
+    assert rows[None]["pns_top1_acc"] > 2 * float(chance)

@@ -532,11 +532,21 @@ def ablation_specs(cfg: DemoConfig) -> tuple[Any, Any, dict[str, Any], dict[str,
 
 
 def _train_ablation_one(name: str, data, spec, train, out: str) -> dict[str, Any]:
-    """One ablation run (a worker process registers the fair control's backbone name first)."""
+    """One ablation run (a worker process registers the fair control's backbone name first); a run with PnS
+    also gets its intervention rows on the test split (:func:`pns_plugin.apps.interventions.run_interventions`:
+    does the trained decoder read ``X^K``?)."""
     _register_control()
     res = _train_one(name, data, spec, train, out)
     res.pop("spec", None)
     res["model_spec"] = spec.to_dict()
+    if spec.pns is not None:
+        from pns_plugin.apps.interventions import run_interventions
+        from pns_plugin.apps.plot_sample import load_model
+        from pns_plugin.data.registry import build_loader
+
+        model, _, _ = load_model(res["checkpoint"])
+        rows = run_interventions(model, build_loader(data, "test", train=False), (20, 1), "cpu")
+        res["interventions"] = {r["row"]: r["metrics"] for r in rows}
     return res
 
 
@@ -574,6 +584,8 @@ def run_ablation(cfg: DemoConfig, seeds: Sequence[int] = (0, 1, 2), workers: int
     for (seed, name), res in zip((k for k, _ in keyed), results):
         rows[name]["per_seed"][str(seed)] = res["eval"]
         rows[name]["wall_time_s"][str(seed)] = res["wall_time_s"]
+        if "interventions" in res:
+            rows[name].setdefault("interventions", {})[str(seed)] = res["interventions"]
     for name, reason in missing.items():
         rows[name] = {"status": reason}
     summary = {
@@ -611,6 +623,17 @@ def _print_ablation(summary: dict[str, Any], keys: Sequence[str] = ("minADE_20",
         change = [100 * (row["per_seed"][s]["minFDE_20"] - base[s]["minFDE_20"]) / base[s]["minFDE_20"]
                   for s in row["per_seed"] if s in base]
         print(f"| {name} | " + " | ".join(cells) + " | " + ", ".join(f"{c:+.1f} %" for c in change) + " |")
+    with_rows = {name: row["interventions"] for name, row in rows.items() if row.get("interventions")}
+    if with_rows:
+        from pns_plugin.apps.interventions import INTERVENTION_ROWS
+
+        print("\nDoes the decoder read X^K? minFDE_20 (mean over seeds) when X^K is changed at test time:")
+        print("| configuration | " + " | ".join(label for label, _ in INTERVENTION_ROWS) + " |")
+        print("|---|" + "---|" * len(INTERVENTION_ROWS))
+        for name, per_seed in with_rows.items():
+            cells = [statistics.fmean(seed_rows[label]["minFDE_20"] for seed_rows in per_seed.values())
+                     for label, _ in INTERVENTION_ROWS]
+            print(f"| {name} | " + " | ".join(f"{c:.4f}" for c in cells) + " |")
     b = summary["budget"]
     print(f"\n{len(summary['seeds'])} seeds, {b['epochs']} epochs, D = {b['hidden_dim']}, λ = {b['loss_weight']}; "
           f"wall time {b['total_wall_time_s']:.0f} s")

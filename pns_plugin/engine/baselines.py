@@ -191,10 +191,12 @@ def _candidate_errors(loader: Iterable, grid: Tensor, progress: bool) -> tuple[n
     (one scene per target for vehicle batches)."""
     from tqdm.auto import tqdm
 
+    from pns_plugin.utils.progress import bar_disabled
+
     ades, fdes, scenes = [], [], []
     offset = 0
     model = ConstantVelocityModes(grid, "candidates")
-    for batch in tqdm(loader, desc="fit multi-modal CV", disable=not progress, leave=False):
+    for batch in tqdm(loader, desc="fit multi-modal CV", disable=bar_disabled(progress), leave=False):
         out = model(batch)
         loc, target, mask = out["loc"], out["target"], out["target_mask"]
         n, c, t_f, _ = loc.shape

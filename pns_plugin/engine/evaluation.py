@@ -44,12 +44,14 @@ def evaluate(
     """
     from tqdm.auto import tqdm
 
+    from pns_plugin.utils.progress import bar_disabled
+
     device = torch.device(device)
     was_training = model.training
     model.eval()
     inner = unwrap(model)
     acc = MetricAccumulator()
-    for batch in tqdm(loader, desc="eval", disable=not progress, leave=False):
+    for batch in tqdm(loader, desc="eval", disable=bar_disabled(progress), leave=False):
         batch = batch.to(device)
         # The unwrapped module: a DDP forward would sync buffers, a collective that deadlocks when the
         # ranks' evaluation shards have different numbers of batches.

@@ -45,6 +45,7 @@ from pns_plugin.engine.runtime import resolve_device, seed_everything, step_seed
 from pns_plugin.engine.schedules import RunSchedule, uses_run_schedule
 from pns_plugin.engine.selection import ValidationSelection
 from pns_plugin.utils.atomic import atomic_write_bytes
+from pns_plugin.utils.progress import bar_disabled, on_terminal
 
 __all__ = ["Trainer", "compile_training_forward"]
 
@@ -284,7 +285,7 @@ class Trainer:
             skip = self.step_in_epoch
             limit = agreed_num_batches(train_loader, cfg.max_steps_per_epoch)
             bar = tqdm(total=limit, desc=f"epoch {self.epoch + 1}/{cfg.epochs}",
-                       disable=not (cfg.progress and self.is_main), leave=False)
+                       disable=bar_disabled(cfg.progress and self.is_main), leave=False)
             t_data = time.perf_counter()
             for i, batch in enumerate(train_loader):
                 if limit is not None and i >= limit:
@@ -336,11 +337,34 @@ class Trainer:
                 if self.selection.stopped:
                     record["stopped_early"] = True
             self.history.append(record)
+            if cfg.progress and self.is_main and not on_terminal():
+                print(epoch_line(record, cfg.epochs), flush=True)  # a log gets a line per epoch, not bar redraws
             self._write_logs()
             self.save()
             if is_best:
                 self.save("best.pt")
         return self.history
+
+
+def epoch_line(record: dict[str, Any], epochs: int) -> str:
+    """One epoch of the history as a log line: ``epoch 3/20  loss 3.381  reg 0.552 ...  lr 2.84e-03  15.1 s``
+    (validation and evaluation metrics at the largest K, when the epoch has them)."""
+    parts = [f"epoch {record['epoch']}/{epochs}"]
+    for key in ("loss", "reg", "cls", "pns_loss", "lane_loss"):
+        if key in record:
+            parts.append(f"{key} {record[key]:.4g}")
+    for prefix in ("val_", "eval_"):
+        shown = [k for k in record if k.startswith(prefix + "minADE_") or k.startswith(prefix + "minFDE_")]
+        ks = sorted({int(k.rsplit("_", 1)[1]) for k in shown if k.rsplit("_", 1)[1].isdigit()})
+        if ks:
+            k = ks[-1]
+            parts.append(f"{prefix}minADE_{k} {record[f'{prefix}minADE_{k}']:.4f} "
+                         f"{prefix}minFDE_{k} {record[f'{prefix}minFDE_{k}']:.4f}")
+    parts.append(f"lr {record['lr']:.3g}")
+    parts.append(f"{record.get('epoch_time_s', 0.0):.1f} s")
+    if record.get("val_selected"):
+        parts.append("(best so far)")
+    return "  ".join(parts)
 
 
 def compile_training_forward(net: nn.Module) -> nn.Module:

@@ -114,6 +114,7 @@ from pns_plugin.data.vehicle.sample import (
     UnusableSampleError,
     VehicleSample,
 )
+from pns_plugin.utils.progress import bar_disabled
 
 __all__ = [
     "DATASET_DIR",
@@ -623,7 +624,7 @@ def load_argoverse2(
     rep = report if report is not None else LoadReport()
     rep.dataset, rep.split, rep.num_inputs = "argoverse2", rep.split or "all", len(dirs)
     samples = []
-    for d in tqdm(dirs, desc="argoverse2", disable=not progress):
+    for d in tqdm(dirs, desc="argoverse2", disable=bar_disabled(progress)):
         try:
             samples.append(load_argoverse2_scenario(d, **kwargs))
         except DataError as exc:
@@ -918,7 +919,7 @@ def load_argoverse2_split(
         if cached is not None:
             return cached
     samples: list[VehicleSample] = []
-    for d in tqdm(dirs, desc=f"argoverse2/{split} ({targets})", disable=not progress):
+    for d in tqdm(dirs, desc=f"argoverse2/{split} ({targets})", disable=bar_disabled(progress)):
         with report.guard(strict):
             samples += scenario_samples(
                 d, targets, report, with_map=with_map, rate_hz=rate_hz, extent=extent, lane_types=lane_types,

@@ -101,6 +101,7 @@ from pns_plugin.data.vehicle.sample import (
     UnusableSampleError,
     VehicleSample,
 )
+from pns_plugin.utils.progress import bar_disabled
 
 __all__ = [
     "DATASET_DIR",
@@ -599,7 +600,7 @@ def load_av2_sensor(
         if cached is not None:
             return cached
     samples: list[VehicleSample] = []
-    bar = tqdm(total=0, desc=f"av2_sensor/{split} ({len(dirs)} logs)", unit="window", disable=not progress)
+    bar = tqdm(total=0, desc=f"av2_sensor/{split} ({len(dirs)} logs)", unit="window", disable=bar_disabled(progress))
     for d in dirs:
         with report.guard(strict):
             log = read_sensor_log(d, add_ego=add_ego)

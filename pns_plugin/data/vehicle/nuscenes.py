@@ -64,6 +64,7 @@ from pns_plugin.data.vehicle.build import build_sample
 from pns_plugin.data.vehicle.lanes import lane_turn_direction
 from pns_plugin.data.vehicle.report import LoadReport
 from pns_plugin.data.vehicle.sample import DEFAULT_EXTENT, LANE_ATTRS, MAX_ABS_COORDINATE, Extent, VehicleSample
+from pns_plugin.utils.progress import bar_disabled
 
 __all__ = [
     "SPLITS",
@@ -409,7 +410,7 @@ def load_nuscenes(
     builder = NuScenesSampleBuilder(nusc, lanes, extent=extent, points_per_segment=points_per_segment)
     report = LoadReport(dataset="nuscenes", split=split, num_inputs=len(tokens))
     samples: list[VehicleSample] = []
-    for token in tqdm(tokens, desc=f"nuscenes/{split}", disable=not progress):
+    for token in tqdm(tokens, desc=f"nuscenes/{split}", disable=bar_disabled(progress)):
         instance, _, sample_token = token.partition("_")
         with report.guard(strict, fatal=(DataRootError, MapFileError)):  # map files: a setup problem
             sample, dropped = builder.build(instance, sample_token)

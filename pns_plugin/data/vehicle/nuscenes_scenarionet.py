@@ -105,6 +105,7 @@ from pns_plugin.data.vehicle.sample import (
     Extent,
     VehicleSample,
 )
+from pns_plugin.utils.progress import bar_disabled
 
 __all__ = [
     "DATASET_DIR",
@@ -466,7 +467,7 @@ def load_nuscenes_scenarionet(
     report = LoadReport(dataset="nuscenes_scenarionet", split=split)
     scenes: dict[str, ScenarioNetScene] = {}
     n_bad = 0
-    for p in tqdm(files, desc=f"nuscenes_scenarionet/{split} read", disable=not progress, leave=False):
+    for p in tqdm(files, desc=f"nuscenes_scenarionet/{split} read", disable=bar_disabled(progress), leave=False):
         scene = None
         # a pickle that tries to run code stops the load: it is never a quiet skip
         with report.guard(strict, fatal=(UnsafePickleError,)):
@@ -492,7 +493,7 @@ def load_nuscenes_scenarionet(
         raise EmptySplitError(f"no usable scene of this split ({report.summary()})", split=split, folder=folder)
 
     samples: list[VehicleSample] = []
-    for name in tqdm(names, desc=f"nuscenes_scenarionet/{split}", disable=not progress):
+    for name in tqdm(names, desc=f"nuscenes_scenarionet/{split}", disable=bar_disabled(progress)):
         scene = scenes[name]
         with report.guard(strict):
             got, dropped = scene_samples(scene, with_map=with_map, extent=extent, lane_radius=lane_radius,
