@@ -249,7 +249,7 @@ def tiny_trained_paper_form(tmp_path_factory):
     res = run_training(data, specs["GATraj+PnS (paper form)"], replace(train, progress=False, device="cpu"),
                        cfg.out, ks=(20, 1))
     model, _, _ = load_model(res["checkpoint"])
-    return model, build_loader(data, "test", train=False)
+    return model, build_loader(data, "test", train=False), res["checkpoint"]
 
 
 def test_the_trained_decoder_reads_x_k_and_the_tracer_beats_chance(tiny_trained_paper_form):
@@ -258,7 +258,7 @@ def test_the_trained_decoder_reads_x_k_and_the_tracer_beats_chance(tiny_trained_
     thresholds (0.1 %, 1 cm, twice chance) leave room for float rounding across machines."""
     from pns_plugin.apps.interventions import INTERVENTION_ROWS, run_interventions
 
-    model, loader = tiny_trained_paper_form
+    model, loader, _ = tiny_trained_paper_form
     rows = {r["intervention"]: r["metrics"] for r in run_interventions(model, loader, (20, 1))}
     assert [label for label, _ in INTERVENTION_ROWS][0] == "as trained" and set(rows) == {None, "shuffle", "mean",
                                                                                          "oracle"}
@@ -280,3 +280,19 @@ def test_the_trained_decoder_reads_x_k_and_the_tracer_beats_chance(tiny_trained_
     labelled = trace.labels >= 0
     chance = (1.0 / degree.clamp(min=1))[:, None].expand_as(trace.labels)[labelled].mean()
     assert rows[None]["pns_top1_acc"] > 2 * float(chance)
+
+
+def test_pns_interventions_command_prints_the_four_rows(tiny_trained_paper_form, tmp_path, capsys):
+    import json
+
+    from pns_plugin.apps.cli import main
+    from pns_plugin.apps.interventions import INTERVENTION_ROWS
+
+    _, _, checkpoint = tiny_trained_paper_form
+    out = tmp_path / "interventions.json"
+    assert main(["interventions", checkpoint, "--device", "cpu", "--threads", "1", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "paper form" in printed and all(label in printed for label, _ in INTERVENTION_ROWS)
+    saved = json.loads(out.read_text())
+    assert [r["row"] for r in saved["rows"]] == [label for label, _ in INTERVENTION_ROWS]
+    assert saved["pns_form"] == "paper"
