@@ -65,6 +65,11 @@ EQUIVALENCE_MARGIN = 3.0
 COMPETENCE_FACTOR = 0.9
 POWER = 0.8
 ALPHA = 0.05
+#: Datasets too small to train on: their rows are loader and evaluation checks, never results by themselves
+#: (matched against the start of an effect's ``split``); verdict ``check only``.
+TOO_SMALL_TO_TRAIN = {
+    "argoverse2:": "107 training windows from 20 tracks, and 87 of the 92 test windows from one scenario",
+}
 EFFECT_KEYS = ("table", "comparison", "split", "metric", "pns_form", "seeds", "baseline", "treatment",
                "relative_change_mean", "ci95", "paper_relative_change", "verdict", "ci_verdict", "expected",
                "equivalence_margin", "ci_seeds", "seeds_needed", "baseline_mean", "competent_baseline",
@@ -83,6 +88,9 @@ RULES = {
                        "trivial baseline (stationary, constant velocity, multi-modal CV fitted on train; "
                        "baselines.json) at the same K on the same evaluated targets; otherwise the verdict is "
                        "'not competent' and ci_verdict keeps the CI's verdict",
+    "check_only": "a dataset too small to train on (" + "; ".join(f"{k.rstrip(':')}: {v}" for k, v in
+                  TOO_SMALL_TO_TRAIN.items()) + ") gives loader and evaluation checks only: its effects read "
+                  "'check only' and no conclusion is drawn from them",
     "seeds_needed": f"paired seeds to detect the paper's change delta at the measured per-seed sd with "
                     f"{POWER:.0%} power, two-sided alpha = {ALPHA}: smallest n >= 3 with n >= ((t_(1-alpha/2, n-1) "
                     "+ t_(power, n-1)) sd / |delta|)^2 (t-based iteration); no-change rows: the CI within "
@@ -333,6 +341,9 @@ def judge(entry: dict[str, Any], trivial: dict[str, Any] | None = None) -> dict[
         new["competence_ratio"] = new["baseline_mean"] / float(trivial["value"])
         if not competence(new["baseline_mean"], float(trivial["value"])):
             new["verdict"] = "not competent"
+    for prefix, why in TOO_SMALL_TO_TRAIN.items():
+        if str(new["split"]).startswith(prefix):
+            new["verdict"], new["check_only"] = "check only", why
     return new
 
 
@@ -492,11 +503,12 @@ def render_readme_snippet(effects: dict[str, Any]) -> str:
     """The README's effects block (Markdown), generated from an ``effects.json`` payload."""
     entries = effects.get("effects", [])
     counts = {v: sum(e["verdict"] == v for e in entries)
-              for v in ("confirmed", "contradicted", "inconclusive", "not competent")}
+              for v in ("confirmed", "contradicted", "inconclusive", "not competent", "check only")}
     commit = str(effects.get("commit", "unknown"))
     lines = [f"Effects measured at commit `{commit[:12]}` (`reproductions/results/effects.json`): "
              f"**{counts['confirmed']} confirmed, {counts['contradicted']} contradicted, "
-             f"{counts['inconclusive']} inconclusive, {counts['not competent']} not competent** of {len(entries)}."]
+             f"{counts['inconclusive']} inconclusive, {counts['not competent']} not competent, "
+             f"{counts['check only']} check only** of {len(entries)}."]
     if effects.get("allow_dirty"):
         lines.append("")
         lines.append("**Written from a dirty tree** (`--allow-dirty`): "
@@ -520,7 +532,8 @@ def render_readme_snippet(effects: dict[str, Any]) -> str:
         lo, hi = e["ci95"]
         ratio = e.get("competence_ratio")
         needed = e.get("seeds_needed")
-        verdict_text = e["verdict"] + (f" (CI: {e['ci_verdict']})" if e["verdict"] == "not competent" else "")
+        verdict_text = e["verdict"] + (f" (CI: {e['ci_verdict']})" if e["verdict"] in ("not competent", "check only")
+                                       else "")
         lines.append(f"| {e['table']} | {e['comparison']} | {e['split']} | {e['metric']} | {e['pns_form'] or '-'} | "
                      f"{len(e['seeds'])} | {_pct(e['relative_change_mean'])} | [{lo:+.1f}, {hi:+.1f}] % | "
                      f"{_pct(e['paper_relative_change'])} | {'-' if ratio is None else f'{ratio:.2f}'} | "

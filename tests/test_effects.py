@@ -257,6 +257,19 @@ def test_the_competence_gate():
     assert judge(e) == e  # no baselines: no gate, v2 entries are a fixed point
 
 
+def test_a_dataset_too_small_to_train_on_is_a_check_only():
+    from pns_reproductions.effects import RULES, judge
+
+    e = effect_entry(2, "LAformer+HD vs LAformer", "argoverse2: Argoverse 2 motion-forecasting scenarios (targets=all)",
+                     "minADE_10", None, [0, 1, 2], [0.5, 0.5, 0.5], [0.4, 0.41, 0.39], -5.0)
+    out = judge(e, {"name": "constant velocity", "value": 1.0})  # competent, and still only a check
+    assert out["verdict"] == "check only" and out["ci_verdict"] == "confirmed" and "107 training windows" in \
+        out["check_only"]
+    assert "check only" in RULES["check_only"]
+    other = judge({**e, "split": "av2_sensor: Argoverse 2 sensor logs with HD maps"}, {"name": "cv", "value": 1.0})
+    assert other["verdict"] == "confirmed"
+
+
 def test_judge_upgrades_a_v1_entry():
     from pns_reproductions.effects import judge
 
