@@ -53,7 +53,7 @@ __all__ = [
     "NO_CHANGE_PERCENT", "InsufficientSeeds", "t_quantile", "relative_changes", "paired_t_ci", "paired_bootstrap_ci",
     "verdict", "effect_entry", "EQUIVALENCE_MARGIN", "COMPETENCE_FACTOR", "RULES", "seeds_needed", "competence",
     "judge", "Effect", "collect_effects", "write_effects", "render_readme_snippet",
-    "README_BEGIN", "README_END", "readme_block", "update_readme", "EFFECT_KEYS",
+    "README_BEGIN", "README_END", "EFFECTS_DOC", "readme_block", "update_readme", "EFFECT_KEYS",
 ]
 
 #: A paper change smaller than this (percent) is the paper's "no change".
@@ -91,6 +91,8 @@ RULES = {
 }
 README_BEGIN = "<!-- effects:begin (generated from reproductions/results/effects.json; do not edit) -->"
 README_END = "<!-- effects:end -->"
+#: The Markdown page that holds the effects block (``pns reproduce effects --readme docs/reproducing.md``).
+EFFECTS_DOC = "docs/reproducing.md"
 
 
 class InsufficientSeeds(ValueError):

@@ -1,11 +1,12 @@
-"""``pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|index|summary [args]``.
+"""``pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|figure|index|summary [args]``.
 
 ``TABLE`` (1..10) runs one table's script; ``all`` runs all ten and writes ``summary.md`` / ``summary.json``;
 ``campaign`` runs Table 1's full-budget plan as concurrent processes (:mod:`pns_reproductions.campaign`);
 ``demo`` runs the demo's ablation and records its effects (:mod:`pns_reproductions.demo_effects`);
 ``baselines`` writes ``baselines.json``, the trivial baselines of every split the results evaluate on
-(:mod:`pns_reproductions.baselines`); ``effects`` rebuilds ``effects.json`` (and, with ``--readme``, the
-README's effects block);
+(:mod:`pns_reproductions.baselines`); ``effects`` rebuilds ``effects.json`` and ``effects.png`` (and, with
+``--readme``, the effects block of ``docs/reproducing.md``); ``figure`` draws ``effects.png`` from ``effects.json``
+(:mod:`pns_reproductions.figure`);
 ``index`` writes ``reproductions/checkpoints/INDEX.json`` (:mod:`pns_reproductions.checkpoints_index`);
 ``curves`` plots the training curves of a results file's runs (:mod:`pns_reproductions.curves`);
 ``summary`` only rebuilds the summary from the results files already written. ``all`` passes the same
@@ -171,9 +172,11 @@ def summarize(rest: list[str]) -> int:
 
 
 def effects_command(rest: list[str]) -> int:
-    """``pns reproduce effects [--out DIR] [--readme README.md] [--check]``: rebuild ``effects.json`` from DIR's
-    results files; ``--readme`` rewrites the README's effects block from it; ``--check`` only compares."""
+    """``pns reproduce effects [--out DIR] [--readme FILE] [--check] [--no-figure]``: rebuild ``effects.json``
+    from DIR's results files and draw ``effects.png`` from it; ``--readme`` rewrites the effects block of FILE
+    (the block lives in ``docs/reproducing.md``); ``--check`` only compares that block."""
     from pns_reproductions.effects import (
+        EFFECTS_DOC,
         collect_effects,
         readme_block,
         render_readme_snippet,
@@ -184,32 +187,44 @@ def effects_command(rest: list[str]) -> int:
     p = argparse.ArgumentParser(prog="pns reproduce effects")
     p.add_argument("--out", default=None)
     p.add_argument("--smoke", action="store_true")
-    p.add_argument("--readme", default=None, help="README whose effects block is regenerated")
-    p.add_argument("--check", action="store_true", help="exit 1 when the README block differs (writes nothing)")
+    p.add_argument("--readme", default=None,
+                   help=f"Markdown file whose effects block is regenerated (the block is in {EFFECTS_DOC})")
+    p.add_argument("--check", action="store_true", help="exit 1 when the effects block differs (writes nothing)")
+    p.add_argument("--no-figure", dest="figure", action="store_false", help="do not redraw effects.png")
     args = p.parse_args(rest)
     out = _out_dir(rest)
     if args.check:
         effects = collect_effects(out)
-        block = readme_block(Path(args.readme or "README.md").read_text())
+        from pns_reproductions.provenance import REPO_ROOT
+
+        doc = Path(args.readme) if args.readme else REPO_ROOT / EFFECTS_DOC
+        block = readme_block(doc.read_text())
         same = block == render_readme_snippet(effects)
-        print("README effects block is " + ("up to date" if same else "STALE: run pns reproduce effects --readme"))
+        print(f"{doc}: effects block is " + ("up to date" if same else
+                                           "STALE: run pns reproduce effects --readme " + str(doc)))
         return 0 if same else 1
     path = write_effects(out)
     print(f"effects: {path}")
+    if args.figure:
+        from pns_reproductions.figure import write_effects_figure
+
+        rows = write_effects_figure(path)
+        print(f"figure: {path.with_name('effects.png')} ({len(rows)} effects)")
     if args.readme:
         import json
 
         if not update_readme(args.readme, json.loads(path.read_text())):
             print(f"{args.readme} has no effects markers", file=sys.stderr)
             return 1
-        print(f"README block regenerated: {args.readme}")
+        print(f"effects block regenerated: {args.readme}")
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|index|summary [args]   "
+        print("usage: pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|figure|index|summary "
+              "[args]   "
               "(TABLE = 1..10; `pns reproduce 2 --help` lists a table's flags; `summary --out DIR` rebuilds "
               "summary.md from DIR's table<N>.json)")
         return 0 if argv else 2
@@ -224,6 +239,10 @@ def main(argv: list[str] | None = None) -> int:
         return summarize(rest)
     if which == "effects":
         return effects_command(rest)
+    if which == "figure":
+        from pns_reproductions.figure import main as figure_main
+
+        return figure_main(rest)
     if which == "baselines":
         from pns_reproductions.baselines import main as baselines_main
 
@@ -249,8 +268,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:
         number = -1
     if number not in TABLES:
-        print(f"pns reproduce: unknown table {which!r}; use 1..10, all, baselines, campaign, demo, effects, index "
-              "or summary", file=sys.stderr)
+        print(f"pns reproduce: unknown table {which!r}; use 1..10, all, baselines, campaign, curves, demo, effects, "
+              "figure, index or summary", file=sys.stderr)
         return 2
     return int(_module(number).main(rest) or 0)
 

@@ -1,0 +1,204 @@
+"""``pns reproduce figure``: ``effects.png``, every effect of ``effects.json`` as one row with its 95 % CI.
+
+One panel per (table, evaluated split), panels stacked top to bottom in the order of ``effects.json``. A row is
+one effect: the 95 % CI of the per-seed relative change as a bar, the mean as a dot, the paper's change as a
+black diamond where the paper has one, the ±``equivalence_margin`` band (shaded) where the paper reports no
+change, the verdict as colour (``not competent`` greyed, its CI verdict kept in the text), and on the right the
+mean and CI in numbers, the seeds the CI rests on (``ci_seeds``) and ``seeds_needed``. Each panel has its own
+x range, so a ±130 % row does not flatten a ±3 % one. Written with matplotlib's Agg canvas (no pyplot state,
+no display), atomically, without a timestamp in the PNG: the same ``effects.json`` gives the same bytes on the
+same matplotlib.
+
+    pns reproduce figure                          # reproductions/results/effects.json -> effects.png beside it
+    pns reproduce figure --effects FILE --png OUT.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+__all__ = ["VERDICT_COLOURS", "effect_groups", "row_label", "write_effects_figure", "main"]
+
+#: Verdict -> colour of its CI bar and dot (``not competent`` is grey: no conclusion is drawn from it).
+VERDICT_COLOURS = {
+    "confirmed": "#1a9641",
+    "contradicted": "#d7191c",
+    "inconclusive": "#e08a00",
+    "not competent": "#a0a0a0",
+}
+_BAND = "#9ecae1"
+
+
+def _group_title(effect: dict[str, Any]) -> str:
+    table = effect["table"]
+    head = "Demo ablation (predecessor world)" if table == "demo" else f"Table {table}"
+    return f"{head} · {effect['split']}"
+
+
+def row_label(effect: dict[str, Any]) -> str:
+    """The row's text: comparison · metric · PnS form (the split is in the panel title)."""
+    comparison = str(effect["comparison"])
+    prefix = str(effect["split"]).split(":", 1)[0] + ": "
+    if ":" in str(effect["split"]) and comparison.startswith(prefix):
+        comparison = comparison[len(prefix):]  # "av2_sensor: LAformer+PnS vs LAformer" under an av2_sensor panel
+    metric = str(effect["metric"]).split(":")[-1]  # "hotel:minADE_20" under a hotel panel
+    form = effect.get("pns_form") or "no PnS form"
+    return f"{comparison} · {metric} · {form}"
+
+
+def effect_groups(effects: dict[str, Any]) -> list[tuple[str, list[dict[str, Any]]]]:
+    """``[(panel title, [effect, ...]), ...]`` in the order the groups first appear in ``effects.json``."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for effect in effects.get("effects", []):
+        groups.setdefault(_group_title(effect), []).append(effect)
+    return list(groups.items())
+
+
+def _numbers(effect: dict[str, Any]) -> str:
+    m = effect["relative_change_mean"]
+    lo, hi = effect["ci95"]
+    needed = effect.get("seeds_needed")
+    power = f"n = {effect.get('ci_seeds', len(effect.get('seeds', [])))}, needs {needed if needed else '-'}"
+    verdict = effect["verdict"] + (f" (CI: {effect['ci_verdict']})"
+                                   if effect["verdict"] == "not competent" and effect.get("ci_verdict") else "")
+    return f"{m:+.1f} % [{lo:+.1f}, {hi:+.1f}] · {power} · {verdict}"
+
+
+def _xlim(rows: list[dict[str, Any]]) -> tuple[float, float]:
+    values = [0.0]
+    for e in rows:
+        values += list(e["ci95"]) + [e["relative_change_mean"]]
+        if e.get("paper_relative_change") is not None:
+            values.append(e["paper_relative_change"])
+        if e.get("equivalence_margin") is not None:
+            values += [-e["equivalence_margin"], e["equivalence_margin"]]
+    lo, hi = min(values), max(values)
+    pad = max(1.0, 0.06 * (hi - lo))
+    return math.floor(lo - pad), math.ceil(hi + pad)
+
+
+def _draw_panel(ax, title: str, rows: list[dict[str, Any]]) -> list[str]:
+    from matplotlib.ticker import StrMethodFormatter
+
+    labels = []
+    n = len(rows)
+    for i, effect in enumerate(rows):
+        y = n - 1 - i
+        colour = VERDICT_COLOURS.get(effect["verdict"], "#000000")
+        margin = effect.get("equivalence_margin")
+        if margin is not None:
+            ax.fill_betweenx([y - 0.42, y + 0.42], -margin, margin, color=_BAND, alpha=0.55, lw=0, zorder=1)
+        lo, hi = effect["ci95"]
+        ax.plot([lo, hi], [y, y], color=colour, lw=2.6, solid_capstyle="butt", zorder=3)
+        ax.plot([lo, lo], [y - 0.25, y + 0.25], color=colour, lw=1.0, zorder=3)
+        ax.plot([hi, hi], [y - 0.25, y + 0.25], color=colour, lw=1.0, zorder=3)
+        ax.plot([effect["relative_change_mean"]], [y], "o", mfc="white", mec=colour, ms=4.2, mew=1.2, zorder=4)
+        if effect.get("paper_relative_change") is not None:
+            ax.plot([effect["paper_relative_change"]], [y], "D", color="black", ms=3.8, zorder=5)
+        labels.append(row_label(effect))
+        ax.text(1.01, y, _numbers(effect), transform=ax.get_yaxis_transform(), va="center", ha="left",
+                fontsize=6.6, color="black" if effect["verdict"] != "not competent" else "#707070")
+    ax.axvline(0.0, color="black", lw=0.7, zorder=2)
+    ax.set_yticks(range(n))
+    ax.set_yticklabels(list(reversed(labels)), fontsize=7)
+    for tick, effect in zip(ax.get_yticklabels(), reversed(rows)):
+        if effect["verdict"] == "not competent":
+            tick.set_color("#707070")
+    ax.set_ylim(-0.6, n - 0.4)
+    ax.set_xlim(*_xlim(rows))
+    ax.xaxis.set_major_formatter(StrMethodFormatter("{x:+.0f} %"))
+    ax.tick_params(axis="x", labelsize=6.5, length=2, pad=1)
+    ax.tick_params(axis="y", length=0, pad=3)
+    ax.grid(axis="x", color="#e6e6e6", lw=0.6, zorder=0)
+    ax.set_axisbelow(True)
+    for side in ("top", "right"):
+        ax.spines[side].set_visible(False)
+    ax.set_title(title, fontsize=8, loc="left", fontweight="bold", pad=3)
+    return [f"{title} | {label}" for label in labels]
+
+
+def write_effects_figure(effects_path: str | Path, png: str | Path | None = None) -> list[str]:
+    """Draw ``effects.json`` at ``effects_path`` to ``png`` (default ``effects.png`` beside it), atomically.
+
+    Returns the rows drawn, top to bottom, as ``"<panel title> | <row label>"`` (one per effect, in the
+    order of :func:`effect_groups`).
+
+    Raises:
+        InputError: ``effects_path`` is missing, not JSON, or holds an effect without its mean and CI.
+    """
+    from pns_plugin.core.errors import InputError
+    from pns_plugin.utils.atomic import atomic_open
+
+    effects_path = Path(effects_path)
+    try:
+        effects = json.loads(effects_path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{effects_path}: no such effects file (run `pns reproduce effects` first)") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{effects_path}: not JSON ({exc})") from None
+    for i, e in enumerate(effects.get("effects", [])):
+        missing = [k for k in ("table", "comparison", "split", "metric", "verdict", "relative_change_mean", "ci95")
+                   if e.get(k) is None]
+        if missing:
+            raise InputError(f"{effects_path}: effect {i} lacks {', '.join(missing)}")
+    png = Path(png) if png else effects_path.with_name("effects.png")
+    groups = effect_groups(effects)
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    row_in, head_in, top_in = 0.16, 0.42, 1.25
+    heights = [max(len(rows), 1) * row_in + head_in for _, rows in groups] or [head_in]
+    fig = Figure(figsize=(12.0, top_in + sum(heights)), dpi=110)
+    FigureCanvasAgg(fig)
+    drawn: list[str] = []
+    total = top_in + sum(heights)
+    if not groups:
+        fig.text(0.5, 0.5, "no effect in effects.json", ha="center", va="center")
+    y_top = 1.0 - top_in / total
+    for (title, rows), h in zip(groups, heights):
+        axes_h = (h - head_in) / total
+        bottom = y_top - h / total + 0.22 / total
+        ax = fig.add_axes((0.30, bottom, 0.36, axes_h))
+        drawn += _draw_panel(ax, title, rows)
+        y_top -= h / total
+    counts = {v: sum(e["verdict"] == v for e in effects.get("effects", [])) for v in VERDICT_COLOURS}
+    commit = str(effects.get("commit", "unknown"))[:12]
+    fig.text(0.01, 1.0 - 0.12 / total,
+             f"PnS effects (effects.json at {commit}): " + ", ".join(f"{n} {v}" for v, n in counts.items())
+             + f" of {len(effects.get('effects', []))}\nrelative change in % of the treatment vs its baseline "
+             "(negative = lower error), 95 % paired-t CI over seeds",
+             fontsize=9, fontweight="bold", va="top")
+    handles = [Line2D([], [], color=c, lw=2.6, label=v) for v, c in VERDICT_COLOURS.items()]
+    handles += [Line2D([], [], ls="", marker="D", color="black", ms=4, label="paper's change"),
+                Patch(color=_BAND, alpha=0.55, label="± equivalence margin (paper: no change)")]
+    fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.01, 1.0 - 0.48 / total), ncol=6,
+               fontsize=7, frameon=False, handlelength=1.8, columnspacing=1.2)
+    fig.text(0.01, 1.0 - 0.78 / total,
+             "not competent: the arm without the change is not ≤ 0.9 × the best trivial baseline (baselines.json) on "
+             "the same targets, so no conclusion is drawn from it.\nRight: mean [95 % CI] · n = seeds the CI rests "
+             "on · needs = seeds_needed to detect the paper's change at the measured spread (80 % power; - without "
+             "a paper number) · verdict.",
+             fontsize=6.8, va="top", color="#404040")
+    with atomic_open(png) as fh:
+        fig.savefig(fh, format="png", metadata={"Software": None}, bbox_inches="tight", pad_inches=0.12)
+    return drawn
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``pns reproduce figure [--effects FILE] [--png OUT]``."""
+    from pns_reproductions.common import DEFAULT_RESULTS
+
+    p = argparse.ArgumentParser(prog="pns reproduce figure", description=__doc__.splitlines()[0])
+    p.add_argument("--effects", type=Path, default=DEFAULT_RESULTS / "effects.json", help="effects.json to draw")
+    p.add_argument("--png", type=Path, default=None, help="output PNG (default: effects.png beside --effects)")
+    args = p.parse_args(argv)
+    rows = write_effects_figure(args.effects, args.png)
+    print(f"figure: {args.png or args.effects.with_name('effects.png')} ({len(rows)} effects)")
+    return 0
