@@ -8,6 +8,8 @@ evaluation split, K values and best-of-K rule; the demo's runs are the demo worl
 ``--targets all`` run's baseline is fitted on the same training targets as the model) from the data at
 ``PNS_DATA_ROOT``; ``baselines.json`` lists the evaluations and, per effect, the evaluations of its seeds
 (one for recorded data, one per seed for the generated world). Stamped with the commit like the other files.
+After writing it, the trivial-baseline block of every ``table*.md`` in the folder is refreshed from it
+(:func:`pns_reproductions.rendering.render_results`; ``pns reproduce render`` does only that).
 """
 
 from __future__ import annotations
@@ -178,4 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     path = out / BASELINES_FILE
     atomic_write_text(path, json.dumps(payload, indent=2, default=str) + "\n")
     print(f"baselines: {path} ({len(payload['evaluations'])} evaluations, {len(payload['effects'])} effects)")
+    from pns_reproductions.rendering import render_results
+
+    for md in render_results(out):  # each table*.md shows the best trivial baseline beside its rows
+        print(f"  trivial-baseline rows refreshed: {md}")
     return 0

@@ -4,6 +4,11 @@ A script builds :class:`~pns_reproductions.measurements.Row` objects and hands t
 which writes the Markdown and JSON files (with the provenance stamp: commit, clean tree or
 ``--allow-dirty``), each effect's CI and verdict (:mod:`pns_reproductions.effects`), and then rebuilds
 ``effects.json`` in the same folder.
+
+Every ``table<N>.md`` also carries, right under its main table, the best trivial baseline of each split its rows
+are evaluated on (:func:`baseline_block`, read from ``baselines.json`` in the same folder). That block is made
+from the ``.json`` alone, so ``pns reproduce render`` (:func:`render_results`) refreshes it in the committed
+Markdown files without training anything; ``pns reproduce baselines`` calls it after writing ``baselines.json``.
 """
 
 from __future__ import annotations
@@ -22,7 +27,13 @@ from pns_reproductions.forms import form_note
 from pns_reproductions.measurements import Measurement, Row, fmt
 from pns_reproductions.paper_numbers import PAPER_INCONSISTENCIES, table
 
-__all__ = ["Report", "base_setup", "finish", "percent_improvement_row", "card_line", "command_line"]
+__all__ = ["Report", "base_setup", "finish", "percent_improvement_row", "card_line", "command_line",
+           "baseline_block", "baseline_rows", "insert_baseline_block", "render_results", "render_main",
+           "BASELINES_BEGIN", "BASELINES_END"]
+
+BASELINES_BEGIN = ("<!-- trivial-baselines:begin (generated from this table's .json and baselines.json by "
+                   "`pns reproduce render`; do not edit) -->")
+BASELINES_END = "<!-- trivial-baselines:end -->"
 
 
 @dataclass
@@ -192,8 +203,10 @@ class Report:
         md, js = out / f"table{self.number}.md", out / f"table{self.number}.json"
         from pns_plugin.utils.atomic import atomic_write_text
 
-        atomic_write_text(md, self.to_markdown())
-        atomic_write_text(js, json.dumps(self.to_json(), indent=2, default=str) + "\n")
+        data = self.to_json()
+        text = insert_baseline_block(self.to_markdown(), baseline_block(data, _load_baselines(out)))
+        atomic_write_text(md, text)
+        atomic_write_text(js, json.dumps(data, indent=2, default=str) + "\n")
         write_effects(out)
         return md, js
 
@@ -279,7 +292,7 @@ def finish(report: Report, args, t0: float) -> int:
     """Write the report's files (and ``effects.json``), print the Markdown; exit status 0."""
     report.wall_s = time.perf_counter() - t0
     md, js = report.write(args.out)
-    print(report.to_markdown())
+    print(md.read_text())
     print(f"saved: {md}  {js}  {Path(args.out) / 'effects.json'}", flush=True)
     return 0
 
@@ -299,3 +312,197 @@ def percent_improvement_row(label: str, number: int, paper_row: str, base: Row, 
     return Row(label, number, paper_row, "measured", m, standin=base.standin, metrics=metrics,
                note="Improvement rows are percentages, 100 · (without − with) / without (positive = better).",
                pns_form=other.pns_form)
+
+
+# ------------------------------------------------------------------------------ trivial baselines beside the rows
+def _load_baselines(folder: str | Path) -> dict[str, Any] | None:
+    from pns_reproductions.baselines import BASELINES_FILE
+
+    path = Path(folder) / BASELINES_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _evaluation_of(run: dict[str, Any], baselines: dict[str, Any]) -> str | None:
+    """The id of the ``baselines.json`` evaluation of one run's targets (its ``pns train`` command's DataSpec,
+    split and best-of-K rule), or ``None``. An exact id first; else the evaluation whose recorded ``data_spec``
+    agrees with the run's on every field it records (so a DataSpec field added later does not orphan it)."""
+    import shlex
+
+    from pns_reproductions.baselines import _canonical, _rule_name, evaluation_id
+
+    from pns_plugin.core.errors import PnSError
+
+    command = run.get("pns_train_command")
+    evaluations = baselines.get("evaluations") or {}
+    if not command:
+        return None
+    try:
+        from pns_reproductions.commands import specs_from_command
+
+        spec, _, _ = specs_from_command(shlex.split(command)[2:])
+    except (SystemExit, PnSError, ValueError):  # a command this checkout's CLI no longer parses
+        return None
+    split, rule = run.get("split", "test"), _rule_name(run.get("best_of_k_rule"))
+    key = evaluation_id(spec, split, rule)
+    if key in evaluations:
+        return key
+    canonical = _canonical(spec)
+    for other, ev in sorted(evaluations.items()):
+        card = ev.get("protocol_card") or {}
+        recorded = ev.get("data_spec") or {}
+        if (recorded and other.split(":")[-2] == split and all(canonical.get(k) == v for k, v in recorded.items())
+                and _rule_name(card.get("best_of_k_rule")) == rule):
+            return other
+    return None
+
+
+def baseline_rows(data: dict[str, Any], baselines: dict[str, Any] | None) -> tuple[list[dict[str, Any]], list[str]]:
+    """The best trivial baseline beside a results file's rows: ``(rows, rows without an evaluation)``.
+
+    ``data`` is a ``table<N>.json`` payload, ``baselines`` a ``baselines.json`` payload. One output row per
+    (evaluation, metric) that a measured row of ``data`` reports: ``{"evaluation", "split", "metric", "column",
+    "name", "value", "rows"}``, where ``value`` is the lowest trivial baseline at that metric and K on the same
+    evaluated targets (``baselines.json``'s ``best``; otherwise the minimum over its baselines) and ``rows`` the
+    labels of the table's rows evaluated there. The second list names measured rows with runs whose targets
+    ``baselines.json`` has not evaluated.
+    """
+    if not baselines:
+        return [], []
+    metrics_order = list(data.get("metrics") or [])
+    groups: dict[str, dict[str, Any]] = {}
+    missing = []
+    for row in data.get("rows", []):
+        runs = (row.get("protocol_card") or {}).get("runs") or []
+        if row.get("status") != "measured" or not runs:
+            continue
+        keys = [k for k in (_evaluation_of(run, baselines) for run in runs if run.get("pns_train_command"))]
+        found = [k for k in keys if k]
+        if not found:
+            if keys:
+                missing.append(row["row"])
+            continue
+        measured = [m for m, cell in (row.get("metrics") or {}).items()
+                    if cell.get("measured") is not None or cell.get("standin") is not None]
+        for key in dict.fromkeys(found):
+            group = groups.setdefault(key, {"rows": [], "metrics": set()})
+            group["rows"].append(row["row"])
+            group["metrics"] |= set(measured)
+    info_columns = {}
+    try:
+        info_columns = table(int(data["table"])).columns
+    except (KeyError, TypeError, ValueError):
+        pass
+    out = []
+    for key, group in groups.items():
+        ev = baselines["evaluations"][key]
+        card = ev.get("protocol_card") or {}
+        size = next((f"{int(card[k]):,} {name}" for k, name in (("num_agents", "agents"), ("num_samples", "samples"),
+                                                               ("num_windows", "windows")) if card.get(k)), None)
+        dataset = card.get("dataset") or key.split(":")[0]
+        subset = (ev.get("data_spec") or {}).get("subset") if dataset == "eth_ucy" else None
+        split = f"{dataset}{'/' + subset if subset else ''} {card.get('split', key.split(':')[-2])}"
+        if size:
+            split += f" ({size})"
+        ordered = [m for m in metrics_order if m in group["metrics"]] + sorted(group["metrics"] - set(metrics_order))
+        for metric in ordered:
+            base = metric.split(":")[-1]
+            best = (ev.get("best") or {}).get(base)
+            if best is None:
+                values = [(v[base], name) for name, v in (ev.get("metrics") or {}).items() if v.get(base) is not None]
+                if not values:
+                    continue
+                value, name = min(values)
+                best = {"name": name, "value": value}
+            out.append({"evaluation": key, "split": split, "metric": metric,
+                        "column": info_columns.get(metric, metric), "name": best["name"], "value": best["value"],
+                        "rows": group["rows"]})
+    return out, missing
+
+
+def baseline_block(data: dict[str, Any], baselines: dict[str, Any] | None) -> str:
+    """The Markdown block (markers included) of the best trivial baseline beside ``data``'s rows."""
+    lines = [BASELINES_BEGIN]
+    if baselines is None:
+        lines += ["**Best trivial baseline**: no `baselines.json` in this folder yet (`pns reproduce baselines` "
+                  "writes it, then refreshes this block).", BASELINES_END]
+        return "\n".join(lines) + "\n"
+    rows, missing = baseline_rows(data, baselines)
+    if not rows and not missing:
+        lines += ["**Best trivial baseline**: none applies; no row of this table is a trajectory evaluation with a "
+                  "recorded `pns train` run.", BASELINES_END]
+        return "\n".join(lines) + "\n"
+    stamp = baselines.get("provenance") or {}
+    commit = str(stamp.get("commit") or "unknown")[:12]
+    lines += [f"**Best trivial baseline on the same evaluated targets** (`baselines.json`, commit `{commit}`"
+              + ("" if stamp.get("tree_clean", True) else ", dirty tree") + "): per metric and K the lowest of "
+              "stationary, constant velocity and multi-modal constant velocity fitted on the train split, evaluated "
+              "by the models' own metrics and best-of-K rule. A model is competent on a metric only at ≤ 0.9 × this "
+              "value (the competence gate of `effects.json`).", ""]
+    if rows:
+        lines += ["| rows | split (evaluated targets) | metric | best trivial baseline | value | 0.9 × value | "
+                  "evaluation |", "|---|---|---|---|---|---|---|"]
+        for r in rows:
+            where = _rows_text(r["rows"])
+            lines.append(f"| {where} | {r['split']} | {r['column']} | {r['name']} | {r['value']:.3f} | "
+                         f"{0.9 * r['value']:.3f} | `{r['evaluation']}` |")
+    if missing:
+        lines += ["", "Not in `baselines.json` (run `pns reproduce baselines`): " + ", ".join(missing) + "."]
+    lines.append(BASELINES_END)
+    return "\n".join(lines) + "\n"
+
+
+def _rows_text(labels: list[str]) -> str:
+    labels = list(dict.fromkeys(labels))
+    return labels[0] if len(labels) == 1 else f"{len(labels)} rows ({labels[0]}, …)" if len(labels) > 3 else \
+        ", ".join(labels)
+
+
+def insert_baseline_block(markdown: str, block: str) -> str:
+    """``markdown`` with its trivial-baseline block replaced by ``block``, or, the first time, ``block`` placed
+    under the main table (before the first ``## `` section; at the end when there is none)."""
+    if BASELINES_BEGIN in markdown and BASELINES_END in markdown:
+        head, rest = markdown.split(BASELINES_BEGIN, 1)
+        tail = rest.split(BASELINES_END, 1)[1]
+        return head + block.rstrip("\n") + tail
+    at = markdown.find("\n## ")
+    if at < 0:
+        return markdown.rstrip("\n") + "\n\n" + block
+    return markdown[:at + 1] + block + "\n" + markdown[at + 1:]
+
+
+def render_results(folder: str | Path) -> list[Path]:
+    """Refresh the trivial-baseline block of every ``table*.md`` in ``folder`` from its ``table*.json`` and
+    ``baselines.json`` (no training); returns the Markdown files that changed."""
+    from pns_plugin.utils.atomic import atomic_write_text
+
+    folder = Path(folder)
+    baselines = _load_baselines(folder)
+    changed = []
+    for js in sorted(folder.glob("table*.json")):
+        md = js.with_suffix(".md")
+        if js.stem.endswith("_curves") or not md.is_file():
+            continue
+        data = json.loads(js.read_text())
+        if "rows" not in data:
+            continue
+        old = md.read_text()
+        new = insert_baseline_block(old, baseline_block(data, baselines))
+        if new != old:
+            atomic_write_text(md, new)
+            changed.append(md)
+    return changed
+
+
+def render_main(argv: list[str] | None = None) -> int:
+    """``pns reproduce render [--out DIR]``: refresh the trivial-baseline block of DIR's ``table*.md``."""
+    from pns_reproductions.common import DEFAULT_RESULTS
+
+    p = argparse.ArgumentParser(prog="pns reproduce render",
+                                description="re-render the trivial-baseline rows of every table*.md from its "
+                                            "table*.json and baselines.json, without training")
+    p.add_argument("--out", default=None, help="results folder (default: reproductions/results)")
+    args = p.parse_args(argv)
+    folder = Path(args.out) if args.out else DEFAULT_RESULTS
+    changed = render_results(folder)
+    print(f"rendered: {len(changed)} file(s) changed in {folder}" + "".join(f"\n  {c}" for c in changed))
+    return 0

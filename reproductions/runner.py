@@ -1,4 +1,4 @@
-"""``pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|figure|index|summary [args]``.
+"""``pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|figure|index|render|summary [args]``.
 
 ``TABLE`` (1..10) runs one table's script; ``all`` runs all ten and writes ``summary.md`` / ``summary.json``;
 ``campaign`` runs Table 1's full-budget plan as concurrent processes (:mod:`pns_reproductions.campaign`);
@@ -6,7 +6,8 @@
 ``baselines`` writes ``baselines.json``, the trivial baselines of every split the results evaluate on
 (:mod:`pns_reproductions.baselines`); ``effects`` rebuilds ``effects.json`` and ``effects.png`` (and, with
 ``--readme``, the effects block of ``docs/reproducing.md``); ``figure`` draws ``effects.png`` from ``effects.json``
-(:mod:`pns_reproductions.figure`);
+(:mod:`pns_reproductions.figure`); ``render`` re-renders the trivial-baseline block of every ``table*.md`` from
+its ``table*.json`` and ``baselines.json`` without training (:func:`pns_reproductions.rendering.render_results`);
 ``index`` writes ``reproductions/checkpoints/INDEX.json`` (:mod:`pns_reproductions.checkpoints_index`);
 ``curves`` plots the training curves of a results file's runs (:mod:`pns_reproductions.curves`);
 ``summary`` only rebuilds the summary from the results files already written. ``all`` passes the same
@@ -223,7 +224,7 @@ def effects_command(rest: list[str]) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|figure|index|summary "
+        print("usage: pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|figure|index|render|summary "
               "[args]   "
               "(TABLE = 1..10; `pns reproduce 2 --help` lists a table's flags; `summary --out DIR` rebuilds "
               "summary.md from DIR's table<N>.json)")
@@ -243,6 +244,10 @@ def main(argv: list[str] | None = None) -> int:
         from pns_reproductions.figure import main as figure_main
 
         return figure_main(rest)
+    if which == "render":
+        from pns_reproductions.rendering import render_main
+
+        return render_main(rest)
     if which == "baselines":
         from pns_reproductions.baselines import main as baselines_main
 
@@ -269,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
         number = -1
     if number not in TABLES:
         print(f"pns reproduce: unknown table {which!r}; use 1..10, all, baselines, campaign, curves, demo, effects, "
-              "figure, index or summary", file=sys.stderr)
+              "figure, index, render or summary", file=sys.stderr)
         return 2
     return int(_module(number).main(rest) or 0)
 

@@ -57,3 +57,62 @@ def test_figure_is_deterministic_and_names_a_missing_file(tmp_path):
     src.write_text(json.dumps({"effects": [{"table": 1}]}))
     with pytest.raises(InputError, match="lacks"):
         write_effects_figure(src, a)
+
+
+# -------------------------------------------------------------------------------- trivial baselines in tables
+def test_committed_tables_show_the_best_trivial_baseline_from_baselines_json():
+    """Each committed ``table*.md`` holds exactly the block its ``.json`` and ``baselines.json`` render to (no
+    re-training: ``pns reproduce render``), and Table 1's hotel row carries baselines.json's value."""
+    from pns_reproductions.rendering import BASELINES_BEGIN, baseline_block, baseline_rows, insert_baseline_block
+
+    baselines = json.loads((RESULTS / "baselines.json").read_text())
+    for js in sorted(RESULTS.glob("table*.json")):
+        if js.stem.endswith("_curves"):
+            continue
+        md = js.with_suffix(".md").read_text()
+        assert BASELINES_BEGIN in md, js.name
+        block = baseline_block(json.loads(js.read_text()), baselines)
+        assert insert_baseline_block(md, block) == md, f"{js.with_suffix('.md').name} is stale: pns reproduce render"
+    table1 = json.loads((RESULTS / "table1.json").read_text())
+    rows, missing = baseline_rows(table1, baselines)
+    assert not missing
+    best = baselines["evaluations"]["eth_ucy/hotel:test:a175124f91"]["best"]["minADE_20"]
+    hotel = [r for r in rows if r["metric"] == "hotel:minADE_20"]
+    assert len(hotel) == 1 and hotel[0]["value"] == best["value"] and hotel[0]["name"] == best["name"]
+    line = next(line for line in (RESULTS / "table1.md").read_text().splitlines() if "| Hotel mADE_20 |" in line
+                and "trivial" not in line and best["name"] in line)
+    assert f"| {best['value']:.3f} | {0.9 * best['value']:.3f} |" in line
+
+
+def test_report_writes_the_baseline_row_beside_its_rows(tmp_path):
+    import shlex
+
+    from pns_reproductions.baselines import _canonical, evaluation_id
+    from pns_reproductions.commands import specs_from_command
+    from pns_reproductions.measurements import Measurement, Row
+    from pns_reproductions.rendering import BASELINES_BEGIN, Report, render_results
+
+    command = "pns train --backbone gatraj --dataset eth_ucy --subset hotel --no-pns --epochs 1 --out runs/x"
+    spec, _, _ = specs_from_command(shlex.split(command)[2:])
+    key = evaluation_id(spec, "test", "per_agent")
+    run = {"dataset": "eth_ucy", "split": "test", "ks": [20, 1], "pns_train_command": command,
+           "best_of_k_rule": "per_agent"}
+    m = Measurement({"hotel:minADE_20": 0.5}, {"hotel:minADE_20": None}, {"hotel:minADE_20": [0.5]}, [0], [run],
+                    1.0, [False], "eth_ucy")
+    report = Report(1, "t", ["hotel:minADE_20"], [Row("GATraj [hotel]", 1, "GATraj", "measured", m)],
+                    {"card": {"git_commit": "abc", "seeds": [0]}})
+    md, _ = report.write(tmp_path)
+    assert BASELINES_BEGIN in md.read_text() and "no `baselines.json` in this folder yet" in md.read_text()
+    (tmp_path / "baselines.json").write_text(json.dumps({
+        "provenance": {"commit": "b" * 40, "tree_clean": True},
+        "evaluations": {key: {"best": {"minADE_20": {"name": "constant velocity", "value": 0.4321}},
+                              "protocol_card": {"dataset": "eth_ucy", "split": "test", "num_agents": 7},
+                              "data_spec": _canonical(spec)}}}))
+    assert render_results(tmp_path) == [md]  # the render-from-json path, no training
+    text = md.read_text()
+    assert "| GATraj [hotel] | eth_ucy/hotel test (7 agents) | Hotel mADE_20 | constant velocity | 0.432 | 0.389 |" \
+        in text
+    assert text.index(BASELINES_BEGIN) < text.index("## Protocol cards") and text.count(BASELINES_BEGIN) == 1
+    assert render_results(tmp_path) == []  # idempotent
+    report.write(tmp_path)  # a fresh report finds baselines.json itself
+    assert md.read_text() == text
