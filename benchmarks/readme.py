@@ -1,10 +1,11 @@
-"""The README's "## Performance" section, generated from ``benchmarks/results/summary.json`` alone.
+"""The "## Performance" section of ``docs/performance.md`` (linked from the README's first screen), generated
+from ``benchmarks/results/summary.json`` alone.
 
-    python -m benchmarks.readme            # rewrite the section of README.md from summary.json
-    python -m benchmarks.readme --check    # exit 1 when README.md differs from what summary.json gives
+    python -m benchmarks.readme            # rewrite the section of docs/performance.md from summary.json
+    python -m benchmarks.readme --check    # exit 1 when docs/performance.md differs from what summary.json gives
 
 ``python -m benchmarks.run_all`` calls :func:`write_readme` after writing the summary;
-``tests/test_benchmarks_smoke.py`` checks that the committed README matches the committed summary.
+``tests/test_benchmarks_smoke.py`` checks that the committed page matches the committed summary.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from benchmarks.common import REPO_ROOT, RESULTS_DIR
 __all__ = ["performance_section", "replace_section", "write_readme", "HEADING"]
 
 HEADING = "## Performance"
-README = REPO_ROOT / "README.md"
+#: The page that holds the section (it moved out of README.md with the README's long sections).
+README = REPO_ROOT / "docs" / "performance.md"
 HEADLINE = ("threads=1", None)
 
 
@@ -75,7 +77,7 @@ def replace_section(readme: str, section: str) -> str:
     """``readme`` with its ``## Performance`` section (up to the next ``## `` heading) replaced."""
     start = readme.find(f"\n{HEADING}\n")
     if start < 0:
-        raise ValueError(f"README has no '{HEADING}' section")
+        raise ValueError(f"the page has no '{HEADING}' section")
     start += 1
     end = readme.find("\n## ", start + len(HEADING))
     end = len(readme) if end < 0 else end + 1
@@ -111,9 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     section = performance_section(json.loads(args.summary.read_text()))
     if args.check:
         same = current_section(args.readme.read_text()) == section
-        print("README.md matches summary.json" if same else "README.md's Performance section is out of date")
+        print(f"{args.readme} matches summary.json" if same else f"{args.readme}'s Performance section is out of date")
         return 0 if same else 1
-    print("README.md updated" if write_readme(args.summary, args.readme) else "README.md already up to date")
+    print(f"{args.readme} updated" if write_readme(args.summary, args.readme) else f"{args.readme} already up to date")
     return 0
 
 

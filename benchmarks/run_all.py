@@ -1,4 +1,4 @@
-"""Run every benchmark (each in its own process), then write the summary and the README snippet.
+"""Run every benchmark (each in its own process), then write the summary and the Performance section.
 
     python -m benchmarks.run_all                 # default run (~12-15 min on 2 shared cores)
     python -m benchmarks.run_all --smoke         # seconds per benchmark (what the smoke test runs)
@@ -7,8 +7,8 @@
 
 Writes ``<out>/<benchmark>.{json,md}`` (by the benchmarks), ``<out>/summary.{json,md}`` (every
 target with its value and verdict, per thread setting) and ``<out>/README_performance.md`` (the
-"Performance" section of the top-level README, :func:`benchmarks.readme.performance_section` of
-``summary.json``); with the default ``--out`` it also rewrites that section of ``README.md``.
+"Performance" section of ``docs/performance.md``, :func:`benchmarks.readme.performance_section` of
+``summary.json``); with the default ``--out`` it also rewrites that section of ``docs/performance.md``.
 """
 
 from __future__ import annotations
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--data-root", default=None)
     p.add_argument("--summary-only", action="store_true", help="only rebuild summary.* and README_performance.md")
     p.add_argument("--no-readme", action="store_true",
-                   help="leave README.md alone (it is regenerated only from the committed results folder)")
+                   help="leave docs/performance.md alone (it is regenerated only from the committed results folder)")
     args = p.parse_args(argv)
     names = args.only.split(",") if args.only else list(BENCHMARKS)
     unknown = set(names) - set(BENCHMARKS)

@@ -1,4 +1,4 @@
-"""A complete PnS adapter for a small GRU + Laplace-MDN predictor (the README's worked example, contract v2)."""
+"""A complete PnS adapter for a small GRU + Laplace-MDN predictor (docs/adapters.md's worked example, contract v2)."""
 
 import torch
 from torch import nn

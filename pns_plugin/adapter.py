@@ -300,7 +300,7 @@ class PnSAdapter(ABC):
             return 1
         raise AdapterError(
             f"{type(self).__name__} implements neither pns_inputs(model, ctx) (contract v2) nor build_inputs "
-            "(contract v1); see 'Writing an adapter' in the pns_plugin README"
+            "(contract v1); see 'Writing an adapter' in the pns_plugin docs (docs/adapters.md)"
         )
 
 

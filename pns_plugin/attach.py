@@ -376,7 +376,7 @@ def attach(
             f"{type(adapter).__name__} implements the adapter contract v1 (read_batch / build_inputs / inject on raw "
             "(args, kwargs), ctx.captures[...]); it keeps working for this release. Port it to v2: "
             "successor_argument, captures and pns_inputs(model, ctx) with ctx.inputs / ctx.successor / "
-            "ctx.last(name) (README 'Writing an adapter').",
+            "ctx.last(name) (docs/adapters.md, 'Writing an adapter').",
             DeprecationWarning, stacklevel=2,
         )
     param = next(model.parameters(), None)

@@ -102,7 +102,7 @@ def _how_to() -> str:
         "Write a PnSAdapter for it and register a plugin with a `pns_get_adapter(model)` hook, either at "
         "run time with pns_plugin.register(plugin) or through an entry point in your pyproject.toml:\n"
         '    [project.entry-points.pns_plugin]\n    my_backbone = "my_package.pns_adapter"\n'
-        "(see 'Writing an adapter' in the pns_plugin README)."
+        "(see 'Writing an adapter' in the pns_plugin docs, docs/adapters.md)."
     )
 
 

@@ -49,9 +49,9 @@ def tiny(monkeypatch):
 
 
 def test_readme_worked_example_is_the_example_file_and_runs():
-    readme = (ROOT / "README.md").read_text()
+    readme = (ROOT / "docs" / "adapters.md").read_text()  # linked from the README's first screen
     block = re.search(r"<!-- example: custom-adapter -->\s*```python\n(.*?)```", readme, re.S)
-    assert block, "README must contain the worked adapter example"
+    assert block, "docs/adapters.md must contain the worked adapter example"
     assert block.group(1).strip() == EXAMPLE.read_text().strip()
     out = runpy.run_path(str(EXAMPLE), run_name="__main__")
     assert out["trace"].probs.shape[1] == 12

@@ -190,11 +190,14 @@ def test_readme_snippet_round_trip(tmp_path):
 
 
 def test_readme_block_equals_the_generated_text():
-    """The README's effects block is exactly what ``effects.json`` renders to (``pns reproduce effects --readme``)."""
-    block = readme_block((REPO / "README.md").read_text())
-    assert block is not None, "README.md lacks the effects markers"
+    """The effects block of ``docs/reproducing.md`` (linked from the README's first screen) is exactly what
+    ``effects.json`` renders to (``pns reproduce effects --readme docs/reproducing.md``)."""
+    from pns_reproductions.effects import EFFECTS_DOC
+
+    block = readme_block((REPO / EFFECTS_DOC).read_text())
+    assert block is not None, f"{EFFECTS_DOC} lacks the effects markers"
     effects = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())
-    assert block == render_readme_snippet(effects), "stale: run `pns reproduce effects --readme README.md`"
+    assert block == render_readme_snippet(effects), f"stale: run `pns reproduce effects --readme {EFFECTS_DOC}`"
 
 
 def test_every_committed_results_file_is_in_effects_json():
@@ -205,26 +208,57 @@ def test_every_committed_results_file_is_in_effects_json():
     assert "excluded" not in effects and "allow_dirty" not in effects, effects.get("excluded")
 
 
+def _quoted_effects(section: str) -> list[tuple[tuple[float, float, float], str]]:
+    """Every ``x % [lo, hi]`` in ``section`` with the text that follows it on the same sentence."""
+    import re
+
+    num = r"([+\-−]?\d+\.\d)"
+    text = re.sub(r"\s+", " ", section)
+    return [(tuple(float(x.replace("−", "-")) for x in m.groups()), text[m.end():m.end() + 40])
+            for m in re.finditer(num + r" % \[" + num + r", " + num + r"\]", text)]
+
+
+def _known_effects() -> dict[tuple[float, float, float], list[dict]]:
+    """effects.json's effects by ``(mean, lo, hi)`` to one decimal, also read with the sign turned ("lowers by
+    18.2 % [13.0, 23.3]" is the effect −18.2 % [−23.3, −13.0])."""
+    effects = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())["effects"]
+    known: dict[tuple[float, float, float], list[dict]] = {}
+    for e in effects:
+        m, (lo, hi) = e["relative_change_mean"], e["ci95"]
+        known.setdefault((round(m, 1), round(lo, 1), round(hi, 1)), []).append(e)
+        known.setdefault((round(-m, 1), round(-hi, 1), round(-lo, 1)), []).append(e)
+    return known
+
+
 def test_the_first_screen_quotes_only_effects_json():
-    """Every ``x % [lo, hi]`` the README's "What the evidence says so far" section quotes is an effect of
-    ``effects.json`` (mean and 95 % CI to one decimal; "lowers by 18.2 % [13.0, 23.3]" is the effect
-    −18.2 % [−23.3, −13.0] read with its sign turned)."""
+    """Every ``x % [lo, hi]`` the README's first screen ("What the evidence says so far") quotes is an effect
+    of ``effects.json`` (mean and 95 % CI to one decimal), and beside each one stand the seeds its CI rests on
+    and its ``seeds_needed`` as ``(n = N, needs M)`` (``–`` where effects.json has none)."""
     import re
 
     text = (REPO / "README.md").read_text()
     section = text.split("## What the evidence says so far", 1)[1].split("\n## ", 1)[0]
-    num = r"([+\-−]?\d+\.\d)"
-    quoted = re.findall(num + r" % \[" + num + r", " + num + r"\]", re.sub(r"\s+", " ", section))
-    assert len(quoted) >= 10, quoted
-    effects = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())["effects"]
-    known = set()
-    for e in effects:
-        m, (lo, hi) = e["relative_change_mean"], e["ci95"]
-        known.add((round(m, 1), round(lo, 1), round(hi, 1)))
-        known.add((round(-m, 1), round(-hi, 1), round(-lo, 1)))
-    for q in quoted:
-        value = tuple(float(x.replace("−", "-")) for x in q)
+    quoted = _quoted_effects(section)
+    assert len(quoted) >= 5, quoted
+    known = _known_effects()
+    for value, after in quoted:
         assert value in known, f"README quotes {value}, which no effect in effects.json has"
+        power = re.match(r"\s*\(n = (\d+), needs (\d+|–)\)", after)
+        assert power, f"README quotes {value} without (n = seeds, needs seeds_needed): {after!r}"
+        n, needed = int(power.group(1)), power.group(2)
+        assert any(e.get("ci_seeds", len(e["seeds"])) == n and str(e.get("seeds_needed") or "–") == needed
+                   for e in known[value]), f"README's power for {value} is not effects.json's"
+
+
+def test_the_docs_quote_only_effects_json():
+    """The older reading of the evidence kept in ``docs/reproducing.md`` quotes effects of effects.json too."""
+    text = (REPO / "docs" / "reproducing.md").read_text()
+    section = text.split("## The evidence as read before the competence gate", 1)[1]
+    quoted = _quoted_effects(section)
+    assert len(quoted) >= 10, quoted
+    known = _known_effects()
+    for value, _ in quoted:
+        assert value in known, f"docs/reproducing.md quotes {value}, which no effect in effects.json has"
 
 
 # ------------------------------------------------------------------------------------------- verdicts v2

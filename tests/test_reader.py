@@ -116,3 +116,40 @@ def test_report_writes_the_baseline_row_beside_its_rows(tmp_path):
     assert render_results(tmp_path) == []  # idempotent
     report.write(tmp_path)  # a fresh report finds baselines.json itself
     assert md.read_text() == text
+
+
+# ------------------------------------------------------------------------------------- the README first screen
+def test_the_readme_is_a_short_first_screen_with_the_figure_and_links_that_resolve():
+    import re
+
+    text = (REPO / "README.md").read_text()
+    assert len(text.splitlines()) <= 85, "the README's first screen fits in about 80 lines; long sections go to docs/"
+    assert "make demo" in text and "make test" in text
+    assert "](reproductions/results/effects.png)" in text and (RESULTS / "effects.png").is_file()
+    links = re.findall(r"\]\(([^)#]+)\)", text)
+    for page in ("docs/reproducing.md", "docs/adapters.md", "docs/data.md", "docs/performance.md",
+                 "docs/architecture.md", "docs/distributed.md", "docs/demo.md", "docs/training.md"):
+        assert page in links, f"the first screen does not link {page}"
+    for link in links:
+        assert (REPO / link).exists(), f"README links {link}, which does not exist"
+    for page in (REPO / "docs").glob("*.md"):
+        for link in re.findall(r"\]\(([^)#:]+)\)", page.read_text()):
+            assert (page.parent / link).exists(), f"{page.name} links {link}, which does not exist"
+
+
+def test_the_quick_start_calls_what_the_package_has():
+    """The first screen's attach example (not runnable: ``MyPredictor`` is the reader's) names only public
+    functions of ``pns_plugin`` and ``PnSConfig`` fields."""
+    import dataclasses
+    import re
+
+    import pns_plugin
+
+    text = (REPO / "README.md").read_text()
+    block = re.search(r"## Quick start.*?```python\n(.*?)```", text, re.S).group(1)
+    for name in re.findall(r"pns_plugin\.(\w+)", block):
+        assert name in pns_plugin.__all__ and callable(getattr(pns_plugin, name)), name
+    fields = {f.name for f in dataclasses.fields(pns_plugin.PnSConfig)}
+    for call in re.findall(r"attach\(model, (.*?)\)", block):
+        for key in re.findall(r"(\w+)=", call):
+            assert key in fields, key
