@@ -19,12 +19,10 @@ def _effects() -> dict:
 # ------------------------------------------------------------------------------------------------ the figure
 def test_figure_command_draws_one_row_per_effect_of_effects_json(tmp_path):
     from pns_reproductions.figure import effect_groups, row_label, write_effects_figure
-    from pns_reproductions.runner import main
 
     png = tmp_path / "effects.png"
-    assert main(["figure", "--effects", str(RESULTS / "effects.json"), "--png", str(png)]) == 0
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = write_effects_figure(RESULTS / "effects.json", png)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     effects = _effects()["effects"]
     assert len(rows) == len(effects) == len(set(rows))  # every effect once, none twice
     expected = [f"{title} | {row_label(e)}" for title, group in effect_groups(_effects()) for e in group]
@@ -38,6 +36,7 @@ def test_figure_command_draws_one_row_per_effect_of_effects_json(tmp_path):
 
 def test_figure_is_deterministic_and_names_a_missing_file(tmp_path):
     from pns_reproductions.figure import write_effects_figure
+    from pns_reproductions.runner import main
 
     from pns_plugin.core.errors import InputError, PnSError
 
@@ -49,7 +48,8 @@ def test_figure_is_deterministic_and_names_a_missing_file(tmp_path):
     src.write_text(json.dumps({"commit": "a" * 40, "effects": [effect, {**effect, "metric": "hotel:minFDE_20",
                                                                         "verdict": "confirmed"}]}))
     a, b = tmp_path / "a.png", tmp_path / "b.png"
-    assert write_effects_figure(src, a) == write_effects_figure(src, b)
+    assert main(["figure", "--effects", str(src), "--png", str(a)]) == 0  # pns reproduce figure
+    assert len(write_effects_figure(src, b)) == 2
     assert a.read_bytes() == b.read_bytes()
     with pytest.raises(InputError, match="no such effects file") as err:
         write_effects_figure(tmp_path / "nope.json")
