@@ -15,7 +15,6 @@ After writing it, the trivial-baseline block of every ``table*.md`` in the folde
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import shlex
 import sys
@@ -23,37 +22,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pns_reproductions.baseline_ids import BASELINES_FILE, _canonical, _rule_name, evaluation_id
 from pns_reproductions.effects import _result_files, effect_key, lookup
 
 __all__ = ["effect_data", "evaluation_id", "build_baselines", "main", "BASELINES_FILE", "lookup"]
-
-BASELINES_FILE = "baselines.json"
-#: DataSpec fields that never change which targets are evaluated or fitted.
-_IGNORED = ("data_root", "batch_size", "num_workers")
-
-
-def _canonical(spec) -> dict[str, Any]:
-    values = {k: v for k, v in spec.to_dict().items() if k not in _IGNORED}
-    if spec.dataset not in ("world", "world_targets"):
-        values.pop("seed", None)  # shuffling only; the generated world is drawn from it
-    return values
-
-
-def evaluation_id(spec, split: str, rule: str) -> str:
-    """A short stable id of ``(DataSpec, split, rule)``: the dataset, split and a hash of the rest."""
-    payload = json.dumps({"spec": _canonical(spec), "split": split, "rule": rule}, sort_keys=True, default=str)
-    sub = f"/{spec.subset}" if spec.dataset == "eth_ucy" else ""
-    return f"{spec.dataset}{sub}:{split}:{hashlib.sha256(payload.encode()).hexdigest()[:10]}"
-
-
-def _rule_name(text: str | None) -> str:
-    from pns_plugin.engine.metrics import BEST_OF_K_RULES
-
-    for name, description in BEST_OF_K_RULES.items():
-        if text in (name, description):
-            return name
-    return "per_agent"
-
 
 def _table_effects(data: dict) -> list[tuple[dict, list[tuple[Any, str, str, tuple[int, ...]]]]]:
     from pns_reproductions.commands import specs_from_command

@@ -31,6 +31,7 @@ VERDICT_COLOURS = {
     "not competent": "#a0a0a0",
 }
 _BAND = "#9ecae1"
+_BAND_HALF = 0.4  # half the height of a row's equivalence band (rows are 1 apart)
 
 
 def _group_title(effect: dict[str, Any]) -> str:
@@ -91,7 +92,7 @@ def _draw_panel(ax, title: str, rows: list[dict[str, Any]]) -> list[str]:
         colour = VERDICT_COLOURS.get(effect["verdict"], "#000000")
         margin = effect.get("equivalence_margin")
         if margin is not None:
-            ax.fill_betweenx([y - 0.42, y + 0.42], -margin, margin, color=_BAND, alpha=0.55, lw=0, zorder=1)
+            ax.fill_betweenx([y - _BAND_HALF, y + _BAND_HALF], -margin, margin, color=_BAND, alpha=0.55, lw=0, zorder=1)
         lo, hi = effect["ci95"]
         ax.plot([lo, hi], [y, y], color=colour, lw=2.6, solid_capstyle="butt", zorder=3)
         ax.plot([lo, lo], [y - 0.25, y + 0.25], color=colour, lw=1.0, zorder=3)
@@ -153,7 +154,7 @@ def write_effects_figure(effects_path: str | Path, png: str | Path | None = None
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    row_in, head_in, top_in = 0.16, 0.42, 1.25
+    row_in, head_in, top_in = 0.16, 0.4, 1.25  # inches: a row, a panel heading, the title
     heights = [max(len(rows), 1) * row_in + head_in for _, rows in groups] or [head_in]
     fig = Figure(figsize=(12.0, top_in + sum(heights)), dpi=110)
     FigureCanvasAgg(fig)

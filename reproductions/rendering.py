@@ -320,7 +320,7 @@ def percent_improvement_row(label: str, number: int, paper_row: str, base: Row, 
 
 # ------------------------------------------------------------------------------ trivial baselines beside the rows
 def _load_baselines(folder: str | Path) -> dict[str, Any] | None:
-    from pns_reproductions.baselines import BASELINES_FILE
+    from pns_reproductions.baseline_ids import BASELINES_FILE
 
     path = Path(folder) / BASELINES_FILE
     return json.loads(path.read_text()) if path.is_file() else None
@@ -332,7 +332,7 @@ def _evaluation_of(run: dict[str, Any], baselines: dict[str, Any]) -> str | None
     agrees with the run's on every field it records (so a DataSpec field added later does not orphan it)."""
     import shlex
 
-    from pns_reproductions.baselines import _canonical, _rule_name, evaluation_id
+    from pns_reproductions.baseline_ids import _canonical, _rule_name, evaluation_id
 
     from pns_plugin.core.errors import PnSError
 
@@ -499,7 +499,7 @@ def render_results(folder: str | Path) -> list[Path]:
 
 def render_main(argv: list[str] | None = None) -> int:
     """``pns reproduce render [--out DIR]``: refresh the trivial-baseline block of DIR's ``table*.md``."""
-    from pns_reproductions.common import DEFAULT_RESULTS
+    from pns_reproductions.flags import DEFAULT_RESULTS
 
     p = argparse.ArgumentParser(prog="pns reproduce render",
                                 description="re-render the trivial-baseline rows of every table*.md from its "

@@ -154,6 +154,17 @@ def test_writer_refuses_what_the_loader_would(tmp_path):
     check_plain_payload({"a": [torch.ones(2), (1, 2.0, "x", None, True)], 3: torch.float32})  # all allowed
 
 
+def test_every_scheduler_state_round_trips_through_the_safe_path(tmp_path):
+    """MultiStepLR keeps its milestones in a collections.Counter, which torch's safe loader rebuilds."""
+    model = torch.nn.Linear(2, 2)
+    opt = torch.optim.Adam(model.parameters())
+    for sched in (torch.optim.lr_scheduler.MultiStepLR(opt, [2, 4], 0.3),
+                  torch.optim.lr_scheduler.CosineAnnealingLR(opt, 10, 1e-5),
+                  torch.optim.lr_scheduler.LambdaLR(opt, lambda _: 1.0)):
+        save_checkpoint(tmp_path / "s.pt", {"optimizer": opt.state_dict(), "scheduler": sched.state_dict()})
+        assert load_checkpoint_file(tmp_path / "s.pt")["scheduler"] == sched.state_dict()
+
+
 def test_convert_checkpoint_keeps_tensors_bit_for_bit(tmp_path, capsys):
     src = tmp_path / "old.pt"
     state = {"w": torch.randn(4, 3), "b": torch.arange(5)}

@@ -24,7 +24,7 @@ import io
 import os
 import pickle
 import re
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -50,7 +50,7 @@ class CheckpointError(PnSError, RuntimeError):
 def check_plain_payload(value: Any, where: str = "payload") -> None:
     """Raise :class:`CheckpointError` unless ``value`` holds only what the safe loader rebuilds.
 
-    Allowed: tensors (parameters included), ``dict`` / ``OrderedDict`` with ``str`` or ``int`` keys,
+    Allowed: tensors (parameters included), ``dict`` / ``OrderedDict`` / ``Counter`` with ``str`` or ``int`` keys,
     ``list``, ``tuple``, and ``str``, ``int``, ``float``, ``bool``, ``bytes``, ``None``,
     ``torch.dtype``, ``torch.device``, ``torch.Size``. The message names the first offending key path
     (``payload['history'][3]['loss']: numpy.float64``).
@@ -58,7 +58,7 @@ def check_plain_payload(value: Any, where: str = "payload") -> None:
     kind = type(value)  # exact types: numpy.float64 is a float subclass, and the safe loader refuses it
     if kind in _TENSORS or kind in _LEAVES:
         return
-    if kind in (dict, OrderedDict):
+    if kind in (dict, OrderedDict, Counter):  # Counter: MultiStepLR's milestones (torch's loader allows it)
         for key, item in value.items():
             if type(key) not in (str, int):
                 raise CheckpointError(f"{where} has a key {key!r} of type {_qualname(key)}; checkpoint keys "
