@@ -74,6 +74,9 @@ EFFECT_KEYS = ("table", "comparison", "split", "metric", "pns_form", "seeds", "b
                "relative_change_mean", "ci95", "paper_relative_change", "verdict", "ci_verdict", "expected",
                "equivalence_margin", "ci_seeds", "seeds_needed", "baseline_mean", "competent_baseline",
                "competence_ratio")
+#: Why a clean results file of another commit is ``stale``: kept, judged, and never read as evidence for this code.
+STALE_WHY = ("made by the code of an earlier commit: its runs are not reused and no conclusion about the current "
+             "code is drawn from them (issue 23 reruns them)")
 #: The rules block of ``effects.json`` (the module docstring says the same).
 RULES = {
     "ci": "paired Student-t 95 % interval of the per-seed relative changes 100 (treatment - baseline) / baseline; "
@@ -88,6 +91,8 @@ RULES = {
                        "trivial baseline (stationary, constant velocity, multi-modal CV fitted on train; "
                        "baselines.json) at the same K on the same evaluated targets; otherwise the verdict is "
                        "'not competent' and ci_verdict keeps the CI's verdict",
+    "stale": "results files written from a clean tree at another commit than 'commit' are listed under 'stale' "
+             "with their commit, files and verdicts under these rules; " + STALE_WHY,
     "check_only": "a dataset too small to train on (" + "; ".join(f"{k.rstrip(':')}: {v}" for k, v in
                   TOO_SMALL_TO_TRAIN.items()) + ") gives loader and evaluation checks only: its effects read "
                   "'check only' and no conclusion is drawn from them",
@@ -446,9 +451,15 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
     commits = [s.get("commit") for _, s, _ in found if s.get("commit")]
     chosen = head if head in commits else (max(set(commits), key=commits.count) if commits else head)
     effects, excluded, dirty = [], [], []
+    stale: dict[str, dict[str, Any]] = {}
     for path, stamp, entries in found:
         if stamp.get("commit") != chosen:
-            why = ("another commit" if stamp.get("commit") else
+            if stamp.get("commit") and stamp.get("tree_clean", False):  # clean, but made by earlier code
+                group = stale.setdefault(stamp["commit"], {"commit": stamp["commit"], "files": [], "effects": []})
+                group["files"].append(path.name)
+                group["effects"] += entries
+                continue
+            why = ("another commit, written from a dirty tree" if stamp.get("commit") else
                    "no commit stamp (written before results files stated it)")
             excluded.append({"file": path.name, "commit": stamp.get("commit"), "why": why})
             continue
@@ -458,6 +469,10 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
     baselines = _load_baselines(results)
     effects = [judge(e, _best_trivial(baselines, e)) for e in effects]
     payload: dict[str, Any] = {"commit": chosen, "rules": RULES, "effects": effects}
+    if stale:
+        payload["stale"] = [{**group, "why": STALE_WHY, "effects": [judge(e, _best_trivial(baselines, e))
+                                                                    for e in group["effects"]]}
+                            for _, group in sorted(stale.items())]
     if baselines:
         payload["baselines"] = {"file": "baselines.json", "commit": results_stamp(baselines).get("commit"),
                                 "tree_clean": results_stamp(baselines).get("tree_clean")}
@@ -526,10 +541,23 @@ def render_readme_snippet(effects: dict[str, Any]) -> str:
               "(80 % power, two-sided α = 0.05, t-based).", ""]
     if not entries:
         lines.append("No effect has been measured with ≥ 3 seeds at this commit yet.")
-        return "\n".join(lines) + "\n"
-    lines += ["| table | comparison | split | metric | PnS form | seeds | ours (mean) | 95 % CI | paper | "
-              "arm / trivial | seeds needed | verdict |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    else:
+        lines += _effects_table(entries)
+    for group in effects.get("stale", []):
+        stale = group["effects"]
+        counts = {v: sum(e["verdict"] == v for e in stale)
+                  for v in ("confirmed", "contradicted", "inconclusive", "not competent", "check only")}
+        lines += ["", f"**Stale** (commit `{group['commit'][:12]}`, {len(group['files'])} files: "
+                  + ", ".join(f"`{f}`" for f in group["files"]) + f"): {group['why']}. Under the same rules: "
+                  + ", ".join(f"{n} {v}" for v, n in counts.items()) + f" of {len(stale)}.", ""]
+        lines += _effects_table(stale)
+    return "\n".join(lines) + "\n"
+
+
+def _effects_table(entries: list[dict[str, Any]]) -> list[str]:
+    lines = ["| table | comparison | split | metric | PnS form | seeds | ours (mean) | 95 % CI | paper | "
+             "arm / trivial | seeds needed | verdict |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for e in entries:
         lo, hi = e["ci95"]
         ratio = e.get("competence_ratio")
@@ -540,7 +568,7 @@ def render_readme_snippet(effects: dict[str, Any]) -> str:
                      f"{len(e['seeds'])} | {_pct(e['relative_change_mean'])} | [{lo:+.1f}, {hi:+.1f}] % | "
                      f"{_pct(e['paper_relative_change'])} | {'-' if ratio is None else f'{ratio:.2f}'} | "
                      f"{'-' if needed is None else needed} | {verdict_text} |")
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def readme_block(text: str) -> str | None:

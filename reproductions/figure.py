@@ -29,7 +29,11 @@ VERDICT_COLOURS = {
     "contradicted": "#d7191c",
     "inconclusive": "#e08a00",
     "not competent": "#a0a0a0",
+    "check only": "#7a9cc6",
 }
+#: Colour of every effect under ``stale`` (results made by earlier code: drawn, never read as evidence).
+STALE_COLOUR = "#cfcfcf"
+_MUTED = ("not competent", "check only")
 _BAND = "#9ecae1"
 _BAND_HALF = 0.4  # half the height of a row's equivalence band (rows are 1 apart)
 
@@ -37,7 +41,8 @@ _BAND_HALF = 0.4  # half the height of a row's equivalence band (rows are 1 apar
 def _group_title(effect: dict[str, Any]) -> str:
     table = effect["table"]
     head = "Demo ablation (predecessor world)" if table == "demo" else f"Table {table}"
-    return f"{head} · {effect['split']}"
+    stale = f"STALE (earlier code, {effect['_stale'][:7]}) · " if effect.get("_stale") else ""
+    return f"{stale}{head} · {effect['split']}"
 
 
 def row_label(effect: dict[str, Any]) -> str:
@@ -56,6 +61,10 @@ def effect_groups(effects: dict[str, Any]) -> list[tuple[str, list[dict[str, Any
     groups: dict[str, list[dict[str, Any]]] = {}
     for effect in effects.get("effects", []):
         groups.setdefault(_group_title(effect), []).append(effect)
+    for group in effects.get("stale", []):  # after the current ones, greyed
+        for effect in group["effects"]:
+            effect = {**effect, "_stale": group["commit"]}
+            groups.setdefault(_group_title(effect), []).append(effect)
     return list(groups.items())
 
 
@@ -65,7 +74,9 @@ def _numbers(effect: dict[str, Any]) -> str:
     needed = effect.get("seeds_needed")
     power = f"n = {effect.get('ci_seeds', len(effect.get('seeds', [])))}, needs {needed if needed else '-'}"
     verdict = effect["verdict"] + (f" (CI: {effect['ci_verdict']})"
-                                   if effect["verdict"] == "not competent" and effect.get("ci_verdict") else "")
+                                   if effect["verdict"] in _MUTED and effect.get("ci_verdict") else "")
+    if effect.get("_stale"):
+        verdict = "stale: " + verdict
     return f"{m:+.1f} % [{lo:+.1f}, {hi:+.1f}] · {power} · {verdict}"
 
 
@@ -89,7 +100,7 @@ def _draw_panel(ax, title: str, rows: list[dict[str, Any]]) -> list[str]:
     n = len(rows)
     for i, effect in enumerate(rows):
         y = n - 1 - i
-        colour = VERDICT_COLOURS.get(effect["verdict"], "#000000")
+        colour = STALE_COLOUR if effect.get("_stale") else VERDICT_COLOURS.get(effect["verdict"], "#000000")
         margin = effect.get("equivalence_margin")
         if margin is not None:
             ax.fill_betweenx([y - _BAND_HALF, y + _BAND_HALF], -margin, margin, color=_BAND, alpha=0.55, lw=0, zorder=1)
@@ -102,13 +113,12 @@ def _draw_panel(ax, title: str, rows: list[dict[str, Any]]) -> list[str]:
             ax.plot([effect["paper_relative_change"]], [y], "D", color="black", ms=3.8, zorder=5)
         labels.append(row_label(effect))
         ax.text(1.01, y, _numbers(effect), transform=ax.get_yaxis_transform(), va="center", ha="left",
-                fontsize=6.6, color="black" if effect["verdict"] != "not competent" else "#707070")
+                fontsize=6.6, color=_text_colour(effect))
     ax.axvline(0.0, color="black", lw=0.7, zorder=2)
     ax.set_yticks(range(n))
     ax.set_yticklabels(list(reversed(labels)), fontsize=7)
     for tick, effect in zip(ax.get_yticklabels(), reversed(rows)):
-        if effect["verdict"] == "not competent":
-            tick.set_color("#707070")
+        tick.set_color(_text_colour(effect))
     ax.set_ylim(-0.6, n - 0.4)
     ax.set_xlim(*_xlim(rows))
     ax.xaxis.set_major_formatter(StrMethodFormatter("{x:+.0f} %"))
@@ -120,6 +130,12 @@ def _draw_panel(ax, title: str, rows: list[dict[str, Any]]) -> list[str]:
         ax.spines[side].set_visible(False)
     ax.set_title(title, fontsize=8, loc="left", fontweight="bold", pad=3)
     return [f"{title} | {label}" for label in labels]
+
+
+def _text_colour(effect: dict[str, Any]) -> str:
+    if effect.get("_stale"):
+        return "#9a9a9a"
+    return "#707070" if effect["verdict"] in _MUTED else "black"
 
 
 def write_effects_figure(effects_path: str | Path, png: str | Path | None = None) -> list[str]:
@@ -173,13 +189,18 @@ def write_effects_figure(effects_path: str | Path, png: str | Path | None = None
     commit = str(effects.get("commit", "unknown"))[:12]
     fig.text(0.01, 1.0 - 0.12 / total,
              f"PnS effects (effects.json at {commit}): " + ", ".join(f"{n} {v}" for v, n in counts.items())
-             + f" of {len(effects.get('effects', []))}\nrelative change in % of the treatment vs its baseline "
+             + f" of {len(effects.get('effects', []))}"
+             + (f"; {sum(len(g['effects']) for g in effects['stale'])} stale effects of earlier code, greyed"
+                if effects.get("stale") else "")
+             + "\nrelative change in % of the treatment vs its baseline "
              "(negative = lower error), 95 % paired-t CI over seeds",
              fontsize=9, fontweight="bold", va="top")
     handles = [Line2D([], [], color=c, lw=2.6, label=v) for v, c in VERDICT_COLOURS.items()]
+    if effects.get("stale"):
+        handles.append(Line2D([], [], color=STALE_COLOUR, lw=2.6, label="stale (earlier code)"))
     handles += [Line2D([], [], ls="", marker="D", color="black", ms=4, label="paper's change"),
                 Patch(color=_BAND, alpha=0.55, label="± equivalence margin (paper: no change)")]
-    fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.01, 1.0 - 0.48 / total), ncol=6,
+    fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.01, 1.0 - 0.48 / total), ncol=len(handles),
                fontsize=7, frameon=False, handlelength=1.8, columnspacing=1.2)
     fig.text(0.01, 1.0 - 0.78 / total,
              "not competent: the arm without the change is not ≤ 0.9 × the best trivial baseline (baselines.json) on "

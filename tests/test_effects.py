@@ -13,6 +13,7 @@ from pns_reproductions.effects import (
     README_BEGIN,
     README_END,
     RULES,
+    STALE_WHY,
     Effect,
     InsufficientSeeds,
     collect_effects,
@@ -164,10 +165,15 @@ def test_collect_effects_takes_one_commit(tmp_path):
                          [1.1, 1.12, 1.08], 3.0)
     _results_file(tmp_path / "table5.json", "a" * 40, True, [entry])
     _results_file(tmp_path / "table6.json", "b" * 40, True, [entry])
+    _results_file(tmp_path / "table7.json", "c" * 40, False, [entry])  # another commit and dirty: left out
     got = collect_effects(tmp_path, head="a" * 40)
     assert got.pop("rules") == RULES
     assert got == {"commit": "a" * 40, "effects": [entry],
-                   "excluded": [{"file": "table6.json", "commit": "b" * 40, "why": "another commit"}]}
+                   "stale": [{"commit": "b" * 40, "files": ["table6.json"], "effects": [entry], "why": STALE_WHY}],
+                   "excluded": [{"file": "table7.json", "commit": "c" * 40,
+                                 "why": "another commit, written from a dirty tree"}]}
+    assert "**Stale** (commit `bbbbbbbbbbbb`, 1 files: `table6.json`)" in render_readme_snippet(got)
+    (tmp_path / "table7.json").unlink()
     _results_file(tmp_path / "table6.json", "a" * 40, False, [entry])
     (tmp_path / "table5_curves.json").write_text(json.dumps({"source": "table5.json", "rows": {}}))  # not results
     got = collect_effects(tmp_path, head="a" * 40)
@@ -201,11 +207,13 @@ def test_readme_block_equals_the_generated_text():
 
 
 def test_every_committed_results_file_is_in_effects_json():
-    """The committed results are of one clean commit: ``effects.json`` excludes none of them and none was
-    written from a dirty tree (the README says so)."""
+    """Every committed results file is in ``effects.json``, of its commit (current) or of an earlier one (stale,
+    listed with its commit); none is left out and none was written from a dirty tree."""
     effects = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())
     assert len(effects["commit"]) == 40
     assert "excluded" not in effects and "allow_dirty" not in effects, effects.get("excluded")
+    for group in effects.get("stale", []):
+        assert len(group["commit"]) == 40 and group["commit"] != effects["commit"] and group["files"]
 
 
 def _quoted_effects(section: str) -> list[tuple[tuple[float, float, float], str]]:
@@ -218,10 +226,13 @@ def _quoted_effects(section: str) -> list[tuple[tuple[float, float, float], str]
             for m in re.finditer(num + r" % \[" + num + r", " + num + r"\]", text)]
 
 
-def _known_effects() -> dict[tuple[float, float, float], list[dict]]:
-    """effects.json's effects by ``(mean, lo, hi)`` to one decimal, also read with the sign turned ("lowers by
-    18.2 % [13.0, 23.3]" is the effect −18.2 % [−23.3, −13.0])."""
-    effects = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())["effects"]
+def _known_effects(stale: bool = False) -> dict[tuple[float, float, float], list[dict]]:
+    """effects.json's effects (with ``stale``: the stale ones too) by ``(mean, lo, hi)`` to one decimal, also read
+    with the sign turned ("lowers by 18.2 % [13.0, 23.3]" is the effect −18.2 % [−23.3, −13.0])."""
+    payload = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())
+    effects = list(payload["effects"])
+    if stale:
+        effects += [e for group in payload.get("stale", []) for e in group["effects"]]
     known: dict[tuple[float, float, float], list[dict]] = {}
     for e in effects:
         m, (lo, hi) = e["relative_change_mean"], e["ci95"]
@@ -251,12 +262,13 @@ def test_the_first_screen_quotes_only_effects_json():
 
 
 def test_the_docs_quote_only_effects_json():
-    """The older reading of the evidence kept in ``docs/reproducing.md`` quotes effects of effects.json too."""
+    """The older reading of the evidence kept in ``docs/reproducing.md`` quotes effects of effects.json too (current
+    or stale)."""
     text = (REPO / "docs" / "reproducing.md").read_text()
     section = text.split("## The evidence as read before the competence gate", 1)[1]
     quoted = _quoted_effects(section)
     assert len(quoted) >= 10, quoted
-    known = _known_effects()
+    known = _known_effects(stale=True)
     for value, _ in quoted:
         assert value in known, f"docs/reproducing.md quotes {value}, which no effect in effects.json has"
 
