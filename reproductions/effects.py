@@ -425,18 +425,22 @@ def lookup(baselines: dict[str, Any], entry: dict[str, Any]) -> list[dict[str, A
 def _result_files(results: Path) -> list[Path]:
     files = sorted((p for p in results.glob("table*.json") if not p.name.endswith("_curves.json")),  # curves: data
                    key=lambda p: (len(p.name), p.name))
-    return files + [p for p in (results / "demo.json",) if p.is_file()]
+    demos = [p for p in (results / "demo.json",) if p.is_file()]
+    demos += sorted(p for p in results.glob("demo_*.json") if not p.name.endswith("_curves.json"))  # kept, older
+    return files + demos
 
 
 def collect_effects(results: str | Path, head: str | None = None) -> dict[str, Any]:
     """``{"commit", "effects"}`` from the ``effect_entries`` of every results file in ``results``.
 
-    Only files of one commit go in: the files stamped with ``head`` (default: the current HEAD) when any
-    are, else those of the commit most files share. Files of other commits, and files written from a dirty
-    tree, are listed under ``"excluded"``; when the chosen files were written from a dirty tree (with
-    ``--allow-dirty`` or ``--smoke``) the file says so under ``"allow_dirty"``.
+    Only files of one commit are its evidence: the files stamped with ``head`` (default: the current HEAD)
+    when any are, else those of the newest commit the files name (the one every other is an ancestor of;
+    the commit most files share when git cannot tell). Clean files of other commits go under ``"stale"``;
+    files of other commits written from a dirty tree, or without a stamp, are listed under ``"excluded"``;
+    when the chosen files were written from a dirty tree (with ``--allow-dirty`` or ``--smoke``) the file
+    says so under ``"allow_dirty"``.
     """
-    from pns_reproductions.provenance import results_stamp, tree_state
+    from pns_reproductions.provenance import newest_commit, results_stamp, tree_state
 
     results = Path(results)
     found = []
@@ -449,7 +453,12 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
         found.append((path, stamp, data.get("effect_entries") or []))
     head = head or tree_state().commit
     commits = [s.get("commit") for _, s, _ in found if s.get("commit")]
-    chosen = head if head in commits else (max(set(commits), key=commits.count) if commits else head)
+    if head in commits:
+        chosen = head
+    elif commits:  # the newest commit the files name: results of older code become stale
+        chosen = newest_commit(commits) or max(set(commits), key=commits.count)
+    else:
+        chosen = head
     effects, excluded, dirty = [], [], []
     stale: dict[str, dict[str, Any]] = {}
     for path, stamp, entries in found:

@@ -60,6 +60,17 @@ def tree_state(root: Path = REPO_ROOT) -> TreeState:
     return TreeState(head.strip(), status is None or bool(changed), changed)
 
 
+def newest_commit(commits: list[str], root: Path = REPO_ROOT) -> str | None:
+    """The one of ``commits`` that every other one is an ancestor of (``git merge-base --is-ancestor``), or
+    ``None`` when there is no such commit (unrelated histories, or git cannot tell)."""
+    unique = sorted(set(commits))
+    for candidate in unique:
+        if all(other == candidate or _git("merge-base", "--is-ancestor", other, candidate, root=root) is not None
+               for other in unique):
+            return candidate
+    return None
+
+
 def git_commit() -> str:
     """``git rev-parse HEAD`` (``"unknown"`` without git), with ``"+dirty"`` when the tree has changes."""
     state = tree_state()
