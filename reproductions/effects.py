@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -426,7 +427,8 @@ def _result_files(results: Path) -> list[Path]:
     files = sorted((p for p in results.glob("table*.json") if not p.name.endswith("_curves.json")),  # curves: data
                    key=lambda p: (len(p.name), p.name))
     demos = [p for p in (results / "demo.json",) if p.is_file()]
-    demos += sorted(p for p in results.glob("demo_*.json") if not p.name.endswith("_curves.json"))  # kept, older
+    # older demo results kept under their commit (demo_<commit>.json); demo_ablation.json is a raw run, not results
+    demos += sorted(p for p in results.glob("demo_*.json") if re.fullmatch(r"demo_[0-9a-f]{7,40}\.json", p.name))
     return files + demos
 
 
