@@ -4,6 +4,7 @@ screen and the docs pages its long sections moved to (issue 23, "What a reader s
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -23,13 +24,15 @@ def test_figure_command_draws_one_row_per_effect_of_effects_json(tmp_path):
     png = tmp_path / "effects.png"
     rows = write_effects_figure(RESULTS / "effects.json", png)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    effects = _effects()["effects"]
-    assert len(rows) == len(effects) == len(set(rows))  # every effect once, none twice
+    payload = _effects()
+    effects = payload["effects"] + [e for group in payload.get("stale", []) for e in group["effects"]]
+    assert len(rows) == len(effects) == len(set(rows))  # every effect once (current, then stale), none twice
     expected = [f"{title} | {row_label(e)}" for title, group in effect_groups(_effects()) for e in group]
     assert rows == expected
     for e in effects:  # each effect's table, comparison, metric and form are readable in its row
         panel = "Demo" if e["table"] == "demo" else f"Table {e['table']} "
-        hits = [r for r in rows if r.startswith(panel) and e["split"] in r and e["metric"].split(":")[-1] in r
+        hits = [r for r in rows if re.sub(r"^STALE \([^)]*\) · ", "", r).startswith(panel) and e["split"] in r
+                and e["metric"].split(":")[-1] in r
                 and (e["pns_form"] or "no PnS form") in r and e["comparison"].split(": ")[-1] in r]
         assert hits, e
 
@@ -76,7 +79,8 @@ def test_committed_tables_show_the_best_trivial_baseline_from_baselines_json():
     table1 = json.loads((RESULTS / "table1.json").read_text())
     rows, missing = baseline_rows(table1, baselines)
     assert not missing
-    best = baselines["evaluations"]["eth_ucy/hotel:test:a175124f91"]["best"]["minADE_20"]
+    hotel_id = next(k for k in baselines["evaluations"] if k.startswith("eth_ucy/hotel:test:"))
+    best = baselines["evaluations"][hotel_id]["best"]["minADE_20"]
     hotel = [r for r in rows if r["metric"] == "hotel:minADE_20"]
     assert len(hotel) == 1 and hotel[0]["value"] == best["value"] and hotel[0]["name"] == best["name"]
     line = next(line for line in (RESULTS / "table1.md").read_text().splitlines() if "| Hotel mADE_20 |" in line
