@@ -221,6 +221,18 @@ def effects_command(rest: list[str]) -> int:
     return 0
 
 
+#: ``pns reproduce NAME``: ``module:function`` whose ``function(argv)`` runs it.
+_SUBCOMMANDS = {
+    "figure": "pns_reproductions.figure:main",
+    "render": "pns_reproductions.rendering:render_main",
+    "baselines": "pns_reproductions.baselines:main",
+    "campaign": "pns_reproductions.campaign:main",
+    "demo": "pns_reproductions.demo_effects:main",
+    "index": "pns_reproductions.checkpoints_index:main",
+    "curves": "pns_reproductions.curves:main",
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
@@ -240,34 +252,9 @@ def main(argv: list[str] | None = None) -> int:
         return summarize(rest)
     if which == "effects":
         return effects_command(rest)
-    if which == "figure":
-        from pns_reproductions.figure import main as figure_main
-
-        return figure_main(rest)
-    if which == "render":
-        from pns_reproductions.rendering import render_main
-
-        return render_main(rest)
-    if which == "baselines":
-        from pns_reproductions.baselines import main as baselines_main
-
-        return baselines_main(rest)
-    if which == "campaign":
-        from pns_reproductions.campaign import main as campaign_main
-
-        return campaign_main(rest)
-    if which == "demo":
-        from pns_reproductions.demo_effects import main as demo_main
-
-        return demo_main(rest)
-    if which == "index":
-        from pns_reproductions.checkpoints_index import main as index_main
-
-        return index_main(rest)
-    if which == "curves":
-        from pns_reproductions.curves import main as curves_main
-
-        return curves_main(rest)
+    if which in _SUBCOMMANDS:  # imported only when asked for
+        module, _, function = _SUBCOMMANDS[which].partition(":")
+        return int(getattr(importlib.import_module(module), function)(rest) or 0)
     try:
         number = int(which.removeprefix("table"))
     except ValueError:
