@@ -11,7 +11,8 @@ from torch import nn
 
 import pns_plugin
 from pns_plugin import CandidateEdges, PnSConfig, PnSInputs, PnSModule
-from pns_plugin.core.encoder import SuccessorFrameEncoder, to_successor_frame
+from pns_plugin.core.encoder import SuccessorFrameEncoder
+from pns_plugin.core.geometry import to_successor_frame
 
 
 # ------------------------------------------------------------------------------------------ Eq. 4–5

@@ -16,27 +16,12 @@ from torch import Tensor, nn
 
 from pns_plugin.core.edges import CandidateEdges
 from pns_plugin.core.errors import InputError
+from pns_plugin.core.geometry import to_successor_frame
 from pns_plugin.core.labels import heading_from_trace, last_valid
 from pns_plugin.core.segment import SegmentLayout
 from pns_plugin.core.tracer import mlp, reset_mlp
 
-__all__ = ["SuccessorFrameEncoder", "SuccessorFrameEncoding", "to_successor_frame"]
-
-
-def to_successor_frame(points: Tensor, origin: Tensor, heading: Tensor) -> Tensor:
-    """Points in the frame centred on ``origin`` with ``+x`` along ``heading``.
-
-    Args:
-        points: ``[R, T, 2]``.
-        origin: ``[R, 2]``.
-        heading: ``[R]`` radians (0 = no rotation).
-
-    Returns:
-        ``[R, T, 2]``: ``Rot(-heading) (points - origin)``.
-    """
-    rel = points - origin[:, None]
-    cos, sin = torch.cos(heading)[:, None], torch.sin(heading)[:, None]
-    return torch.stack([cos * rel[..., 0] + sin * rel[..., 1], -sin * rel[..., 0] + cos * rel[..., 1]], dim=-1)
+__all__ = ["SuccessorFrameEncoder", "SuccessorFrameEncoding"]
 
 
 @dataclass

@@ -9,7 +9,23 @@ from pns_plugin.core.edges import CandidateEdges
 from pns_plugin.core.labels import heading_from_trace, last_valid
 from pns_plugin.core.tracer import mlp, reset_mlp
 
-__all__ = ["relative_trace_features", "RelativeTraceEncoder"]
+__all__ = ["to_successor_frame", "relative_trace_features", "RelativeTraceEncoder"]
+
+
+def to_successor_frame(points: Tensor, origin: Tensor, heading: Tensor) -> Tensor:
+    """Points in the frame centred on ``origin`` with ``+x`` along ``heading``.
+
+    Args:
+        points: ``[R, T, 2]``.
+        origin: ``[R, 2]``.
+        heading: ``[R]`` radians (0 = no rotation).
+
+    Returns:
+        ``[R, T, 2]``: ``Rot(-heading) (points - origin)``.
+    """
+    rel = points - origin[:, None]
+    cos, sin = torch.cos(heading)[:, None], torch.sin(heading)[:, None]
+    return torch.stack([cos * rel[..., 0] + sin * rel[..., 1], -sin * rel[..., 0] + cos * rel[..., 1]], dim=-1)
 
 
 def relative_trace_features(
@@ -51,10 +67,8 @@ def relative_trace_features(
     hit = mask[:, None, :] & (rank[:, None, :] == want[:, :, None])  # [C, P, T_h]
     idx = hit.to(torch.uint8).argmax(-1)  # the valid step with that rank (never a masked step)
     points = candidate_trace.gather(1, idx[..., None].expand(-1, -1, 2))  # [C, P, 2]
-    rel = points[edges.candidate_index] - origin[edges.successor_index][:, None]  # [E, P, 2]
-    h = heading[edges.successor_index]
-    cos, sin = torch.cos(h)[:, None], torch.sin(h)[:, None]
-    local = torch.stack([cos * rel[..., 0] + sin * rel[..., 1], -sin * rel[..., 0] + cos * rel[..., 1]], -1)
+    local = to_successor_frame(points[edges.candidate_index], origin[edges.successor_index],
+                               heading[edges.successor_index])  # [E, P, 2]
     valid = seen[edges.candidate_index]
     local = torch.where(valid[:, None, None], local / scale, torch.zeros_like(local))
     return torch.cat([local.flatten(1), valid[:, None].to(local.dtype)], dim=1)
