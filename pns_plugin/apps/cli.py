@@ -363,10 +363,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     card.update(model=run_label(spec, data), checkpoint=str(args.checkpoint), epoch=payload.get("epoch"),
                 device=str(device), environment=run_environment(device),
                 trained_with=payload.get("environment"))
-    from pns_plugin.engine.run import pns_decoder_path
+    from pns_plugin.engine.run import pns_card
 
-    if pns_decoder_path(model) is not None:
-        card["pns"] = {"form": model.get_submodule("pns").config.form, "decoder_path": pns_decoder_path(model)}
+    card.update(pns_card(model))
     if moving_at is not None:
         card.update(moving_targets=moving_rule(moving_at), num_moving=metrics.get("num_moving"))
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_{args.split}.json")

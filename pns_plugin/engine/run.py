@@ -92,9 +92,7 @@ def _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, ru
         card["training_targets"] = train_loader.target_filter
     if selection is not None:
         card["selection"] = selection
-    path = pns_decoder_path(model)
-    if path is not None:
-        card["pns"] = {"form": model.get_submodule("pns").config.form, "decoder_path": path}
+    card.update(pns_card(model))
     checkpoint = Path(out) / ("best.pt" if selection is not None else "last.pt")
     result = {"history": history, "eval": metrics, "card": card, "checkpoint": str(checkpoint), "rank": rank}
     if rank == 0:
@@ -153,12 +151,12 @@ def _check_disjoint(val_loader, test_loader, data, eval_split: str) -> None:
                           f"{sorted(shared)[0]}); selecting on val would select on {eval_split}")
 
 
-def pns_decoder_path(model) -> str | None:
-    """How ``X^K`` reached the decoder in the model's last forward (``PnSOutput.decoder_path``: ``per_step``,
-    ``initial_state_fallback`` or ``initial_state``), ``None`` without PnS or before any forward."""
+def pns_card(model) -> dict:
+    """``{"pns": {"form", "decoder_path"}}`` for a card: the PnS form and how ``X^K`` reached the decoder in the
+    model's last forward (``PnSOutput.decoder_path``); ``{}`` without PnS or before any forward."""
     from pns_plugin.attach import is_attached, pns_output
 
-    if not is_attached(model):
-        return None
-    out = pns_output(model)
-    return None if out is None else out.decoder_path
+    out = pns_output(model) if is_attached(model) else None
+    if out is None:
+        return {}
+    return {"pns": {"form": model.get_submodule("pns").config.form, "decoder_path": out.decoder_path}}
