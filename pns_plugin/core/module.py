@@ -295,20 +295,17 @@ class PnSModule(nn.Module):
             )
         if self.intervention == "oracle":
             top_edges, top_probs = _oracle_first(top_edges, top_probs, labels, log_probs)
-        agg_edges = pool_edges
+        agg_edges, top_sel = pool_edges, top_edges  # the pairs (and selected ids) the aggregator reads
         if chunked_features:  # the features of the selected pairs only
             chosen = top_edges >= 0
             picked, local = torch.unique(top_edges[chosen], return_inverse=True)
-            top_local = torch.full_like(top_edges, -1)
-            top_local[chosen] = local
+            top_sel = torch.full_like(top_edges, -1)
+            top_sel[chosen] = local
             sub = CandidateEdges(edges.successor_index[picked], edges.candidate_index[picked], edges.num_successors,
                                  edges.num_candidates)
             edge_features = self._edge_features(inputs, sub)
             agg_edges = CandidateEdges(edges.successor_index[picked], pool_edges.candidate_index[picked],
                                        edges.num_successors, pool_edges.num_candidates)
-            top_sel = top_local
-        else:
-            top_sel = top_edges
         step_context = None
         if self.config.decoder_input == "per_step":
             x_k = self.aggregator.step_tokens(successor, candidates, top_sel, top_probs, agg_edges, edge_features)
