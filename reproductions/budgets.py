@@ -6,7 +6,8 @@ import argparse
 from dataclasses import asdict, dataclass
 from typing import Any
 
-__all__ = ["Budget", "BUDGETS", "SCHEDULES", "resolve_budget", "train_config"]
+__all__ = ["Budget", "BUDGETS", "RECIPE_BUDGETS", "RECIPE_VAL_FRACTION", "SCHEDULES", "resolve_budget", "schedule_of",
+           "train_config"]
 
 
 @dataclass
@@ -43,6 +44,8 @@ def resolve_budget(args: argparse.Namespace, backbone: str, default: Budget) -> 
         budget = BUDGETS[(backbone, "smoke")]
     elif getattr(args, "paper_budget", False):
         budget = BUDGETS[(backbone, "paper")]
+    elif getattr(args, "recipe", False):
+        budget = RECIPE_BUDGETS[backbone]
     else:
         budget = default
     budget = Budget(**budget.to_dict())
@@ -60,8 +63,29 @@ def resolve_budget(args: argparse.Namespace, backbone: str, default: Budget) -> 
     return budget
 
 
+#: The competence recipes (``--recipe``, issue 22/23): the budget at which the model without PnS passed the
+#: competence gate here, trained with validation-based selection (``best.pt``; the test split read once).
+RECIPE_BUDGETS = {
+    "gatraj": Budget("recipe", 20, 150, 16),
+    "laformer": Budget("recipe", 80, None, 16),
+}
+#: ETH/UCY's GATraj protocol has no validation split: the recipe carves the last tenth of every
+#: training file's frames (``DataSpec.val_fraction``, ``pns train --val-fraction 0.1``).
+RECIPE_VAL_FRACTION = 0.1
+RECIPE_DESCRIPTION = {
+    "gatraj": "recipe: GATraj's cosine (5e-4 to 1e-5 over the run), validation every epoch on the last 10 % of "
+              "every training file's frames, test read once with the validation-selected (minADE_20) model",
+    "laformer": "recipe: cosine 1e-3 to 1e-5 over the run, weight decay 1e-4 (Adam's L2), validation every epoch, "
+                "test read once with the validation-selected (minADE_10) model",
+}
+
 #: ``train_config(schedule=...)`` values.
-SCHEDULES = ("published", "scaled")
+SCHEDULES = ("published", "scaled", "recipe")
+
+
+def schedule_of(args: argparse.Namespace) -> str:
+    """``"recipe"`` with ``--recipe``, else ``"published"``."""
+    return "recipe" if getattr(args, "recipe", False) else "published"
 
 
 def train_config(backbone: str, budget: Budget, seed: int, device: str, progress: bool = False,
@@ -81,6 +105,9 @@ def train_config(backbone: str, budget: Budget, seed: int, device: str, progress
             ``"scaled"`` gives LAformer its milestones as fractions of the run
             (``--milestones-frac 0.32 0.64 0.96``: the published epochs at 50 epochs, the same
             fractions of any other budget). GATraj's cosine already spans the run either way.
+            ``"recipe"`` (:data:`RECIPE_DESCRIPTION`): validation every epoch with ``best.pt``
+            selection, and for LAformer cosine to 1e-5 with weight decay 1e-4 (``pns train
+            --scheduler cosine --eta-min 1e-5 --weight-decay 1e-4 --val-every 1``).
     """
     import torch
 
@@ -89,9 +116,13 @@ def train_config(backbone: str, budget: Budget, seed: int, device: str, progress
 
     if schedule not in SCHEDULES:
         raise ConfigError(f"train_config: schedule must be one of {SCHEDULES}, got {schedule!r}")
-    extra = {}
+    extra: dict = {}
     if schedule == "scaled" and backbone == "laformer":
         extra = {"milestones": (), "milestones_frac": LAFORMER_MILESTONES_FRAC}
+    elif schedule == "recipe":
+        extra = {"val_every": 1}
+        if backbone == "laformer":
+            extra.update(scheduler="cosine", eta_min=1e-5, weight_decay=1e-4, milestones=())
     return TrainConfig.preset(backbone, epochs=budget.epochs, batch_size=budget.batch_size, seed=seed, device=device,
                               max_steps_per_epoch=budget.max_steps_per_epoch, progress=progress,
                               threads=int(threads) if threads is not None else torch.get_num_threads(), **extra)

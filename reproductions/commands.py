@@ -130,6 +130,8 @@ def train_command(data, spec, cfg, out: str | None = None) -> list[str]:
         argv += ["--min-target-displacement", _fmt(float(data.min_target_displacement))]
     if getattr(data, "target_displacement_span", "future") != "future":
         argv += ["--target-displacement-span", data.target_displacement_span]
+    if getattr(data, "val_fraction", None) is not None:
+        argv += ["--val-fraction", _fmt(float(data.val_fraction))]
     if data.num_workers:
         argv += ["--num-workers", str(data.num_workers)]
     for name, value in spec.kwargs.items():

@@ -40,7 +40,7 @@ import argparse
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pns_reproductions.budgets import BUDGETS, Budget, resolve_budget
+from pns_reproductions.budgets import BUDGETS, RECIPE_BUDGETS, Budget, resolve_budget
 from pns_reproductions.commands import build_specs
 from pns_reproductions.flags import data_root_or_none
 
@@ -89,10 +89,13 @@ def eth_ucy_available(root: Path | None, protocol: str) -> str | None:
     return None
 
 
-def eth_data(root: Path | None, subset: str, protocol: str, batch_size: int):
-    """The ETH/UCY ``DataSpec`` of ``pns train --dataset eth_ucy --subset S --protocol P`` (sgan: ≥ 2 agents)."""
+def eth_data(root: Path | None, subset: str, protocol: str, batch_size: int, val_fraction: float | None = None):
+    """The ETH/UCY ``DataSpec`` of ``pns train --dataset eth_ucy --subset S --protocol P`` (sgan: ≥ 2 agents;
+    ``val_fraction``: ``--val-fraction``, a validation split carved from the GATraj protocol's training files)."""
     argv = ["--backbone", "gatraj", "--dataset", "eth_ucy", "--subset", subset, "--protocol", protocol,
             "--batch-size", str(batch_size), "--min-agents", "2" if protocol == "sgan" else "1"]
+    if val_fraction is not None and protocol == "gatraj":
+        argv += ["--val-fraction", str(val_fraction)]
     if root is not None:
         argv += ["--data-root", str(root)]
     return build_specs(argv)[0]
@@ -261,9 +264,11 @@ def dataset_budget(args: argparse.Namespace, key: str) -> Budget:
         base = Budget(base.name, base.epochs, base.max_steps_per_epoch, base.batch_size, limit=plan.smoke_limit)
     elif getattr(args, "paper_budget", False):
         base = BUDGETS[("laformer", "paper")]
+    elif getattr(args, "recipe", False):
+        base = RECIPE_BUDGETS["laformer"]
     else:
         base = plan.default
-    plain = argparse.Namespace(**{**vars(args), "smoke": False, "paper_budget": False})
+    plain = argparse.Namespace(**{**vars(args), "smoke": False, "paper_budget": False, "recipe": False})
     return resolve_budget(plain, "laformer", base)
 
 

@@ -56,6 +56,11 @@ def make_parser(number: int | str, description: str, datasets: tuple[str, ...] =
                             "(PnSConfig() defaults, extra rows); default both")
         p.add_argument("--paper-budget", action="store_true",
                        help="the paper's full settings (GATraj 1000 epochs / LAformer 50 epochs, whole splits)")
+        p.add_argument("--recipe", action="store_true",
+                       help="the competence recipe: the budget at which the model without PnS beat the trivial "
+                            "baselines here, validation every epoch, the test split read once with the "
+                            "validation-selected model (ETH/UCY: a validation split carved from the training files; "
+                            "LAformer: 80 epochs, cosine to 1e-5, weight decay 1e-4)")
         p.add_argument("--epochs", type=int, default=None, help="override the budget's epochs")
         p.add_argument("--max-steps-per-epoch", type=int, default=None, help="override: batches per epoch (0 = all)")
         p.add_argument("--batch-size", type=int, default=None, help="override: scenes / samples per batch")

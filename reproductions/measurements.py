@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from pns_reproductions import run_cache
-from pns_reproductions.budgets import Budget, train_config
+from pns_reproductions.budgets import Budget, schedule_of, train_config
 from pns_reproductions.paper_numbers import PaperNumber, paper
 
 __all__ = ["Measurement", "Row", "measure", "measure_specs", "fmt", "relative_change"]
@@ -159,6 +159,7 @@ def measure(data, spec, budget: Budget, args: argparse.Namespace, ks: tuple[int,
             rule: str = "per_agent", eval_split: str = "test", dataset_label: str = "") -> Measurement:
     """Train/evaluate ``spec`` on ``data`` once per seed of ``--seeds`` with the budget's ``TrainConfig``."""
     def cfg(seed: int):
-        return train_config(backbone, budget, seed, args.device, getattr(args, "progress", False))
+        return train_config(backbone, budget, seed, args.device, getattr(args, "progress", False),
+                            schedule=schedule_of(args))
 
     return measure_specs(data, spec, cfg, args, ks, rule, eval_split, dataset_label)

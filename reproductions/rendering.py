@@ -288,6 +288,11 @@ def base_setup(args: argparse.Namespace, budget: Budget | None, **extra: Any) ->
     if budget is not None:
         setup["budget"] = budget.describe()
         setup["budget_fields"] = budget.to_dict()
+    if getattr(args, "recipe", False):
+        from pns_reproductions.budgets import RECIPE_DESCRIPTION
+
+        setup["schedule"] = RECIPE_DESCRIPTION
+        card["schedule"] = "recipe (validation-selected)"
     setup.update(extra)
     return setup
 

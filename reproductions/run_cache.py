@@ -42,9 +42,10 @@ def _slug(text: str) -> str:
 
 
 def run_key(data, spec, cfg, ks, rule: str = "per_agent", eval_split: str = "test") -> str:
-    """The JSON text hashed into a run's key (the data root, workers and progress bars are not part of it)."""
+    """The JSON text hashed into a run's key (the data root, workers and progress bars are not part of it; the
+    thread count is, since float rounding and so the numbers depend on it)."""
     version, _ = _code()
-    cfg_key = {k: v for k, v in cfg.to_dict().items() if k not in ("progress", "threads")}
+    cfg_key = {k: v for k, v in cfg.to_dict().items() if k != "progress"}  # threads: float rounding differs
     data_key = {k: v for k, v in data.to_dict().items() if k not in ("num_workers", "data_root")}
     return json.dumps({"data": data_key, "model": spec.to_dict(), "train": cfg_key, "ks": list(ks), "rule": rule,
                        "split": eval_split, "code_version": version}, sort_keys=True, default=str)

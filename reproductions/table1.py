@@ -115,7 +115,10 @@ def eth_spec(args, subset: str, budget: Budget):
         scenes = 12 + 2 * ETH_UCY_SUBSETS.index(subset)
         return build_specs(["--backbone", "gatraj", "--dataset", "world", "--world-scenes", str(scenes),
                             "--batch-size", str(budget.batch_size)], data_fields={"eval_scenes": 4})[0]
-    return eth_data(data_root_or_none(args.data_root), subset, args.protocol, budget.batch_size)
+    from pns_reproductions.budgets import RECIPE_VAL_FRACTION
+
+    return eth_data(data_root_or_none(args.data_root), subset, args.protocol, budget.batch_size,
+                    val_fraction=RECIPE_VAL_FRACTION if getattr(args, "recipe", False) else None)
 
 
 def dataset_label(args, subset: str) -> str:

@@ -191,6 +191,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--datasets", nargs="+", default=None, choices=list(MAP_DATASETS), metavar="KEY",
                    help="several datasets in one results file (replaces --dataset); choices: "
                         + ", ".join(MAP_DATASETS))
+    p.add_argument("--skip-map-rows", action="store_true",
+                   help="run only the map-free rows (LAformer ± PnS); the map rows read 'not run: --skip-map-rows'")
     p.add_argument("--dataset-epochs", nargs="+", default=None, type=_key_value, metavar="KEY=EPOCHS",
                    help="per-dataset epochs, e.g. av2_sensor=3 argoverse2=25 (over --epochs and the defaults)")
     return p
@@ -255,6 +257,8 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
             free, mapped = map_dataset_specs(plan, root, budget, targets)
 
         def missing_for(v, plan=plan, root=root, missing=missing):
+            if v.use_map and getattr(args, "skip_map_rows", False):
+                return "not run: --skip-map-rows (map-free rows only in this run)"
             return missing or plan.missing(root, maps=v.use_map)
 
     print(f"Table 2: {desc}, {budget.describe()}" + (f" ({missing})" if missing else ""), flush=True)

@@ -499,7 +499,7 @@ def test_unknown_choices_list_valid_ones(data_root):
     with pytest.raises(InvalidChoiceError, match=r"unknown protocol 'trajectron'.*'gatraj', 'sgan'"):
         _load("eth", "test", "trajectron", data_root=data_root)
     with pytest.raises(
-        InvalidChoiceError, match=r"unknown split 'val'.*'train', 'test'.*no validation split"
+        InvalidChoiceError, match=r"unknown split 'val'.*'train', 'test'.*no validation split.*--val-fraction"
     ):
         _load("eth", "val", "gatraj", data_root=data_root)
     with pytest.raises(InvalidChoiceError, match=r"unknown split 'dev'.*'train', 'val', 'test'"):
@@ -523,3 +523,50 @@ def test_data_root_resolution(monkeypatch, tmp_path):
     with pytest.raises(DataRootError, match="eth_ucy_srlstm"):
         split_files("eth", "test", "gatraj", data_root=tmp_path)
     assert dataset_dir(tmp_path, "other") == other
+
+
+# ------------------------------------------------------------------------------------------ carved validation split
+def test_cut_frame_hand_worked():
+    from pns_plugin.data.pedestrian.eth_ucy import cut_frame
+
+    table = np.array([[f, 1, 0.0, 0.0] for f in range(0, 100, 10)], dtype=np.float64)  # 10 distinct frames 0..90
+    assert cut_frame(table, 0.1) == 90.0  # index floor(10 * 0.9) = 9: val = frame 90
+    assert cut_frame(table, 0.25) == 70.0  # index floor(10 * 0.75) = 7: val = frames 70, 80, 90
+    assert cut_frame(table, 0.999) == 10.0  # train keeps at least one frame
+    assert cut_frame(table, 0.001) == 90.0  # val keeps at least one frame
+
+
+def test_carved_val_split_is_disjoint_from_train_and_leaves_test_alone(data_root):
+    from pns_plugin.data.pedestrian.eth_ucy import cut_frame, read_trajectory_file, split_files
+
+    whole = _load("zara2", "train", data_root=data_root)
+    train = _load("zara2", "train", data_root=data_root, val_fraction=0.1)
+    val = _load("zara2", "val", data_root=data_root, val_fraction=0.1)
+    test = _load("zara2", "test", data_root=data_root, val_fraction=0.1)
+    assert test.num_windows == _load("zara2", "test", data_root=data_root).num_windows
+    # windows lost at the cut only: none is in both, none is made up
+    assert train.num_windows + val.num_windows < whole.num_windows
+    assert val.num_windows > 0.05 * whole.num_windows
+    # every train window ends before its file's cut; every val window starts at or after it
+    cuts = {f.name: cut_frame(read_trajectory_file(f.path), 0.1)
+            for f in split_files("zara2", "train", data_root=data_root)}
+    for ws, before in ((train, True), (val, False)):
+        names = [ws.file_names[j] for j in ws.source]
+        firsts = ws.window_frames
+        lasts = firsts + (ws.seq_len - 1) * np.asarray([ws.skips[j] for j in ws.source])
+        for name, first, last in zip(names, firsts, lasts):
+            assert (last < cuts[name]) if before else (first >= cuts[name]), (name, first, last, cuts[name])
+
+
+def test_val_fraction_is_refused_where_it_does_not_apply(data_root):
+    from pns_plugin.data.errors import DataError
+    from pns_plugin.data.spec import DataSpec
+
+    with pytest.raises(InvalidChoiceError, match="GATraj protocol only"):
+        _load("zara2", "val", "sgan", data_root=data_root, val_fraction=0.1)
+    with pytest.raises(DataError, match=r"val_fraction must lie in \(0, 1\), got 1.5"):
+        _load("zara2", "val", data_root=data_root, val_fraction=1.5)
+    with pytest.raises(DataError, match="eth_ucy's GATraj protocol only"):
+        DataSpec("world", None, val_fraction=0.1)
+    with pytest.raises(DataError, match=r"val_fraction must lie in \(0, 1\)"):
+        DataSpec("eth_ucy", "zara2", val_fraction=0.0)

@@ -371,3 +371,42 @@ def test_the_same_command_and_threads_give_the_same_checkpoint_bit_for_bit(name,
     assert [{k: v for k, v in h.items() if k not in strip} for h in a["history"]] == \
         [{k: v for k, v in h.items() if k not in strip} for h in b["history"]]
     assert a["environment"]["torch_threads"] == 1 and a["train_config"]["threads"] == 1
+
+
+def test_reproduction_recipe_is_the_measured_competence_recipe():
+    """``pns reproduce ... --recipe``: validation every epoch, LAformer's cosine to 1e-5 with weight decay, and
+    ETH/UCY's validation carved from the training files (the published schedule stays the default)."""
+    import argparse
+
+    from pns_reproductions.budgets import RECIPE_BUDGETS, resolve_budget, schedule_of, train_config
+
+    args = argparse.Namespace(recipe=True, smoke=False, paper_budget=False, epochs=None, max_steps_per_epoch=None,
+                              batch_size=None, limit=None)
+    budget = resolve_budget(args, "laformer", RECIPE_BUDGETS["gatraj"])
+    assert (budget.name, budget.epochs, budget.max_steps_per_epoch, budget.batch_size) == ("recipe", 80, None, 16)
+    cfg = train_config("laformer", budget, 3, "cpu", threads=1, schedule=schedule_of(args))
+    assert (cfg.scheduler, cfg.eta_min, cfg.weight_decay, cfg.milestones, cfg.val_every) == (
+        "cosine", 1e-5, 1e-4, (), 1)
+    gatraj = train_config("gatraj", resolve_budget(args, "gatraj", budget), 3, "cpu", threads=1, schedule="recipe")
+    assert (gatraj.scheduler, gatraj.val_every, gatraj.epochs, gatraj.max_steps_per_epoch) == ("cosine", 1, 20, 150)
+    published = train_config("laformer", budget, 3, "cpu", threads=1)
+    assert published.val_every == 0 and published.scheduler == TrainConfig.preset("laformer").scheduler
+
+
+def test_table1_recipe_carves_validation_and_its_command_rebuilds_the_spec():
+    import argparse
+
+    from pns_reproductions.commands import equivalence
+    from pns_reproductions.table1 import BASELINE, eth_spec, gatraj_spec
+    from pns_reproductions.budgets import RECIPE_BUDGETS, train_config
+
+    budget = RECIPE_BUDGETS["gatraj"]
+    args = argparse.Namespace(recipe=True, smoke=False, world_standin=False, data_root=None, protocol="gatraj")
+    data = eth_spec(args, "zara2", budget)
+    assert data.val_fraction == 0.1
+    plain = eth_spec(argparse.Namespace(**{**vars(args), "recipe": False}), "zara2", budget)
+    assert plain.val_fraction is None
+    cfg = train_config("gatraj", budget, 0, "cpu", threads=1, schedule="recipe")
+    eq = equivalence(data, gatraj_spec(BASELINE), cfg, out="runs/x")
+    assert eq["pns_train_equivalent"] is True, eq
+    assert "--val-fraction 0.1" in eq["pns_train_command"] and "--val-every 1" in eq["pns_train_command"]

@@ -43,6 +43,9 @@ def _add_data_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--target-displacement-span", default="future", choices=["future", "window"],
                    help="future: over the future (the label; the rule of the 'moving' evaluation stratum); window: "
                         "over observed + future (keeps cars that stop, drops cars that never move)")
+    g.add_argument("--val-fraction", type=float, default=None, metavar="F",
+                   help="ETH/UCY, GATraj protocol: carve a validation split, the last F of every training file's "
+                        "frames (train keeps the frames before; test unchanged; default: none, as published)")
     g.add_argument("--world-scenes", type=int, default=None, help="generated world: scenes in the train split")
     g.add_argument("--num-workers", type=int, default=0)
     g.add_argument("--nuscenes-version", default="v1.0-trainval",
@@ -231,7 +234,8 @@ def _specs(args: argparse.Namespace):
                     batch_size, args.min_agents, args.rate_hz, args.limit, world,
                     targets=args.targets, nuscenes_version=args.nuscenes_version, num_workers=args.num_workers,
                     seed=args.seed, min_target_displacement=args.min_target_displacement,
-                    target_displacement_span=args.target_displacement_span, **chosen_map)
+                    target_displacement_span=args.target_displacement_span, val_fraction=args.val_fraction,
+                    **chosen_map)
     obs_len, pred_len = backbone_horizon(data)
     if args.backbone == "gatraj":
         if data.kind != "scene":

@@ -188,8 +188,11 @@ def card_for(
     notes: list[str] | None = None,
     data_root: str | os.PathLike | None = None,
     dt: float = DT_SECONDS,
+    val_fraction: float | None = None,
 ) -> ProtocolCard:
     """Build the card of ``windows``; the standard caveats are added to ``notes`` automatically.
+
+    ``val_fraction``: the GATraj protocol with a carved validation split (``DataSpec.val_fraction``).
 
     File paths are stored relative to ``data_root`` when given (so cards are portable).
     """
@@ -209,9 +212,15 @@ def card_for(
     ]
     auto: list[str] = []
     if protocol == "gatraj":
+        if val_fraction is None:
+            train_rule = "train = all other files whole, no validation split"
+        else:
+            train_rule = (f"train = the first {1 - val_fraction:.0%} of every other file's frames, val = the last "
+                          f"{val_fraction:.0%} (ours: carved so that checkpoints are selected without the test "
+                          "scene; no window crosses the cut), test unchanged")
         auto.append(
-            "GATraj protocol: SR-LSTM true_pos_.csv files, leave-one-scene-out; train = all other files "
-            "whole, no validation split; every annotated frame starts a window (stride 1); only complete "
+            f"GATraj protocol: SR-LSTM true_pos_.csv files, leave-one-scene-out; {train_rule}; every annotated "
+            "frame starts a window (stride 1); only complete "
             f"{windows.seq_len}-sample tracks; skip 6 for ETH (eth/univ), 10 elsewhere."
         )
         auto.append(NOTE_GATRAJ_RANDOM_WINDOW)

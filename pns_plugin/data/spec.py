@@ -51,6 +51,9 @@ class DataSpec:
             are never filtered.
         target_displacement_span: ``"future"`` (the label; the evaluation stratum's rule) or
             ``"window"`` (observed + future: keeps cars that stop, drops cars that never move).
+        val_fraction: ETH/UCY, GATraj protocol: carve a validation split from the training files,
+            the last ``val_fraction`` of each file's frames (train keeps the frames before; test is
+            unchanged). ``None``: the published protocol, which has no validation split.
         num_workers: DataLoader workers.
         seed: shuffling seed.
     """
@@ -70,6 +73,7 @@ class DataSpec:
     map: Literal["hd", "osm_navmap", "default"] | None = DEFAULT_MAP
     min_target_displacement: float | None = None
     target_displacement_span: Literal["future", "window"] = "future"
+    val_fraction: float | None = None
     num_workers: int = 0
     seed: int = 0
 
@@ -92,6 +96,12 @@ class DataSpec:
             object.__setattr__(self, "map", get_dataset(self.dataset).default_map)
         if self.min_target_displacement is not None and not float(self.min_target_displacement) >= 0:
             raise DataError(f"min_target_displacement must be >= 0 metres or None, got {self.min_target_displacement}")
+        if self.val_fraction is not None:
+            if self.dataset != "eth_ucy" or self.protocol != "gatraj":
+                raise DataError(f"val_fraction carves a validation split for eth_ucy's GATraj protocol only; "
+                                f"{self.dataset} (protocol {self.protocol!r}) has its own splits")
+            if not 0.0 < float(self.val_fraction) < 1.0:
+                raise DataError(f"val_fraction must lie in (0, 1), got {self.val_fraction}")
         if self.target_displacement_span not in ("future", "window"):
             raise InvalidChoiceError("target_displacement_span", self.target_displacement_span, ("future", "window"))
         if self.map not in MAPS:

@@ -7,6 +7,9 @@ Two protocols, both over the data root (``data_root`` argument or ``$PNS_DATA_RO
     the official GATraj code (:data:`GATRAJ_SPLITS`): the test set is the held-out scene (``univ`` =
     students001 + students003) and the train set is **every other file, whole**; there is no
     validation split. Frame step 6 for ETH (``eth/univ``), 10 elsewhere; both are 0.4 s.
+    ``val_fraction=f`` (ours, for selecting checkpoints without the test scene) carves one: the
+    last ``f`` of every training file's frames becomes ``val`` and train keeps the frames before
+    that cut, so no window of either split reaches across it (:func:`cut_frame`).
 
 ``"sgan"``
     The Social-GAN split ``eth_ucy_sgan/<subset>/{train,val,test}/*.txt`` (train/val hold the
@@ -47,7 +50,7 @@ from pns_plugin.core.errors import InputError
 from pns_plugin.data.cache import cache_key, cached_windowset, default_cache_dir, file_sha256
 from pns_plugin.data.catalog import DatasetEntry
 from pns_plugin.data.checks import first_duplicate
-from pns_plugin.data.errors import DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
+from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
 from pns_plugin.data.roots import dataset_dir, resolve_data_root
 from pns_plugin.data.types import SceneBatch
 from pns_plugin.data.windows import WindowSet, concat_windowsets, extract_windows, infer_skip
@@ -68,6 +71,7 @@ __all__ = [
     "read_srlstm_csv",
     "read_trajectory_file",
     "split_files",
+    "cut_frame",
     "windows_from_files",
     "load_eth_ucy",
     "SceneItem",
@@ -379,8 +383,12 @@ def split_files(
     split: str,
     protocol: str = "gatraj",
     data_root: str | os.PathLike | None = None,
+    carve_val: bool = False,
 ) -> list[SourceFile]:
     """The files of one split, in load order, with their expected frame step.
+
+    ``carve_val`` (GATraj protocol): ``"val"`` is a valid split and names the training files (their
+    last frames: :func:`cut_frame`).
 
     Raises:
         InvalidChoiceError: unknown protocol, subset or split (the message lists the valid ones).
@@ -393,13 +401,14 @@ def split_files(
         _check_choice(
             "split",
             split,
-            GATRAJ_SPLIT_NAMES,
-            "the GATraj protocol has no validation split: train uses every other file whole",
+            (*GATRAJ_SPLIT_NAMES, "val") if carve_val else GATRAJ_SPLIT_NAMES,
+            "the GATraj protocol has no validation split: train uses every other file whole "
+            "(val_fraction / pns train --val-fraction carves one from the training files)",
         )
         root = dataset_dir(resolve_data_root(data_root), SRLSTM_DIR, "the SR-LSTM true_pos_.csv files")
         by_name = {name: (rel, skip) for name, rel, skip in SRLSTM_FILES}
         out = []
-        for name in GATRAJ_SPLITS[subset][split]:
+        for name in GATRAJ_SPLITS[subset]["train" if split == "val" else split]:
             rel, skip = by_name[name]
             path = root / rel
             if not path.is_file():
@@ -439,6 +448,29 @@ def _verify_skip(path: pathlib.Path, table: np.ndarray, expected: int) -> int:
     return expected
 
 
+def cut_frame(table: np.ndarray, val_fraction: float) -> float:
+    """The first frame id of a file's validation part: the last ``val_fraction`` of its distinct frames.
+
+    Train keeps the rows with ``frame < cut``, val the rows with ``frame >= cut``; a window spans
+    consecutive samples of one file, so none of either split reaches across the cut.
+
+    Args:
+        table: ``[K, 4]`` ``(frame, ped, x, y)`` rows of one file.
+        val_fraction: in ``(0, 1)``.
+    """
+    frames = np.unique(table[:, 0])
+    index = min(max(int(math.floor(len(frames) * (1.0 - float(val_fraction)))), 1), len(frames) - 1)
+    return float(frames[index])
+
+
+def _portion(table: np.ndarray, part: tuple[str, float] | None) -> np.ndarray:
+    if part is None:
+        return table
+    which, fraction = part
+    cut = cut_frame(table, fraction)
+    return table[table[:, 0] < cut] if which == "head" else table[table[:, 0] >= cut]
+
+
 def windows_from_files(
     files: Sequence[SourceFile],
     *,
@@ -449,14 +481,20 @@ def windows_from_files(
     split: str | None = None,
     hashes: Sequence[str] | None = None,
     progress: bool = True,
+    part: tuple[str, float] | None = None,
 ) -> WindowSet:
-    """Read every file, verify its frame step, cut its windows and concatenate them (no cache)."""
+    """Read every file, verify its frame step, cut its windows and concatenate them (no cache).
+
+    ``part``: ``("head", f)`` keeps each file's frames before :func:`cut_frame` ``(table, f)``,
+    ``("tail", f)`` those from it on (the carved train / val of the GATraj protocol); ``None``: whole files.
+    """
     if hashes is None:
         hashes = [file_sha256(f.path) for f in files]
     parts = []
     for f, sha in zip(_progress(files, progress, f"ETH/UCY {split or ''}".strip()), hashes):
         table = read_trajectory_file(f.path, split=split)
         skip = _verify_skip(f.path, table, f.skip)
+        table = _portion(table, part)
         parts.append(
             extract_windows(
                 table,
@@ -488,6 +526,7 @@ def load_eth_ucy(
     *,
     use_cache: bool = True,
     drop_zero_last_obs: bool = False,
+    val_fraction: float | None = None,
 ) -> WindowSet:
     """Load one ETH/UCY split as a :class:`WindowSet`.
 
@@ -502,11 +541,26 @@ def load_eth_ucy(
         progress: show a tqdm bar over the files when loading takes more than half a second.
         use_cache: ``False`` neither reads nor writes the cache.
         drop_zero_last_obs: GATraj's ``x(t=7) != 0`` test (changes no count on these files).
+        val_fraction: GATraj protocol only: carve a validation split from the training files, the
+            last ``val_fraction`` of each file's frames (``split="val"``), train keeping the frames
+            before the cut; the test split is unchanged. ``None`` (default): the published protocol
+            (train = every other file whole, no val).
 
     Raises:
         InvalidChoiceError, DataRootError, EmptySplitError, DataFormatError (all :class:`DataError`).
     """
-    files = split_files(subset, split, protocol, data_root)
+    if val_fraction is not None:
+        if protocol != "gatraj":
+            raise InvalidChoiceError("protocol", protocol, ("gatraj",),
+                                     "val_fraction carves a validation split for the GATraj protocol only "
+                                     "(the Social-GAN split has its own val)")
+        if not 0.0 < float(val_fraction) < 1.0:
+            raise DataError(f"val_fraction must lie in (0, 1), got {val_fraction}")
+    carve = val_fraction is not None
+    files = split_files(subset, split, protocol, data_root, carve_val=carve)
+    part = None
+    if carve and split in ("train", "val"):
+        part = ("head" if split == "train" else "tail", float(val_fraction))
     hashes = [file_sha256(f.path) for f in files]
 
     def build() -> WindowSet:
@@ -519,6 +573,7 @@ def load_eth_ucy(
             split=split,
             hashes=hashes,
             progress=progress,
+            part=part,
         )
         if ws.num_windows == 0:
             folder = os.path.commonpath([str(f.path.parent) for f in files])
@@ -543,6 +598,8 @@ def load_eth_ucy(
             "names": [f.name for f in files],
             "window_rule": WINDOW_RULE,
         }
+        if part is not None:
+            settings["part"] = list(part)
         key = cache_key(hashes, settings)
         directory = default_cache_dir() if cache_dir is None else pathlib.Path(cache_dir)
         ws, _ = cached_windowset(directory, key, build, prefix=f"eth_ucy-{protocol}-{subset}-{split}")
@@ -669,7 +726,7 @@ class RandomRotation:
 
 def _load_split(spec, split: str, progress: bool) -> WindowSet:
     return load_eth_ucy(spec.subset, split, spec.protocol, spec.data_root, min_agents=spec.min_agents,
-                        progress=progress)
+                        progress=progress, val_fraction=spec.val_fraction)
 
 
 def _horizon(spec) -> tuple[int, int]:
@@ -680,7 +737,7 @@ def _full_card(spec, windows, split: str, best_of_k_rule: str, k: int) -> dict:
     from pns_plugin.data.protocol import card_for
 
     return card_for(windows, protocol=spec.protocol, subset=spec.subset, split=split, best_of_k_rule=best_of_k_rule,
-                    k=k, data_root=spec.data_root).to_dict()
+                    k=k, data_root=spec.data_root, val_fraction=spec.val_fraction).to_dict()
 
 
 #: The catalog entry (``DataSpec(dataset="eth_ucy")``).
