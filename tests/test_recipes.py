@@ -396,9 +396,9 @@ def test_reproduction_recipe_is_the_measured_competence_recipe():
 def test_table1_recipe_carves_validation_and_its_command_rebuilds_the_spec():
     import argparse
 
+    from pns_reproductions.budgets import RECIPE_BUDGETS, train_config
     from pns_reproductions.commands import equivalence
     from pns_reproductions.table1 import BASELINE, eth_spec, gatraj_spec
-    from pns_reproductions.budgets import RECIPE_BUDGETS, train_config
 
     budget = RECIPE_BUDGETS["gatraj"]
     args = argparse.Namespace(recipe=True, smoke=False, world_standin=False, data_root=None, protocol="gatraj")
