@@ -226,7 +226,8 @@ def equivalence(data, spec, cfg, out: str | None = None) -> dict[str, Any]:
     return {"pns_train_command": command, "pns_train_equivalent": not diffs, "differences": diffs}
 
 
-def eval_command(run_dir: str, split: str, ks: tuple[int, ...], rule: str) -> str:
-    """The ``pns eval`` command that re-evaluates a run's checkpoint the way the reproduction did."""
-    return "pns eval " + shlex.join([f"{run_dir}/last.pt", "--split", split, "--k", *[str(k) for k in ks],
+def eval_command(run_dir: str, split: str, ks: tuple[int, ...], rule: str, checkpoint: str = "last.pt") -> str:
+    """The ``pns eval`` command that re-evaluates a run's checkpoint the way the reproduction did
+    (``checkpoint``: ``best.pt`` for a run selected on validation, whose test numbers are that model's)."""
+    return "pns eval " + shlex.join([f"{run_dir}/{checkpoint}", "--split", split, "--k", *[str(k) for k in ks],
                                      "--rule", rule])

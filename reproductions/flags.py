@@ -66,6 +66,10 @@ def make_parser(number: int | str, description: str, datasets: tuple[str, ...] =
         p.add_argument("--batch-size", type=int, default=None, help="override: scenes / samples per batch")
         p.add_argument("--limit", type=int, default=None, help="override: vehicle sequences per split (0 = all)")
         p.add_argument("--work-dir", default=None, help=f"cached runs (default: {DEFAULT_WORK})")
+        p.add_argument("--run-store", default=None,
+                       help="folder of finished runs' records (card, metrics, history; no checkpoint) reused on any "
+                            "machine at the same code version (default: <out>/runs, committed with the results; "
+                            "'none' disables it; never with --smoke)")
         p.add_argument("--no-reuse", dest="reuse", action="store_false",
                        help="retrain even when an identical configuration was already trained at this code version")
         p.add_argument("--progress", action="store_true", help="tqdm progress bars")
@@ -89,6 +93,11 @@ def parse_args(parser: argparse.ArgumentParser, argv: list[str] | None, allow_un
         args.out = str(DEFAULT_WORK / "smoke" if args.smoke else DEFAULT_RESULTS)
     if getattr(args, "work_dir", None) is None and hasattr(args, "reuse"):
         args.work_dir = str(DEFAULT_WORK / ("smoke-runs" if args.smoke else "runs"))
+    if hasattr(args, "run_store"):
+        if args.smoke or args.run_store == "none":
+            args.run_store = None
+        elif args.run_store is None:
+            args.run_store = str(Path(args.out) / "runs")
     args.tree = check_tree(args)
     return args
 

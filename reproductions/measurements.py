@@ -146,7 +146,7 @@ def measure_specs(data, spec, cfg_for_seed, args: argparse.Namespace, ks: tuple[
     runs = []
     for seed in args.seeds:
         run = run_cache.run_once(replace(data, seed=seed), spec, cfg_for_seed(seed), ks, args.work_dir, args.reuse,
-                                 rule, eval_split)
+                                 rule, eval_split, store=getattr(args, "run_store", None))
         runs.append(run)
         status = "reused" if run.get("reused") else f"{run['wall_s']:.0f} s"
         print(f"  {spec.label:<22} seed {seed}: " + "  ".join(

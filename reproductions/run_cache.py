@@ -10,7 +10,12 @@ values, the best-of-K rule, the evaluation split and :func:`~pns_reproductions.p
   reused by another process. Within one process (or a campaign and its workers, which all run the
   code loaded at its start) a run is made once and shared by every table that needs it;
 - an unfinished run (``run_info.json`` + ``last.pt``, no ``reproduction.json``) resumes from its
-  checkpoint; ``--no-reuse`` trains from scratch.
+  checkpoint; ``--no-reuse`` trains from scratch;
+- ``store``: a folder of finished runs' records (``<store>/<label>-<key>.json``: the card, metrics,
+  history and commands, no checkpoint), by default ``<results>/runs/`` beside the results files, so it is
+  committed with them. A run whose key (configuration and code version) and clean-tree flag match a
+  stored record is reused from it on any machine, without its work folder: a table that spans several
+  sessions never trains a finished run twice. Every finished run is written there.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from typing import Any
 
 from pns_reproductions.provenance import code_version, git_commit, training_sources_dirty
 
-__all__ = ["run_key", "run_dir_for", "run_once", "remember", "session_runs", "clear_session"]
+__all__ = ["run_key", "run_dir_for", "run_once", "remember", "session_runs", "clear_session", "store_path"]
 
 #: Runs made (or collected from this process's workers) in this process: ``key_src → record``.
 _SESSION: dict[str, dict[str, Any]] = {}
@@ -85,8 +90,44 @@ def _read(path: Path) -> dict[str, Any] | None:
         return None
 
 
+def _evaluated(cfg) -> str:
+    """The checkpoint whose test numbers a run reports: ``best.pt`` when it selects on validation."""
+    return "best.pt" if getattr(cfg, "val_every", 0) else "last.pt"
+
+
+def _with_commands(record: dict[str, Any], run_dir: Path, cfg, ks, rule: str, eval_split: str) -> dict[str, Any]:
+    """A reused record with its ``pns eval`` command derived again (text only: no number changes)."""
+    from pns_reproductions.commands import eval_command
+
+    return {**record, "pns_eval_command": eval_command(str(run_dir), eval_split, tuple(ks), rule, _evaluated(cfg))}
+
+
+def store_path(store: str | Path, run_dir: Path) -> Path:
+    """The stored record of the run in ``run_dir`` (``<store>/<run folder name>.json``)."""
+    return Path(store) / f"{run_dir.name}.json"
+
+
+def _from_store(store: str | Path | None, run_dir: Path, key_src: str) -> dict[str, Any] | None:
+    if store is None:
+        return None
+    path = store_path(store, run_dir)
+    stored = _read(path) if path.is_file() else None
+    if stored and stored.get("key_src") == key_src and stored.get("training_sources_clean"):
+        return {**stored, "reused": True, "reused_from": path.name}
+    return None
+
+
+def _to_store(store: str | Path | None, run_dir: Path, record: dict[str, Any]) -> None:
+    from pns_plugin.utils.atomic import atomic_write_bytes
+
+    if store is None or not record.get("training_sources_clean"):
+        return  # a dirty-tree run is never reused by another process, so never stored
+    Path(store).mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(store_path(store, run_dir), json.dumps(record, indent=1, default=str).encode())
+
+
 def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: bool = True,
-             rule: str = "per_agent", eval_split: str = "test") -> dict[str, Any]:
+             rule: str = "per_agent", eval_split: str = "test", store: str | Path | None = None) -> dict[str, Any]:
     """Train + evaluate one configuration through ``run_training`` (or reuse / resume it, see the module).
 
     Returns the run record: ``eval``, ``card``, ``wall_s``, ``reused``, ``run_dir``, ``history``, ``key_src``,
@@ -107,7 +148,14 @@ def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: 
     if reuse:
         stored = _read(summary) if summary.is_file() else None
         if stored and stored.get("key_src") == key_src and stored.get("training_sources_clean"):
-            stored["reused"] = True
+            stored = _with_commands({**stored, "reused": True}, run_dir, cfg, ks, rule, eval_split)
+            _SESSION[key_src] = stored
+            if store is not None and not store_path(store, run_dir).is_file():
+                _to_store(store, run_dir, {**stored, "reused": False})
+            return stored
+        stored = _from_store(store, run_dir, key_src)
+        if stored:
+            stored = _with_commands(stored, run_dir, cfg, ks, rule, eval_split)
             _SESSION[key_src] = stored
             return stored
     version, clean = _code()
@@ -132,8 +180,9 @@ def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: 
         "data_spec": data.to_dict(), "model_spec": spec.to_dict(), "train_config": cfg.to_dict(),
         "pns_form": form_of(spec.pns), "pns_extensions": _extensions(spec.pns),
         "pns_train": equivalence(data, spec, cfg, out=str(run_dir)),
-        "pns_eval_command": eval_command(str(run_dir), eval_split, tuple(ks), rule),
+        "pns_eval_command": eval_command(str(run_dir), eval_split, tuple(ks), rule, _evaluated(cfg)),
     }
     atomic_write_bytes(summary, json.dumps(record, indent=2, default=str).encode())
+    _to_store(store, run_dir, record)
     _SESSION[key_src] = record
     return record

@@ -240,3 +240,32 @@ def test_commands_leave_out_fields_their_dataset_never_reads():
         assert equivalence(data, spec, cfg, "runs/x")["pns_train_equivalent"], dataset
     data, spec, cfg = build_specs(["--backbone", "laformer", "--dataset", "argoverse1", "--subset", "hotel"])
     assert "--subset" in train_command(data, spec, cfg)  # set, so kept, though argoverse1 ignores it
+
+
+def test_a_stored_run_is_reused_on_another_machine_without_its_work_folder(tmp_path, code):
+    """The committed store (``<results>/runs/``) holds every finished clean run; a fresh work folder and process
+    reuse it instead of training, and only at the same key (configuration and code version)."""
+    data, spec, cfg = specs_from_command(TINY)
+    store = tmp_path / "results" / "runs"
+    first = run_cache.run_once(data, spec, cfg, (3, 1), tmp_path / "work_a", store=store)
+    assert not first["reused"] and [p.name for p in store.iterdir()] == [Path(first["run_dir"]).name + ".json"]
+    run_cache.clear_session()
+    again = run_cache.run_once(data, spec, cfg, (3, 1), tmp_path / "work_b", store=store)  # no run folder there
+    assert again["reused"] and again["reused_from"] and again["eval"] == first["eval"]
+    assert not (tmp_path / "work_b").exists() or not any((tmp_path / "work_b").iterdir())
+    run_cache.clear_session()
+    code["version"] = "v2"  # other training code: not reused
+    assert not run_cache.run_once(data, spec, cfg, (3, 1), tmp_path / "work_b", store=store)["reused"]
+    run_cache.clear_session()
+    code.update(version="v3", clean=False)  # a dirty tree's run is not stored
+    before = sorted(p.name for p in store.iterdir())
+    run_cache.run_once(data, spec, cfg, (3, 1), tmp_path / "work_c", store=store)
+    assert sorted(p.name for p in store.iterdir()) == before
+
+
+def test_a_validation_selected_run_is_re_evaluated_from_best_pt():
+    from pns_reproductions.commands import eval_command
+
+    assert eval_command("runs/x", "test", (20, 1), "per_agent", "best.pt").startswith("pns eval runs/x/best.pt")
+    assert run_cache._evaluated(argparse.Namespace(val_every=1)) == "best.pt"
+    assert run_cache._evaluated(argparse.Namespace(val_every=0)) == "last.pt"
