@@ -64,9 +64,12 @@ def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_
     val_keys: list[str] = []
     for row, seed, run_id in _runs_of(results, results_path):
         summary = Path(work_dir) / "runs" / run_id / "reproduction.json"
+        stored = results_path.parent / "runs" / f"{run_id}.json"  # the committed run store (run_cache)
+        if not summary.is_file() and stored.is_file():
+            summary = stored
         if not summary.is_file():
             raise FileNotFoundError(f"{results_path}: row {row!r} seed {seed}: run {run_id} has no {summary} "
-                                    f"(pass the --work-dir the runs were made in)")
+                                    f"and no stored record {stored} (pass the --work-dir the runs were made in)")
         history = json.loads(summary.read_text()).get("history") or []
         if not history:
             raise ValueError(f"{summary}: field 'history' is empty (expected one entry per epoch)")

@@ -90,16 +90,32 @@ def _read(path: Path) -> dict[str, Any] | None:
         return None
 
 
+_HISTORY_KEYS = ("epoch", "step", "loss", "reg", "cls", "pns_loss", "lr", "epoch_time_s", "val_selected",
+                 "val_best_epoch")
+
+
+def _history(history: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The per-epoch rows a record keeps: the loss parts, lr, time, and the ``eval_*`` / ``val_*`` metrics."""
+    return [{k: v for k, v in row.items() if k in _HISTORY_KEYS or k.startswith(("eval_", "val_"))}
+            for row in history]
+
+
 def _evaluated(cfg) -> str:
     """The checkpoint whose test numbers a run reports: ``best.pt`` when it selects on validation."""
     return "best.pt" if getattr(cfg, "val_every", 0) else "last.pt"
 
 
 def _with_commands(record: dict[str, Any], run_dir: Path, cfg, ks, rule: str, eval_split: str) -> dict[str, Any]:
-    """A reused record with its ``pns eval`` command derived again (text only: no number changes)."""
+    """A reused record with its ``pns eval`` command derived again, and its history read again from the run's own
+    ``metrics.json`` when the run folder is here (records of older code kept no validation curve); text and
+    logged values only, no number is recomputed."""
     from pns_reproductions.commands import eval_command
 
-    return {**record, "pns_eval_command": eval_command(str(run_dir), eval_split, tuple(ks), rule, _evaluated(cfg))}
+    out = {**record, "pns_eval_command": eval_command(str(run_dir), eval_split, tuple(ks), rule, _evaluated(cfg))}
+    logged = _read(run_dir / "metrics.json") if (run_dir / "metrics.json").is_file() else None
+    if isinstance(logged, list) and len(logged) == len(record.get("history") or []):
+        out["history"] = _history(logged)
+    return out
 
 
 def store_path(store: str | Path, run_dir: Path) -> Path:
@@ -173,9 +189,7 @@ def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: 
     record = {
         "eval": result["eval"], "card": result["card"], "wall_s": round(wall, 2), "reused": False, "resumed": resume,
         "run_dir": str(run_dir), "last_epoch": history[-1] if history else None, "key_src": key_src,
-        "history": [{k: v for k, v in row.items() if k in ("epoch", "step", "loss", "reg", "cls", "pns_loss", "lr",
-                                                              "epoch_time_s") or k.startswith("eval_")}
-                    for row in history],
+        "history": _history(history),
         "git_commit": git_commit(), "code_version": version, "training_sources_clean": clean,
         "data_spec": data.to_dict(), "model_spec": spec.to_dict(), "train_config": cfg.to_dict(),
         "pns_form": form_of(spec.pns), "pns_extensions": _extensions(spec.pns),
