@@ -65,7 +65,7 @@ def test_figure_is_deterministic_and_names_a_missing_file(tmp_path):
 # -------------------------------------------------------------------------------- trivial baselines in tables
 def test_committed_tables_show_the_best_trivial_baseline_from_baselines_json():
     """Each committed ``table*.md`` holds exactly the block its ``.json`` and ``baselines.json`` render to (no
-    re-training: ``pns reproduce render``), and Table 1's hotel row carries baselines.json's value."""
+    re-training: ``pns reproduce render``), and Table 1's zara2 row carries baselines.json's value."""
     from pns_reproductions.rendering import BASELINES_BEGIN, baseline_block, baseline_rows, insert_baseline_block
 
     baselines = json.loads((RESULTS / "baselines.json").read_text())
@@ -79,11 +79,12 @@ def test_committed_tables_show_the_best_trivial_baseline_from_baselines_json():
     table1 = json.loads((RESULTS / "table1.json").read_text())
     rows, missing = baseline_rows(table1, baselines)
     assert not missing
-    hotel_id = next(k for k in baselines["evaluations"] if k.startswith("eth_ucy/hotel:test:"))
-    best = baselines["evaluations"][hotel_id]["best"]["minADE_20"]
-    hotel = [r for r in rows if r["metric"] == "hotel:minADE_20"]
-    assert len(hotel) == 1 and hotel[0]["value"] == best["value"] and hotel[0]["name"] == best["name"]
-    line = next(line for line in (RESULTS / "table1.md").read_text().splitlines() if "| Hotel mADE_20 |" in line
+    zara2 = [r for r in rows if r["metric"] == "zara2:minADE_20"]
+    assert len(zara2) == 1
+    best = next(ev["best"]["minADE_20"] for k, ev in baselines["evaluations"].items()
+                if k.startswith("eth_ucy/zara2:test:") and ev["best"]["minADE_20"]["value"] == zara2[0]["value"])
+    assert zara2[0]["name"] == best["name"]
+    line = next(line for line in (RESULTS / "table1.md").read_text().splitlines() if "| Zara2 mADE_20 |" in line
                 and "trivial" not in line and best["name"] in line)
     assert f"| {best['value']:.3f} | {0.9 * best['value']:.3f} |" in line
 

@@ -188,7 +188,7 @@ def test_nuscenes_path_runs_every_row_on_the_val_split(tmp_path, monkeypatch):
 
     calls = []
 
-    def fake_run_once(data, spec, cfg, ks, work_dir, reuse=True, rule="per_agent", eval_split="test"):
+    def fake_run_once(data, spec, cfg, ks, work_dir, reuse=True, rule="per_agent", eval_split="test", store=None):
         calls.append((data.dataset, data.nuscenes_version, spec.kwargs.get("use_map"), spec.pns is not None,
                       spec.kwargs["obs_len"], spec.kwargs["pred_len"], eval_split))
         metrics = {f"{m}_{k}": 1.0 + 0.1 * spec.kwargs.get("use_map", False) for m in ("minADE", "minFDE")

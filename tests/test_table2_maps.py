@@ -116,7 +116,7 @@ def test_several_datasets_with_their_own_epochs():
 # ------------------------------------------------------------------------------------------- plumbing (no training)
 def _fake_runs(calls, tmp_path):
     """A ``run_once`` that records its arguments and returns metrics that depend on the row and the seed."""
-    def fake(data, spec, cfg, ks, work_dir, reuse=True, rule="per_agent", eval_split="test"):
+    def fake(data, spec, cfg, ks, work_dir, reuse=True, rule="per_agent", eval_split="test", store=None):
         use_map, pns = bool(spec.kwargs.get("use_map")), spec.pns is not None
         calls.append({"dataset": data.dataset, "map": data.map, "targets": data.targets, "use_map": use_map,
                       "pns": pns, "seed": cfg.seed, "split": eval_split})
