@@ -55,6 +55,8 @@ def _runs_of(results: dict[str, Any], path: Path) -> list[tuple[str, int, str]]:
 
 def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_KEYS) -> dict[str, Any]:
     """The curve data of :mod:`pns_reproductions.curves` (see the module docstring)."""
+    from pns_reproductions.run_cache import default_store, store_path
+
     results_path = Path(results_path)
     try:
         results = json.loads(results_path.read_text())
@@ -64,7 +66,7 @@ def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_
     val_keys: list[str] = []
     for row, seed, run_id in _runs_of(results, results_path):
         summary = Path(work_dir) / "runs" / run_id / "reproduction.json"
-        stored = results_path.parent / "runs" / f"{run_id}.json"  # the committed run store (run_cache)
+        stored = store_path(default_store(results_path.parent), run_id)  # the committed run store
         if not summary.is_file() and stored.is_file():
             summary = stored
         if not summary.is_file():

@@ -40,7 +40,7 @@ import argparse
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pns_reproductions.budgets import BUDGETS, RECIPE_BUDGETS, Budget, resolve_budget
+from pns_reproductions.budgets import BUDGETS, Budget, resolve_budget
 from pns_reproductions.commands import build_specs
 from pns_reproductions.flags import data_root_or_none
 
@@ -259,15 +259,10 @@ def dataset_budget(args: argparse.Namespace, key: str) -> Budget:
     """The budget of ``key``: its smoke budget with ``--smoke``, the paper's with ``--paper-budget``, else its
     default (:data:`MAP_DATASETS`), then ``--epochs`` / ``--max-steps-per-epoch`` / ``--batch-size`` / ``--limit``."""
     plan = MAP_DATASETS[key]
-    if getattr(args, "smoke", False):
-        base = BUDGETS[("laformer", "smoke")]
-        base = Budget(base.name, base.epochs, base.max_steps_per_epoch, base.batch_size, limit=plan.smoke_limit)
-    elif getattr(args, "paper_budget", False):
-        base = BUDGETS[("laformer", "paper")]
-    elif getattr(args, "recipe", False):
-        base = RECIPE_BUDGETS["laformer"]
-    else:
-        base = plan.default
+    if not getattr(args, "smoke", False):  # paper / recipe / this dataset's default, then the overrides
+        return resolve_budget(args, "laformer", plan.default)
+    smoke = BUDGETS[("laformer", "smoke")]
+    base = Budget(smoke.name, smoke.epochs, smoke.max_steps_per_epoch, smoke.batch_size, limit=plan.smoke_limit)
     plain = argparse.Namespace(**{**vars(args), "smoke": False, "paper_budget": False, "recipe": False})
     return resolve_budget(plain, "laformer", base)
 

@@ -97,7 +97,9 @@ def parse_args(parser: argparse.ArgumentParser, argv: list[str] | None, allow_un
         if args.smoke or args.run_store == "none":
             args.run_store = None
         elif args.run_store is None:
-            args.run_store = str(Path(args.out) / "runs")
+            from pns_reproductions.run_cache import default_store
+
+            args.run_store = str(default_store(args.out))
     args.tree = check_tree(args)
     return args
 

@@ -28,7 +28,8 @@ from typing import Any
 
 from pns_reproductions.provenance import code_version, git_commit, training_sources_dirty
 
-__all__ = ["run_key", "run_dir_for", "run_once", "remember", "session_runs", "clear_session", "store_path"]
+__all__ = ["run_key", "run_dir_for", "run_once", "remember", "session_runs", "clear_session", "STORE_DIR",
+           "default_store", "store_path"]
 
 #: Runs made (or collected from this process's workers) in this process: ``key_src → record``.
 _SESSION: dict[str, dict[str, Any]] = {}
@@ -118,19 +119,24 @@ def _with_commands(record: dict[str, Any], run_dir: Path, cfg, ks, rule: str, ev
     return out
 
 
-def store_path(store: str | Path, run_dir: Path) -> Path:
+#: The run store's folder inside a results folder (``--run-store`` default: ``<out>/runs``).
+STORE_DIR = "runs"
+
+
+def default_store(results: str | Path) -> Path:
+    """The run store of the results folder ``results``."""
+    return Path(results) / STORE_DIR
+
+
+def store_path(store: str | Path, run_dir: str | Path) -> Path:
     """The stored record of the run in ``run_dir`` (``<store>/<run folder name>.json``)."""
-    return Path(store) / f"{run_dir.name}.json"
+    return Path(store) / f"{Path(run_dir).name}.json"
 
 
-def _from_store(store: str | Path | None, run_dir: Path, key_src: str) -> dict[str, Any] | None:
-    if store is None:
-        return None
-    path = store_path(store, run_dir)
+def _reusable(path: Path, key_src: str) -> dict[str, Any] | None:
+    """The record at ``path`` when it is this run (same key) made from a clean tree, else ``None``."""
     stored = _read(path) if path.is_file() else None
-    if stored and stored.get("key_src") == key_src and stored.get("training_sources_clean"):
-        return {**stored, "reused": True, "reused_from": path.name}
-    return None
+    return stored if stored and stored.get("key_src") == key_src and stored.get("training_sources_clean") else None
 
 
 def _to_store(store: str | Path | None, run_dir: Path, record: dict[str, Any]) -> None:
@@ -162,18 +168,17 @@ def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: 
     if reuse and key_src in _SESSION:
         return {**_SESSION[key_src], "reused": True}
     if reuse:
-        stored = _read(summary) if summary.is_file() else None
-        if stored and stored.get("key_src") == key_src and stored.get("training_sources_clean"):
-            stored = _with_commands({**stored, "reused": True}, run_dir, cfg, ks, rule, eval_split)
-            _SESSION[key_src] = stored
-            if store is not None and not store_path(store, run_dir).is_file():
-                _to_store(store, run_dir, {**stored, "reused": False})
-            return stored
-        stored = _from_store(store, run_dir, key_src)
+        local = _reusable(summary, key_src)
+        in_store = store_path(store, run_dir) if store is not None else None
+        stored = local or (_reusable(in_store, key_src) if in_store is not None else None)
         if stored:
-            stored = _with_commands(stored, run_dir, cfg, ks, rule, eval_split)
-            _SESSION[key_src] = stored
-            return stored
+            record = _with_commands({**stored, "reused": True}, run_dir, cfg, ks, rule, eval_split)
+            if local is None:
+                record["reused_from"] = in_store.name
+            elif in_store is not None and not in_store.is_file():  # a run of this work folder joins the store
+                _to_store(store, run_dir, {**record, "reused": False})
+            _SESSION[key_src] = record
+            return record
     version, clean = _code()
     info = _read(info_path) if info_path.is_file() else None
     resume = bool(reuse and not summary.is_file() and info and info.get("key_src") == key_src

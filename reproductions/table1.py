@@ -14,6 +14,7 @@ import sys
 import time
 from dataclasses import dataclass
 
+from pns_reproductions.budgets import RECIPE_VAL_FRACTION
 from pns_reproductions.common import (
     Budget,
     Effect,
@@ -115,8 +116,6 @@ def eth_spec(args, subset: str, budget: Budget):
         scenes = 12 + 2 * ETH_UCY_SUBSETS.index(subset)
         return build_specs(["--backbone", "gatraj", "--dataset", "world", "--world-scenes", str(scenes),
                             "--batch-size", str(budget.batch_size)], data_fields={"eval_scenes": 4})[0]
-    from pns_reproductions.budgets import RECIPE_VAL_FRACTION
-
     return eth_data(data_root_or_none(args.data_root), subset, args.protocol, budget.batch_size,
                     val_fraction=RECIPE_VAL_FRACTION if getattr(args, "recipe", False) else None)
 
