@@ -78,6 +78,25 @@ class Measurement:
         return Measurement(mean, std, per_seed, self.seeds, self.cards + other.cards, self.wall_s + other.wall_s,
                            self.reused + other.reused, self.dataset)
 
+    def on_seeds(self, seeds: list[int]) -> Measurement:
+        """The same measurement restricted to ``seeds`` (each one of :attr:`seeds`), in that order: the per-seed
+        values, their mean and std, and the cards of those runs (a 5- and 10-mode pair keeps both cards).
+
+        Raises:
+            ValueError: a seed of ``seeds`` that this measurement does not have.
+        """
+        missing = [s for s in seeds if s not in self.seeds]
+        if missing:
+            raise ValueError(f"seeds {missing} are not among this measurement's seeds {self.seeds}")
+        index = [self.seeds.index(s) for s in seeds]
+        per_seed = {k: [v[i] for i in index] for k, v in self.per_seed.items() if len(v) == len(self.seeds) and index}
+        mean = {k: statistics.fmean(v) for k, v in per_seed.items()}
+        std = {k: (statistics.stdev(v) if len(v) > 1 else None) for k, v in per_seed.items()}
+        cards = [c for c in self.cards if c.get("seed", seeds[0] if seeds else None) in seeds]
+        reused = [self.reused[i] for i in index if i < len(self.reused)]
+        wall = sum(float(c.get("run_wall_s") or 0.0) for c in cards) if cards else 0.0
+        return Measurement(mean, std, per_seed, list(seeds), cards, wall, reused, self.dataset)
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 

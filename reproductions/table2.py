@@ -142,6 +142,14 @@ def share_entries(plan: MapData, rows: dict[str, Row], forms) -> list[dict[str, 
             ms = [r.measurement for r in (base, pns, mapped)]
             if any(r.status != "measured" or x is None for r, x in zip((base, pns, mapped), ms)):
                 entry["status"] = "not run: needs the three rows measured"
+                out.append(entry)
+                continue
+            shared = [s for s in ms[0].seeds if s in ms[1].seeds and s in ms[2].seeds]
+            if shared and any(x.seeds != shared for x in ms):  # --map-seeds: pair on the seeds all three have
+                ms = [x.on_seeds(shared) for x in ms]
+                entry["paired_on_seeds"] = shared
+            if not shared:
+                entry["status"] = "not comparable: the rows share no seed"
             elif not (ms[0].seeds == ms[1].seeds == ms[2].seeds) or any(metric not in x.per_seed for x in ms):
                 entry["status"] = "not comparable: the rows have different seeds or lack the metric"
             else:
@@ -191,6 +199,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--datasets", nargs="+", default=None, choices=list(MAP_DATASETS), metavar="KEY",
                    help="several datasets in one results file (replaces --dataset); choices: "
                         + ", ".join(MAP_DATASETS))
+    p.add_argument("--map-seeds", type=int, nargs="+", default=None, metavar="SEED",
+                   help="seeds of the map rows (LAformer+map ± PnS; default: --seeds): a map run costs about 7 "
+                        "map-free ones, so the map rows can rest on fewer seeds; every effect and share pairs "
+                        "the seeds its rows share")
     p.add_argument("--skip-map-rows", action="store_true",
                    help="run only the map-free rows (LAformer ± PnS); the map rows read 'not run: --skip-map-rows'")
     p.add_argument("--dataset-epochs", nargs="+", default=None, type=_key_value, metavar="KEY=EPOCHS",
@@ -233,6 +245,12 @@ def _group_lines(plan: MapData, budget, targets: str, eval_split: str, missing: 
     return lines
 
 
+def map_seeds_for(args: argparse.Namespace):
+    """``variant -> seeds``: ``--map-seeds`` for the map rows, ``--seeds`` for the others."""
+    seeds, map_seeds = list(args.seeds), getattr(args, "map_seeds", None)
+    return lambda v: list(map_seeds) if (map_seeds and v.use_map) else seeds
+
+
 def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect], list[dict[str, Any]], str]:
     """The rows, group, effects and recovered shares of one dataset."""
     version = getattr(args, "nuscenes_version", "v1.0-trainval")
@@ -271,7 +289,7 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
         card["map_kind"] = "road map: OpenStreetMap road centre lines (map='osm_navmap'), NOT lanes, NOT an HD map"
     rows = run_vehicle_variants(args, NUMBER, expanded, budget, free, desc, missing, standin,
                                 data_for=lambda v: mapped if v.use_map else free, missing_for=missing_for,
-                                card_extra=card, eval_split=plan.eval_split)
+                                card_extra=card, eval_split=plan.eval_split, seeds_for=map_seeds_for(args))
     got = {r.label: r for r in rows}
     p, m = plan.prefix, plan.map_label
     ordered = []
@@ -323,6 +341,10 @@ def main(argv: list[str] | None = None, allow_unknown: bool = False) -> int:
                        dataset="; ".join(g.title for g in groups),
                        protocol=f"per dataset (below). Modes: {k_rule}; best-of-K per agent. Paper: {info.protocol}.")
     setup["budget"] = "; ".join(budgets)
+    if getattr(args, "map_seeds", None) and not getattr(args, "skip_map_rows", False):
+        setup["seeds"] = (f"{setup['seeds']} (map-free rows); map rows: "
+                          f"{', '.join(str(s) for s in args.map_seeds)} (--map-seeds); every effect and share "
+                          "pairs the seeds its two rows share")
     notes = ["Improvement rows are percentages, 100 · (without PnS − with PnS) / without PnS (positive = PnS better).",
              "Within one dataset every row trains and evaluates on the same samples in the same order; the map-free "
              "rows' model has no lane module (on Argoverse 1 they use the map-free data, the runs Tables 5-8 share).",

@@ -143,11 +143,13 @@ def measure_laformer(data, budget: Budget, args: argparse.Namespace, pns=None, u
 
 def run_vehicle_variants(args, number: int, variants: list[Variant], budget: Budget, data, data_desc: str,
                          missing: str | None, standin: bool, data_for=None, missing_for=None,
-                         card_extra: dict[str, Any] | None = None, eval_split: str | None = None) -> list[Row]:
+                         card_extra: dict[str, Any] | None = None, eval_split: str | None = None,
+                         seeds_for=None) -> list[Row]:
     """Measure every variant (or mark it not run) as :class:`Row` objects.
 
     ``data_for(variant)`` / ``missing_for(variant)``: the ``DataSpec`` / not-run reason of one variant (Table 2:
     the map rows of Argoverse 1 need the road map); default ``data`` / ``missing`` for every row.
+    ``seeds_for(variant)``: the seeds of one variant (Table 2's ``--map-seeds``); default ``args.seeds``.
     ``card_extra``: fields added to every measured row's card (dataset size, the small-data warning, budget)."""
     rows = []
     forms = getattr(args, "pns_forms", None) or ("paper", "extended")
@@ -175,7 +177,9 @@ def run_vehicle_variants(args, number: int, variants: list[Variant], budget: Bud
         except FormUnavailable as exc:
             rows.append(row(f"not run: {exc}"))
             continue
-        m = measure_laformer(d, budget, args, cfg, v.use_map, dataset_label=data_desc, eval_split=eval_split)
+        seeds = list(seeds_for(v)) if seeds_for is not None else list(args.seeds)
+        run_args = args if seeds == list(args.seeds) else argparse.Namespace(**{**vars(args), "seeds": seeds})
+        m = measure_laformer(d, budget, run_args, cfg, v.use_map, dataset_label=data_desc, eval_split=eval_split)
         rows.append(row("measured", m,
                         extra_card={**(card_extra or {}),
                                     "pns_config": cfg.to_dict() if cfg is not None else None,

@@ -155,6 +155,35 @@ def test_table_effect_paired_by_seed():
     assert e2["entry"] is None and e2["ci95"] is None and e2["verdict"].startswith("no CI: n = 2")
 
 
+def test_table_effect_pairs_rows_of_different_seed_lists_on_their_shared_seeds():
+    """Table 2's --map-seeds: a map row on seeds 0-2 against a map-free row on 0-4 pairs seed with seed over 0-2,
+    and its relative change is the one of those seeds' means, not of the five-seed mean."""
+    rows = {"LAformer": _row("LAformer", [2.0, 2.1, 1.9, 5.0, 6.0], seeds=(0, 1, 2, 3, 4)),
+            "LAformer+map": _row("LAformer+map", [1.8, 2.1, 1.8], seeds=(0, 1, 2))}
+    e = Effect("LAformer+map vs LAformer", "minADE_10", "LAformer", "LAformer+map", expected="decrease").values(rows, 2)
+    assert e["n"] == 3 and e["paired_on_seeds"] == [0, 1, 2] and e["entry"]["seeds"] == [0, 1, 2]
+    assert e["per_seed_percent"] == pytest.approx([-10.0, 0.0, -100 * 0.1 / 1.9])
+    assert e["ours_percent"] == pytest.approx(100 * (5.7 / 3 - 6.0 / 3) / (6.0 / 3))
+    # reordered seed lists pair by seed, not by position
+    rows["LAformer+map"] = _row("LAformer+map", [1.8, 1.8, 2.1], seeds=(0, 2, 1))
+    again = Effect("LAformer+map vs LAformer", "minADE_10", "LAformer", "LAformer+map", expected="decrease").values(rows)
+    assert again["per_seed_percent"] == pytest.approx([-10.0, 0.0, -100 * 0.1 / 1.9])
+    rows["LAformer+map"] = _row("LAformer+map", [1.8, 1.8, 2.1], seeds=(7, 8, 9))  # no shared seed
+    none = Effect("LAformer+map vs LAformer", "minADE_10", "LAformer", "LAformer+map").values(rows)
+    assert none["entry"] is None and none["verdict"].startswith("not comparable: the rows share no seed")
+
+
+def test_measurement_on_seeds_keeps_the_runs_of_those_seeds():
+    cards = [{"seed": s, "run_wall_s": 10.0 + s} for s in (0, 1, 2)]
+    m = Measurement({"a": 2.0}, {"a": 1.0}, {"a": [1.0, 2.0, 3.0]}, [0, 1, 2], cards, 33.0, [True, False, True], "x")
+    sub = m.on_seeds([2, 0])
+    assert sub.seeds == [2, 0] and sub.per_seed["a"] == [3.0, 1.0] and sub.mean["a"] == pytest.approx(2.0)
+    assert sub.std["a"] == pytest.approx(2 ** 0.5) and sub.reused == [True, True]
+    assert [c["seed"] for c in sub.cards] == [0, 2] and sub.wall_s == pytest.approx(22.0)
+    with pytest.raises(ValueError, match=r"seeds \[5\] are not among"):
+        m.on_seeds([0, 5])
+
+
 # ------------------------------------------------------------------------------------------- effects.json
 def _results_file(path: Path, commit: str, clean: bool, entries: list[dict]) -> None:
     path.write_text(json.dumps({"provenance": {"commit": commit, "tree_clean": clean}, "effect_entries": entries}))

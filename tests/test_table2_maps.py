@@ -172,6 +172,33 @@ def test_all_rows_go_through_the_run_cache(tmp_path, monkeypatch):
         "paper_relative_change"] == pytest.approx(100 * (1.49 - 1.57) / 1.57)
 
 
+def test_map_seeds_run_the_map_rows_on_their_own_seeds(tmp_path, monkeypatch):
+    """``--map-seeds 0 1 2`` with ``--seeds 0 1 2 3 4``: the map rows train 3 seeds, the map-free rows 5; the
+    map's effect and the recovered share pair the seeds 0-2 that both rows have."""
+    calls: list[dict] = []
+    monkeypatch.setattr(run_cache, "run_once", _fake_runs(calls, tmp_path))
+    root = tmp_path / "data"
+    plan = MAP_DATASETS["argoverse1"]
+    (root / plan.folders[0]).mkdir(parents=True)
+    for f in plan.map_folders:
+        (root / f).mkdir(parents=True)
+    out = tmp_path / "out"
+    assert table2.main(["--smoke", "--dataset", "argoverse1", "--data-root", str(root), "--seeds", "0", "1", "2",
+                        "3", "4", "--map-seeds", "0", "1", "2", "--out", str(out),
+                        "--work-dir", str(tmp_path / "runs")]) == 0
+    assert sorted({c["seed"] for c in calls if c["use_map"]}) == [0, 1, 2]
+    assert sorted({c["seed"] for c in calls if not c["use_map"]}) == [0, 1, 2, 3, 4]
+    data = json.loads((out / "table2.json").read_text())
+    eff = {(e["comparison"], e["metric"], e["pns_form"]): e for e in data["effect_entries"]}
+    assert eff[("argoverse1: LAformer+road map vs LAformer", "minADE_5", None)]["seeds"] == [0, 1, 2]
+    assert eff[("argoverse1: LAformer+PnS vs LAformer", "minADE_5", "paper" if form_available("paper")
+                else "extended")]["seeds"] == [0, 1, 2, 3, 4]
+    share = next(s for s in data["map_gain_recovered"] if s["metric"] == "minADE_5")
+    assert share["status"] == "measured" and share["seeds"] == [0, 1, 2] and share["paired_on_seeds"] == [0, 1, 2]
+    assert share["share_percent"] == pytest.approx([25.0, 20.0, 15.0])
+    assert "map rows: 0, 1, 2 (--map-seeds)" in data["setup"]["seeds"]
+
+
 def test_results_refuse_a_dirty_tree(tmp_path, monkeypatch):
     """Without ``--smoke``, a dirty tree is refused before anything trains unless ``--allow-dirty`` (then stamped)."""
     from pns_reproductions import flags
