@@ -203,6 +203,8 @@ def parser() -> argparse.ArgumentParser:
                    help="seeds of the map rows (LAformer+map ± PnS; default: --seeds): a map run costs about 7 "
                         "map-free ones, so the map rows can rest on fewer seeds; every effect and share pairs "
                         "the seeds its rows share")
+    p.add_argument("--map-forms", nargs="+", default=None, choices=["paper", "extended"], metavar="FORM",
+                   help="PnS forms of the map rows (default: --pns-forms); the other form's map rows read 'not run'")
     p.add_argument("--skip-map-rows", action="store_true",
                    help="run only the map-free rows (LAformer ± PnS); the map rows read 'not run: --skip-map-rows'")
     p.add_argument("--dataset-epochs", nargs="+", default=None, type=_key_value, metavar="KEY=EPOCHS",
@@ -251,6 +253,13 @@ def map_seeds_for(args: argparse.Namespace):
     return lambda v: list(map_seeds) if (map_seeds and v.use_map) else seeds
 
 
+def map_forms_for(args: argparse.Namespace):
+    """``variant -> PnS forms``: ``--map-forms`` (within ``--pns-forms``) for the map rows, ``--pns-forms`` else."""
+    forms = tuple(getattr(args, "pns_forms", None) or ("paper", "extended"))
+    map_forms = tuple(f for f in (getattr(args, "map_forms", None) or forms) if f in forms)
+    return lambda v: map_forms if v.use_map else forms
+
+
 def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect], list[dict[str, Any]], str]:
     """The rows, group, effects and recovered shares of one dataset."""
     version = getattr(args, "nuscenes_version", "v1.0-trainval")
@@ -289,7 +298,8 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
         card["map_kind"] = "road map: OpenStreetMap road centre lines (map='osm_navmap'), NOT lanes, NOT an HD map"
     rows = run_vehicle_variants(args, NUMBER, expanded, budget, free, desc, missing, standin,
                                 data_for=lambda v: mapped if v.use_map else free, missing_for=missing_for,
-                                card_extra=card, eval_split=plan.eval_split, seeds_for=map_seeds_for(args))
+                                card_extra=card, eval_split=plan.eval_split, seeds_for=map_seeds_for(args),
+                                forms_for=map_forms_for(args))
     got = {r.label: r for r in rows}
     p, m = plan.prefix, plan.map_label
     ordered = []

@@ -144,12 +144,13 @@ def measure_laformer(data, budget: Budget, args: argparse.Namespace, pns=None, u
 def run_vehicle_variants(args, number: int, variants: list[Variant], budget: Budget, data, data_desc: str,
                          missing: str | None, standin: bool, data_for=None, missing_for=None,
                          card_extra: dict[str, Any] | None = None, eval_split: str | None = None,
-                         seeds_for=None) -> list[Row]:
+                         seeds_for=None, forms_for=None) -> list[Row]:
     """Measure every variant (or mark it not run) as :class:`Row` objects.
 
     ``data_for(variant)`` / ``missing_for(variant)``: the ``DataSpec`` / not-run reason of one variant (Table 2:
     the map rows of Argoverse 1 need the road map); default ``data`` / ``missing`` for every row.
-    ``seeds_for(variant)``: the seeds of one variant (Table 2's ``--map-seeds``); default ``args.seeds``.
+    ``seeds_for(variant)`` / ``forms_for(variant)``: the seeds / PnS forms of one variant (Table 2's
+    ``--map-seeds`` / ``--map-forms``); default ``args.seeds`` / ``--pns-forms``.
     ``card_extra``: fields added to every measured row's card (dataset size, the small-data warning, budget)."""
     rows = []
     forms = getattr(args, "pns_forms", None) or ("paper", "extended")
@@ -162,8 +163,10 @@ def run_vehicle_variants(args, number: int, variants: list[Variant], budget: Bud
             rows.append(row(why))
             continue
         d = data_for(v) if data_for is not None else data
-        if v.form is not None and v.form not in forms:
-            rows.append(row(f"not run: the {v.form} form was not selected (--pns-forms {' '.join(forms)})"))
+        chosen = tuple(forms_for(v)) if forms_for is not None else tuple(forms)
+        if v.form is not None and v.form not in chosen:
+            flag = "--pns-forms" if chosen == tuple(forms) else "--map-forms"
+            rows.append(row(f"not run: the {v.form} form was not selected ({flag} {' '.join(chosen)})"))
             continue
         if v.form is not None and not form_available(v.form):
             rows.append(row("not run: PnSConfig.paper() is not available in this checkout"))

@@ -184,9 +184,12 @@ def test_map_seeds_run_the_map_rows_on_their_own_seeds(tmp_path, monkeypatch):
         (root / f).mkdir(parents=True)
     out = tmp_path / "out"
     assert table2.main(["--smoke", "--dataset", "argoverse1", "--data-root", str(root), "--seeds", "0", "1", "2",
-                        "3", "4", "--map-seeds", "0", "1", "2", "--out", str(out),
+                        "3", "4", "--map-seeds", "0", "1", "2", "--map-forms", "paper", "--out", str(out),
                         "--work-dir", str(tmp_path / "runs")]) == 0
     assert sorted({c["seed"] for c in calls if c["use_map"]}) == [0, 1, 2]
+    n_forms = 2 if form_available("paper") else 1
+    assert len([c for c in calls if c["use_map"]]) == 3 * (1 + (n_forms == 2))  # +map, +map+PnS paper only
+    assert len([c for c in calls if not c["use_map"]]) == 5 * (1 + n_forms)
     assert sorted({c["seed"] for c in calls if not c["use_map"]}) == [0, 1, 2, 3, 4]
     data = json.loads((out / "table2.json").read_text())
     eff = {(e["comparison"], e["metric"], e["pns_form"]): e for e in data["effect_entries"]}
@@ -197,6 +200,11 @@ def test_map_seeds_run_the_map_rows_on_their_own_seeds(tmp_path, monkeypatch):
     assert share["status"] == "measured" and share["seeds"] == [0, 1, 2] and share["paired_on_seeds"] == [0, 1, 2]
     assert share["share_percent"] == pytest.approx([25.0, 20.0, 15.0])
     assert "map rows: 0, 1, 2 (--map-seeds)" in data["setup"]["seeds"]
+    if n_forms == 2:
+        rows = {r["row"]: r for r in data["rows"]}
+        assert rows["argoverse1: LAformer+road map+PnS [extended]"]["status"] == (
+            "not run: the extended form was not selected (--map-forms paper)")
+        assert rows["argoverse1: LAformer+PnS [extended]"]["status"] == "measured"
 
 
 def test_results_refuse_a_dirty_tree(tmp_path, monkeypatch):
