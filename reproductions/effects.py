@@ -427,13 +427,17 @@ def effect_key(entry: dict[str, Any]) -> list:
     return [entry["table"], entry["comparison"], entry["split"], entry["metric"], entry.get("pns_form")]
 
 
-def lookup(baselines: dict[str, Any], entry: dict[str, Any]) -> list[dict[str, Any]]:
+def lookup(baselines: dict[str, Any], entry: dict[str, Any], file: str | None = None) -> list[dict[str, Any]]:
     """The evaluations (one per seed run, or one shared) of an effect entry in a ``baselines.json`` payload;
-    ``[]`` when it has none."""
+    ``[]`` when it has none. ``file``: the results file the entry comes from; two files can hold an effect of
+    the same key on different data (a stale file trained on whole ETH/UCY files, the current one on a carved
+    train split), so the item of that file is taken first and another file's only when that file has none."""
     key = effect_key(entry)
-    for item in baselines.get("effects", []):
-        if item["effect"] == key:
-            return [baselines["evaluations"][i] for i in item["evaluations"] if i in baselines["evaluations"]]
+    items = [item for item in baselines.get("effects", []) if item["effect"] == key]
+    if file is not None:
+        items = [i for i in items if i.get("file") == file] or items
+    for item in items[:1]:
+        return [baselines["evaluations"][i] for i in item["evaluations"] if i in baselines["evaluations"]]
     return []
 
 
@@ -482,7 +486,7 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
             if stamp.get("commit") and stamp.get("tree_clean", False):  # clean, but made by earlier code
                 group = stale.setdefault(stamp["commit"], {"commit": stamp["commit"], "files": [], "effects": []})
                 group["files"].append(path.name)
-                group["effects"] += entries
+                group["effects"] += [(e, path.name) for e in entries]
                 continue
             why = ("another commit, written from a dirty tree" if stamp.get("commit") else
                    "no commit stamp (written before results files stated it)")
@@ -490,13 +494,13 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
             continue
         if not stamp.get("tree_clean", False):
             dirty.append(path.name)
-        effects += entries
+        effects += [(e, path.name) for e in entries]
     baselines = _load_baselines(results)
-    effects = [judge(e, _best_trivial(baselines, e)) for e in effects]
-    payload: dict[str, Any] = {"commit": chosen, "rules": RULES, "effects": effects}
+    judged = [judge(e, _best_trivial(baselines, e, file)) for e, file in effects]
+    payload: dict[str, Any] = {"commit": chosen, "rules": RULES, "effects": judged}
     if stale:
-        payload["stale"] = [{**group, "why": STALE_WHY, "effects": [judge(e, _best_trivial(baselines, e))
-                                                                    for e in group["effects"]]}
+        payload["stale"] = [{**group, "why": STALE_WHY, "effects": [judge(e, _best_trivial(baselines, e, file))
+                                                                    for e, file in group["effects"]]}
                             for _, group in sorted(stale.items())]
     if baselines:
         payload["baselines"] = {"file": "baselines.json", "commit": results_stamp(baselines).get("commit"),
@@ -516,11 +520,12 @@ def _load_baselines(results: Path) -> dict[str, Any]:
         return {}
 
 
-def _best_trivial(baselines: dict[str, Any], entry: dict[str, Any]) -> dict[str, Any] | None:
+def _best_trivial(baselines: dict[str, Any], entry: dict[str, Any], file: str | None = None) -> dict[str, Any] | None:
     """``{"name", "value"}`` of the best trivial baseline of an entry's metric (mean over its seeds' evaluations
-    where each seed has its own data, as the generated world); ``None`` when ``baselines`` has none."""
+    where each seed has its own data, as the generated world), from the ``baselines.json`` item of ``file``
+    (the entry's results file) first; ``None`` when ``baselines`` has none."""
     metric = entry["metric"].rsplit(":", 1)[-1]  # Table 1 names its metrics "hotel:minADE_20"
-    found = [ev["best"][metric] for ev in lookup(baselines, entry) if metric in ev.get("best", {})]
+    found = [ev["best"][metric] for ev in lookup(baselines, entry, file) if metric in ev.get("best", {})]
     if not found:
         return None
     names = sorted({f["name"] for f in found})

@@ -18,6 +18,7 @@ from pns_reproductions.effects import (
     InsufficientSeeds,
     collect_effects,
     effect_entry,
+    lookup,
     paired_bootstrap_ci,
     paired_t_ci,
     readme_block,
@@ -166,7 +167,8 @@ def test_table_effect_pairs_rows_of_different_seed_lists_on_their_shared_seeds()
     assert e["ours_percent"] == pytest.approx(100 * (5.7 / 3 - 6.0 / 3) / (6.0 / 3))
     # reordered seed lists pair by seed, not by position
     rows["LAformer+map"] = _row("LAformer+map", [1.8, 1.8, 2.1], seeds=(0, 2, 1))
-    again = Effect("LAformer+map vs LAformer", "minADE_10", "LAformer", "LAformer+map", expected="decrease").values(rows)
+    effect = Effect("LAformer+map vs LAformer", "minADE_10", "LAformer", "LAformer+map", expected="decrease")
+    again = effect.values(rows)
     assert again["per_seed_percent"] == pytest.approx([-10.0, 0.0, -100 * 0.1 / 1.9])
     rows["LAformer+map"] = _row("LAformer+map", [1.8, 1.8, 2.1], seeds=(7, 8, 9))  # no shared seed
     none = Effect("LAformer+map vs LAformer", "minADE_10", "LAformer", "LAformer+map").values(rows)
@@ -404,3 +406,25 @@ def test_collect_effects_applies_the_gate_from_baselines_json(tmp_path):
     assert e["competent_baseline"] == {"name": "multi-modal CV (fitted on train)", "value": 1.98}
     assert got["baselines"] == {"file": "baselines.json", "commit": "c" * 40, "tree_clean": True}
     assert "not competent" in render_readme_snippet(got)
+
+
+def test_collect_effects_reads_the_baseline_of_each_entrys_own_file(tmp_path):
+    """Two files hold an effect of the same key on different data (a stale one on whole files, the current one
+    on a carved train split): each entry is gated by its own file's trivial baseline, not the first match."""
+    entry = effect_entry(1, "GATraj+PnS vs GATraj [zara2]", "zara2", "zara2:minADE_20", "extended", [0, 1, 2],
+                         [0.14, 0.14, 0.14], [0.145, 0.144, 0.146], -8.3)
+    _results_file(tmp_path / "table1_old.json", "b" * 40, True, [entry])
+    _results_file(tmp_path / "table1_extended.json", "a" * 40, True, [entry])
+    best = {"name": "multi-modal CV (fitted on train)"}
+    key = [1, "GATraj+PnS vs GATraj [zara2]", "zara2", "zara2:minADE_20", "extended"]
+    baselines = {"provenance": {"commit": "a" * 40, "tree_clean": True},
+                 "evaluations": {"whole": {"best": {"minADE_20": {**best, "value": 0.169}}},
+                                 "carved": {"best": {"minADE_20": {**best, "value": 0.166}}}},
+                 "effects": [{"file": "table1_old.json", "effect": key, "evaluations": ["whole"]},
+                             {"file": "table1_extended.json", "effect": key, "evaluations": ["carved"]}]}
+    (tmp_path / "baselines.json").write_text(json.dumps(baselines))
+    got = collect_effects(tmp_path, head="a" * 40)
+    assert got["effects"][0]["competent_baseline"]["value"] == 0.166
+    assert got["stale"][0]["effects"][0]["competent_baseline"]["value"] == 0.169
+    # an entry whose file has no item still finds the key's item of another file
+    assert lookup(baselines, entry, "table9.json") == [baselines["evaluations"]["whole"]]
