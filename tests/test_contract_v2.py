@@ -475,10 +475,10 @@ def test_torch_compile_of_an_attached_model_adds_at_most_two_graph_breaks():
     obs, mask, future = batch()
     torch.manual_seed(0)
     model = Traceable()
-    try:
-        plain = dynamo.explain(model)(obs, mask, future)
-    except Exception as exc:  # noqa: BLE001 - a platform without dynamo support
-        pytest.skip(f"torch._dynamo.explain does not run here: {type(exc).__name__}: {exc}")
+    # only a platform dynamo does not support (torch says so) skips; any error of explain itself fails the test
+    if not dynamo.is_dynamo_supported():
+        pytest.skip("torch._dynamo is not supported on this platform / Python (torch._dynamo.is_dynamo_supported)")
+    plain = dynamo.explain(model)(obs, mask, future)
     dynamo.reset()
     assert plain.graph_break_count == 0  # the whole plain forward is one graph
     pns_plugin.attach(model, adapter=example.TinyAdapter())
