@@ -36,7 +36,7 @@ from pns_reproductions.flags import (
     provenance_stamp,
 )
 from pns_reproductions.forms import form_available, pns_config, published_gatraj_kwargs
-from pns_reproductions.measurements import Measurement, Row, fmt, measure, measure_specs, relative_change
+from pns_reproductions.measurements import Measurement, NotRun, Row, fmt, measure, measure_specs, relative_change
 from pns_reproductions.provenance import REPO_ROOT, code_version, git_commit, tree_state
 from pns_reproductions.rendering import Report, base_setup, finish, percent_improvement_row
 from pns_reproductions.run_cache import run_once
@@ -59,7 +59,7 @@ from pns_reproductions.vehicle import (
 
 __all__ = [
     "REPO_ROOT", "DEFAULT_RESULTS", "DEFAULT_WORK", "VEHICLE_KS", "BUDGETS", "Budget", "Measurement", "Row", "Effect",
-    "Report", "git_commit", "tree_state", "code_version", "make_parser", "parse_args", "resolve_budget",
+    "NotRun", "Report", "git_commit", "tree_state", "code_version", "make_parser", "parse_args", "resolve_budget",
     "train_config", "run_once", "measure", "measure_specs", "data_root_or_none", "vehicle_data", "laformer_spec",
     "measure_laformer", "eth_ucy_available", "eth_data", "VEHICLE_PROTOCOL_AV1", "NOT_RUN_NO_NUSCENES",
     "NO_HD_MAP_AV1", "fmt", "relative_change", "base_setup", "finish", "percent_improvement_row",

@@ -72,6 +72,10 @@ def make_parser(number: int | str, description: str, datasets: tuple[str, ...] =
                             "'none' disables it; never with --smoke)")
         p.add_argument("--no-reuse", dest="reuse", action="store_false",
                        help="retrain even when an identical configuration was already trained at this code version")
+        p.add_argument("--reuse-only", action="store_true",
+                       help="train nothing: rebuild the table from finished runs (work folder, run store) of this "
+                            "code version; a seed without one is left out and named, a row without any reads "
+                            "'not run'")
         p.add_argument("--progress", action="store_true", help="tqdm progress bars")
     return p
 

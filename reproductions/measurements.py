@@ -48,6 +48,8 @@ class Measurement:
     wall_s: float
     reused: list[bool]
     dataset: str = ""
+    #: seeds asked for that had no finished run (``--reuse-only``): the numbers rest on :attr:`seeds` only
+    seeds_not_run: list[int] = field(default_factory=list)
 
     @classmethod
     def from_runs(cls, runs: list[dict[str, Any]], seeds: list[int], dataset: str = "") -> Measurement:
@@ -76,7 +78,8 @@ class Measurement:
             if k in other.mean:
                 mean[k], std[k], per_seed[k] = other.mean[k], other.std[k], other.per_seed[k]
         return Measurement(mean, std, per_seed, self.seeds, self.cards + other.cards, self.wall_s + other.wall_s,
-                           self.reused + other.reused, self.dataset)
+                           self.reused + other.reused, self.dataset,
+                           sorted(set(self.seeds_not_run) | set(other.seeds_not_run)))
 
     def on_seeds(self, seeds: list[int]) -> Measurement:
         """The same measurement restricted to ``seeds`` (each one of :attr:`seeds`), in that order: the per-seed
@@ -95,7 +98,8 @@ class Measurement:
         cards = [c for c in self.cards if c.get("seed", seeds[0] if seeds else None) in seeds]
         reused = [self.reused[i] for i in index if i < len(self.reused)]
         wall = sum(float(c.get("run_wall_s") or 0.0) for c in cards) if cards else 0.0
-        return Measurement(mean, std, per_seed, list(seeds), cards, wall, reused, self.dataset)
+        return Measurement(mean, std, per_seed, list(seeds), cards, wall, reused, self.dataset,
+                           list(self.seeds_not_run))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -105,7 +109,7 @@ class Measurement:
         return Measurement({prefix + k: v for k, v in self.mean.items()},
                            {prefix + k: v for k, v in self.std.items()},
                            {prefix + k: v for k, v in self.per_seed.items()},
-                           self.seeds, self.cards, self.wall_s, self.reused, self.dataset)
+                           self.seeds, self.cards, self.wall_s, self.reused, self.dataset, list(self.seeds_not_run))
 
     @classmethod
     def from_row_json(cls, row: dict[str, Any]) -> Measurement | None:
@@ -161,17 +165,41 @@ class Row:
 
 def measure_specs(data, spec, cfg_for_seed, args: argparse.Namespace, ks: tuple[int, ...], rule: str = "per_agent",
                   eval_split: str = "test", dataset_label: str = "") -> Measurement:
-    """Train/evaluate ``spec`` once per seed of ``--seeds`` (``cfg_for_seed(seed)`` gives the TrainConfig)."""
-    runs = []
+    """Train/evaluate ``spec`` once per seed of ``--seeds`` (``cfg_for_seed(seed)`` gives the TrainConfig).
+
+    With ``--reuse-only`` nothing trains: each seed's finished run is read from the work folder or the run
+    store, a seed without one is left out (``seeds_not_run``), and :class:`NotRun` is raised when none has one.
+    """
+    runs, found, missing = [], [], []
+    store = getattr(args, "run_store", None)
     for seed in args.seeds:
-        run = run_cache.run_once(replace(data, seed=seed), spec, cfg_for_seed(seed), ks, args.work_dir, args.reuse,
-                                 rule, eval_split, store=getattr(args, "run_store", None))
+        if getattr(args, "reuse_only", False):
+            run = run_cache.finished_run(replace(data, seed=seed), spec, cfg_for_seed(seed), ks, args.work_dir,
+                                         rule, eval_split, store)
+            if run is None:
+                missing.append(seed)
+                print(f"  {spec.label:<22} seed {seed}: no finished run in the work folder or the run store "
+                      "(--reuse-only): left out", flush=True)
+                continue
+        else:
+            run = run_cache.run_once(replace(data, seed=seed), spec, cfg_for_seed(seed), ks, args.work_dir,
+                                     args.reuse, rule, eval_split, store=store)
         runs.append(run)
+        found.append(seed)
         status = "reused" if run.get("reused") else f"{run['wall_s']:.0f} s"
         print(f"  {spec.label:<22} seed {seed}: " + "  ".join(
             f"{k}={run['eval'][k]:.3f}" for k in sorted(run["eval"]) if k.startswith("min")) + f"  ({status})",
             flush=True)
-    return Measurement.from_runs(runs, list(args.seeds), dataset_label or data.dataset)
+    if not runs:
+        raise NotRun(f"not run: no seed of {list(args.seeds)} has a finished run in the work folder or the run "
+                     "store (--reuse-only)")
+    m = Measurement.from_runs(runs, found, dataset_label or data.dataset)
+    m.seeds_not_run = missing
+    return m
+
+
+class NotRun(Exception):
+    """``--reuse-only`` found no finished run of a row: the row reads ``not run`` (the message says why)."""
 
 
 def measure(data, spec, budget: Budget, args: argparse.Namespace, ks: tuple[int, ...], backbone: str,

@@ -73,6 +73,7 @@ class Report:
             card = {**self.setup.get("card", {}), "seeds": row.measurement.seeds, **form,
                     "runs": row.measurement.cards, "wall_s": round(row.measurement.wall_s, 2),
                     "reused_runs": row.measurement.reused, "measured_dataset": row.measurement.dataset,
+                    **({"seeds_not_run": row.measurement.seeds_not_run} if row.measurement.seeds_not_run else {}),
                     **row.extra_card}
         elif row.extra_card:
             card = {**form, **row.extra_card}

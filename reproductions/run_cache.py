@@ -148,6 +148,28 @@ def _to_store(store: str | Path | None, run_dir: Path, record: dict[str, Any]) -
     atomic_write_bytes(store_path(store, run_dir), json.dumps(record, indent=1, default=str).encode())
 
 
+def finished_run(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, rule: str = "per_agent",
+                 eval_split: str = "test", store: str | Path | None = None) -> dict[str, Any] | None:
+    """The record of this configuration's finished clean run at this code version (this session's, the work
+    folder's or the store's, as :func:`run_once` reuses them), or ``None``: never trains."""
+    key_src = run_key(data, spec, cfg, ks, rule, eval_split)
+    run_dir = run_dir_for(work_dir, spec, key_src)
+    if key_src in _SESSION:
+        return {**_SESSION[key_src], "reused": True}
+    local = _reusable(run_dir / "reproduction.json", key_src)
+    in_store = store_path(store, run_dir) if store is not None else None
+    stored = local or (_reusable(in_store, key_src) if in_store is not None else None)
+    if not stored:
+        return None
+    record = _with_commands({**stored, "reused": True}, run_dir, cfg, ks, rule, eval_split)
+    if local is None:
+        record["reused_from"] = in_store.name
+    elif in_store is not None and not in_store.is_file():  # a run of this work folder joins the store
+        _to_store(store, run_dir, {**record, "reused": False})
+    _SESSION[key_src] = record
+    return record
+
+
 def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: bool = True,
              rule: str = "per_agent", eval_split: str = "test", store: str | Path | None = None) -> dict[str, Any]:
     """Train + evaluate one configuration through ``run_training`` (or reuse / resume it, see the module).
@@ -165,19 +187,9 @@ def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: 
     key_src = run_key(data, spec, cfg, ks, rule, eval_split)
     run_dir = run_dir_for(work_dir, spec, key_src)
     summary, info_path = run_dir / "reproduction.json", run_dir / "run_info.json"
-    if reuse and key_src in _SESSION:
-        return {**_SESSION[key_src], "reused": True}
     if reuse:
-        local = _reusable(summary, key_src)
-        in_store = store_path(store, run_dir) if store is not None else None
-        stored = local or (_reusable(in_store, key_src) if in_store is not None else None)
-        if stored:
-            record = _with_commands({**stored, "reused": True}, run_dir, cfg, ks, rule, eval_split)
-            if local is None:
-                record["reused_from"] = in_store.name
-            elif in_store is not None and not in_store.is_file():  # a run of this work folder joins the store
-                _to_store(store, run_dir, {**record, "reused": False})
-            _SESSION[key_src] = record
+        record = finished_run(data, spec, cfg, ks, work_dir, rule, eval_split, store)
+        if record is not None:
             return record
     version, clean = _code()
     info = _read(info_path) if info_path.is_file() else None

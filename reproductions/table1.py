@@ -19,6 +19,7 @@ from pns_reproductions.common import (
     Budget,
     Effect,
     Measurement,
+    NotRun,
     Report,
     Row,
     base_setup,
@@ -150,8 +151,12 @@ def measure_eth(args, budget: Budget, subsets, models=None) -> dict[tuple[str, s
             if reason:
                 out[(model.label, subset)] = reason
                 continue
-            m = measure(eth_spec(args, subset, budget), gatraj_spec(model), budget, args, KS, "gatraj",
-                        dataset_label=dataset_label(args, subset))
+            try:
+                m = measure(eth_spec(args, subset, budget), gatraj_spec(model), budget, args, KS, "gatraj",
+                            dataset_label=dataset_label(args, subset))
+            except NotRun as exc:  # --reuse-only, and no seed of this row has a finished run
+                out[(model.label, subset)] = str(exc)
+                continue
             out[(model.label, subset)] = m.prefixed(f"{subset}:")
     return out
 

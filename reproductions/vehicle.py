@@ -12,7 +12,7 @@ from pns_reproductions.datasets import MAP_DATASETS, NO_HD_MAP_AV1, VEHICLE_PROT
 from pns_reproductions.effects import Effect
 from pns_reproductions.flags import make_parser, parse_args
 from pns_reproductions.forms import LAFORMER_DIFFERENCES, FormUnavailable, form_available, pns_config
-from pns_reproductions.measurements import Measurement, Row, fmt, measure
+from pns_reproductions.measurements import Measurement, NotRun, Row, fmt, measure
 from pns_reproductions.paper_numbers import table
 from pns_reproductions.rendering import Report, base_setup, finish
 
@@ -182,7 +182,11 @@ def run_vehicle_variants(args, number: int, variants: list[Variant], budget: Bud
             continue
         seeds = list(seeds_for(v)) if seeds_for is not None else list(args.seeds)
         run_args = args if seeds == list(args.seeds) else argparse.Namespace(**{**vars(args), "seeds": seeds})
-        m = measure_laformer(d, budget, run_args, cfg, v.use_map, dataset_label=data_desc, eval_split=eval_split)
+        try:
+            m = measure_laformer(d, budget, run_args, cfg, v.use_map, dataset_label=data_desc, eval_split=eval_split)
+        except NotRun as exc:
+            rows.append(row(str(exc)))
+            continue
         rows.append(row("measured", m,
                         extra_card={**(card_extra or {}),
                                     "pns_config": cfg.to_dict() if cfg is not None else None,

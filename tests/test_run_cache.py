@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import subprocess
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -261,6 +262,27 @@ def test_a_stored_run_is_reused_on_another_machine_without_its_work_folder(tmp_p
     before = sorted(p.name for p in store.iterdir())
     run_cache.run_once(data, spec, cfg, (3, 1), tmp_path / "work_c", store=store)
     assert sorted(p.name for p in store.iterdir()) == before
+
+
+def test_finished_run_reads_a_stored_run_and_never_trains(tmp_path, code, monkeypatch):
+    """``--reuse-only``'s lookup: the store's record of this key, ``None`` for another seed, no training."""
+    data, spec, cfg = specs_from_command(TINY)
+    store = tmp_path / "results" / "runs"
+    first = run_cache.run_once(data, spec, cfg, (3, 1), tmp_path / "work_a", store=store)
+    run_cache.clear_session()
+
+    def no_training(*a, **k):
+        raise AssertionError("finished_run trained")
+
+    import pns_plugin.engine.run as engine_run
+    monkeypatch.setattr(engine_run, "run_training", no_training)
+    got = run_cache.finished_run(data, spec, cfg, (3, 1), tmp_path / "work_b", store=store)
+    assert got is not None and got["reused"] and got["eval"] == first["eval"]
+    other = replace(cfg, seed=cfg.seed + 1)
+    assert run_cache.finished_run(data, spec, other, (3, 1), tmp_path / "work_b", store=store) is None
+    assert run_cache.finished_run(data, spec, cfg, (3, 1), tmp_path / "work_c", store=None) is not None  # session
+    run_cache.clear_session()
+    assert run_cache.finished_run(data, spec, cfg, (3, 1), tmp_path / "work_c", store=None) is None
 
 
 def test_a_validation_selected_run_is_re_evaluated_from_best_pt():

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from pns_reproductions import run_cache, table2, table4
 from pns_reproductions.datasets import MAP_DATASETS, MINI_LABEL, dataset_budget, estimated_run_seconds
-from pns_reproductions.forms import form_available
+from pns_reproductions.forms import form_available, form_of
 
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
 needs_data = pytest.mark.skipif(not DATA_ROOT or not Path(DATA_ROOT).is_dir(),
@@ -205,6 +205,40 @@ def test_map_seeds_run_the_map_rows_on_their_own_seeds(tmp_path, monkeypatch):
         assert rows["argoverse1: LAformer+road map+PnS [extended]"]["status"] == (
             "not run: the extended form was not selected (--map-forms paper)")
         assert rows["argoverse1: LAformer+PnS [extended]"]["status"] == "measured"
+
+
+def test_reuse_only_trains_nothing_and_names_the_seeds_left_out(tmp_path, monkeypatch):
+    """``--reuse-only``: every row is read from finished runs; the map+PnS row without a seed-2 run rests on seeds
+    0-1 (its card names seed 2), a row without any run reads 'not run', and run_once is never called."""
+    records: list[dict] = []
+    fake = _fake_runs(records, tmp_path)
+
+    def finished(data, spec, cfg, ks, work_dir, rule="per_agent", eval_split="test", store=None):
+        use_map, pns = bool(spec.kwargs.get("use_map")), spec.pns is not None
+        if use_map and pns and (cfg.seed == 2 or form_of(spec.pns) == "extended"):
+            return None  # the map+PnS rows: paper form on seeds 0-1 only, extended form never
+        return {**fake(data, spec, cfg, ks, work_dir, eval_split=eval_split), "reused": True}
+
+    def no_training(*a, **k):
+        raise AssertionError("--reuse-only trained a run")
+
+    monkeypatch.setattr(run_cache, "finished_run", finished)
+    monkeypatch.setattr(run_cache, "run_once", no_training)
+    root = tmp_path / "data"
+    plan = MAP_DATASETS["argoverse1"]
+    (root / plan.folders[0]).mkdir(parents=True)
+    for f in plan.map_folders:
+        (root / f).mkdir(parents=True)
+    out = tmp_path / "out"
+    assert table2.main(["--smoke", "--dataset", "argoverse1", "--data-root", str(root), "--seeds", "0", "1", "2",
+                        "--reuse-only", "--out", str(out), "--work-dir", str(tmp_path / "runs")]) == 0
+    rows = {r["row"]: r for r in json.loads((out / "table2.json").read_text())["rows"]}
+    if form_available("paper"):
+        partial = rows["argoverse1: LAformer+road map+PnS"]
+        assert partial["status"] == "measured" and partial["protocol_card"]["seeds"] == [0, 1]
+        assert partial["protocol_card"]["seeds_not_run"] == [2]
+    assert rows["argoverse1: LAformer+road map"]["protocol_card"]["seeds"] == [0, 1, 2]
+    assert rows["argoverse1: LAformer+road map+PnS [extended]"]["status"].startswith("not run: no seed of [0, 1, 2]")
 
 
 def test_results_refuse_a_dirty_tree(tmp_path, monkeypatch):
