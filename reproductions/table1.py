@@ -75,6 +75,9 @@ def add_eth_args(p) -> None:
     p.add_argument("--protocol", default="gatraj", choices=["gatraj", "sgan"], help="ETH/UCY protocol")
     p.add_argument("--with-fixed", action="store_true",
                    help="also run our fixed-attention GATraj (an extra row; the paper's rows use the published one)")
+    p.add_argument("--baseline-only", action="store_true",
+                   help="train only the published GATraj (no PnS row): its competence against the trivial "
+                        "baselines, checked before the PnS runs are spent; the PnS rows read 'not run'")
     p.add_argument("--world-standin", action="store_true",
                    help="with --smoke only: a tiny generated world in place of each ETH/UCY split (the campaign's "
                         "smoke test of its plan; never evidence)")
@@ -90,7 +93,7 @@ def selected_subsets(args) -> tuple[str, ...]:
 
 def selected_models(args) -> tuple[Model, ...]:
     forms = getattr(args, "pns_forms", None) or ("paper", "extended")
-    models = [m for m in MODELS if m.form is None or m.form in forms]
+    models = [m for m in MODELS if m.form is None or (m.form in forms and not getattr(args, "baseline_only", False))]
     return tuple(models + ([FIXED] if getattr(args, "with_fixed", False) else []))
 
 
@@ -182,6 +185,8 @@ def run(args) -> Report:
                           "; --subsets all or --paper-budget runs all five)")
             elif model not in models:
                 status = ("not run: pass --with-fixed" if model is FIXED else
+                          "not run: --baseline-only (the published GATraj's competence check)"
+                          if getattr(args, "baseline_only", False) else
                           f"not run: the {model.form} form was not selected (--pns-forms)")
             else:
                 value = results[(model.label, subset)]

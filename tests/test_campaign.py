@@ -67,3 +67,19 @@ def test_campaign_plan_defaults_to_the_published_schedule(tmp_path):
                                                                "--allow-dirty"]))
     jobs = campaign.plan_jobs(args)
     assert {j["run"][2].epochs for j in jobs} == {20} and {j["subset"] for j in jobs} == {"hotel", "zara2"}
+
+
+def test_table1_baseline_only_trains_the_published_gatraj_alone(tmp_path):
+    """``--baseline-only``: the competence check before the PnS runs; the PnS rows read why they did not run."""
+    from pns_reproductions import table1
+
+    run_cache.clear_session()
+    out = tmp_path / "results"
+    assert table1.main(["--smoke", "--world-standin", "--baseline-only", "--subsets", "hotel", "--out", str(out),
+                        "--work-dir", str(tmp_path / "runs"), "--allow-dirty"]) == 0
+    rows = {r["row"]: r for r in json.loads((out / "table1.json").read_text())["rows"]}
+    assert rows["GATraj [hotel]"]["status"] == "measured"
+    for label in ("GATraj+PnS [hotel]", "GATraj+PnS [extended] [hotel]"):
+        assert rows[label]["status"] == "not run: --baseline-only (the published GATraj's competence check)"
+    assert [p.name.split("-")[0] for p in (tmp_path / "runs").iterdir()] == ["gatraj"]
+    run_cache.clear_session()
