@@ -172,16 +172,22 @@ def test_all_rows_go_through_the_run_cache(tmp_path, monkeypatch):
         "paper_relative_change"] == pytest.approx(100 * (1.49 - 1.57) / 1.57)
 
 
-def test_map_seeds_run_the_map_rows_on_their_own_seeds(tmp_path, monkeypatch):
-    """``--map-seeds 0 1 2`` with ``--seeds 0 1 2 3 4``: the map rows train 3 seeds, the map-free rows 5; the
-    map's effect and the recovered share pair the seeds 0-2 that both rows have."""
-    calls: list[dict] = []
-    monkeypatch.setattr(run_cache, "run_once", _fake_runs(calls, tmp_path))
+def _argoverse1_folders(tmp_path: Path) -> Path:
+    """A data root with Argoverse 1's folders and its road-map folders (empty: the runs are faked)."""
     root = tmp_path / "data"
     plan = MAP_DATASETS["argoverse1"]
     (root / plan.folders[0]).mkdir(parents=True)
     for f in plan.map_folders:
         (root / f).mkdir(parents=True)
+    return root
+
+
+def test_map_seeds_run_the_map_rows_on_their_own_seeds(tmp_path, monkeypatch):
+    """``--map-seeds 0 1 2`` with ``--seeds 0 1 2 3 4``: the map rows train 3 seeds, the map-free rows 5; the
+    map's effect and the recovered share pair the seeds 0-2 that both rows have."""
+    calls: list[dict] = []
+    monkeypatch.setattr(run_cache, "run_once", _fake_runs(calls, tmp_path))
+    root = _argoverse1_folders(tmp_path)
     out = tmp_path / "out"
     assert table2.main(["--smoke", "--dataset", "argoverse1", "--data-root", str(root), "--seeds", "0", "1", "2",
                         "3", "4", "--map-seeds", "0", "1", "2", "--map-forms", "paper", "--out", str(out),
@@ -224,11 +230,7 @@ def test_reuse_only_trains_nothing_and_names_the_seeds_left_out(tmp_path, monkey
 
     monkeypatch.setattr(run_cache, "finished_run", finished)
     monkeypatch.setattr(run_cache, "run_once", no_training)
-    root = tmp_path / "data"
-    plan = MAP_DATASETS["argoverse1"]
-    (root / plan.folders[0]).mkdir(parents=True)
-    for f in plan.map_folders:
-        (root / f).mkdir(parents=True)
+    root = _argoverse1_folders(tmp_path)
     out = tmp_path / "out"
     assert table2.main(["--smoke", "--dataset", "argoverse1", "--data-root", str(root), "--seeds", "0", "1", "2",
                         "--reuse-only", "--out", str(out), "--work-dir", str(tmp_path / "runs")]) == 0
