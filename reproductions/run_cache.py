@@ -106,13 +106,16 @@ def _evaluated(cfg) -> str:
     return "best.pt" if getattr(cfg, "val_every", 0) else "last.pt"
 
 
-def _with_commands(record: dict[str, Any], run_dir: Path, cfg, ks, rule: str, eval_split: str) -> dict[str, Any]:
-    """A reused record with its ``pns eval`` command derived again, and its history read again from the run's own
-    ``metrics.json`` when the run folder is here (records of older code kept no validation curve); text and
-    logged values only, no number is recomputed."""
-    from pns_reproductions.commands import eval_command
+def _with_commands(record: dict[str, Any], run_dir: Path, data, spec, cfg, ks, rule: str,
+                   eval_split: str) -> dict[str, Any]:
+    """A reused record with its ``pns eval`` and ``pns train`` commands derived again (as this checkout writes
+    and reads them), and its history read again from the run's own ``metrics.json`` when the run folder is
+    here (records of older code kept no validation curve); text and logged values only, no number is
+    recomputed."""
+    from pns_reproductions.commands import equivalence, eval_command
 
     out = {**record, "pns_eval_command": eval_command(str(run_dir), eval_split, tuple(ks), rule, _evaluated(cfg))}
+    out["pns_train"] = equivalence(data, spec, cfg, out=str(run_dir))  # as this checkout's pns train reads it
     logged = _read(run_dir / "metrics.json") if (run_dir / "metrics.json").is_file() else None
     if isinstance(logged, list) and len(logged) == len(record.get("history") or []):
         out["history"] = _history(logged)
@@ -161,7 +164,7 @@ def finished_run(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, rul
     stored = local or (_reusable(in_store, key_src) if in_store is not None else None)
     if not stored:
         return None
-    record = _with_commands({**stored, "reused": True}, run_dir, cfg, ks, rule, eval_split)
+    record = _with_commands({**stored, "reused": True}, run_dir, data, spec, cfg, ks, rule, eval_split)
     if local is None:
         record["reused_from"] = in_store.name
     elif in_store is not None and not in_store.is_file():  # a run of this work folder joins the store

@@ -410,3 +410,22 @@ def test_table1_recipe_carves_validation_and_its_command_rebuilds_the_spec():
     eq = equivalence(data, gatraj_spec(BASELINE), cfg, out="runs/x")
     assert eq["pns_train_equivalent"] is True, eq
     assert "--val-fraction 0.1" in eq["pns_train_command"] and "--val-every 1" in eq["pns_train_command"]
+
+
+def test_laformer_recipe_command_rebuilds_the_spec():
+    """The recipe's cosine run has no milestones; ``pns train --scheduler cosine`` drops the preset's 16/32/48
+    (a cosine schedule never reads them), so the command rebuilds the identical TrainConfig."""
+    from pns_reproductions.budgets import RECIPE_BUDGETS, train_config
+    from pns_reproductions.commands import equivalence, specs_from_command
+    from pns_reproductions.vehicle import laformer_spec
+
+    from pns_plugin.data.spec import DataSpec
+
+    budget = RECIPE_BUDGETS["laformer"]
+    data = DataSpec(dataset="argoverse1", data_root="/data", batch_size=16, rate_hz=2, targets="focal", map=None)
+    cfg = train_config("laformer", budget, 0, "cpu", threads=1, schedule="recipe")
+    assert cfg.scheduler == "cosine" and tuple(cfg.milestones) == ()
+    eq = equivalence(data, laformer_spec(data, 10), cfg, out="runs/x")
+    assert eq["pns_train_equivalent"] is True, eq["differences"]
+    _, _, multistep = specs_from_command(["--backbone", "laformer", "--dataset", "argoverse1", "--map", "none"])
+    assert tuple(multistep.milestones) == (16, 32, 48)  # the preset's multistep schedule keeps them

@@ -275,6 +275,8 @@ def _specs(args: argparse.Namespace):
         given["clip"] = None if args.clip == 0 else args.clip
     if args.milestones_frac is not None:  # fractions replace the preset's epoch milestones
         given.update(milestones_frac=tuple(args.milestones_frac), milestones=given["milestones"] or ())
+    elif args.scheduler == "cosine" and args.milestones is None:  # a cosine run reads no milestones: drop the preset's
+        given["milestones"] = ()
     train = TrainConfig.preset(
         args.backbone, **{k: v for k, v in given.items() if v is not None or k == "clip"}, batch_size=batch_size,
         weight_decay=args.weight_decay, seed=args.seed, device=args.device,
