@@ -356,14 +356,15 @@ def judge(entry: dict[str, Any], trivial: dict[str, Any] | None = None) -> dict[
 
 
 # --------------------------------------------------------------------------------------- table effects
-def common_seeds(base, other):
-    """``(base, other)`` measurements restricted to the seeds both have, in ``base``'s order (unchanged when
-    their seed lists are equal): a paired comparison of rows run on different seed lists (Table 2's
+def common_seeds(*measurements):
+    """The measurements restricted to the seeds all of them have, in the first one's order (returned unchanged
+    when their seed lists are equal): a paired comparison of rows run on different seed lists (Table 2's
     ``--map-seeds``) pairs seed with seed and never mixes a seed of one row with another of the other."""
-    if base.seeds == other.seeds:
-        return base, other
-    shared = [s for s in base.seeds if s in other.seeds]
-    return base.on_seeds(shared), other.on_seeds(shared)
+    first = measurements[0]
+    if all(m.seeds == first.seeds for m in measurements):
+        return list(measurements)
+    shared = [s for s in first.seeds if all(s in m.seeds for m in measurements)]
+    return [m.on_seeds(shared) for m in measurements]
 
 
 @dataclass
@@ -398,19 +399,19 @@ class Effect:
         if b.measurement is None or o.measurement is None or b.status != "measured" or o.status != "measured":
             out["verdict"] = "not run: needs both rows measured"
             return out
-        mb_, mo_ = common_seeds(b.measurement, o.measurement)
-        base_vals, other_vals = mb_.per_seed.get(self.metric), mo_.per_seed.get(self.metric)
-        if not base_vals or not other_vals or mb_.seeds != mo_.seeds:
+        paired_b, paired_o = common_seeds(b.measurement, o.measurement)
+        base_vals, other_vals = paired_b.per_seed.get(self.metric), paired_o.per_seed.get(self.metric)
+        if not base_vals or not other_vals:
             out["verdict"] = "not comparable: the rows share no seed or lack the metric"
             return out
-        if mb_.seeds != b.measurement.seeds or mo_.seeds != o.measurement.seeds:
-            out["paired_on_seeds"] = list(mb_.seeds)  # the rows were run on different seed lists
-            out["ours_percent"] = relative_change(mb_.mean.get(self.metric), mo_.mean.get(self.metric))
+        if paired_b is not b.measurement:  # the rows were run on different seed lists
+            out["paired_on_seeds"] = list(paired_b.seeds)
+            out["ours_percent"] = relative_change(paired_b.mean.get(self.metric), paired_o.mean.get(self.metric))
         out["n"] = len(base_vals)
         out["per_seed_percent"] = relative_changes(base_vals, other_vals)
         try:
             entry = effect_entry(table if table is not None else b.table, self.label, split or "", self.metric, form,
-                                 mb_.seeds, base_vals, other_vals, paper_rel, self.expected)
+                                 paired_b.seeds, base_vals, other_vals, paper_rel, self.expected)
         except InsufficientSeeds:
             out["verdict"] = f"no CI: n = {len(base_vals)} < {MIN_SEEDS} seeds"
             return out

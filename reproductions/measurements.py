@@ -92,12 +92,12 @@ class Measurement:
         if missing:
             raise ValueError(f"seeds {missing} are not among this measurement's seeds {self.seeds}")
         index = [self.seeds.index(s) for s in seeds]
-        per_seed = {k: [v[i] for i in index] for k, v in self.per_seed.items() if len(v) == len(self.seeds) and index}
+        per_seed = {k: [v[i] for i in index] for k, v in self.per_seed.items() if index}
         mean = {k: statistics.fmean(v) for k, v in per_seed.items()}
         std = {k: (statistics.stdev(v) if len(v) > 1 else None) for k, v in per_seed.items()}
-        cards = [c for c in self.cards if c.get("seed", seeds[0] if seeds else None) in seeds]
-        reused = [self.reused[i] for i in index if i < len(self.reused)]
-        wall = sum(float(c.get("run_wall_s") or 0.0) for c in cards) if cards else 0.0
+        cards = [c for c in self.cards if c.get("seed") in seeds]
+        reused = [self.reused[i] for i in index if i < len(self.reused)]  # a hand-built measurement may have none
+        wall = sum(float(c.get("run_wall_s") or 0.0) for c in cards)
         return Measurement(mean, std, per_seed, list(seeds), cards, wall, reused, self.dataset,
                            list(self.seeds_not_run))
 

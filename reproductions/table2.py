@@ -49,7 +49,7 @@ from pns_reproductions.datasets import (
     estimated_run_seconds,
     map_dataset_specs,
 )
-from pns_reproductions.effects import InsufficientSeeds, paired_t_ci
+from pns_reproductions.effects import InsufficientSeeds, common_seeds, paired_t_ci
 from pns_reproductions.paper_numbers import table
 from pns_reproductions.vehicle import DataGroup, SeparateDataReport, add_vehicle_args, mode_models
 
@@ -144,14 +144,14 @@ def share_entries(plan: MapData, rows: dict[str, Row], forms) -> list[dict[str, 
                 entry["status"] = "not run: needs the three rows measured"
                 out.append(entry)
                 continue
-            shared = [s for s in ms[0].seeds if s in ms[1].seeds and s in ms[2].seeds]
-            if shared and any(x.seeds != shared for x in ms):  # --map-seeds: pair on the seeds all three have
-                ms = [x.on_seeds(shared) for x in ms]
-                entry["paired_on_seeds"] = shared
-            if not shared:
+            paired = common_seeds(*ms)  # --map-seeds: pair on the seeds all three rows have
+            if paired[0] is not ms[0]:
+                entry["paired_on_seeds"] = list(paired[0].seeds)
+            ms = paired
+            if not ms[0].seeds:
                 entry["status"] = "not comparable: the rows share no seed"
-            elif not (ms[0].seeds == ms[1].seeds == ms[2].seeds) or any(metric not in x.per_seed for x in ms):
-                entry["status"] = "not comparable: the rows have different seeds or lack the metric"
+            elif any(metric not in x.per_seed for x in ms):
+                entry["status"] = "not comparable: the rows lack the metric"
             else:
                 entry.update(seeds=ms[0].seeds, **recovered_share(*(x.per_seed[metric] for x in ms)))
                 entry["status"] = ("measured" if entry["n"] else "no share: the map lowers the error for no seed "
