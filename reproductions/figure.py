@@ -1,15 +1,19 @@
 """``pns reproduce figure``: ``effects.png``, every effect of ``effects.json`` as one row with its 95 % CI.
 
-One panel per (table, evaluated split), panels stacked top to bottom in the order of ``effects.json``. A row is
-one effect: the 95 % CI of the per-seed relative change as a bar, the mean as a dot, the paper's change as a
-black diamond where the paper has one, the ±``equivalence_margin`` band (shaded) where the paper reports no
+``effects.png`` draws the current effects (``effects.json["effects"]``): the evidence, readable at a glance. The
+stale effects (``effects.json["stale"]``: results of earlier code, kept but never read as evidence) go to their
+own figure, ``effects_stale.png`` (``--stale``), greyed; ``effects.png`` names their count and that file in its
+heading. One panel per (table, evaluated split), panels stacked top to bottom in the order of ``effects.json``.
+A row is one effect: the 95 % CI of the per-seed relative change as a bar, the mean as a dot, the paper's change
+as a black diamond where the paper has one, the ±``equivalence_margin`` band (shaded) where the paper reports no
 change, the verdict as colour (``not competent`` greyed, its CI verdict kept in the text), and on the right the
-mean and CI in numbers, the seeds the CI rests on (``ci_seeds``) and ``seeds_needed``. Each panel has its own
-x range, so a ±130 % row does not flatten a ±3 % one. Written with matplotlib's Agg canvas (no pyplot state,
-no display), atomically, without a timestamp in the PNG: the same ``effects.json`` gives the same bytes on the
-same matplotlib.
+mean and CI in numbers, the seeds the CI rests on (``ci_seeds``) and ``seeds_needed``. Each panel has its own x
+range, so a ±130 % row does not flatten a ±3 % one. Written with matplotlib's Agg canvas (no pyplot state, no
+display), atomically, without a timestamp in the PNG: the same ``effects.json`` gives the same bytes on the same
+matplotlib.
 
     pns reproduce figure                          # reproductions/results/effects.json -> effects.png beside it
+    pns reproduce figure --stale                  # its stale effects -> effects_stale.png beside it
     pns reproduce figure --effects FILE --png OUT.png
 """
 
@@ -21,7 +25,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-__all__ = ["VERDICT_COLOURS", "effect_groups", "row_label", "write_effects_figure", "main"]
+__all__ = ["VERDICT_COLOURS", "STALE_PNG", "effect_groups", "row_label", "write_effects_figure", "main"]
 
 #: Verdict -> colour of its CI bar and dot (``not competent`` is grey: no conclusion is drawn from it).
 VERDICT_COLOURS = {
@@ -33,6 +37,8 @@ VERDICT_COLOURS = {
 }
 #: Colour of every effect under ``stale`` (results made by earlier code: drawn, never read as evidence).
 STALE_COLOUR = "#cfcfcf"
+#: File name of the stale effects' figure (beside ``effects.json``).
+STALE_PNG = "effects_stale.png"
 _MUTED = ("not competent", "check only")
 _BAND = "#9ecae1"
 _BAND_HALF = 0.4  # half the height of a row's equivalence band (rows are 1 apart)
@@ -56,12 +62,13 @@ def row_label(effect: dict[str, Any]) -> str:
     return f"{comparison} · {metric} · {form}"
 
 
-def effect_groups(effects: dict[str, Any]) -> list[tuple[str, list[dict[str, Any]]]]:
-    """``[(panel title, [effect, ...]), ...]`` in the order the groups first appear in ``effects.json``."""
+def effect_groups(effects: dict[str, Any], stale: bool = False) -> list[tuple[str, list[dict[str, Any]]]]:
+    """``[(panel title, [effect, ...]), ...]`` in the order the groups first appear in ``effects.json``: its
+    current effects, or with ``stale`` its stale ones (each marked ``_stale`` with its commit, drawn greyed)."""
     groups: dict[str, list[dict[str, Any]]] = {}
-    for effect in effects.get("effects", []):
+    for effect in ([] if stale else effects.get("effects", [])):
         groups.setdefault(_group_title(effect), []).append(effect)
-    for group in effects.get("stale", []):  # after the current ones, greyed
+    for group in (effects.get("stale", []) if stale else []):
         for effect in group["effects"]:
             effect = {**effect, "_stale": group["commit"]}
             groups.setdefault(_group_title(effect), []).append(effect)
@@ -138,8 +145,9 @@ def _text_colour(effect: dict[str, Any]) -> str:
     return "#707070" if effect["verdict"] in _MUTED else "black"
 
 
-def write_effects_figure(effects_path: str | Path, png: str | Path | None = None) -> list[str]:
-    """Draw ``effects.json`` at ``effects_path`` to ``png`` (default ``effects.png`` beside it), atomically.
+def write_effects_figure(effects_path: str | Path, png: str | Path | None = None, stale: bool = False) -> list[str]:
+    """Draw the current effects of ``effects.json`` at ``effects_path`` to ``png`` (default ``effects.png``
+    beside it), or with ``stale`` its stale effects (default ``effects_stale.png``), atomically.
 
     Returns the rows drawn, top to bottom, as ``"<panel title> | <row label>"`` (one per effect, in the
     order of :func:`effect_groups`).
@@ -162,8 +170,8 @@ def write_effects_figure(effects_path: str | Path, png: str | Path | None = None
                    if e.get(k) is None]
         if missing:
             raise InputError(f"{effects_path}: effect {i} lacks {', '.join(missing)}")
-    png = Path(png) if png else effects_path.with_name("effects.png")
-    groups = effect_groups(effects)
+    png = Path(png) if png else effects_path.with_name(STALE_PNG if stale else "effects.png")
+    groups = effect_groups(effects, stale=stale)
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -177,7 +185,7 @@ def write_effects_figure(effects_path: str | Path, png: str | Path | None = None
     drawn: list[str] = []
     total = top_in + sum(heights)
     if not groups:
-        fig.text(0.5, 0.5, "no effect in effects.json", ha="center", va="center")
+        fig.text(0.5, 0.5, f"no {'stale ' if stale else ''}effect in effects.json", ha="center", va="center")
     y_top = 1.0 - top_in / total
     for (title, rows), h in zip(groups, heights):
         axes_h = (h - head_in) / total
@@ -185,18 +193,22 @@ def write_effects_figure(effects_path: str | Path, png: str | Path | None = None
         ax = fig.add_axes((0.30, bottom, 0.36, axes_h))
         drawn += _draw_panel(ax, title, rows)
         y_top -= h / total
-    counts = {v: sum(e["verdict"] == v for e in effects.get("effects", [])) for v in VERDICT_COLOURS}
     commit = str(effects.get("commit", "unknown"))[:12]
-    fig.text(0.01, 1.0 - 0.12 / total,
-             f"PnS effects (effects.json at {commit}): " + ", ".join(f"{n} {v}" for v, n in counts.items())
-             + f" of {len(effects.get('effects', []))}"
-             + (f"; {sum(len(g['effects']) for g in effects['stale'])} stale effects of earlier code, greyed"
-                if effects.get("stale") else "")
-             + "\nrelative change in % of the treatment vs its baseline "
+    n_stale = sum(len(g["effects"]) for g in effects.get("stale", []))
+    if stale:
+        commits = ", ".join(sorted({str(g["commit"])[:7] for g in effects.get("stale", [])}))
+        heading = (f"STALE PnS effects (effects.json at {commit}): {n_stale} effects of earlier code ({commits}), "
+                   "kept for the record, never read as evidence; the current ones are in effects.png")
+    else:
+        counts = {v: sum(e["verdict"] == v for e in effects.get("effects", [])) for v in VERDICT_COLOURS}
+        heading = (f"PnS effects (effects.json at {commit}): " + ", ".join(f"{n} {v}" for v, n in counts.items())
+                   + f" of {len(effects.get('effects', []))}"
+                   + (f"; {n_stale} stale effects of earlier code are in {STALE_PNG}" if n_stale else ""))
+    fig.text(0.01, 1.0 - 0.12 / total, heading + "\nrelative change in % of the treatment vs its baseline "
              "(negative = lower error), 95 % paired-t CI over seeds",
              fontsize=9, fontweight="bold", va="top")
     handles = [Line2D([], [], color=c, lw=2.6, label=v) for v, c in VERDICT_COLOURS.items()]
-    if effects.get("stale"):
+    if stale:
         handles.append(Line2D([], [], color=STALE_COLOUR, lw=2.6, label="stale (earlier code)"))
     handles += [Line2D([], [], ls="", marker="D", color="black", ms=4, label="paper's change"),
                 Patch(color=_BAND, alpha=0.55, label="± equivalence margin (paper: no change)")]
@@ -214,13 +226,17 @@ def write_effects_figure(effects_path: str | Path, png: str | Path | None = None
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``pns reproduce figure [--effects FILE] [--png OUT]``."""
+    """``pns reproduce figure [--effects FILE] [--png OUT] [--stale]``."""
     from pns_reproductions.common import DEFAULT_RESULTS
 
     p = argparse.ArgumentParser(prog="pns reproduce figure", description=__doc__.splitlines()[0])
     p.add_argument("--effects", type=Path, default=DEFAULT_RESULTS / "effects.json", help="effects.json to draw")
-    p.add_argument("--png", type=Path, default=None, help="output PNG (default: effects.png beside --effects)")
+    p.add_argument("--png", type=Path, default=None,
+                   help=f"output PNG (default: effects.png, with --stale {STALE_PNG}, beside --effects)")
+    p.add_argument("--stale", action="store_true", help="draw the stale effects (results of earlier code) instead")
     args = p.parse_args(argv)
-    rows = write_effects_figure(args.effects, args.png)
-    print(f"figure: {args.png or args.effects.with_name('effects.png')} ({len(rows)} effects)")
+    rows = write_effects_figure(args.effects, args.png, stale=args.stale)
+    default = STALE_PNG if args.stale else "effects.png"
+    kind = "stale effects" if args.stale else "effects"
+    print(f"figure: {args.png or args.effects.with_name(default)} ({len(rows)} {kind})")
     return 0

@@ -4,10 +4,12 @@
 ``campaign`` runs Table 1's full-budget plan as concurrent processes (:mod:`pns_reproductions.campaign`);
 ``demo`` runs the demo's ablation and records its effects (:mod:`pns_reproductions.demo_effects`);
 ``baselines`` writes ``baselines.json``, the trivial baselines of every split the results evaluate on
-(:mod:`pns_reproductions.baselines`); ``effects`` rebuilds ``effects.json`` and ``effects.png`` (and, with
-``--readme``, the effects block of ``docs/reproducing.md``); ``figure`` draws ``effects.png`` from ``effects.json``
-(:mod:`pns_reproductions.figure`); ``render`` re-renders the trivial-baseline block of every ``table*.md`` from
-its ``table*.json`` and ``baselines.json`` without training (:func:`pns_reproductions.rendering.render_results`);
+(:mod:`pns_reproductions.baselines`); ``effects`` rebuilds ``effects.json``,
+``effects.png`` and ``effects_stale.png`` (and, with ``--readme``, the effects block of ``docs/reproducing.md``);
+``figure`` draws ``effects.png`` (the current effects) or, with ``--stale``, ``effects_stale.png`` from
+``effects.json`` (:mod:`pns_reproductions.figure`); ``render`` re-renders the trivial-baseline block of every
+``table*.md`` from its ``table*.json`` and ``baselines.json`` without training
+(:func:`pns_reproductions.rendering.render_results`);
 ``index`` writes ``reproductions/checkpoints/INDEX.json`` (:mod:`pns_reproductions.checkpoints_index`);
 ``curves`` plots the training curves of a results file's runs (:mod:`pns_reproductions.curves`);
 ``summary`` only rebuilds the summary from the results files already written. ``all`` passes the same
@@ -174,7 +176,8 @@ def summarize(rest: list[str]) -> int:
 
 def effects_command(rest: list[str]) -> int:
     """``pns reproduce effects [--out DIR] [--readme FILE] [--check] [--no-figure]``: rebuild ``effects.json``
-    from DIR's results files and draw ``effects.png`` from it; ``--readme`` rewrites the effects block of FILE
+    from DIR's results files and draw ``effects.png`` (its current effects) and ``effects_stale.png`` (its stale
+    ones) from it; ``--readme`` rewrites the effects block of FILE
     (the block lives in ``docs/reproducing.md``); ``--check`` only compares that block."""
     from pns_reproductions.effects import (
         EFFECTS_DOC,
@@ -191,7 +194,8 @@ def effects_command(rest: list[str]) -> int:
     p.add_argument("--readme", default=None,
                    help=f"Markdown file whose effects block is regenerated (the block is in {EFFECTS_DOC})")
     p.add_argument("--check", action="store_true", help="exit 1 when the effects block differs (writes nothing)")
-    p.add_argument("--no-figure", dest="figure", action="store_false", help="do not redraw effects.png")
+    p.add_argument("--no-figure", dest="figure", action="store_false",
+                   help="do not redraw effects.png / effects_stale.png")
     args = p.parse_args(rest)
     out = _out_dir(rest)
     if args.check:
@@ -207,10 +211,12 @@ def effects_command(rest: list[str]) -> int:
     path = write_effects(out)
     print(f"effects: {path}")
     if args.figure:
-        from pns_reproductions.figure import write_effects_figure
+        from pns_reproductions.figure import STALE_PNG, write_effects_figure
 
         rows = write_effects_figure(path)
         print(f"figure: {path.with_name('effects.png')} ({len(rows)} effects)")
+        stale = write_effects_figure(path, stale=True)
+        print(f"figure: {path.with_name(STALE_PNG)} ({len(stale)} stale effects)")
     if args.readme:
         import json
 

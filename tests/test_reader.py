@@ -19,22 +19,48 @@ def _effects() -> dict:
 
 # ------------------------------------------------------------------------------------------------ the figure
 def test_figure_command_draws_one_row_per_effect_of_effects_json(tmp_path):
+    """``effects.png`` draws every current effect once; ``effects_stale.png`` every stale one once."""
     from pns_reproductions.figure import effect_groups, row_label, write_effects_figure
 
-    png = tmp_path / "effects.png"
-    rows = write_effects_figure(RESULTS / "effects.json", png)
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     payload = _effects()
-    effects = payload["effects"] + [e for group in payload.get("stale", []) for e in group["effects"]]
-    assert len(rows) == len(effects) == len(set(rows))  # every effect once (current, then stale), none twice
-    expected = [f"{title} | {row_label(e)}" for title, group in effect_groups(_effects()) for e in group]
-    assert rows == expected
-    for e in effects:  # each effect's table, comparison, metric and form are readable in its row
-        panel = "Demo" if e["table"] == "demo" else f"Table {e['table']} "
-        hits = [r for r in rows if re.sub(r"^STALE \([^)]*\) · ", "", r).startswith(panel) and e["split"] in r
-                and e["metric"].split(":")[-1] in r
-                and (e["pns_form"] or "no PnS form") in r and e["comparison"].split(": ")[-1] in r]
-        assert hits, e
+    for stale, effects in ((False, payload["effects"]),
+                           (True, [e for group in payload.get("stale", []) for e in group["effects"]])):
+        png = tmp_path / f"effects_{stale}.png"
+        rows = write_effects_figure(RESULTS / "effects.json", png, stale=stale)
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert len(rows) == len(effects) == len(set(rows))  # every effect once, none twice
+        expected = [f"{title} | {row_label(e)}" for title, group in effect_groups(payload, stale=stale) for e in group]
+        assert rows == expected
+        assert all(r.startswith("STALE (") for r in rows) == stale or not rows
+        for e in effects:  # each effect's table, comparison, metric and form are readable in its row
+            panel = "Demo" if e["table"] == "demo" else f"Table {e['table']} "
+            hits = [r for r in rows if re.sub(r"^STALE \([^)]*\) · ", "", r).startswith(panel) and e["split"] in r
+                    and e["metric"].split(":")[-1] in r
+                    and (e["pns_form"] or "no PnS form") in r and e["comparison"].split(": ")[-1] in r]
+            assert hits, e
+    assert (RESULTS / "effects.png").is_file()
+    assert (RESULTS / "effects_stale.png").is_file() or not payload.get("stale")
+
+
+def test_effects_command_draws_the_current_and_the_stale_figure(tmp_path):
+    """``pns reproduce figure`` draws the current effects; ``--stale`` the stale ones, to effects_stale.png."""
+    from pns_reproductions.figure import STALE_PNG, write_effects_figure
+    from pns_reproductions.runner import main
+
+    effect = {"table": 1, "comparison": "A vs B", "split": "eth_ucy/zara2", "metric": "zara2:minADE_20",
+              "pns_form": "paper", "relative_change_mean": -2.0, "ci95": [-4.0, 0.5], "verdict": "inconclusive",
+              "ci_seeds": 3, "seeds": [0, 1, 2]}
+    old = {**effect, "metric": "zara2:minFDE_20", "verdict": "not competent"}
+    src = tmp_path / "effects.json"
+    src.write_text(json.dumps({"commit": "a" * 40, "effects": [effect],
+                               "stale": [{"commit": "b" * 40, "effects": [old, {**old, "pns_form": "extended"}]}]}))
+    assert main(["figure", "--effects", str(src)]) == 0
+    assert main(["figure", "--effects", str(src), "--stale"]) == 0
+    assert (tmp_path / "effects.png").is_file() and (tmp_path / STALE_PNG).is_file()
+    assert write_effects_figure(src, tmp_path / "x.png") == ["Table 1 · eth_ucy/zara2 | A vs B · minADE_20 · paper"]
+    assert write_effects_figure(src, tmp_path / "y.png", stale=True) == [
+        "STALE (earlier code, bbbbbbb) · Table 1 · eth_ucy/zara2 | A vs B · minFDE_20 · paper",
+        "STALE (earlier code, bbbbbbb) · Table 1 · eth_ucy/zara2 | A vs B · minFDE_20 · extended"]
 
 
 def test_figure_is_deterministic_and_names_a_missing_file(tmp_path):
