@@ -292,6 +292,42 @@ def test_the_first_screen_quotes_only_effects_json():
                    for e in known[value]), f"README's power for {value} is not effects.json's"
 
 
+def test_the_first_screen_counts_ratios_and_commit_are_effects_json_s():
+    """The other numbers of the README's evidence section: the commit, the effect counts, the competence
+    ratios (the competent range, the not-competent arms, hotel's ratio) and the hotel budget probe's ratio are
+    those of ``effects.json`` and ``results/probes``, to the digits quoted."""
+    import re
+
+    text = (REPO / "README.md").read_text()
+    section = " ".join(text.split("## What the evidence says so far", 1)[1].split("\n## ", 1)[0].split())
+    payload = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())
+    effects = payload["effects"]
+    assert re.search(r"one clean commit `([0-9a-f]{7})`", section).group(1) == payload["commit"][:7]
+    counts = re.search(r"Of (\d+) effects, (\d+) have a competent baseline arm \(([\d.]+)–([\d.]+) ×", section)
+    competent = [e for e in effects if e["verdict"] != "not competent"]
+    assert int(counts.group(1)) == len(effects) and int(counts.group(2)) == len(competent)
+    ratios = [round(e["competence_ratio"], 2) for e in competent]
+    assert (float(counts.group(3)), float(counts.group(4))) == (min(ratios), max(ratios))
+    muted = [e for e in effects if e["verdict"] == "not competent"]
+    assert int(re.search(r"(\d+) read \*not competent\*", section).group(1)) == len(muted)
+    hotel = [e for e in muted if "[hotel]" in e["comparison"]]
+    others = [e for e in muted if e not in hotel]
+    assert f"hotel's {len(hotel)}, and {len(others)} minFDE effects" in section
+    assert all("minFDE" in e["metric"] for e in others)
+    lo, hi = re.search(r"LAformer\+PnS, is at ([\d.]+)–([\d.]+) ×", section).groups()
+    assert (float(lo), float(hi)) == (min(round(e["competence_ratio"], 2) for e in others),
+                                      max(round(e["competence_ratio"], 2) for e in others))
+    quoted = re.search(r"\*not competent\* \(([\d.]+) / ([\d.]+) × the best trivial baseline; at 3 × the epochs, "
+                       r"one seed, still ([\d.]+) / ([\d.]+)\)", section).groups()
+    ratio = {m: {round(e["competence_ratio"], 2) for e in hotel if e["metric"] == f"hotel:{m}"}
+             for m in ("minADE_20", "minFDE_20")}
+    assert ratio == {"minADE_20": {float(quoted[0])}, "minFDE_20": {float(quoted[1])}}
+    probe = json.loads((REPO / "reproductions" / "results" / "probes" / "hotel_gatraj_60epochs_seed0.json").read_text())
+    assert probe["epochs"] == 60 and not probe["competent"]
+    assert (round(probe["ratio"]["minADE_20"], 2), round(probe["ratio"]["minFDE_20"], 2)) == \
+        (float(quoted[2]), float(quoted[3]))
+
+
 def test_the_docs_quote_only_effects_json():
     """The older reading of the evidence kept in ``docs/reproducing.md`` quotes effects of effects.json too (current
     or stale)."""
