@@ -25,7 +25,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-__all__ = ["VERDICT_COLOURS", "STALE_PNG", "effect_groups", "row_label", "write_effects_figure", "main"]
+__all__ = ["VERDICT_COLOURS", "STALE_PNG", "effect_groups", "figure_path", "row_label", "write_effects_figure", "main"]
 
 #: Verdict -> colour of its CI bar and dot (``not competent`` is grey: no conclusion is drawn from it).
 VERDICT_COLOURS = {
@@ -65,14 +65,20 @@ def row_label(effect: dict[str, Any]) -> str:
 def effect_groups(effects: dict[str, Any], stale: bool = False) -> list[tuple[str, list[dict[str, Any]]]]:
     """``[(panel title, [effect, ...]), ...]`` in the order the groups first appear in ``effects.json``: its
     current effects, or with ``stale`` its stale ones (each marked ``_stale`` with its commit, drawn greyed)."""
+    if stale:
+        rows = [{**e, "_stale": group["commit"]} for group in effects.get("stale", []) for e in group["effects"]]
+    else:
+        rows = effects.get("effects", [])
     groups: dict[str, list[dict[str, Any]]] = {}
-    for effect in ([] if stale else effects.get("effects", [])):
+    for effect in rows:
         groups.setdefault(_group_title(effect), []).append(effect)
-    for group in (effects.get("stale", []) if stale else []):
-        for effect in group["effects"]:
-            effect = {**effect, "_stale": group["commit"]}
-            groups.setdefault(_group_title(effect), []).append(effect)
     return list(groups.items())
+
+
+def figure_path(effects_path: str | Path, stale: bool = False) -> Path:
+    """Where the figure of ``effects_path`` goes by default: ``effects.png`` beside it, with ``stale``
+    ``effects_stale.png``."""
+    return Path(effects_path).with_name(STALE_PNG if stale else "effects.png")
 
 
 def _numbers(effect: dict[str, Any]) -> str:
@@ -170,7 +176,7 @@ def write_effects_figure(effects_path: str | Path, png: str | Path | None = None
                    if e.get(k) is None]
         if missing:
             raise InputError(f"{effects_path}: effect {i} lacks {', '.join(missing)}")
-    png = Path(png) if png else effects_path.with_name(STALE_PNG if stale else "effects.png")
+    png = Path(png) if png else figure_path(effects_path, stale)
     groups = effect_groups(effects, stale=stale)
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -236,7 +242,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stale", action="store_true", help="draw the stale effects (results of earlier code) instead")
     args = p.parse_args(argv)
     rows = write_effects_figure(args.effects, args.png, stale=args.stale)
-    default = STALE_PNG if args.stale else "effects.png"
     kind = "stale effects" if args.stale else "effects"
-    print(f"figure: {args.png or args.effects.with_name(default)} ({len(rows)} {kind})")
+    print(f"figure: {args.png or figure_path(args.effects, args.stale)} ({len(rows)} {kind})")
     return 0

@@ -211,12 +211,11 @@ def effects_command(rest: list[str]) -> int:
     path = write_effects(out)
     print(f"effects: {path}")
     if args.figure:
-        from pns_reproductions.figure import STALE_PNG, write_effects_figure
+        from pns_reproductions.figure import figure_path, write_effects_figure
 
-        rows = write_effects_figure(path)
-        print(f"figure: {path.with_name('effects.png')} ({len(rows)} effects)")
-        stale = write_effects_figure(path, stale=True)
-        print(f"figure: {path.with_name(STALE_PNG)} ({len(stale)} stale effects)")
+        for stale, kind in ((False, "effects"), (True, "stale effects")):
+            rows = write_effects_figure(path, stale=stale)
+            print(f"figure: {figure_path(path, stale)} ({len(rows)} {kind})")
     if args.readme:
         import json
 

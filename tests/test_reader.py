@@ -42,7 +42,7 @@ def test_figure_command_draws_one_row_per_effect_of_effects_json(tmp_path):
     assert (RESULTS / "effects_stale.png").is_file() or not payload.get("stale")
 
 
-def test_effects_command_draws_the_current_and_the_stale_figure(tmp_path):
+def test_figure_command_draws_the_current_or_the_stale_figure(tmp_path):
     """``pns reproduce figure`` draws the current effects; ``--stale`` the stale ones, to effects_stale.png."""
     from pns_reproductions.figure import STALE_PNG, write_effects_figure
     from pns_reproductions.runner import main
