@@ -183,7 +183,13 @@ class MapData:
         """Row-label prefix: ``""`` for the paper's data, else ``"<key>: "``."""
         return "" if self.paper_data else f"{self.key}: "
 
-    def size(self, targets: str = "focal") -> str:
+    def size(self, targets: str = "focal", min_displacement: float | None = None) -> str:
+        moving = ("" if min_displacement is None else
+                  f"; training keeps only targets that move >= {min_displacement:g} m over the future "
+                  f"(--min-target-displacement; val/test keep every target)")
+        return self._size(targets) + moving
+
+    def _size(self, targets: str) -> str:
         return {"av2_sensor": _av2_sensor_size, "nuscenes_scenarionet": _mini_size, "argoverse2": _av2_size}.get(
             self.key, lambda: _av1_size(targets) if self.key == "argoverse1" else
             "nuScenes v1.0-trainval (the paper's data): the prediction challenge's train / val splits")()
@@ -267,11 +273,15 @@ def dataset_budget(args: argparse.Namespace, key: str) -> Budget:
     return resolve_budget(plain, "laformer", base)
 
 
-def map_dataset_specs(plan: MapData, root: Path, budget: Budget, targets: str = "focal"):
-    """``(map-free DataSpec, map DataSpec)`` of ``plan``: ``pns train`` data flags + the budget's batch and limit."""
+def map_dataset_specs(plan: MapData, root: Path, budget: Budget, targets: str = "focal",
+                      min_displacement: float | None = None):
+    """``(map-free DataSpec, map DataSpec)`` of ``plan``: ``pns train`` data flags + the budget's batch and limit;
+    ``min_displacement`` (metres, ``--min-target-displacement``) keeps only moving training targets."""
     argv = ["--backbone", "laformer", "--data-root", str(root), "--batch-size", str(budget.batch_size), *plan.flags]
     if plan.key == "argoverse1":
         argv += ["--targets", targets]
+    if min_displacement is not None:
+        argv += ["--min-target-displacement", repr(float(min_displacement))]
     if budget.limit is not None:
         argv += ["--limit", str(budget.limit)]
     free = build_specs(argv)[0]
@@ -289,6 +299,8 @@ def vehicle_data(args: argparse.Namespace, budget: Budget, rate_hz: int = 2):
     argv = ["--backbone", "laformer", "--data-root", str(root), "--batch-size", str(budget.batch_size)]
     if budget.limit is not None:
         argv += ["--limit", str(budget.limit)]
+    if getattr(args, "min_target_displacement", None) is not None:
+        argv += ["--min-target-displacement", repr(float(args.min_target_displacement))]
     if dataset == "nuscenes":
         version = getattr(args, "nuscenes_version", "v1.0-trainval")
         if not (root / version).is_dir():
@@ -310,4 +322,6 @@ def vehicle_data(args: argparse.Namespace, budget: Budget, rate_hz: int = 2):
     desc = f"Argoverse 1 at {rate_hz} Hz ({'5 + 6' if rate_hz == 2 else '20 + 30'} points)"
     if targets == "all":
         desc += ", every fully observed vehicle a training target (evaluation on the AGENT)"
+    if spec.min_target_displacement is not None:
+        desc += f", training targets moving >= {spec.min_target_displacement:g} m over the future"
     return spec, desc, None

@@ -233,13 +233,14 @@ def dataset_args(args: argparse.Namespace, key: str) -> argparse.Namespace:
     return argparse.Namespace(**{**vars(args), "epochs": per[key]}) if key in per else args
 
 
-def _group_lines(plan: MapData, budget, targets: str, eval_split: str, missing: str | None) -> list[str]:
+def _group_lines(plan: MapData, budget, targets: str, eval_split: str, missing: str | None,
+                 moving: float | None = None) -> list[str]:
     est_free = estimated_run_seconds(plan.key, budget, False, targets)
     est_map = estimated_run_seconds(plan.key, budget, True, targets)
     est = ("estimated wall time per run on this 2-core CPU (1 thread, from a timed 1-epoch run): map-free "
            f"{'?' if est_free is None else f'{est_free / 60:.0f} min'}, with the {plan.map_label} "
            f"{'?' if est_map is None else f'{est_map / 60:.0f} min'}")
-    lines = [f"data: {plan.size(targets)}" + ("" if plan.paper_data else f" — {SMALL_DATA_WARNING}"),
+    lines = [f"data: {plan.size(targets, moving)}" + ("" if plan.paper_data else f" — {SMALL_DATA_WARNING}"),
              f"protocol: {plan.protocol}; evaluated on the {eval_split} split",
              f"budget: {budget.describe()}; {est}"]
     if missing:
@@ -269,6 +270,7 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
     budget = dataset_budget(dataset_args(args, plan.key), plan.key)
     root = data_root_or_none(args.data_root)
     targets = getattr(args, "targets", "focal") or "focal"
+    moving = getattr(args, "min_target_displacement", None)
     base_variants = variants(plan)
     expanded = with_forms(base_variants)
     standin = not plan.paper_data
@@ -281,7 +283,7 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
         missing = plan.missing(root)
         free = mapped = None
         if missing is None:
-            free, mapped = map_dataset_specs(plan, root, budget, targets)
+            free, mapped = map_dataset_specs(plan, root, budget, targets, moving)
 
         def missing_for(v, plan=plan, root=root, missing=missing):
             if v.use_map and getattr(args, "skip_map_rows", False):
@@ -289,7 +291,7 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
             return missing or plan.missing(root, maps=v.use_map)
 
     print(f"Table 2: {desc}, {budget.describe()}" + (f" ({missing})" if missing else ""), flush=True)
-    card = {"budget": budget.describe(), "dataset_size": plan.size(targets),
+    card = {"budget": budget.describe(), "dataset_size": plan.size(targets, moving),
             "estimated_run_s": {"map-free": estimated_run_seconds(plan.key, budget, False, targets),
                                 "map": estimated_run_seconds(plan.key, budget, True, targets)}}
     if not plan.paper_data:
@@ -317,8 +319,8 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
     shares = share_entries(plan, got, forms)
     title = f"{plan.key}: {plan.title}" if not plan.paper_data else plan.title
     group = DataGroup(plan.key, title, [r.label for r in ordered], plan.paper_data,
-                      _group_lines(plan, budget, targets, plan.eval_split, missing),
-                      {"size": plan.size(targets), "budget": budget.to_dict(), "eval_split": plan.eval_split,
+                      _group_lines(plan, budget, targets, plan.eval_split, missing, moving),
+                      {"size": plan.size(targets, moving), "budget": budget.to_dict(), "eval_split": plan.eval_split,
                        "map": m, "small_data": None if plan.paper_data else SMALL_DATA_WARNING,
                        "targets": targets if plan.key == "argoverse1" else None})
     return ordered, group, form_effects(effects_of(plan), base_variants), shares, f"{plan.key}: {budget.describe()}"

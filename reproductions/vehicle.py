@@ -79,6 +79,17 @@ def form_effects(effects: list[Effect], variants: list[Variant], forms=("paper",
     return out
 
 
+def _metres(text: str) -> float:
+    """``--min-target-displacement``'s value: a distance in metres, ``>= 0``."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected a distance in metres >= 0, got {text!r}")
+    return value
+
+
 def add_vehicle_args(p: argparse.ArgumentParser, nuscenes: bool = True) -> None:
     p.add_argument("--mode-models", choices=["shared", "separate"], default=None,
                    help="one 10-mode model for K=5 and K=10 (shared, default) or separate 5- and 10-mode models "
@@ -86,6 +97,10 @@ def add_vehicle_args(p: argparse.ArgumentParser, nuscenes: bool = True) -> None:
     p.add_argument("--targets", choices=["focal", "all"], default="focal",
                    help="Argoverse 1: focal (the AGENT, 1,382 training samples) or all (every vehicle observed at all "
                         "50 steps is a training target); evaluation stays on the AGENT")
+    p.add_argument("--min-target-displacement", type=_metres, default=None, metavar="METRES",
+                   help="train only on targets that move at least METRES over the future (with Argoverse 1 "
+                        "--targets all: every moving, fully observed vehicle); val/test keep every target "
+                        "(default: all targets)")
     if nuscenes:
         p.add_argument("--nuscenes-version", default="v1.0-trainval")
 

@@ -353,3 +353,34 @@ def test_table4_mini_rows_are_measured_and_labelled(smoke):
     # the trainval rows keep the paper's labels and say why they did not run
     assert rows["LAformer+PnS"]["status"].startswith("not run: nuScenes")
     assert rows["AgentFormer"]["status"] == "quoted"
+
+
+def test_moving_target_option_reaches_every_row_and_leaves_the_default_unchanged(tmp_path, monkeypatch):
+    """``--targets all --min-target-displacement 2`` (the moving-target training of the competence issue): every
+    Argoverse 1 row trains on DataSpecs that keep only targets moving >= 2 m, and the card says so; without the
+    flag the DataSpecs are those of before (``min_target_displacement=None``), so committed run keys still match."""
+    root = _argoverse1_folders(tmp_path)
+    for flags, want in ((["--targets", "all", "--min-target-displacement", "2"], 2.0), ([], None)):
+        specs: list = []
+
+        def fake(data, spec, cfg, ks, work_dir, reuse=True, rule="per_agent", eval_split="test", store=None,
+                 specs=specs):
+            specs.append(data)
+            return _fake_runs([], tmp_path)(data, spec, cfg, ks, work_dir, eval_split=eval_split)
+
+        monkeypatch.setattr(run_cache, "run_once", fake)
+        out = tmp_path / f"out{len(flags)}"
+        assert table2.main(["--smoke", "--dataset", "argoverse1", "--data-root", str(root), "--seeds", "0",
+                            "--map-forms", "paper", *flags, "--out", str(out),
+                            "--work-dir", str(tmp_path / "runs")]) == 0
+        assert specs and {d.min_target_displacement for d in specs} == {want}
+        assert {d.targets for d in specs} == {"all" if flags else "focal"}
+        size = json.loads((out / "table2.json").read_text())["datasets"][0]["size"]
+        assert ("move >= 2 m over the future" in size) == bool(flags), size
+
+
+def test_moving_target_option_rejects_a_distance_that_is_not_one():
+    for bad in ("-1", "two", "nan"):
+        with pytest.raises(SystemExit):
+            table2.parser().parse_args(["--min-target-displacement", bad])
+    assert table2.parser().parse_args(["--min-target-displacement", "2"]).min_target_displacement == 2.0
