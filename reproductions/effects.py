@@ -22,7 +22,8 @@ Verdicts v2 (:func:`verdict`, then :func:`judge`; the same text is the ``rules``
   whole CI lies within ``±m`` of 0, ``m`` the declared equivalence margin (:data:`EQUIVALENCE_MARGIN` = 3 %,
   stored per effect as ``equivalence_margin``); ``contradicted`` if the CI excludes 0; otherwise
   ``inconclusive`` (a CI containing 0 but wider than the margin is absence of evidence, not evidence);
-- effects without a paper number (the demo) state the expected direction (``expected``);
+- effects without a paper number (the demo, the road-map rows) state the expected direction (``expected``);
+  a stated ``"no change"`` is judged, and its margin and ``seeds_needed`` recorded, as the paper's no-change rows;
 - **competence gate**: an effect counts only if its baseline arm (the model without the change) is
   competent on the effect's metric: the mean of its per-seed values is at most :data:`COMPETENCE_FACTOR`
   (0.9) × the best trivial baseline (``pns reproduce baselines``: stationary, constant velocity,
@@ -101,7 +102,8 @@ RULES = {
                     f"{POWER:.0%} power, two-sided alpha = {ALPHA}: smallest n >= 3 with n >= ((t_(1-alpha/2, n-1) "
                     "+ t_(power, n-1)) sd / |delta|)^2 (t-based iteration); no-change rows: the CI within "
                     "+-margin with that power at a true change of 0, n >= ((t_(1-alpha/2, n-1) + "
-                    "t_(1-(1-power)/2, n-1)) sd / margin)^2; null without a paper number",
+                    "t_(1-(1-power)/2, n-1)) sd / margin)^2, also for a stated no-change hypothesis without a paper "
+                    "number (the road map + PnS rows); null for any other row without a paper number",
 }
 README_BEGIN = "<!-- effects:begin (generated from reproductions/results/effects.json; do not edit) -->"
 README_END = "<!-- effects:end -->"
@@ -319,11 +321,14 @@ def effect_entry(table: int | str, comparison: str, split: str, metric: str, pns
     changes = relative_changes(baseline, treatment)
     mean, lo, hi = paired_t_ci(changes)
     ci_verdict = verdict((lo, hi), paper_relative_change, expected, margin)
-    no_change = paper_relative_change is not None and abs(paper_relative_change) < NO_CHANGE_PERCENT
+    # a "no change" row, the paper's or a stated hypothesis: its margin is declared and its power computed on it
+    no_change = (abs(paper_relative_change) < NO_CHANGE_PERCENT if paper_relative_change is not None
+                 else expected == "no change")
+    delta = paper_relative_change if paper_relative_change is not None else (0.0 if no_change else None)
     values = [table, comparison, split, metric, pns_form, list(seeds), [float(b) for b in baseline],
               [float(t) for t in treatment], mean, [lo, hi], paper_relative_change, ci_verdict, ci_verdict,
               expected, margin if no_change else None, len(changes),
-              seeds_needed(statistics.stdev(changes), paper_relative_change, margin),
+              seeds_needed(statistics.stdev(changes), delta, margin),
               statistics.fmean(float(b) for b in baseline), None, None]
     return dict(zip(EFFECT_KEYS, values))
 

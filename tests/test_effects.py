@@ -464,3 +464,19 @@ def test_collect_effects_reads_the_baseline_of_each_entrys_own_file(tmp_path):
     assert got["stale"][0]["effects"][0]["competent_baseline"]["value"] == 0.169
     # an entry whose file has no item still finds the key's item of another file
     assert lookup(baselines, entry, "table9.json") == [baselines["evaluations"]["whole"]]
+
+
+def test_a_stated_no_change_hypothesis_declares_its_margin_and_its_power():
+    """Without a paper number, ``expected="no change"`` (the road map + PnS rows) is a no-change row like the
+    paper's: its verdict uses the margin, and the entry records that margin and the seeds the margin needs (the
+    same numbers as a paper change of 0 gives); a stated direction stays without a margin."""
+    base, treat = [2.0, 2.0, 2.0, 2.0], [2.0, 2.04, 1.98, 2.01]
+    stated = effect_entry(2, "map+PnS vs map", "av1", "minADE_10", "paper", [0, 1, 2, 3], base, treat, None,
+                          expected="no change")
+    paper = effect_entry(2, "map+PnS vs map", "av1", "minADE_10", "paper", [0, 1, 2, 3], base, treat, 0.0)
+    assert stated["equivalence_margin"] == paper["equivalence_margin"] == 3.0
+    assert stated["seeds_needed"] == paper["seeds_needed"] is not None
+    assert stated["verdict"] == paper["verdict"]
+    direction = effect_entry(2, "map vs none", "av1", "minADE_10", None, [0, 1, 2, 3], base, treat, None,
+                             expected="decrease")
+    assert direction["equivalence_margin"] is None and direction["seeds_needed"] is None
