@@ -273,6 +273,11 @@ def dataset_budget(args: argparse.Namespace, key: str) -> Budget:
     return resolve_budget(plain, "laformer", base)
 
 
+def moving_flags(min_displacement: float | None) -> list[str]:
+    """``pns train``'s flag for ``--min-target-displacement`` (metres; ``[]`` for ``None``: every target)."""
+    return [] if min_displacement is None else ["--min-target-displacement", repr(float(min_displacement))]
+
+
 def map_dataset_specs(plan: MapData, root: Path, budget: Budget, targets: str = "focal",
                       min_displacement: float | None = None):
     """``(map-free DataSpec, map DataSpec)`` of ``plan``: ``pns train`` data flags + the budget's batch and limit;
@@ -280,8 +285,7 @@ def map_dataset_specs(plan: MapData, root: Path, budget: Budget, targets: str = 
     argv = ["--backbone", "laformer", "--data-root", str(root), "--batch-size", str(budget.batch_size), *plan.flags]
     if plan.key == "argoverse1":
         argv += ["--targets", targets]
-    if min_displacement is not None:
-        argv += ["--min-target-displacement", repr(float(min_displacement))]
+    argv += moving_flags(min_displacement)
     if budget.limit is not None:
         argv += ["--limit", str(budget.limit)]
     free = build_specs(argv)[0]
@@ -299,8 +303,7 @@ def vehicle_data(args: argparse.Namespace, budget: Budget, rate_hz: int = 2):
     argv = ["--backbone", "laformer", "--data-root", str(root), "--batch-size", str(budget.batch_size)]
     if budget.limit is not None:
         argv += ["--limit", str(budget.limit)]
-    if getattr(args, "min_target_displacement", None) is not None:
-        argv += ["--min-target-displacement", repr(float(args.min_target_displacement))]
+    argv += moving_flags(getattr(args, "min_target_displacement", None))
     if dataset == "nuscenes":
         version = getattr(args, "nuscenes_version", "v1.0-trainval")
         if not (root / version).is_dir():
