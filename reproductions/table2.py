@@ -72,6 +72,21 @@ def variants(plan: MapData) -> list[Variant]:
             Variant(p + f"LAformer+{m}+PnS", "LAformer+HD+PnS" if hd else None, {}, use_map=True)]
 
 
+def target_rule(plan: MapData, targets: str = "focal", moving: float | None = None) -> str:
+    """The training-target rule when it is not the dataset's default, as a suffix of the rows' dataset label.
+
+    The label is every effect's ``split``, so a table trained on other targets (``--targets all`` on Argoverse 1,
+    ``--min-target-displacement``) never shares an effect key with the default table beside it in the results
+    folder. ``""`` for the defaults, so the default labels (and ``table2.json``'s effect keys) stay as they were.
+    """
+    parts = []
+    if plan.key == "argoverse1" and targets == "all":
+        parts.append("every fully observed vehicle a training target")
+    if moving is not None:
+        parts.append(f"training targets moving >= {moving:g} m over the future")
+    return f" ({'; '.join(parts)}; evaluated on the usual targets)" if parts else ""
+
+
 def effects_of(plan: MapData) -> list[Effect]:
     """PnS without and with the map, and the map's own gain, on both metrics (before :func:`form_effects`)."""
     p, m = plan.prefix, plan.map_label
@@ -279,7 +294,7 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
         free = mapped = data
         missing_for = None
     else:
-        desc = f"{plan.key}: {plan.title}"
+        desc = f"{plan.key}: {plan.title}" + target_rule(plan, targets, moving)
         missing = plan.missing(root)
         free = mapped = None
         if missing is None:
@@ -317,7 +332,7 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
         row.standin = standin
     forms = getattr(args, "pns_forms", None) or ("paper", "extended")
     shares = share_entries(plan, got, forms)
-    title = f"{plan.key}: {plan.title}" if not plan.paper_data else plan.title
+    title = (f"{plan.key}: {plan.title}" if not plan.paper_data else plan.title) + target_rule(plan, targets, moving)
     group = DataGroup(plan.key, title, [r.label for r in ordered], plan.paper_data,
                       _group_lines(plan, budget, targets, plan.eval_split, missing, moving),
                       {"size": plan.size(targets, moving), "budget": budget.to_dict(), "eval_split": plan.eval_split,

@@ -370,13 +370,21 @@ def test_moving_target_option_reaches_every_row_and_leaves_the_default_unchanged
 
         monkeypatch.setattr(run_cache, "run_once", fake)
         out = tmp_path / f"out{len(flags)}"
-        assert table2.main(["--smoke", "--dataset", "argoverse1", "--data-root", str(root), "--seeds", "0",
+        assert table2.main(["--smoke", "--dataset", "argoverse1", "--data-root", str(root), "--seeds", "0", "1", "2",
                             "--map-forms", "paper", *flags, "--out", str(out),
                             "--work-dir", str(tmp_path / "runs")]) == 0
         assert specs and {d.min_target_displacement for d in specs} == {want}
         assert {d.targets for d in specs} == {"all" if flags else "focal"}
-        size = json.loads((out / "table2.json").read_text())["datasets"][0]["size"]
+        data = json.loads((out / "table2.json").read_text())
+        size = data["datasets"][0]["size"]
         assert ("move >= 2 m over the future" in size) == bool(flags), size
+        # the effects' split names the rule, so they never share a key with the default table's effects
+        assert data["effect_entries"]
+        splits = {e["split"] for e in data["effect_entries"]} | {e["split"] for e in data["effects"] if e["split"]}
+        default = "argoverse1: " + MAP_DATASETS["argoverse1"].title
+        want_split = (default + " (every fully observed vehicle a training target; training targets moving "
+                      ">= 2 m over the future; evaluated on the usual targets)") if flags else default
+        assert splits == {want_split}, splits
 
 
 def test_moving_target_option_rejects_a_distance_that_is_not_one():
