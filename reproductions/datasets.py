@@ -46,7 +46,7 @@ from pns_reproductions.flags import data_root_or_none
 
 __all__ = ["VEHICLE_PROTOCOL_AV1", "NOT_RUN_NO_NUSCENES", "NO_HD_MAP_AV1", "eth_ucy_available", "eth_data",
            "vehicle_data", "MapData", "MAP_DATASETS", "TABLE2_DATASETS", "EPOCH_SECONDS", "dataset_budget",
-           "map_dataset_specs", "MINI_LABEL", "SMALL_DATA_WARNING", "estimated_run_seconds"]
+           "map_dataset_specs", "MINI_LABEL", "SMALL_DATA_WARNING", "estimated_run_seconds", "target_rule_parts"]
 
 VEHICLE_PROTOCOL_AV1 = (
     "Argoverse 1 forecasting subset (2,000 real sequences, hash split 1,382 train / 411 test) resampled to "
@@ -273,6 +273,17 @@ def dataset_budget(args: argparse.Namespace, key: str) -> Budget:
     return resolve_budget(plain, "laformer", base)
 
 
+def target_rule_parts(targets: str = "focal", min_displacement: float | None = None) -> list[str]:
+    """The training-target rule in words, one part per option off its default (focal targets, no displacement
+    filter): the dataset-label text of every table trained on other targets (``[]`` for the defaults)."""
+    parts = []
+    if targets == "all":
+        parts.append("every fully observed vehicle a training target")
+    if min_displacement is not None:
+        parts.append(f"training targets moving >= {min_displacement:g} m over the future")
+    return parts
+
+
 def moving_flags(min_displacement: float | None) -> list[str]:
     """``pns train``'s flag for ``--min-target-displacement`` (metres; ``[]`` for ``None``: every target)."""
     return [] if min_displacement is None else ["--min-target-displacement", repr(float(min_displacement))]
@@ -323,8 +334,7 @@ def vehicle_data(args: argparse.Namespace, budget: Budget, rate_hz: int = 2):
     targets = getattr(args, "targets", None) or "focal"
     spec = build_specs(argv + ["--dataset", "argoverse1", "--rate-hz", str(rate_hz), "--targets", targets])[0]
     desc = f"Argoverse 1 at {rate_hz} Hz ({'5 + 6' if rate_hz == 2 else '20 + 30'} points)"
+    parts = target_rule_parts(targets, spec.min_target_displacement)
     if targets == "all":
-        desc += ", every fully observed vehicle a training target (evaluation on the AGENT)"
-    if spec.min_target_displacement is not None:
-        desc += f", training targets moving >= {spec.min_target_displacement:g} m over the future"
-    return spec, desc, None
+        parts[0] += " (evaluation on the AGENT)"
+    return spec, desc + "".join(", " + part for part in parts), None

@@ -48,6 +48,7 @@ from pns_reproductions.datasets import (
     dataset_budget,
     estimated_run_seconds,
     map_dataset_specs,
+    target_rule_parts,
 )
 from pns_reproductions.effects import InsufficientSeeds, common_seeds, paired_t_ci
 from pns_reproductions.paper_numbers import table
@@ -79,11 +80,7 @@ def target_rule(plan: MapData, targets: str = "focal", moving: float | None = No
     ``--min-target-displacement``) never shares an effect key with the default table beside it in the results
     folder. ``""`` for the defaults, so the default labels (and ``table2.json``'s effect keys) stay as they were.
     """
-    parts = []
-    if plan.key == "argoverse1" and targets == "all":
-        parts.append("every fully observed vehicle a training target")
-    if moving is not None:
-        parts.append(f"training targets moving >= {moving:g} m over the future")
+    parts = target_rule_parts(targets if plan.key == "argoverse1" else "focal", moving)  # only AV1 reads --targets
     return f" ({'; '.join(parts)}; evaluated on the usual targets)" if parts else ""
 
 
@@ -286,6 +283,7 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
     root = data_root_or_none(args.data_root)
     targets = getattr(args, "targets", "focal") or "focal"
     moving = getattr(args, "min_target_displacement", None)
+    rule = target_rule(plan, targets, moving)
     base_variants = variants(plan)
     expanded = with_forms(base_variants)
     standin = not plan.paper_data
@@ -294,7 +292,7 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
         free = mapped = data
         missing_for = None
     else:
-        desc = f"{plan.key}: {plan.title}" + target_rule(plan, targets, moving)
+        desc = f"{plan.key}: {plan.title}" + rule
         missing = plan.missing(root)
         free = mapped = None
         if missing is None:
@@ -332,7 +330,7 @@ def run_dataset(args, plan: MapData) -> tuple[list[Row], DataGroup, list[Effect]
         row.standin = standin
     forms = getattr(args, "pns_forms", None) or ("paper", "extended")
     shares = share_entries(plan, got, forms)
-    title = (f"{plan.key}: {plan.title}" if not plan.paper_data else plan.title) + target_rule(plan, targets, moving)
+    title = (f"{plan.key}: {plan.title}" if not plan.paper_data else plan.title) + rule
     group = DataGroup(plan.key, title, [r.label for r in ordered], plan.paper_data,
                       _group_lines(plan, budget, targets, plan.eval_split, missing, moving),
                       {"size": plan.size(targets, moving), "budget": budget.to_dict(), "eval_split": plan.eval_split,
