@@ -1,8 +1,10 @@
-"""Training curves of a results file's runs: ``pns reproduce curves RESULTS.json [--work-dir DIR]``.
+"""Training curves of a results file's runs: ``pns reproduce curves RESULTS.json [--work-dir D] [--run-store D]``.
 
 Every measured row of a ``table<N>.json`` names its runs (``protocol_card.runs[*].run_id``); each run's
-``reproduction.json`` in ``<work-dir>/runs/<run_id>/`` holds its per-epoch history. This writes, beside
-the results file (or at ``--out``):
+per-epoch history is in its ``reproduction.json`` in ``<work-dir>/runs/<run_id>/`` or, when that folder is
+gone, in its record ``<run_id>.json`` in the run store (``--run-store``, default ``<results folder>/runs``,
+where ``pns reproduce`` commits them; the store a table was made with, ``pns reproduce N --run-store``).
+This writes, beside the results file (or at ``--out``):
 
 - ``<stem>_curves.png``: one panel per key (default the training ``loss`` and the regression term
   ``reg``), one line per (row, seed), the rows in distinct colours;
@@ -53,11 +55,21 @@ def _runs_of(results: dict[str, Any], path: Path) -> list[tuple[str, int, str]]:
     return out
 
 
-def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_KEYS) -> dict[str, Any]:
-    """The curve data of :mod:`pns_reproductions.curves` (see the module docstring)."""
+def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_KEYS,
+                   run_store: str | Path | None = None) -> dict[str, Any]:
+    """The curve data of :mod:`pns_reproductions.curves` (see the module docstring).
+
+    Args:
+        results_path: a ``table<N>.json``.
+        work_dir: the folder whose ``runs/<run_id>/reproduction.json`` are read first.
+        keys: history keys, one panel each.
+        run_store: the folder of run records read when a run folder is missing (default
+            ``<results folder>/runs``).
+    """
     from pns_reproductions.run_cache import default_store, store_path
 
     results_path = Path(results_path)
+    store = Path(run_store) if run_store is not None else default_store(results_path.parent)
     try:
         results = json.loads(results_path.read_text())
     except (OSError, ValueError) as exc:
@@ -66,12 +78,13 @@ def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_
     val_keys: list[str] = []
     for row, seed, run_id in _runs_of(results, results_path):
         summary = Path(work_dir) / "runs" / run_id / "reproduction.json"
-        stored = store_path(default_store(results_path.parent), run_id)  # the committed run store
+        stored = store_path(store, run_id)  # the committed run store, or --run-store
         if not summary.is_file() and stored.is_file():
             summary = stored
         if not summary.is_file():
             raise FileNotFoundError(f"{results_path}: row {row!r} seed {seed}: run {run_id} has no {summary} "
-                                    f"and no stored record {stored} (pass the --work-dir the runs were made in)")
+                                    f"and no stored record {stored} (pass the --work-dir the runs were made in, "
+                                    f"or the --run-store their records are in)")
         history = json.loads(summary.read_text()).get("history") or []
         if not history:
             raise ValueError(f"{summary}: field 'history' is empty (expected one entry per epoch)")
@@ -96,12 +109,13 @@ def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_
 
 
 def write_curves(results_path: str | Path, work_dir: str | Path, out: str | Path | None = None,
-                 keys=DEFAULT_KEYS) -> tuple[Path, Path]:
-    """Write ``<stem>_curves.png`` and ``<stem>_curves.json``; returns their paths."""
+                 keys=DEFAULT_KEYS, run_store: str | Path | None = None) -> tuple[Path, Path]:
+    """Write ``<stem>_curves.png`` and ``<stem>_curves.json`` (arguments as :func:`collect_curves`); returns
+    their paths."""
     from pns_plugin.apps.viz import new_figure, save_figure
     from pns_plugin.utils.atomic import atomic_write_text
 
-    data = collect_curves(results_path, work_dir, keys)
+    data = collect_curves(results_path, work_dir, keys, run_store)
     results_path = Path(results_path)
     png = Path(out) if out else results_path.with_name(f"{results_path.stem}_curves.png")
     panels = [*keys, *data["val_keys"]]
@@ -136,11 +150,13 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="pns reproduce curves", description=__doc__.splitlines()[0])
     p.add_argument("results", help="a table<N>.json written by pns reproduce")
     p.add_argument("--work-dir", default="runs/reproductions", help="where its runs are cached (default %(default)s)")
+    p.add_argument("--run-store", default=None,
+                   help="folder of run records read when a run folder is missing (default <results folder>/runs)")
     p.add_argument("--out", default=None, help="PNG to write (default <results stem>_curves.png beside it)")
     p.add_argument("--keys", nargs="+", default=list(DEFAULT_KEYS), help="history keys, one panel each")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        png, js = write_curves(args.results, args.work_dir, args.out, tuple(args.keys))
+        png, js = write_curves(args.results, args.work_dir, args.out, tuple(args.keys), args.run_store)
     except (OSError, ValueError, KeyError) as exc:
         print(f"pns reproduce curves: {exc}", file=sys.stderr)
         return 1

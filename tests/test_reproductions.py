@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -440,6 +441,23 @@ def test_curves_show_the_validation_curve_beside_the_training_curve(tmp_path):
     assert "val_minADE_10" not in data["rows"]["no val"]["0"]
     png, _ = write_curves(path, tmp_path / "work")
     assert png.stat().st_size > 1000
+
+
+def test_curves_read_run_records_from_the_run_store_the_table_was_made_with(tmp_path, capsys):
+    """Runs trained with ``pns reproduce N --run-store DIR`` have their records in DIR, not beside the results."""
+    from pns_reproductions.curves import main
+
+    hist = [{"epoch": 1, "loss": 2.0, "reg": 1.0}, {"epoch": 2, "loss": 1.0, "reg": 0.5}]
+    path = _fake_results(tmp_path, {"PT on": {0: hist}})
+    store = tmp_path / "store"
+    store.mkdir()
+    (store / "run-0-0.json").write_text(json.dumps({"history": hist}))
+    shutil.rmtree(tmp_path / "work")  # the run folder is gone: only the stored record is left
+    assert main([str(path), "--work-dir", str(tmp_path / "work")]) == 1  # not in <results folder>/runs
+    assert str(tmp_path / "runs" / "run-0-0.json") in capsys.readouterr().err
+    assert main([str(path), "--work-dir", str(tmp_path / "work"), "--run-store", str(store)]) == 0
+    data = json.loads((tmp_path / "table5_curves.json").read_text())
+    assert data["rows"]["PT on"]["0"]["loss"] == [[1, 2.0], [2, 1.0]]
 
 
 def test_curves_name_the_missing_run(tmp_path, capsys):
