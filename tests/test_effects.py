@@ -314,9 +314,15 @@ def test_the_first_screen_counts_ratios_and_commit_are_effects_json_s():
     others = [e for e in muted if e not in hotel]
     assert f"hotel's {len(hotel)}, and {len(others)} minFDE effects" in section
     assert all("minFDE" in e["metric"] for e in others)
+    laformer = [e for e in others if e["table"] != 1]  # Tables 5-8 and 10: the arm is LAformer+PnS
+    assert f"{len(laformer)} of Tables 5–8 and 10" in section
     lo, hi = re.search(r"LAformer\+PnS, is at ([\d.]+)–([\d.]+) ×", section).groups()
-    assert (float(lo), float(hi)) == (min(round(e["competence_ratio"], 2) for e in others),
-                                      max(round(e["competence_ratio"], 2) for e in others))
+    assert (float(lo), float(hi)) == (min(round(e["competence_ratio"], 2) for e in laformer),
+                                      max(round(e["competence_ratio"], 2) for e in laformer))
+    for e in others:
+        if e["table"] == 1:  # a Table 1 subset's GATraj arm, named with its ratio
+            subset = e["metric"].split(":", 1)[0]
+            assert f"{subset}'s (GATraj at {e['competence_ratio']:.2f} ×)" in section, subset
     quoted = re.search(r"\*not competent\* \(([\d.]+) / ([\d.]+) × the best trivial baseline; at 3 × the epochs, "
                        r"one seed, still ([\d.]+) / ([\d.]+)\)", section).groups()
     ratio = {m: {round(e["competence_ratio"], 2) for e in hotel if e["metric"] == f"hotel:{m}"}
