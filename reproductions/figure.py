@@ -63,8 +63,10 @@ def row_label(effect: dict[str, Any]) -> str:
 
 
 def effect_groups(effects: dict[str, Any], stale: bool = False) -> list[tuple[str, list[dict[str, Any]]]]:
-    """``[(panel title, [effect, ...]), ...]`` in the order the groups first appear in ``effects.json``: its
-    current effects, or with ``stale`` its stale ones (each marked ``_stale`` with its commit, drawn greyed)."""
+    """``[(panel title, [effect, ...]), ...]`` by table number, and within one table in the order the groups
+    first appear in ``effects.json`` (so Table 1's subsets stand together even when one of them comes from a
+    later file): its current effects, or with ``stale`` its stale ones (each marked ``_stale`` with its
+    commit, drawn greyed)."""
     if stale:
         rows = [{**e, "_stale": group["commit"]} for group in effects.get("stale", []) for e in group["effects"]]
     else:
@@ -72,7 +74,16 @@ def effect_groups(effects: dict[str, Any], stale: bool = False) -> list[tuple[st
     groups: dict[str, list[dict[str, Any]]] = {}
     for effect in rows:
         groups.setdefault(_group_title(effect), []).append(effect)
-    return list(groups.items())
+    table = {title: min((_table_number(e) for e in group), default=0) for title, group in groups.items()}
+    return sorted(groups.items(), key=lambda item: table[item[0]])  # stable: first appearance within a table
+
+
+def _table_number(effect: dict[str, Any]) -> int:
+    """The effect's ``table`` as an int; one without a number (the demo ablation) sorts after every table."""
+    try:
+        return int(effect.get("table"))
+    except (TypeError, ValueError):
+        return 10**6
 
 
 def figure_path(effects_path: str | Path, stale: bool = False) -> Path:

@@ -42,6 +42,22 @@ def test_figure_command_draws_one_row_per_effect_of_effects_json(tmp_path):
     assert (RESULTS / "effects_stale.png").is_file() or not payload.get("stale")
 
 
+def test_figure_groups_stand_in_table_order_and_in_first_appearance_within_a_table():
+    """A subset that comes from a later results file (zara1 in ``table1_extended.json``) stands with its table's
+    other panels, not after every other table; within one table the first-appearance order is kept."""
+    from pns_reproductions.figure import effect_groups
+
+    def effect(table, split):
+        return {"table": table, "split": split, "comparison": "B vs A", "metric": "minADE", "pns_form": "paper"}
+
+    payload = {"effects": [effect(1, "hotel"), effect(2, "focal"), effect(5, "t5"), effect(2, "moving"),
+                           effect(1, "zara1"), effect("demo", "world"), effect(1, "hotel")]}
+    groups = effect_groups(payload)
+    assert [(g[0]["table"], g[0]["split"]) for _, g in groups] == [
+        (1, "hotel"), (1, "zara1"), (2, "focal"), (2, "moving"), (5, "t5"), ("demo", "world")]
+    assert len(groups[0][1]) == 2  # both hotel effects in one panel
+
+
 def test_figure_command_draws_the_current_or_the_stale_figure(tmp_path):
     """``pns reproduce figure`` draws the current effects; ``--stale`` the stale ones, to effects_stale.png."""
     from pns_reproductions.figure import STALE_PNG, write_effects_figure
