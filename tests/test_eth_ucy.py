@@ -15,6 +15,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data import cache as cache_mod
 from pns_plugin.data.cache import CacheWarning, cache_key, cache_path, cached_windowset
 from pns_plugin.data.errors import DataError, DataRootError, InvalidChoiceError
@@ -269,11 +270,30 @@ def test_windows_equal_brute_force_on_small_written_file(tmp_path):
     seed=st.integers(0, 2**16),
 )
 def test_windows_equal_brute_force_random(pairs, skip, obs_len, pred_len, min_agents, seed):
-    rows = sorted(pairs)
+    """Random tables inside ``extract_windows``' contract: every sample on the frame grid of step ``skip``
+    (``phase + skip * i``; gaps allowed), as the readers' data is. Samples off that grid are the known
+    limitation of the next test."""
+    phase = seed % skip
+    rows = sorted((phase + skip * i, ped) for i, ped in pairs)
     table = np.array([(f, p, 0.5 * f + p, p - 0.25 * f) for f, p in rows], dtype=np.float64).reshape(-1, 4)
     table = table[np.random.default_rng(seed).permutation(len(table))]
     ws = extract_windows(table, skip, obs_len=obs_len, pred_len=pred_len, min_agents=min_agents)
     assert_matches_brute_force(ws, brute_force_windows(table, skip, obs_len, pred_len, min_agents))
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "known limitation, found by the property test above: extract_windows links a pedestrian's consecutive "
+    "samples only when they are exactly `skip` frames apart, so a sample between two grid points (frames 19, "
+    "20, 21 at skip 2) hides the window 19 -> 21 instead of raising an error. The readers' data is on the grid "
+    "(_verify_skip checks the most common step); raising an InputError that names the pedestrian and frames "
+    "changes a training source and waits for the next training-code change"))
+def test_samples_off_the_frame_grid_are_not_silently_dropped():
+    table = np.array([(f, 2, 0.5 * f + 2, 2 - 0.25 * f) for f in (19, 20, 21)], dtype=np.float64)
+    try:
+        ws = extract_windows(table, 2, obs_len=1, pred_len=1)
+    except InputError:
+        return  # a clear error is an acceptable answer too
+    assert_matches_brute_force(ws, brute_force_windows(table, 2, 1, 1))
 
 
 def test_windowset_concat_select_and_arrays_roundtrip(data_root):
