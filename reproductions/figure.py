@@ -44,6 +44,14 @@ _BAND = "#9ecae1"
 _BAND_HALF = 0.4  # half the height of a row's equivalence band (rows are 1 apart)
 
 
+def _table_number(effect: dict[str, Any]) -> int:
+    """The effect's ``table`` as an int; one without a number (the demo ablation) sorts after every table."""
+    try:
+        return int(effect.get("table"))
+    except (TypeError, ValueError):
+        return 10**6
+
+
 def _group_title(effect: dict[str, Any]) -> str:
     table = effect["table"]
     head = "Demo ablation (predecessor world)" if table == "demo" else f"Table {table}"
@@ -74,16 +82,8 @@ def effect_groups(effects: dict[str, Any], stale: bool = False) -> list[tuple[st
     groups: dict[str, list[dict[str, Any]]] = {}
     for effect in rows:
         groups.setdefault(_group_title(effect), []).append(effect)
-    table = {title: min((_table_number(e) for e in group), default=0) for title, group in groups.items()}
-    return sorted(groups.items(), key=lambda item: table[item[0]])  # stable: first appearance within a table
-
-
-def _table_number(effect: dict[str, Any]) -> int:
-    """The effect's ``table`` as an int; one without a number (the demo ablation) sorts after every table."""
-    try:
-        return int(effect.get("table"))
-    except (TypeError, ValueError):
-        return 10**6
+    # a panel's title names its table, so its first effect's table is every one's; sorted() keeps first appearance
+    return sorted(groups.items(), key=lambda item: _table_number(item[1][0]))
 
 
 def figure_path(effects_path: str | Path, stale: bool = False) -> Path:
