@@ -311,8 +311,22 @@ def test_the_first_screen_counts_ratios_and_commit_are_effects_json_s():
     muted = [e for e in effects if e["verdict"] == "not competent"]
     assert int(re.search(r"(\d+) read \*not competent\*", section).group(1)) == len(muted)
     hotel = [e for e in muted if "[hotel]" in e["comparison"]]
-    others = [e for e in muted if e not in hotel]
-    assert f"hotel's {len(hotel)}, and {len(others)} minFDE effects" in section
+    # Table 1 subsets whose published GATraj fails the gate on minADE too: every effect of theirs is muted, and
+    # the first screen counts them by subset ("hotel's 4 and eth's 2 (GATraj at a / b ×)"; hotel's ratios are
+    # quoted with its budget probe below), the rest being minFDE effects
+    whole = list(dict.fromkeys(e["metric"].split(":", 1)[0] for e in muted
+                               if e["table"] == 1 and e["metric"].split(":", 1)[-1].startswith("minADE")))
+    named = {s: [e for e in muted if e["table"] == 1 and e["metric"].startswith(f"{s}:")] for s in whole}
+    others = [e for e in muted if not any(e in group for group in named.values())]
+    parts = []
+    for s, group in named.items():
+        ratio = {m: {round(e["competence_ratio"], 2) for e in group if e["metric"] == f"{s}:{m}"}
+                 for m in ("minADE_20", "minFDE_20")}
+        assert all(len(r) == 1 for r in ratio.values()), (s, ratio)
+        (a,), (f,) = ratio["minADE_20"], ratio["minFDE_20"]
+        parts.append(f"{s}'s {len(group)}" + ("" if s == "hotel" else f" (GATraj at {a:.2f} / {f:.2f} ×)"))
+    listed = " and ".join(parts)
+    assert f"{listed}, and {len(others)} minFDE effects" in section, listed
     assert all("minFDE" in e["metric"] for e in others)
     laformer = [e for e in others if e["table"] != 1]  # Tables 5-8 and 10: the arm is LAformer+PnS
     assert f"{len(laformer)} of Tables 5–8 and 10" in section
