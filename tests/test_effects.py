@@ -311,32 +311,21 @@ def test_the_first_screen_counts_ratios_and_commit_are_effects_json_s():
     muted = [e for e in effects if e["verdict"] == "not competent"]
     assert int(re.search(r"(\d+) read \*not competent\*", section).group(1)) == len(muted)
     hotel = [e for e in muted if "[hotel]" in e["comparison"]]
-    # Table 1 subsets whose published GATraj fails the gate on minADE too: every effect of theirs is muted, and
-    # the first screen counts them by subset ("hotel's 4 and eth's 2 (GATraj at a / b ×)"; hotel's ratios are
-    # quoted with its budget probe below), the rest being minFDE effects
-    whole = list(dict.fromkeys(e["metric"].split(":", 1)[0] for e in muted
-                               if e["table"] == 1 and e["metric"].split(":", 1)[-1].startswith("minADE")))
-    named = {s: [e for e in muted if e["table"] == 1 and e["metric"].startswith(f"{s}:")] for s in whole}
-    others = [e for e in muted if not any(e in group for group in named.values())]
-    parts = []
-    for s, group in named.items():
-        ratio = {m: {round(e["competence_ratio"], 2) for e in group if e["metric"] == f"{s}:{m}"}
-                 for m in ("minADE_20", "minFDE_20")}
-        assert all(len(r) == 1 for r in ratio.values()), (s, ratio)
-        (a,), (f,) = ratio["minADE_20"], ratio["minFDE_20"]
-        parts.append(f"{s}'s {len(group)}" + ("" if s == "hotel" else f" (GATraj at {a:.2f} / {f:.2f} ×)"))
-    listed = " and ".join(parts)
-    assert f"{listed}, and {len(others)} minFDE effects" in section, listed
+    # Table 1's muted effects are counted together, with their GATraj arm's ratios per subset ("9 of Table 1
+    # (GATraj at 1.14–1.15 × on hotel, ...)"); every other muted effect is a minFDE effect of Tables 5-8 and 10
+    table1 = [e for e in muted if e["table"] == 1]
+    others = [e for e in muted if e["table"] != 1]
+    assert f"{len(table1)} of Table 1 (GATraj at " in section
+    for subset in dict.fromkeys(e["metric"].split(":", 1)[0] for e in table1):
+        ratios = [round(e["competence_ratio"], 2) for e in table1 if e["metric"].startswith(f"{subset}:")]
+        lo, hi = min(ratios), max(ratios)
+        span = f"{lo:.2f} ×" if lo == hi else f"{lo:.2f}–{hi:.2f} ×"
+        assert f"{span} on {subset}" in section, (subset, span)
     assert all("minFDE" in e["metric"] for e in others)
-    laformer = [e for e in others if e["table"] != 1]  # Tables 5-8 and 10: the arm is LAformer+PnS
-    assert f"{len(laformer)} of Tables 5–8 and 10" in section
+    assert f"{len(others)} minFDE effects of Tables 5–8 and 10" in section
     lo, hi = re.search(r"LAformer\+PnS, is at ([\d.]+)–([\d.]+) ×", section).groups()
-    assert (float(lo), float(hi)) == (min(round(e["competence_ratio"], 2) for e in laformer),
-                                      max(round(e["competence_ratio"], 2) for e in laformer))
-    for e in others:
-        if e["table"] == 1:  # a Table 1 subset's GATraj arm, named with its ratio
-            subset = e["metric"].split(":", 1)[0]
-            assert f"{subset}'s (GATraj at {e['competence_ratio']:.2f} ×)" in section, subset
+    assert (float(lo), float(hi)) == (min(round(e["competence_ratio"], 2) for e in others),
+                                      max(round(e["competence_ratio"], 2) for e in others))
     quoted = re.search(r"\*not competent\* \(([\d.]+) / ([\d.]+) × the best trivial baseline; at 3 × the epochs, "
                        r"one seed, still ([\d.]+) / ([\d.]+)\)", section).groups()
     ratio = {m: {round(e["competence_ratio"], 2) for e in hotel if e["metric"] == f"hotel:{m}"}
