@@ -467,14 +467,17 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
     says so under ``"allow_dirty"``.
     """
     from pns_reproductions.provenance import newest_commit, results_stamp, tree_state
+    from pns_reproductions.records import check_cited_runs
+    from pns_reproductions.run_cache import default_store
 
     results = Path(results)
-    found = []
+    found, data_of = [], {}
     for path in _result_files(results):
         try:
             data = json.loads(path.read_text())
         except (OSError, ValueError):
             continue
+        data_of[path] = data
         stamp = results_stamp(data)
         found.append((path, stamp, data.get("effect_entries") or []))
     head = head or tree_state().commit
@@ -500,6 +503,7 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
             continue
         if not stamp.get("tree_clean", False):
             dirty.append(path.name)
+        check_cited_runs(path, data_of[path], default_store(results))  # a tampered record is refused
         effects += [(e, path.name) for e in entries]
     baselines = _load_baselines(results)
     judged = [judge(e, _best_trivial(baselines, e, file)) for e, file in effects]

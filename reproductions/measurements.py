@@ -33,7 +33,7 @@ def relative_change(base: float | None, other: float | None) -> float | None:
 
 #: Keys of a run record copied onto the row's per-run card.
 _RUN_CARD_KEYS = ("code_version", "training_sources_clean", "pns_form", "pns_extensions", "resumed",
-                  "pns_eval_command")
+                  "pns_eval_command", "carried_over")
 
 
 @dataclass

@@ -47,14 +47,36 @@ def _slug(text: str) -> str:
     return "".join(c if c.isalnum() else "-" for c in text).strip("-").lower()
 
 
-def run_key(data, spec, cfg, ks, rule: str = "per_agent", eval_split: str = "test") -> str:
-    """The JSON text hashed into a run's key (the data root, workers and progress bars are not part of it; the
-    thread count is, since float rounding and so the numbers depend on it)."""
-    version, _ = _code()
+def _key(data, spec, cfg, ks, rule: str, eval_split: str) -> dict[str, Any]:
+    """A run's key without its code version, as JSON reads it back (lists, not tuples)."""
     cfg_key = {k: v for k, v in cfg.to_dict().items() if k != "progress"}  # threads: float rounding differs
     data_key = {k: v for k, v in data.to_dict().items() if k not in ("num_workers", "data_root")}
-    return json.dumps({"data": data_key, "model": spec.to_dict(), "train": cfg_key, "ks": list(ks), "rule": rule,
-                       "split": eval_split, "code_version": version}, sort_keys=True, default=str)
+    return json.loads(json.dumps({"data": data_key, "model": spec.to_dict(), "train": cfg_key, "ks": list(ks),
+                                  "rule": rule, "split": eval_split}, default=str))
+
+
+def _ledger() -> dict[str, Any]:
+    """The fingerprint ledger (:mod:`pns_reproductions.fingerprint`), read once per process."""
+    if "ledger" not in _CODE:
+        from pns_reproductions.fingerprint import load_ledger
+
+        _CODE["ledger"] = load_ledger()
+    return _CODE["ledger"]
+
+
+def run_key(data, spec, cfg, ks, rule: str = "per_agent", eval_split: str = "test") -> str:
+    """The JSON text hashed into a run's key (the data root, workers and progress bars are not part of it; the
+    thread count is, since float rounding and so the numbers depend on it).
+
+    Its ``code_version`` is the run family's *numerics version* (:func:`~pns_reproductions.fingerprint.
+    numerics_version`): the oldest code version that the fingerprint ledger shows computing this family's
+    numbers identically to this checkout's code, so a record carries over until the family's numbers change."""
+    from pns_reproductions.fingerprint import family_id, numerics_version
+
+    version, _ = _code()
+    key = _key(data, spec, cfg, ks, rule, eval_split)
+    key["code_version"] = numerics_version(family_id(key), version, _ledger())
+    return json.dumps(key, sort_keys=True, default=str)
 
 
 def run_dir_for(work_dir: str | Path, spec, key_src: str) -> Path:
@@ -72,6 +94,7 @@ def session_runs() -> dict[str, dict[str, Any]]:
 
 def clear_session() -> None:
     _SESSION.clear()
+    _CODE.pop("ledger", None)
 
 
 def _extensions(pns: dict[str, Any] | None) -> list[str] | None:
@@ -137,18 +160,37 @@ def store_path(store: str | Path, run_dir: str | Path) -> Path:
 
 
 def _reusable(path: Path, key_src: str) -> dict[str, Any] | None:
-    """The record at ``path`` when it is this run (same key) made from a clean tree, else ``None``."""
-    stored = _read(path) if path.is_file() else None
+    """The record at ``path`` when it is this run (same key) made from a clean tree, else ``None``.
+
+    Raises:
+        RecordError: the record's seal is missing or does not match its content (it was edited).
+    """
+    from pns_reproductions.records import read_record
+
+    stored = read_record(path) if path.is_file() else None
     return stored if stored and stored.get("key_src") == key_src and stored.get("training_sources_clean") else None
 
 
 def _to_store(store: str | Path | None, run_dir: Path, record: dict[str, Any]) -> None:
-    from pns_plugin.utils.atomic import atomic_write_bytes
+    from pns_reproductions.records import write_record
 
     if store is None or not record.get("training_sources_clean"):
         return  # a dirty-tree run is never reused by another process, so never stored
     Path(store).mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(store_path(store, run_dir), json.dumps(record, indent=1, default=str).encode())
+    write_record(store_path(store, run_dir), record)
+
+
+def _carried_over(record: dict[str, Any]) -> dict[str, Any] | None:
+    """How a record of another code version reaches this one: ``{"from_code_version", "to_code_version",
+    "family", "by"}`` (``by``: the ledger's comparisons, newest first), or ``None`` for a record of this code."""
+    from pns_reproductions.fingerprint import carry_over, family_id
+
+    version, _ = _code()
+    if record.get("code_version") in (None, version):
+        return None
+    family = family_id(json.loads(record["key_src"]))
+    return {"from_code_version": record["code_version"], "to_code_version": version, "family": family,
+            "by": carry_over(family, version, _ledger())}
 
 
 def finished_run(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, rule: str = "per_agent",
@@ -165,6 +207,9 @@ def finished_run(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, rul
     if not stored:
         return None
     record = _with_commands({**stored, "reused": True}, run_dir, data, spec, cfg, ks, rule, eval_split)
+    moved = _carried_over(stored)
+    if moved is not None:
+        record["carried_over"] = moved
     if local is None:
         record["reused_from"] = in_store.name
     elif in_store is not None and not in_store.is_file():  # a run of this work folder joins the store
@@ -182,7 +227,9 @@ def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: 
     ``pns_train`` (the equivalent ``pns train`` command and whether it rebuilds identical specs).
     """
     from pns_reproductions.commands import equivalence, eval_command
+    from pns_reproductions.fingerprint import family_id
     from pns_reproductions.forms import form_of
+    from pns_reproductions.records import write_record
 
     from pns_plugin.engine.run import run_training
     from pns_plugin.utils.atomic import atomic_write_bytes
@@ -211,12 +258,13 @@ def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: 
         "run_dir": str(run_dir), "last_epoch": history[-1] if history else None, "key_src": key_src,
         "history": _history(history),
         "git_commit": git_commit(), "code_version": version, "training_sources_clean": clean,
+        "family": family_id(json.loads(key_src)), "numerics_version": json.loads(key_src)["code_version"],
         "data_spec": data.to_dict(), "model_spec": spec.to_dict(), "train_config": cfg.to_dict(),
         "pns_form": form_of(spec.pns), "pns_extensions": _extensions(spec.pns),
         "pns_train": equivalence(data, spec, cfg, out=str(run_dir)),
         "pns_eval_command": eval_command(str(run_dir), eval_split, tuple(ks), rule, _evaluated(cfg)),
     }
-    atomic_write_bytes(summary, json.dumps(record, indent=2, default=str).encode())
+    record = write_record(summary, record)
     _to_store(store, run_dir, record)
     _SESSION[key_src] = record
     return record

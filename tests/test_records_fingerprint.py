@@ -1,0 +1,247 @@
+"""Sealed run records, the numerics fingerprint and the carry-over of records between code versions."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from pns_reproductions import fingerprint, run_cache
+from pns_reproductions.effects import collect_effects
+from pns_reproductions.provenance import REPO_ROOT
+from pns_reproductions.records import (
+    SEAL,
+    RecordError,
+    check_seal,
+    read_record,
+    record_sha256,
+    seal,
+    seal_main,
+    write_record,
+)
+
+RESULTS = REPO_ROOT / "reproductions" / "results"
+
+
+# ------------------------------------------------------------------------------------------------ seals
+def test_a_seal_is_the_sha256_of_the_sorted_compact_json_without_the_seal():
+    import hashlib
+
+    record = {"b": [1, 2.5], "a": {"y": None, "x": "t"}}
+    expected = hashlib.sha256(b'{"a":{"x":"t","y":null},"b":[1,2.5]}').hexdigest()  # written out by hand
+    assert record_sha256(record) == expected
+    assert seal(record)[SEAL] == expected and record_sha256(seal(record)) == expected
+
+
+def test_an_edited_or_unsealed_record_is_refused_naming_the_file(tmp_path):
+    path = tmp_path / "laformer-pns-1234.json"
+    write_record(path, {"eval": {"minADE_10": 1.25}, "key_src": "{}"})
+    assert read_record(path)["eval"]["minADE_10"] == 1.25
+    edited = json.loads(path.read_text())
+    edited["eval"]["minADE_10"] = 1.25 * 1.07
+    path.write_text(json.dumps(edited))
+    with pytest.raises(RecordError, match=r"laformer-pns-1234\.json: run record does not match its record_sha256"):
+        read_record(path)
+    del edited[SEAL]
+    path.write_text(json.dumps(edited))
+    with pytest.raises(RecordError, match="has no record_sha256"):
+        read_record(path)
+    path.write_text("[1, 2]")
+    with pytest.raises(RecordError, match="JSON list, expected an object"):
+        read_record(path)
+
+
+def test_seal_command_seals_only_unsealed_records_and_check_reports_them(tmp_path, capsys):
+    write_record(tmp_path / "sealed.json", {"x": 1})
+    (tmp_path / "old.json").write_text(json.dumps({"x": 2}))
+    assert seal_main(["--store", str(tmp_path), "--check"]) == 1
+    assert "unsealed: " in capsys.readouterr().out
+    assert seal_main(["--store", str(tmp_path)]) == 0
+    assert "1 record(s) match their seal, 1 sealed now" in capsys.readouterr().out
+    assert seal_main(["--store", str(tmp_path), "--check"]) == 0
+    tampered = json.loads((tmp_path / "old.json").read_text())
+    tampered["x"] = 3
+    (tmp_path / "old.json").write_text(json.dumps(tampered))
+    with pytest.raises(RecordError, match="old.json: run record does not match"):
+        seal_main(["--store", str(tmp_path)])  # never resealed
+
+
+def test_every_committed_record_matches_its_seal():
+    paths = sorted((RESULTS / "runs").glob("*.json"))
+    assert len(paths) >= 160
+    for path in paths:
+        check_seal(json.loads(path.read_text()), path)
+
+
+def _results_copy(tmp_path: Path, table: str = "table8.json") -> tuple[Path, dict]:
+    """A results folder holding one committed table and the records it cites."""
+    out = tmp_path / "results"
+    (out / "runs").mkdir(parents=True)
+    data = json.loads((RESULTS / table).read_text())
+    shutil.copy(RESULTS / table, out / table)
+    for row in data["rows"]:
+        for run in (row.get("protocol_card") or {}).get("runs") or []:
+            shutil.copy(RESULTS / "runs" / f"{run['run_id']}.json", out / "runs")
+    return out, data
+
+
+def test_effects_refuse_a_tampered_record_and_a_table_that_disagrees_with_its_records(tmp_path):
+    out, data = _results_copy(tmp_path)
+    effects = collect_effects(out)
+    assert {e["table"] for e in effects["effects"]} == {8} and len(effects["effects"]) == 8
+    run_id = data["rows"][1]["protocol_card"]["runs"][0]["run_id"]
+    path = out / "runs" / f"{run_id}.json"
+    record = json.loads(path.read_text())
+    record["eval"]["minADE_10"] *= 1.07  # the issue's tampering: numbers edited, seal left
+    path.write_text(json.dumps(record))
+    with pytest.raises(RecordError, match=f"{run_id}.json: run record does not match its record_sha256"):
+        collect_effects(out)
+    write_record(path, record)  # ... and the seal recomputed: the table no longer matches its records
+    with pytest.raises(RecordError, match=r"table8\.json: row 'lambda=0\.1 \[extended\]', minADE_10 of seed 0"):
+        collect_effects(out)
+    path.unlink()
+    with pytest.raises(RecordError, match=f"cites run {run_id}, which has no record"):
+        collect_effects(out)
+
+
+# ------------------------------------------------------------------------------------------------ families
+def _key(**changes):
+    key = json.loads(json.loads((RESULTS / "runs" / "laformer-pns-082823bd997694e2.json").read_text())["key_src"])
+    for path, value in changes.items():
+        part, field = path.split(".")
+        key[part] = {**key[part], field: value}
+    return key
+
+
+def test_a_family_ignores_seeds_sizes_and_where_a_run_lives_but_not_what_it_computes():
+    base = fingerprint.family_id(_key())
+    for change in ({"data.seed": 7, "train.seed": 7}, {"train.epochs": 3}, {"train.max_steps_per_epoch": 2},
+                   {"data.limit": 20}, {"train.threads": 2}, {"code_version": "other"}):
+        key = _key(**{k: v for k, v in change.items() if "." in k})
+        if "code_version" in change:
+            key["code_version"] = change["code_version"]
+        assert fingerprint.family_id(key) == base, change
+    for change in ({"data.rate_hz": 10}, {"data.targets": "all"}, {"train.lr": 0.5}, {"model.pns": None}):
+        assert fingerprint.family_id(_key(**change)) != base, change
+
+
+def _comparison(base: str, head: str, families: dict[str, bool]) -> dict:
+    return {"base": {"commit": base * 5, "code_version": base}, "head": {"commit": head * 5, "code_version": head},
+            "machine": "m", "families": {f: {"same": same, "head": f"{head}-{f}"} for f, same in families.items()}}
+
+
+def test_the_numerics_version_follows_comparisons_in_which_the_family_stayed_the_same():
+    ledger = {"comparisons": [_comparison("v1", "v2", {"f": True, "g": True}),
+                              _comparison("v2", "v3", {"f": True, "g": False}),
+                              _comparison("v3", "v4", {"f": True, "g": True})]}
+    assert fingerprint.numerics_version("f", "v4", ledger) == "v1"
+    assert fingerprint.numerics_version("g", "v4", ledger) == "v3"  # changed between v2 and v3
+    assert fingerprint.numerics_version("h", "v4", ledger) == "v4"  # a family no comparison has
+    assert fingerprint.numerics_version("f", "v9", ledger) == "v9"  # a code version no comparison has
+    chain = fingerprint.carry_over("f", "v4", ledger)
+    assert [c["head"] for c in chain] == ["v4" * 5, "v3" * 5, "v2" * 5] and chain[0]["fingerprint"] == "v4-f"
+    loop = {"comparisons": [_comparison("a", "b", {"f": True}), _comparison("b", "a", {"f": True})]}
+    assert fingerprint.numerics_version("f", "b", loop) in ("a", "b")  # terminates
+
+
+# ------------------------------------------------------------------------------------------------ carry-over
+@pytest.fixture()
+def code(monkeypatch):
+    state = {"version": "v1", "clean": True, "ledger": {"comparisons": []}}
+    monkeypatch.setattr(run_cache, "_CODE", state)
+    run_cache._SESSION.clear()
+    yield state
+    run_cache._SESSION.clear()
+
+
+def _tiny_world():
+    from pns_plugin.data.spec import DataSpec
+    from pns_plugin.engine.config import TrainConfig
+    from pns_plugin.engine.models import ModelSpec
+
+    data = DataSpec("world", world={"num_scenes": 8}, eval_scenes=4, batch_size=4)
+    spec = ModelSpec("gatraj", {"hidden_dim": 8, "num_modes": 3, "obs_len": 8, "pred_len": 12}, None)
+    cfg = TrainConfig.preset("gatraj", epochs=1, max_steps_per_epoch=1, threads=1, progress=False, device="cpu")
+    return data, spec, cfg
+
+
+def test_a_record_carries_over_exactly_when_the_ledger_says_its_family_kept_its_numbers(tmp_path, code):
+    data, spec, cfg = _tiny_world()
+    store = tmp_path / "store"
+    first = run_cache.run_once(data, spec, cfg, (3, 1), tmp_path / "work", store=store)
+    family = first["family"]
+    assert first["numerics_version"] == "v1" and not first["reused"]
+    (stored,) = store.glob("*.json")
+    assert read_record(stored)["eval"] == first["eval"]
+
+    def fresh(version: str, ledger: dict):
+        run_cache._SESSION.clear()
+        code.update(version=version, ledger=ledger)
+        return run_cache.finished_run(data, spec, cfg, (3, 1), tmp_path / "elsewhere", store=store)
+
+    assert fresh("v2", {"comparisons": []}) is None  # unknown code version: nothing carries over
+    assert fresh("v2", {"comparisons": [_comparison("v1", "v2", {family: False})]}) is None  # numbers changed
+    moved = fresh("v2", {"comparisons": [_comparison("v1", "v2", {family: True})]})
+    assert moved["reused"] and moved["eval"] == first["eval"]
+    assert moved["carried_over"]["from_code_version"] == "v1" and moved["carried_over"]["to_code_version"] == "v2"
+    assert moved["carried_over"]["by"][0]["fingerprint"] == f"v2-{family}"
+    record = json.loads(stored.read_text())
+    record["eval"]["minADE_3"] = 0.0
+    stored.write_text(json.dumps(record))
+    with pytest.raises(RecordError, match="does not match its record_sha256"):  # never silently retrained
+        fresh("v2", {"comparisons": [_comparison("v1", "v2", {family: True})]})
+
+
+# ------------------------------------------------------------------------------------------------ fingerprint
+def _copy_tree(dest: Path) -> Path:
+    for folder in fingerprint.PACKAGES.values():
+        shutil.copytree(REPO_ROOT / folder, dest / folder, ignore=shutil.ignore_patterns("__pycache__", "results",
+                                                                                           "checkpoints"))
+    return dest
+
+
+def _edit(path: Path, old: str, new: str) -> None:
+    text = path.read_text()
+    assert old in text, f"{path}: the test's edit target {old!r} is gone; pick another line"
+    path.write_text(text.replace(old, new, 1))
+
+
+@pytest.mark.slow
+def test_fingerprint_sees_numbers_not_text(tmp_path):
+    """A comment and a new module change no family; re-associating one float addition in LAformer's decoder
+    changes LAformer's family and leaves GATraj's alone."""
+    from pns_plugin.data.spec import DataSpec
+    from pns_plugin.engine.config import TrainConfig
+    from pns_plugin.engine.models import ModelSpec
+
+    keys = {}
+    for name, dataset, backbone, kwargs in (
+            ("gatraj", "world", "gatraj", {"hidden_dim": 8, "num_modes": 3, "obs_len": 8, "pred_len": 12}),
+            ("laformer", "world_targets", "laformer", {"hidden_dim": 8, "num_modes": 3, "obs_len": 8, "pred_len": 12})):
+        data = DataSpec(dataset, batch_size=4)
+        cfg = TrainConfig.preset(backbone, val_every=1)
+        keys[name] = json.loads(json.dumps({
+            "data": data.to_dict(), "model": ModelSpec(backbone, kwargs, None).to_dict(), "train": cfg.to_dict(),
+            "ks": [3, 1], "rule": "per_agent", "split": "test"}, default=str))
+    specs = {name: fingerprint.tiny_run_spec(key, tmp_path / "no-data") for name, key in keys.items()}
+
+    base = _copy_tree(tmp_path / "base")
+    text = _copy_tree(tmp_path / "text")
+    _edit(text / "backbones/gatraj/model.py", '"""', '"""\n# a comment changes no number\n')
+    (text / "pns_plugin/new_module.py").write_text('"""A module nothing imports."""\nVALUE = 1\n')
+    numbers = _copy_tree(tmp_path / "numbers")
+    _edit(numbers / "backbones/laformer/decoder.py", "F.elu(self.scale_head(hidden)) + 1.0 + 1e-3",
+          "F.elu(self.scale_head(hidden)) + (1.0 + 1e-3)")
+
+    from pns_reproductions.provenance import code_version
+
+    assert len({code_version(base), code_version(text), code_version(numbers)}) == 3  # all three are new code
+    got = {name: fingerprint.fingerprint_tree(tree, specs, tmp_path / f"work-{name}", jobs=2)
+           for name, tree in (("base", base), ("text", text), ("numbers", numbers))}
+    digest = {name: {f: d["digest"] for f, d in runs.items()} for name, runs in got.items()}
+    assert digest["text"] == digest["base"]
+    assert digest["numbers"]["gatraj"] == digest["base"]["gatraj"]
+    assert digest["numbers"]["laformer"] != digest["base"]["laformer"]
+    assert "history" in {k for k in got["base"]["laformer"]["parts"]
+                         if got["base"]["laformer"]["parts"][k] != got["numbers"]["laformer"]["parts"][k]}
