@@ -227,7 +227,7 @@ def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: 
     ``pns_train`` (the equivalent ``pns train`` command and whether it rebuilds identical specs).
     """
     from pns_reproductions.commands import equivalence, eval_command
-    from pns_reproductions.fingerprint import family_id
+    from pns_reproductions.fingerprint import family_id, machine_class
     from pns_reproductions.forms import form_of
     from pns_reproductions.records import write_record
 
@@ -259,6 +259,7 @@ def run_once(data, spec, cfg, ks: tuple[int, ...], work_dir: str | Path, reuse: 
         "history": _history(history),
         "git_commit": git_commit(), "code_version": version, "training_sources_clean": clean,
         "family": family_id(json.loads(key_src)), "numerics_version": json.loads(key_src)["code_version"],
+        "machine_class": machine_class(result["card"].get("environment")),
         "data_spec": data.to_dict(), "model_spec": spec.to_dict(), "train_config": cfg.to_dict(),
         "pns_form": form_of(spec.pns), "pns_extensions": _extensions(spec.pns),
         "pns_train": equivalence(data, spec, cfg, out=str(run_dir)),

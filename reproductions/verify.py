@@ -135,6 +135,10 @@ def verify_record(path: Path, data_root: str, work: Path, store: Path) -> dict[s
     data = DataSpec.from_dict({**record["data_spec"], "data_root": data_root})
     cfg = TrainConfig.from_dict({**record["train_config"], "progress": False})
     out = work / path.stem
+    if cfg.threads:  # as `pns reproduce --threads` does at its start: the model and data are built after it
+        import torch
+
+        torch.set_num_threads(cfg.threads)
     t0 = time.perf_counter()
     result = run_training(data, ModelSpec.from_dict(record["model_spec"]), cfg, out, eval_split=key["split"],
                           rule=key["rule"], ks=tuple(key["ks"]))
