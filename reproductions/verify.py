@@ -195,6 +195,20 @@ def choose_records(store: Path, names: list[str], sample: int | None, seed: int,
     return sorted(random.Random(seed).sample(sorted(records), n))
 
 
+def _portable(argv: list[str]) -> list[str]:
+    """``argv`` without the flags that only say where this machine keeps things (``--out``, ``--work``,
+    ``--data-root``, ``--store``): the report's command runs anywhere."""
+    out, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg in ("--out", "--work", "--data-root", "--store"):
+            skip = True
+        elif not arg.startswith(("--out=", "--work=", "--data-root=", "--store=")):
+            out.append(arg)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """``pns reproduce verify [RECORD ...] [--sample N [--seed S] [--max-wall S] | --per-family]``."""
     from pns_reproductions.flags import DEFAULT_RESULTS
@@ -240,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     state = tree_state()
     out = Path(args.out) if args.out else DEFAULT_RESULTS / "verify.json"
     atomic_write_text(out, json.dumps({"commit": state.commit, "tree_clean": not state.dirty,
-                                       "command": "pns reproduce verify " + " ".join(argv or []),
+                                       "command": "pns reproduce verify " + " ".join(_portable(argv or [])),
                                        "records": entries}, indent=1) + "\n")
     print(f"report: {out}")
     bad = [e for e in entries if e["verdict"] in ("differs", "other machine class: outside seed spread")]
