@@ -129,15 +129,15 @@ def test_metrics_are_sums_over_the_shards_not_means_of_means(ddp_run):
     model.load_state_dict(payload["model"])
     spec = DataSpec.from_dict(payload["data_spec"])
     shards = [build_loader(spec, "test", train=False, rank=r, world_size=2, progress=False) for r in (0, 1)]
-    together = evaluate(model, itertools.chain(*shards), (20, 1))
+    together = evaluate(model, itertools.chain(*shards), (4, 1))  # the run's K: its 4 modes and 1
     ddp_metrics = json.loads((ddp_run["out"] / "eval_test.json").read_text())["metrics"]
     assert set(together) == set(ddp_metrics)
     for key, value in together.items():
         assert ddp_metrics[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key
-    per_shard = [evaluate(model, loader, (20, 1)) for loader in shards]
+    per_shard = [evaluate(model, loader, (4, 1)) for loader in shards]
     assert per_shard[0]["num_agents"] != per_shard[1]["num_agents"]
-    mean_of_means = (per_shard[0]["minADE_20"] + per_shard[1]["minADE_20"]) / 2
-    assert ddp_metrics["minADE_20"] != pytest.approx(mean_of_means, rel=1e-9)
+    mean_of_means = (per_shard[0]["minADE_4"] + per_shard[1]["minADE_4"]) / 2
+    assert ddp_metrics["minADE_4"] != pytest.approx(mean_of_means, rel=1e-9)
 
 
 def test_reduce_with_an_empty_rank(ddp_run):

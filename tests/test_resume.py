@@ -114,7 +114,8 @@ def test_resumed_logs_and_metrics_equal_uninterrupted(runs):
 
     # The interrupted epoch's logged loss covers the steps before the kill too (sums in the checkpoint).
     assert [strip(r) for r in full] == [strip(r) for r in resumed]
-    assert "eval_minADE_20" in full[-1] and full[-1]["eval_minADE_20"] == full[-1]["eval_minADE_20"]  # not NaN
+    # a 4-mode model reports K = 4 (not a minADE_20 that would be a best of 4)
+    assert "eval_minADE_4" in full[-1] and full[-1]["eval_minADE_4"] == full[-1]["eval_minADE_4"]  # not NaN
 
 
 def test_resume_from_another_configuration_is_a_clear_error(runs, capsys):

@@ -301,7 +301,9 @@ def evaluate_baselines(spec: Any, split: str = "test", ks: Sequence[int] = (20, 
     eval_loader = build_loader(spec, split, train=False, progress=False)
     models = [stationary(), constant_velocity(), fit_multimodal_cv(fit_loader, max(ks), rule, progress=progress)]
     models[-1].name = BASELINE_NAMES[2]
-    metrics = {m.name: evaluate(m, eval_loader, ks, rule) for m in models}
+    # allow_fewer_modes: a one-mode baseline is scored at every K (its best of K is its one mode), as its
+    # tables say; the multi-modal CV is fitted with max(ks) modes.
+    metrics = {m.name: evaluate(m, eval_loader, ks, rule, allow_fewer_modes=True) for m in models}
     best: dict[str, dict[str, Any]] = {}
     for key in (f"{m}_{k}" for k in ks for m in ("minADE", "minFDE")):
         name = min(metrics, key=lambda n: metrics[n][key])  # ties: the simpler baseline (listed first)

@@ -58,6 +58,7 @@ def displacement_errors(
     Returns:
         dict of ``[N]`` tensors: ``ade``, ``fde``, ``miss_fde`` (min final error > threshold,
         Argoverse-style), ``miss_max`` (every mode's max-over-time error ≥ threshold, nuScenes devkit).
+        A NaN error counts as a miss in both.
     """
     bad = modes.dim() != 4 or target.dim() != 3
     if bad or modes.shape[0] != target.shape[0] or modes.shape[2:] != target.shape[1:]:
@@ -91,11 +92,13 @@ def displacement_errors(
         fde = fde_k.gather(1, scene_fde.argmin(1)[scene][:, None])[:, 0]
     else:
         raise InputError(f"unknown best-of-K rule {rule!r}; valid: {sorted(BEST_OF_K_RULES)}")
+    # Written as "not within the threshold" so that a NaN error is a miss, never a hit (``nan > t`` is False);
+    # for finite errors ``~(x <= t)`` is ``x > t`` exactly.
     return {
         "ade": ade,
         "fde": fde,
-        "miss_fde": (fde_k.amin(1) > miss_threshold).to(ade.dtype),
-        "miss_max": (max_k.amin(1) >= miss_threshold).to(ade.dtype),
+        "miss_fde": (~(fde_k.amin(1) <= miss_threshold)).to(ade.dtype),
+        "miss_max": (~(max_k.amin(1) < miss_threshold)).to(ade.dtype),
     }
 
 
