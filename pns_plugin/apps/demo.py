@@ -100,6 +100,32 @@ class DemoConfig:
         for name, value in BACKBONE_DEFAULTS[self.backbone].items():
             if getattr(self, name) is None:
                 setattr(self, name, value)
+        self._check()
+
+    def _check(self) -> None:
+        """Every numeric setting in range (a :class:`ConfigError` naming the field), before anything runs."""
+        import math
+        import numbers
+
+        from pns_plugin.core.errors import ConfigError
+
+        def integer(name: str, lo: int, optional: bool = False) -> None:
+            value = getattr(self, name)
+            if optional and value is None:
+                return
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < lo:
+                raise ConfigError(f"DemoConfig.{name} must be an integer >= {lo}, got {value!r}")
+
+        for name in ("epochs", "scenes", "batch_size", "hidden_dim", "threads"):
+            integer(name, 1)
+        integer("test_scenes", 1, optional=True)
+        integer("seed", 0)
+        for name, positive in (("lr", True), ("loss_weight", False)):
+            value = getattr(self, name)
+            ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+            if not ok or value < 0 or (positive and value == 0):
+                raise ConfigError(f"DemoConfig.{name} must be a finite number {'>' if positive else '>='} 0, "
+                                  f"got {value!r}")
 
     @classmethod
     def quick(cls, **overrides: Any) -> DemoConfig:
@@ -301,14 +327,24 @@ def compare_seeds(cfg: DemoConfig, seeds: Sequence[int], workers: int = 2) -> di
 
 
 def run_demo(cfg: DemoConfig) -> dict[str, Any]:
-    """Train both models, evaluate, write ``metrics.json``, checkpoints and figures; return the results."""
+    """Train both models, evaluate, write ``metrics.json``, checkpoints and figures; return the results.
+
+    ``cfg.out`` is locked for the whole demo (:mod:`pns_plugin.utils.run_lock`): a second demo on the same
+    folder is refused, naming this one."""
+    from pns_plugin.utils.run_lock import run_lock
+
+    out = Path(cfg.out)
+    with run_lock(out):
+        return _run_demo(cfg, out)
+
+
+def _run_demo(cfg: DemoConfig, out: Path) -> dict[str, Any]:
     from pns_plugin.data.registry import build_loader
     from pns_plugin.data.world.entries import world_split
     from pns_plugin.engine.checkpoint import load_checkpoint_file
     from pns_plugin.engine.models import build_model
     from pns_plugin.engine.runtime import resolve_device
 
-    out = Path(cfg.out)
     t_all = time.perf_counter()
     results = compare(cfg)
     models, histories = {}, {}
@@ -553,6 +589,16 @@ def _train_ablation_one(name: str, data, spec, train, out: str) -> dict[str, Any
 def run_ablation(cfg: DemoConfig, seeds: Sequence[int] = (0, 1, 2), workers: int = 2) -> dict[str, Any]:
     """Train every :data:`ABLATION_ROWS` configuration on the same world, budget and seeds; write
     ``<cfg.out>/ablation.json`` and return it: per row its per-seed test metrics (or why it did not run)."""
+    from pns_plugin.utils.run_lock import run_lock
+
+    bad = [s for s in seeds if isinstance(s, bool) or not isinstance(s, int) or s < 0]
+    if bad or not seeds:
+        raise InputError(f"pns demo --ablation: seeds must be integers >= 0, got {list(seeds)}")
+    with run_lock(cfg.out):
+        return _run_ablation(cfg, seeds, workers)
+
+
+def _run_ablation(cfg: DemoConfig, seeds: Sequence[int], workers: int) -> dict[str, Any]:
     from dataclasses import replace
 
     from pns_plugin.utils.atomic import atomic_write_bytes

@@ -99,7 +99,8 @@ def run_cli(args: argparse.Namespace) -> int:
 
     from pns_plugin.apps.plot_sample import load_model
     from pns_plugin.data.registry import build_loader
-    from pns_plugin.engine.evaluation import default_ks
+    from pns_plugin.engine.evaluation import check_ks, default_ks
+    from pns_plugin.engine.models import model_num_modes
     from pns_plugin.engine.runtime import resolve_device
     from pns_plugin.utils.atomic import atomic_write_text
 
@@ -112,7 +113,7 @@ def run_cli(args: argparse.Namespace) -> int:
         data = dataclasses.replace(data, data_root=args.data_root)
     device = resolve_device(args.device)
     model.to(device)
-    ks = tuple(args.k) if args.k else default_ks(spec)
+    ks = check_ks(tuple(args.k) if args.k else default_ks(spec), model_num_modes(spec), "--k")
     loader = build_loader(data, args.split, train=False)
     rows = run_interventions(model, loader, ks, device, progress=True)
     text = format_interventions(rows, ks)

@@ -79,16 +79,16 @@ def load_sample(spec, split: str, index: int):
 
 
 def load_model(checkpoint: str | os.PathLike):
-    """``(model, model_spec, data_spec)`` rebuilt from a ``pns train`` checkpoint (as ``pns eval`` does)."""
-    from pns_plugin.data.spec import DataSpec
+    """``(model, model_spec, data_spec)`` rebuilt from a ``pns train`` checkpoint (as ``pns eval`` does): its
+    specs are validated first (:func:`~pns_plugin.engine.spec_checks.checked_checkpoint_specs`: types,
+    ranges, the model's size), so a bad file is a :class:`CheckpointError` naming the field before any
+    model is built."""
     from pns_plugin.engine.checkpoint import CheckpointError, load_checkpoint_file
-    from pns_plugin.engine.models import ModelSpec, build_model
+    from pns_plugin.engine.models import build_model
+    from pns_plugin.engine.spec_checks import checked_checkpoint_specs
 
     payload = load_checkpoint_file(checkpoint)
-    if "model_spec" not in payload or "data_spec" not in payload:
-        raise CheckpointError(f"{checkpoint} has no model/data spec (not written by `pns train`)")
-    spec = ModelSpec.from_dict(payload["model_spec"])
-    data = DataSpec.from_dict(payload["data_spec"])
+    spec, data = checked_checkpoint_specs(checkpoint, payload)
     try:
         model = build_model(spec)
         model.load_state_dict(payload["model"])

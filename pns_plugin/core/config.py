@@ -3,12 +3,22 @@
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, Literal
 
 from pns_plugin.core.errors import ConfigError, InputTypeError
 
-__all__ = ["PnSConfig", "PAPER_VALUES", "PAPER_FLAT_VALUES", "FORMS"]
+__all__ = ["PnSConfig", "PAPER_VALUES", "PAPER_FLAT_VALUES", "FORMS", "MAX_TOP_K"]
+
+#: The most predecessors per step a configuration may select (the paper's Table 5 goes to K = 5); a larger
+#: K only pads the ``[successors, T_f, K]`` selection with missing predecessors.
+MAX_TOP_K = 1024
+
+
+def _finite(value: Any) -> bool:
+    """A real number (not a bool), neither NaN nor infinite."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 #: The named forms (:attr:`PnSConfig.form`): the paper's, read literally; the earlier reading of it
 #: (``paper_flat``: backbone encodings, ``X^K`` of all steps flattened into the decoder's initial state),
@@ -142,21 +152,28 @@ class PnSConfig:
     decoder_input: Literal["per_step", "initial_state"] = "initial_state"
 
     def __post_init__(self) -> None:
-        if not isinstance(self.top_k, int) or self.top_k < 1:
-            raise ConfigError(f"PnSConfig.top_k must be an integer >= 1, got {self.top_k!r}")
-        if self.loss_weight < 0:
-            raise ConfigError(f"PnSConfig.loss_weight (λ) must be >= 0, got {self.loss_weight!r}")
+        if isinstance(self.top_k, bool) or not isinstance(self.top_k, int) or not 1 <= self.top_k <= MAX_TOP_K:
+            raise ConfigError(f"PnSConfig.top_k must be an integer in [1, {MAX_TOP_K}], got {self.top_k!r}")
+        if not _finite(self.loss_weight) or self.loss_weight < 0:
+            raise ConfigError(f"PnSConfig.loss_weight (λ) must be a finite number >= 0, got {self.loss_weight!r}")
         if self.distance not in ("l2", "l1"):
             raise ConfigError(f"PnSConfig.distance must be 'l2' or 'l1', got {self.distance!r}")
         if not isinstance(self.num_heads, int) or self.num_heads < 1:
             raise ConfigError(f"PnSConfig.num_heads must be an integer >= 1, got {self.num_heads!r}")
-        if self.max_distance is not None and self.max_distance <= 0:
-            raise ConfigError(f"PnSConfig.max_distance must be > 0 or None, got {self.max_distance!r}")
+        if self.hidden_dim is not None and (isinstance(self.hidden_dim, bool) or not isinstance(self.hidden_dim, int)
+                                            or self.hidden_dim < 1):
+            raise ConfigError(f"PnSConfig.hidden_dim must be an integer >= 1 or None, got {self.hidden_dim!r}")
+        if self.max_distance is not None and not (_finite(self.max_distance) and self.max_distance > 0):
+            raise ConfigError(f"PnSConfig.max_distance must be a finite number > 0 or None, got {self.max_distance!r}")
+        if self.label_max_distance is not None and not (_finite(self.label_max_distance)
+                                                        and self.label_max_distance > 0):
+            raise ConfigError(f"PnSConfig.label_max_distance must be a finite number > 0 or None, got "
+                              f"{self.label_max_distance!r}")
         if self.field_of_view is not None and not 0 < self.field_of_view <= 2 * math.pi:
             raise ConfigError(
                 f"PnSConfig.field_of_view must be in (0, 2π] radians or None, got {self.field_of_view!r}"
             )
-        if not 0 <= self.dropout < 1:
+        if not _finite(self.dropout) or not 0 <= self.dropout < 1:
             raise ConfigError(f"PnSConfig.dropout must be in [0, 1), got {self.dropout!r}")
         if self.aggregation not in ("attention", "concat"):
             raise ConfigError(

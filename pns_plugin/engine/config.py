@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from pns_plugin.core.errors import ConfigError, InputTypeError
 
-__all__ = ["TrainConfig", "SCHEDULERS", "SCHEDULE_UNITS", "LAFORMER_MILESTONES_FRAC"]
+__all__ = ["TrainConfig", "SCHEDULERS", "SCHEDULE_UNITS", "LAFORMER_MILESTONES_FRAC", "RESUME_FREE_FIELDS",
+           "resume_differences"]
 
 #: ``TrainConfig.scheduler`` values.
 SCHEDULERS = ("cosine", "multistep", "none")
@@ -15,6 +18,39 @@ SCHEDULERS = ("cosine", "multistep", "none")
 SCHEDULE_UNITS = ("epoch", "step")
 #: LAformer's published milestones (epochs 16, 32, 48 of 50) as fractions of the run.
 LAFORMER_MILESTONES_FRAC = (0.32, 0.64, 0.96)
+#: The ``TrainConfig`` fields a resumed run may change: they change no number the run computes (progress
+#: bars, how often a mid-epoch checkpoint is written, how often the test split is scored on the side).
+#: Every other field (the schedule, its length, the optimiser, clipping, batch and step counts, the
+#: validation and selection rule, the seed, the device, the thread count and compilation, which change
+#: float rounding) must equal the checkpoint's: see :func:`resume_differences`.
+RESUME_FREE_FIELDS = ("progress", "checkpoint_every_steps", "eval_every")
+
+
+def _finite(value: Any) -> bool:
+    """A real number (not a bool), neither NaN nor infinite."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def resume_differences(stored: dict[str, Any], current: TrainConfig) -> list[str]:
+    """``"field: <checkpoint> (checkpoint) vs <this run> (this run)"`` for every field outside
+    :data:`RESUME_FREE_FIELDS` on which the checkpoint's stored ``train_config`` (a dict; a field it lacks
+    has its default) and ``current`` differ."""
+    defaults = TrainConfig().to_dict()
+    ours = current.to_dict()
+    out = []
+    for name in ours:
+        if name in RESUME_FREE_FIELDS:
+            continue
+        theirs = stored.get(name, defaults[name])
+        mine = ours[name]
+        if isinstance(theirs, (list, tuple)) and isinstance(mine, (list, tuple)):
+            same = list(theirs) == list(mine)
+        else:
+            same = theirs == mine and type(theirs) is type(mine) or (
+                _finite(theirs) and _finite(mine) and float(theirs) == float(mine))
+        if not same:
+            out.append(f"{name}: {theirs!r} (checkpoint) vs {mine!r} (this run)")
+    return out
 
 
 @dataclass
@@ -93,10 +129,10 @@ class TrainConfig:
 
         if int(self.epochs) < 1:
             raise bad("epochs", "an integer >= 1")
-        if not self.lr > 0:
-            raise bad("lr", "> 0")
-        if self.eta_min < 0:
-            raise bad("eta_min", ">= 0")
+        if not _finite(self.lr) or not self.lr > 0:
+            raise bad("lr", "a finite number > 0")
+        if not _finite(self.eta_min) or self.eta_min < 0:
+            raise bad("eta_min", "a finite number >= 0")
         if self.scheduler not in SCHEDULERS:
             raise bad("scheduler", f"one of {SCHEDULERS}")
         self.milestones = tuple(int(m) for m in self.milestones)
@@ -117,10 +153,12 @@ class TrainConfig:
             raise bad("warmup_frac", "in [0, 1)")
         if self.schedule_unit not in SCHEDULE_UNITS:
             raise bad("schedule_unit", f"one of {SCHEDULE_UNITS}")
-        if self.weight_decay < 0:
-            raise bad("weight_decay", ">= 0")
-        if self.clip is not None and not self.clip > 0:
-            raise bad("clip", "> 0 or None")
+        if not _finite(self.weight_decay) or self.weight_decay < 0:
+            raise bad("weight_decay", "a finite number >= 0")
+        if self.clip is not None and not (_finite(self.clip) and self.clip > 0):
+            raise bad("clip", "a finite number > 0 or None")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or self.seed < 0:
+            raise bad("seed", "an integer >= 0")
         if self.max_steps_per_epoch is not None and int(self.max_steps_per_epoch) < 1:
             raise bad("max_steps_per_epoch", "an integer >= 1 or None")
         if int(self.eval_every) < 0:

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import importlib
+import inspect
+import math
+import numbers
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -10,9 +13,10 @@ from torch import nn
 
 from pns_plugin.attach import attach
 from pns_plugin.core.config import PnSConfig
-from pns_plugin.core.errors import InputError
+from pns_plugin.core.errors import ConfigError, InputError
 
-__all__ = ["ModelSpec", "BACKBONES", "build_model", "register_backbone", "run_label"]
+__all__ = ["ModelSpec", "BACKBONES", "KWARG_RULES", "build_model", "register_backbone", "run_label",
+           "check_backbone_kwargs", "model_num_modes"]
 
 #: name → ``"module:Class"``; imported only when a model is built (the core never imports PyG).
 BACKBONES: dict[str, str] = {
@@ -57,6 +61,72 @@ class ModelSpec:
         return name + ("+PnS" if self.pns is not None else "")
 
 
+#: Range rules of backbone constructor arguments, by argument name, for every backbone (the bundled ones and
+#: those registered with :func:`register_backbone` that use the same names): ``("int", lo, hi)`` an integer
+#: in ``[lo, hi]``; ``("float", lo, hi, lo_open)`` a finite number in ``[lo, hi]`` (``(lo, hi]`` when
+#: ``lo_open``); ``("bool",)`` a bool. The upper bounds only keep nonsense (``hidden_dim`` 10**12) from
+#: reaching torch; the parameter ceiling (:mod:`pns_plugin.engine.spec_checks`) bounds the model as a whole.
+KWARG_RULES: dict[str, tuple] = {
+    "hidden_dim": ("int", 1, 65536),
+    "num_modes": ("int", 1, 10000),
+    "obs_len": ("int", 1, 10000),
+    "pred_len": ("int", 1, 10000),
+    "num_heads": ("int", 1, 4096),
+    "encoder_layers": ("int", 1, 1000),
+    "pass_time": ("int", 1, 1000),
+    "lane_top_k": ("int", 1, 4096),
+    "lane_heads": ("int", 1, 4096),
+    "map_layers": ("int", 1, 1000),
+    "lane_attr_dim": ("int", 0, 4096),
+    "noise_seed": ("int", 0, 2**63 - 1),
+    "neighbor_threshold": ("float", 0.0, math.inf, True),
+    "dropout": ("float", 0.0, 1.0, False),
+    "lane_loss_weight": ("float", 0.0, math.inf, False),
+    "published_attention": ("bool",),
+    "use_map": ("bool",),
+    "refinement": ("bool",),
+}
+
+
+def check_backbone_kwargs(backbone: str, kwargs: dict[str, Any]) -> None:
+    """Raise :class:`ConfigError` naming the argument when a value of ``kwargs`` breaks :data:`KWARG_RULES`
+    (a wrong type, a value out of range, NaN or infinity). Arguments without a rule are left to the
+    backbone's constructor."""
+    if not isinstance(kwargs, dict):
+        raise ConfigError(f"{backbone} arguments must be a dict of name -> value, got {type(kwargs).__name__}")
+    for name, value in kwargs.items():
+        rule = KWARG_RULES.get(name)
+        if rule is None:
+            continue
+        kind = rule[0]
+        if kind == "bool":
+            if not isinstance(value, bool):
+                raise ConfigError(f"{backbone} argument {name} must be true or false, got {value!r}")
+            continue
+        if kind == "int":
+            _, lo, hi = rule
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= value <= hi:
+                raise ConfigError(f"{backbone} argument {name} must be an integer in [{lo}, {hi}], got {value!r}")
+            continue
+        _, lo, hi, lo_open = rule
+        number = isinstance(value, numbers.Real) and not isinstance(value, bool)
+        if not number or not math.isfinite(value) or not (lo < value if lo_open else lo <= value) or value > hi:
+            where = f"({lo:g}, {hi:g}]" if lo_open else f"[{lo:g}, {hi:g}]"
+            raise ConfigError(f"{backbone} argument {name} must be a finite number in {where}, got {value!r}")
+
+
+def model_num_modes(spec: ModelSpec) -> int | None:
+    """The number of modes the model of ``spec`` predicts: its ``num_modes`` argument, else the backbone
+    constructor's default; ``None`` for a backbone without such an argument."""
+    if "num_modes" in spec.kwargs:
+        return int(spec.kwargs["num_modes"])
+    try:
+        default = inspect.signature(backbone_class(spec.backbone)).parameters["num_modes"].default
+    except (KeyError, TypeError, ValueError):
+        return None
+    return int(default) if isinstance(default, int) and not isinstance(default, bool) else None
+
+
 def backbone_class(name: str) -> type[nn.Module]:
     if name not in BACKBONES:
         raise InputError(f"unknown backbone {name!r}; available: {sorted(BACKBONES)}")
@@ -65,14 +135,19 @@ def backbone_class(name: str) -> type[nn.Module]:
 
 
 def build_model(spec: ModelSpec) -> nn.Module:
-    """Construct the backbone and, when ``spec.pns`` is set, attach PnS with that config."""
+    """Construct the backbone and, when ``spec.pns`` is set, attach PnS with that config.
+
+    The arguments are checked first (:func:`check_backbone_kwargs`, then ``PnSConfig``'s validation), so a
+    bad value is a :class:`ConfigError` naming it, not an error from deep inside torch."""
     cls = backbone_class(spec.backbone)
+    check_backbone_kwargs(spec.backbone, spec.kwargs)
+    pns = PnSConfig.from_dict(spec.pns) if spec.pns is not None else None
     try:
         model = cls(**spec.kwargs)
     except TypeError as exc:
         raise InputError(f"cannot build {spec.backbone} with {spec.kwargs}: {exc}") from exc
-    if spec.pns is not None:
-        attach(model, PnSConfig.from_dict(spec.pns))
+    if pns is not None:
+        attach(model, pns)
     return model
 
 
