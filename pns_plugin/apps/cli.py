@@ -111,7 +111,10 @@ def _add_train_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
     g.add_argument("--compile", action="store_true", help="torch.compile the training step's forward and loss")
     g.add_argument("--out", default="runs/latest", help="run folder: metrics.csv/json, last.pt, eval.json")
-    g.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
+    g.add_argument("--resume", action="store_true",
+                   help="continue from <out>/last.pt, which must exist and come from the same settings")
+    g.add_argument("--resume-if-present", action="store_true",
+                   help="continue from <out>/last.pt when it exists, else train from scratch")
     g.add_argument("--no-progress", dest="progress", action="store_false")
 
 
@@ -131,7 +134,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--k", type=int, nargs="+", default=None, help="K values (default: 20 1 or 5 10 1)")
     p.add_argument("--rule", default="per_agent", choices=["per_agent", "per_agent_fde", "per_scene"])
     p.add_argument("--device", default="auto")
-    p.add_argument("--out", default=None, help="JSON file (default: eval_<split>.json beside the checkpoint)")
+    p.add_argument("--nonfinite-as-miss", action="store_true",
+                   help="score targets with NaN/inf predictions as misses (left out of minADE/minFDE, counted in "
+                        "MR and in num_nonfinite) instead of refusing to score the checkpoint")
+    p.add_argument("--out", default=None,
+                   help="JSON file (default: eval_<split>_<checkpoint name>.json beside the checkpoint; never a "
+                        "training run's own eval_<split>.json)")
 
     p = sub.add_parser("interventions", help="does a trained model's decoder read X^K? (shuffle / mean / oracle)")
     from pns_plugin.apps.interventions import add_arguments as _intervention_args
@@ -221,11 +229,13 @@ def _command_entry_points() -> dict:
 # ---------------------------------------------------------------------------- train
 def _specs(args: argparse.Namespace):
     from pns_plugin.core.config import PnSConfig
+    from pns_plugin.core.errors import ConfigError
     from pns_plugin.data.registry import backbone_horizon
     from pns_plugin.data.spec import DataSpec
     from pns_plugin.engine.config import TrainConfig
     from pns_plugin.engine.models import ModelSpec
 
+    _check_data_flags(args)
     preset = TrainConfig.preset(args.backbone)
     world = {"num_scenes": args.world_scenes} if args.world_scenes is not None else {}
     batch_size = args.batch_size if args.batch_size is not None else preset.batch_size
@@ -239,24 +249,24 @@ def _specs(args: argparse.Namespace):
     obs_len, pred_len = backbone_horizon(data)
     if args.backbone == "gatraj":
         if data.kind != "scene":
-            raise SystemExit(f"pns: GATraj runs on pedestrian scene data (eth_ucy, world), not {args.dataset}")
-        kwargs: dict[str, Any] = dict(hidden_dim=args.hidden_dim, num_modes=args.num_modes or 20,
+            raise ConfigError(f"GATraj runs on pedestrian scene data (eth_ucy, world), not {args.dataset}")
+        modes = 20 if args.num_modes is None else args.num_modes  # `is None`: --num-modes 0 is an error, not 20
+        kwargs: dict[str, Any] = dict(hidden_dim=args.hidden_dim, num_modes=modes,
                                       obs_len=obs_len, pred_len=pred_len, published_attention=args.published_attention)
         if args.loss_reduction is not None:
             kwargs["loss_reduction"] = args.loss_reduction
     else:
         if data.kind != "vehicle":
-            raise SystemExit(
-                f"pns: LAformer runs on target-centric data (argoverse1, argoverse2, nuscenes, world_targets), "
+            raise ConfigError(
+                f"LAformer runs on target-centric data (argoverse1, argoverse2, nuscenes, world_targets), "
                 f"not {args.dataset}"
             )
         if args.loss_reduction is not None:
-            raise SystemExit("pns: --loss-reduction is a GATraj option (LAformer's loss has one reduction)")
-        kwargs = dict(hidden_dim=args.hidden_dim, num_modes=args.num_modes or 5, obs_len=obs_len, pred_len=pred_len,
+            raise ConfigError("--loss-reduction is a GATraj option (LAformer's loss has one reduction)")
+        modes = 5 if args.num_modes is None else args.num_modes
+        kwargs = dict(hidden_dim=args.hidden_dim, num_modes=modes, obs_len=obs_len, pred_len=pred_len,
                       use_map=args.use_map, refinement=args.refinement)
         if args.use_map and data.map is None:
-            from pns_plugin.core.errors import ConfigError
-
             hint = " (Argoverse 1 has no HD map here: --map osm_navmap gives its road centre lines)" \
                 if data.dataset == "argoverse1" else ""
             raise ConfigError(f"--use-map needs a map, but dataset {data.dataset} has map=None{hint}")
@@ -264,7 +274,7 @@ def _specs(args: argparse.Namespace):
             kwargs["lane_top_k"] = args.lane_top_k
     pns = None
     if args.pns:
-        fov = math.radians(args.fov_deg) if args.fov_deg else None
+        fov = math.radians(args.fov_deg) if args.fov_deg is not None else None
         pns = PnSConfig.from_form(args.pns_form, top_k=args.top_k, loss_weight=args.loss_weight, distance=args.distance,
                                   max_distance=args.max_distance, field_of_view=fov).to_dict()
     model = ModelSpec(args.backbone, kwargs, pns)
@@ -288,6 +298,16 @@ def _specs(args: argparse.Namespace):
     return data, model, train
 
 
+def _check_data_flags(args: argparse.Namespace) -> None:
+    """One-line errors for data flags that the data layer would pass on to torch or numpy unchecked."""
+    from pns_plugin.core.errors import ConfigError
+
+    for flag, lo in (("num_workers", 0), ("min_agents", 1), ("limit", 1), ("seed", 0)):
+        value = getattr(args, flag, None)
+        if value is not None and value < lo:
+            raise ConfigError(f"--{flag.replace('_', '-')} must be >= {lo}, got {value}")
+
+
 def _data_label(data) -> str:
     """``eth_ucy/zara2`` for pedestrian scenes (the held-out subset), the dataset name otherwise."""
     return f"{data.dataset}/{data.subset}" if data.dataset == "eth_ucy" else data.dataset
@@ -298,7 +318,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     from pns_plugin.engine.models import run_label
     from pns_plugin.engine.run import run_training
 
-    result = run_training(data, model_spec, train_cfg, args.out, resume=args.resume)
+    if args.resume and args.resume_if_present:
+        from pns_plugin.core.errors import ConfigError
+
+        raise ConfigError("give --resume (last.pt must exist) or --resume-if-present (start from scratch without "
+                          "it), not both")
+    result = run_training(data, model_spec, train_cfg, args.out, resume=args.resume,
+                          resume_if_present=args.resume_if_present)
     from pns_plugin.engine.evaluation import format_metrics
 
     if result.get("rank", 0) != 0:
@@ -330,22 +356,51 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def eval_output_path(checkpoint: str | Path, split: str) -> Path:
+    """Where ``pns eval`` writes by default: ``eval_<split>_<checkpoint stem>.json`` beside the checkpoint
+    (``run/last.pt`` -> ``run/eval_test_last.json``), never the training's own ``eval_<split>.json``."""
+    checkpoint = Path(checkpoint)
+    return checkpoint.with_name(f"eval_{split}_{checkpoint.stem}.json")
+
+
+def _refuse_overwriting_a_run_file(out: Path) -> None:
+    """A one-line error when ``out`` is a file ``pns eval`` must not replace: a training run's card (its
+    ``protocol_card`` has the run's schedule, epochs and world size and no ``checkpoint``) or a checkpoint."""
+    from pns_plugin.core.errors import InputError
+
+    if not out.is_file():
+        return
+    with open(out, "rb") as fh:
+        head = fh.read(8)
+    if head == b"PNSCKPT1":
+        raise InputError(f"--out {out} is a checkpoint; pns eval writes a JSON file: choose another --out")
+    try:
+        card = json.loads(out.read_text()).get("protocol_card")
+    except (ValueError, UnicodeDecodeError, AttributeError):
+        return
+    if isinstance(card, dict) and "checkpoint" not in card and ("schedule" in card or "world_size" in card):
+        raise InputError(f"--out {out} is the card of a training run (written by pns train: its schedule, epochs, "
+                         "world size and selection); pns eval never replaces it: choose another --out")
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from pns_plugin.data.registry import build_loader
-    from pns_plugin.data.spec import DataSpec
     from pns_plugin.engine.checkpoint import load_checkpoint_file
-    from pns_plugin.engine.evaluation import evaluate, format_metrics, protocol_card
-    from pns_plugin.engine.models import ModelSpec, build_model, run_label
+    from pns_plugin.engine.evaluation import check_ks, evaluate, format_metrics, protocol_card
+    from pns_plugin.engine.models import build_model, model_num_modes, run_label
     from pns_plugin.engine.runtime import resolve_device
+    from pns_plugin.engine.spec_checks import checked_checkpoint_specs
     from pns_plugin.utils.atomic import atomic_write_bytes
 
+    out = Path(args.out) if args.out else eval_output_path(args.checkpoint, args.split)
+    _refuse_overwriting_a_run_file(out)
     payload = load_checkpoint_file(args.checkpoint)
-    if "model_spec" not in payload or "data_spec" not in payload:
-        raise SystemExit(f"pns eval: {args.checkpoint} has no model/data spec (not written by `pns train`)")
-    spec = ModelSpec.from_dict(payload["model_spec"])
-    data = DataSpec.from_dict(payload["data_spec"])
+    spec, data = checked_checkpoint_specs(args.checkpoint, payload)  # before a model or a world is built
     if args.data_root:
         data = dataclasses.replace(data, data_root=args.data_root)
+    from pns_plugin.engine.evaluation import default_ks
+
+    ks = check_ks(tuple(args.k) if args.k else default_ks(spec), model_num_modes(spec), "--k")
     from pns_plugin.engine.checkpoint import CheckpointError
 
     try:
@@ -355,26 +410,28 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise CheckpointError(f"{args.checkpoint}: cannot rebuild its model {spec.label}: {exc}") from exc
     device = resolve_device(args.device)
     model.to(device)
-    from pns_plugin.engine.evaluation import default_ks
-
-    ks = tuple(args.k) if args.k else default_ks(spec)
     loader = build_loader(data, args.split, train=False)
     from pns_plugin.data.vehicle.moving import MOVING_THRESHOLD, moving_rule
     from pns_plugin.engine.environment import run_environment
     from pns_plugin.engine.evaluation import split_strata
 
     moving_at = MOVING_THRESHOLD if data.kind == "vehicle" else None
-    metrics = evaluate(model, loader, ks, args.rule, device, progress=True, moving_threshold=moving_at)
+    metrics = evaluate(model, loader, ks, args.rule, device, progress=True, moving_threshold=moving_at,
+                       nonfinite_as_miss=args.nonfinite_as_miss)
     card = protocol_card(data, loader, args.split, args.rule, ks)
     card.update(model=run_label(spec, data), checkpoint=str(args.checkpoint), epoch=payload.get("epoch"),
                 device=str(device), environment=run_environment(device),
                 trained_with=payload.get("environment"))
+    if args.nonfinite_as_miss:
+        card["nonfinite_predictions"] = {
+            "targets": metrics["num_nonfinite"],
+            "rule": "--nonfinite-as-miss: a target with a NaN/inf in its predicted modes or mode logits is a miss at "
+                    "every K (MR, MRmax) and is left out of minADE/minFDE (means over the finite targets)"}
     from pns_plugin.engine.run import pns_card
 
     card.update(pns_card(model))
     if moving_at is not None:
         card.update(moving_targets=moving_rule(moving_at), num_moving=metrics.get("num_moving"))
-    out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_{args.split}.json")
     atomic_write_bytes(out, json.dumps({"metrics": metrics, "protocol_card": card}, indent=2, default=str).encode())
     print(f"{run_label(spec, data)}  {_data_label(data)} {args.split}  ({card.get('best_of_k_rule')})")
     every, moving = split_strata(metrics)
@@ -382,6 +439,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if moving:
         print(f"moving targets ({card['moving_targets']}; n = {moving.get('num_agents')}): "
               + format_metrics({k: v for k, v in moving.items() if k != "num_agents"}))
+    if args.nonfinite_as_miss:
+        print(f"non-finite predictions: {metrics['num_nonfinite']} of {int(metrics['num_agents'])} targets, counted "
+              "as misses and left out of minADE/minFDE (--nonfinite-as-miss)")
     print(f"saved: {out}")
     return 0
 
@@ -437,6 +497,7 @@ def cmd_plot_sample(args: argparse.Namespace) -> int:
 
     if args.dataset is None and args.checkpoint is None:
         raise InputError("plot-sample needs --dataset or --checkpoint")
+    _check_data_flags(args)
     fields: dict[str, Any] = {}
     if args.dataset is not None:  # else the checkpoint's DataSpec, whole
         if args.map is not None:
@@ -461,6 +522,7 @@ def cmd_baselines(args: argparse.Namespace) -> int:
     from pns_plugin.engine.evaluation import format_metrics
     from pns_plugin.utils.atomic import atomic_write_bytes
 
+    _check_data_flags(args)
     if args.k is not None and min(args.k) < 1:
         raise ConfigError(f"--k: every K must be >= 1, got {args.k}")
     if args.batch_size is not None and args.batch_size < 1:

@@ -14,11 +14,22 @@ __all__ = ["run_training", "describe_schedule"]
 
 
 def run_training(data, model_spec, train_cfg, out: str | Path, resume: bool = False, eval_split: str = "test",
-                 rule: str = "per_agent", ks: tuple[int, ...] | None = None) -> dict[str, Any]:
+                 rule: str = "per_agent", ks: tuple[int, ...] | None = None,
+                 resume_if_present: bool = False) -> dict[str, Any]:
     """Train and evaluate one configuration; returns ``{"history", "eval", "card", "checkpoint"}``.
 
+    ``resume``: continue from ``<out>/last.pt``, which must exist and come from the same configuration
+    (:meth:`~pns_plugin.engine.trainer.Trainer.resume`); ``resume_if_present``: continue from it when it
+    exists, else train from scratch.
+
+    The run folder is locked for the whole run (:mod:`pns_plugin.utils.run_lock`): a second run on the
+    same ``out`` while this one is alive is refused with :class:`~pns_plugin.utils.run_lock.RunLockedError`
+    naming this one. Before anything is trained, the specs are checked: the model's size
+    (:func:`~pns_plugin.engine.spec_checks.check_model_size`), the generated world's memory, and ``ks``
+    against the model's modes (:func:`~pns_plugin.engine.evaluation.check_ks`).
+
     Under ``torchrun`` this initialises the process group (unless the caller already did) and
-    destroys it at the end; rank 0 alone writes the run folder."""
+    destroys it at the end; rank 0 alone locks and writes the run folder."""
     import torch.distributed as torch_dist
 
     from pns_plugin.engine.distributed import init_distributed
@@ -27,13 +38,19 @@ def run_training(data, model_spec, train_cfg, out: str | Path, resume: bool = Fa
     device = resolve_device(train_cfg.device)
     owns_group = not (torch_dist.is_available() and torch_dist.is_initialized())
     rank, world = init_distributed(device)
+    lock = None
     try:
+        lock = _lock_run_folder(out, rank, world)
         result = _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, rule, ks, device, rank,
-                                     world)
+                                     world, resume_if_present)
     except BaseException:
+        if lock is not None:
+            lock.release()
         if owns_group and torch_dist.is_available() and torch_dist.is_initialized():
             torch_dist.destroy_process_group()  # no barrier: the other ranks may never get there
         raise
+    if lock is not None:
+        lock.release()
     if owns_group:
         from pns_plugin.engine.distributed import cleanup_distributed
 
@@ -41,19 +58,44 @@ def run_training(data, model_spec, train_cfg, out: str | Path, resume: bool = Fa
     return result
 
 
-def _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, rule, ks, device, rank, world):
+def _lock_run_folder(out, rank: int, world: int):
+    """Rank 0 locks ``out``; under DDP its answer is broadcast, so every rank fails alike when it is taken."""
+    from pns_plugin.utils.run_lock import RunLockedError, acquire_run_lock
+
+    lock, error = None, None
+    if rank == 0:
+        try:
+            lock = acquire_run_lock(out)
+        except RunLockedError as exc:
+            error = str(exc)
+    if world > 1:
+        from pns_plugin.engine.distributed import dist_module
+
+        box = [error]
+        dist_module().broadcast_object_list(box, src=0)
+        error = box[0]
+    if error is not None:
+        raise RunLockedError(error)
+    return lock
+
+
+def _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, rule, ks, device, rank, world,
+                        resume_if_present=False):
     from pns_plugin.data.registry import build_loader
     from pns_plugin.data.transforms import train_transform
-    from pns_plugin.engine.evaluation import default_ks, evaluate, protocol_card
-    from pns_plugin.engine.models import build_model, run_label
+    from pns_plugin.engine.evaluation import check_ks, default_ks, evaluate, protocol_card
+    from pns_plugin.engine.models import build_model, model_num_modes, run_label
     from pns_plugin.engine.runtime import seed_everything
+    from pns_plugin.engine.spec_checks import check_model_size, check_world_size
     from pns_plugin.engine.trainer import Trainer
 
+    check_world_size(data)
+    check_model_size(model_spec)  # on the meta device, before seeding: no allocation, no random number
+    ks = check_ks(ks or default_ks(model_spec), model_num_modes(model_spec), "ks")
     seed_everything(train_cfg.seed)
     model = build_model(model_spec)
     train_loader = build_loader(data, "train", train=True, rank=rank, world_size=world,
                                 progress=train_cfg.progress and rank == 0)
-    ks = ks or default_ks(model_spec)
     moving = MOVING_THRESHOLD if data.kind == "vehicle" else None
     validating = bool(train_cfg.val_every)
     eval_fn = val_fn = None
@@ -76,7 +118,7 @@ def _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, ru
 
     trainer = Trainer(model, train_cfg, out, transform=train_transform(data), eval_fn=eval_fn, val_fn=val_fn,
                       extra_state={"model_spec": model_spec.to_dict(), "data_spec": data.to_dict()})
-    history = trainer.fit(train_loader, resume=resume)
+    history = trainer.fit(train_loader, resume=resume, resume_if_present=resume_if_present)
     selection = None
     if validating:
         selection = _load_selected(trainer, Path(out))
@@ -127,6 +169,8 @@ def _load_selected(trainer, out: Path) -> dict[str, Any]:
     from pns_plugin.engine.checkpoint import load_checkpoint_file
 
     payload = load_checkpoint_file(out / "best.pt", map_location="cpu")
+    if not isinstance(payload.get("model"), dict):
+        raise StateError(f"{out / 'best.pt'} holds no model weights")
     if payload.get("epoch") != sel.best_epoch:
         raise StateError(f"{out / 'best.pt'} holds epoch {payload.get('epoch')}, the selection says {sel.best_epoch}")
     trainer.model.load_state_dict(payload["model"])

@@ -181,6 +181,15 @@ class Trainer:
             diffs = _differences(theirs, ours)
             if diffs:
                 problems.append("data: " + "; ".join(diffs))
+        stored = payload.get("train_config")
+        if stored is not None:
+            from pns_plugin.engine.config import resume_differences
+
+            diffs = resume_differences(stored, self.config) if isinstance(stored, dict) else [
+                f"train_config is a {type(stored).__name__}, not a dict"]
+            if diffs:
+                problems.append("optimisation settings (resuming would run the checkpoint's schedule under this run's "
+                                "card): " + "; ".join(diffs))
         ckpt_world = int(payload.get("world_size", 1))
         if payload.get("step_in_epoch", 0) and ckpt_world != self.world_size:
             problems.append(f"it was written mid-epoch by {ckpt_world} process(es), this run has {self.world_size} "
@@ -190,6 +199,10 @@ class Trainer:
 
     def resume(self, path: str | os.PathLike | None = None) -> bool:
         """Restore from ``path`` (default ``out_dir/last.pt``); False when there is nothing to resume.
+
+        The checkpoint must come from this configuration (:meth:`check_compatible`: model and data specs,
+        and every ``TrainConfig`` field that changes numbers, :func:`~pns_plugin.engine.config.
+        resume_differences`) and hold a complete training state; otherwise :class:`CheckpointError`.
 
         Under ``torch.distributed`` rank 0 reads and verifies the file and broadcasts it, so the other
         ranks (other machines included) need no access to it and every rank restores the same state.
@@ -201,6 +214,7 @@ class Trainer:
             if path is not None and path.exists():
                 try:
                     payload = load_checkpoint_file(path, map_location="cpu")
+                    _check_resume_payload(path, payload)
                     self.check_compatible(path, payload)
                 except CheckpointError as exc:
                     payload, error = None, str(exc)
@@ -253,7 +267,10 @@ class Trainer:
         out = self.step_net(batch)
         loss = out["loss"]
         if not torch.isfinite(loss):
-            raise NumericalError(f"non-finite training loss {float(loss)} at epoch {self.epoch} step {self.step}")
+            raise NumericalError(
+                f"non-finite training loss {float(loss.detach())} in epoch {self.epoch + 1} of {self.config.epochs}, "
+                f"batch {self.step_in_epoch + 1} of the epoch (global step {self.step + 1}){_first_sample(batch)}: "
+                "nothing of this step was applied; lower the learning rate, set a gradient clip, or check the data")
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.step_net is not self.net:
@@ -265,12 +282,20 @@ class Trainer:
         row["agents"] = int(out["target"].shape[0])
         return row
 
-    def fit(self, train_loader: Iterable, resume: bool = False) -> list[dict[str, Any]]:
-        """Train for ``config.epochs`` epochs (continuing from ``last.pt`` when ``resume``)."""
+    def fit(self, train_loader: Iterable, resume: bool = False,
+            resume_if_present: bool = False) -> list[dict[str, Any]]:
+        """Train for ``config.epochs`` epochs.
+
+        ``resume``: continue from ``out_dir/last.pt``, which must exist (:class:`CheckpointError` naming it
+        otherwise). ``resume_if_present``: continue from it when it exists, else start from scratch.
+        """
         from tqdm.auto import tqdm
 
-        if resume:
-            self.resume()
+        if resume or resume_if_present:
+            if not self.resume() and not resume_if_present:
+                where = self.out_path / "last.pt" if self.out_path is not None else "last.pt (no out_dir)"
+                raise CheckpointError(f"nothing to resume: {where} does not exist (--resume-if-present starts from "
+                                      "scratch when it is missing)")
         cfg = self.config
         per_step = isinstance(self.scheduler, RunSchedule) and self.scheduler.unit == "step"
         if isinstance(self.scheduler, RunSchedule):
@@ -394,6 +419,43 @@ def _unalias_grads(parameters: Iterable[nn.Parameter]) -> None:
                 p.grad = p.grad.clone()
             else:
                 seen.add(ptr)
+
+
+def _first_sample(batch: Any) -> str:
+    """``", first sample 'xyz'"`` of a batch that carries sample or scene ids, else ``""``."""
+    for name in ("sample_ids", "scene_ids"):
+        ids = getattr(batch, name, None)
+        if ids:
+            return f", first sample {ids[0]!r}"
+    return ""
+
+
+#: The entries of a checkpoint that :meth:`Trainer.resume` reads, with their types.
+_RESUME_ENTRIES: dict[str, tuple[type, ...]] = {
+    "model": (dict,), "optimizer": (dict,), "scheduler": (dict,), "epoch": (int,), "step": (int,),
+}
+
+
+def _check_resume_payload(path: Any, payload: dict[str, Any]) -> None:
+    """:class:`CheckpointError` naming the entry when ``payload`` lacks part of a training state (or holds
+    it in the wrong type, or a negative epoch/step), before anything of it is loaded."""
+    for name, kinds in _RESUME_ENTRIES.items():
+        if name not in payload:
+            raise CheckpointError(f"{path}: {name} is missing: the checkpoint holds no complete training state to "
+                                  "resume from")
+        value = payload[name]
+        if not isinstance(value, kinds) or isinstance(value, bool):
+            raise CheckpointError(f"{path}: {name} must be a {kinds[0].__name__}, got a {type(value).__name__}")
+        if isinstance(value, int) and value < 0:
+            raise CheckpointError(f"{path}: {name} must be >= 0, got {value}")
+    for name in ("model_spec", "data_spec", "train_config"):
+        if name in payload and not isinstance(payload[name], dict):
+            raise CheckpointError(f"{path}: {name} must be a dict, got a {type(payload[name]).__name__}")
+    if not all(isinstance(v, torch.Tensor) for v in payload["model"].values()):
+        raise CheckpointError(f"{path}: model must be a state dict (parameter name -> tensor)")
+    sie = payload.get("step_in_epoch", 0)
+    if isinstance(sie, bool) or not isinstance(sie, int) or sie < 0:
+        raise CheckpointError(f"{path}: step_in_epoch must be an integer >= 0, got {sie!r}")
 
 
 def _data_spec_defaults() -> dict[str, Any]:
