@@ -356,7 +356,7 @@ def test_pns_eval_reproduces_the_index_of_a_shipped_checkpoint(tmp_path):
     index = json.loads(update_index(entry, shipped.parent).read_text())
     assert [e["name"] for e in index] == ["hotel_tiny"] and set(index[0]) == {"name", "command", "commit", "dataset",
                                                                                "split", "metrics"}
-    assert index[0]["dataset"] == "eth_ucy/hotel" and index[0]["metrics"]["minADE_20"] > 0
+    assert index[0]["dataset"] == "eth_ucy/hotel" and index[0]["metrics"]["minADE_3"] > 0  # K = its 3 modes
     assert DATA_ROOT not in index[0]["command"] and str(tmp_path) not in index[0]["command"]
     # the command had no --threads: the index adds the count the run trained with (conftest: one)
     assert index[0]["command"].endswith(f"--no-progress --threads {torch.get_num_threads()} --out runs/hotel_tiny")
