@@ -245,3 +245,35 @@ def test_fingerprint_sees_numbers_not_text(tmp_path):
     assert digest["numbers"]["laformer"] != digest["base"]["laformer"]
     assert "history" in {k for k in got["base"]["laformer"]["parts"]
                          if got["base"]["laformer"]["parts"][k] != got["numbers"]["laformer"]["parts"][k]}
+
+
+def test_run_training_pins_threads_before_it_builds_the_model_and_the_data(tmp_path, monkeypatch):
+    """Building the model and the data is not bit-identical between thread counts (verify found a record that
+    reran bit-identical only with one thread from the start), so run_training pins train_cfg.threads first."""
+    import torch
+
+    from pns_plugin.data import registry
+    from pns_plugin.engine import models
+    from pns_plugin.engine.run import run_training
+
+    seen = {}
+    build_model, build_loader = models.build_model, registry.build_loader
+
+    def spy_model(spec):
+        seen.setdefault("model", torch.get_num_threads())
+        return build_model(spec)
+
+    def spy_loader(*args, **kwargs):
+        seen.setdefault("data", torch.get_num_threads())
+        return build_loader(*args, **kwargs)
+
+    monkeypatch.setattr(models, "build_model", spy_model)
+    monkeypatch.setattr(registry, "build_loader", spy_loader)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        data, spec, cfg = _tiny_world()
+        run_training(data, spec, cfg, tmp_path / "run", ks=(3, 1))
+    finally:
+        torch.set_num_threads(before)
+    assert seen == {"model": 1, "data": 1}

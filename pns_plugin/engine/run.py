@@ -28,9 +28,17 @@ def run_training(data, model_spec, train_cfg, out: str | Path, resume: bool = Fa
     (:func:`~pns_plugin.engine.spec_checks.check_model_size`), the generated world's memory, and ``ks``
     against the model's modes (:func:`~pns_plugin.engine.evaluation.check_ks`).
 
+    ``train_cfg.threads`` is pinned first, before the model and the data are built: building them is not
+    bit-identical between thread counts, so a run's numbers would otherwise depend on how many threads the
+    process started with (``pns train --threads 1`` on a 2-core machine built them with 2).
+
     Under ``torchrun`` this initialises the process group (unless the caller already did) and
     destroys it at the end; rank 0 alone locks and writes the run folder."""
+    import torch
     import torch.distributed as torch_dist
+
+    if train_cfg.threads:
+        torch.set_num_threads(train_cfg.threads)
 
     from pns_plugin.engine.distributed import init_distributed
     from pns_plugin.engine.runtime import resolve_device
