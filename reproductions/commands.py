@@ -158,6 +158,8 @@ def train_command(data, spec, cfg, out: str | None = None) -> list[str]:
             argv += ["--max-distance", _fmt(float(p["max_distance"]))]
         if p.get("field_of_view") is not None:
             argv += ["--fov-deg", _fmt(round(math.degrees(p["field_of_view"]), 9))]
+        if p.get("label_trace", "vertices") != "vertices":  # the polyline extension (absent from older specs)
+            argv += ["--label-trace", p["label_trace"]]
     argv += ["--epochs", str(cfg.epochs), "--lr", _fmt(cfg.lr), "--eta-min", _fmt(cfg.eta_min),
              "--scheduler", cfg.scheduler, "--weight-decay", _fmt(cfg.weight_decay), "--seed", str(cfg.seed),
              "--device", cfg.device]

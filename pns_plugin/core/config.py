@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 from pns_plugin.core.errors import ConfigError, InputTypeError
 
-__all__ = ["PnSConfig", "PAPER_VALUES", "PAPER_FLAT_VALUES", "FORMS"]
+__all__ = ["PnSConfig", "PAPER_VALUES", "PAPER_FLAT_VALUES", "FORMS", "OMITTED_AT_DEFAULT"]
 
 #: The named forms (:attr:`PnSConfig.form`): the paper's, read literally; the earlier reading of it
 #: (``paper_flat``: backbone encodings, ``X^K`` of all steps flattened into the decoder's initial state),
@@ -24,6 +24,7 @@ PAPER_VALUES: dict[str, Any] = {
     "extra_injection": False,
     "num_heads": 1,
     "label_max_distance": None,
+    "label_trace": "vertices",
     "encoder": "own",
     "decoder_input": "per_step",
 }
@@ -32,6 +33,10 @@ PAPER_VALUES: dict[str, Any] = {
 #: encodings as ``h^i``/``h^p`` and the ``T_f`` steps' ``X^K_t`` flattened into one linear map to the
 #: decoder's initial state.
 PAPER_FLAT_VALUES: dict[str, Any] = {**PAPER_VALUES, "encoder": "backbone", "decoder_input": "initial_state"}
+
+
+#: Fields added after run records were made, left out of :meth:`PnSConfig.to_dict` at their default value.
+OMITTED_AT_DEFAULT: dict[str, Any] = {"label_trace": "vertices"}
 
 
 @dataclass(frozen=True)
@@ -85,6 +90,9 @@ class PnSConfig:
     - ``num_heads > 1`` — multi-head attention in Eq. 1 (and in the attention aggregation).
     - ``label_max_distance`` — a step whose nearest candidate trace is farther than this has no
       predecessor (the paper always takes the arg-min).
+    - ``label_trace="polyline"`` — Eq. 8 measures the distance to the *segments* of each candidate's
+      observed trace instead of its vertices (:func:`~pns_plugin.core.labels.polyline_distances`): at
+      2 Hz a moving car's trace vertices are metres apart, so the vertex form is coarse.
 
     ``encoder`` and ``decoder_input`` are readings of the paper, not extensions: the paper form takes
     ``("own", "per_step")``, ``paper_flat`` and the extended form ``("backbone", "initial_state")``.
@@ -103,6 +111,7 @@ class PnSConfig:
             of the successor's heading (the paper uses ``[-90°, 90°]``, i.e. ``math.pi``). ``None``
             disables it.
         label_max_distance: extension, see above. ``None`` is the paper's rule.
+        label_trace: ``"vertices"`` (the paper's rule) or ``"polyline"`` (extension, see above).
         step_embedding: extension, see above (needs ``aggregation="attention"``: in the concatenation
             every token already has its own step position).
         zero_init_fusion: start the fusion so that the decoder input equals ``h^i`` (residual: the
@@ -130,6 +139,7 @@ class PnSConfig:
     max_distance: float | None = None
     field_of_view: float | None = None
     label_max_distance: float | None = None
+    label_trace: Literal["vertices", "polyline"] = "vertices"
     step_embedding: bool = True
     zero_init_fusion: bool = False
     add_loss_to_output: bool = True
@@ -156,6 +166,9 @@ class PnSConfig:
             raise ConfigError(
                 f"PnSConfig.field_of_view must be in (0, 2π] radians or None, got {self.field_of_view!r}"
             )
+        if self.label_trace not in ("vertices", "polyline"):
+            raise ConfigError(
+                f"PnSConfig.label_trace must be 'vertices' (paper) or 'polyline', got {self.label_trace!r}")
         if not 0 <= self.dropout < 1:
             raise ConfigError(f"PnSConfig.dropout must be in [0, 1), got {self.dropout!r}")
         if self.aggregation not in ("attention", "concat"):
@@ -229,6 +242,8 @@ class PnSConfig:
             on.append("multi_head_attention")
         if self.label_max_distance is not None:
             on.append("label_max_distance")
+        if self.label_trace == "polyline":
+            on.append("polyline_trace")
         return on
 
     @property
@@ -260,4 +275,11 @@ class PnSConfig:
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """Every field, except those of :data:`OMITTED_AT_DEFAULT` while they hold their default (so a
+        configuration stored before such a field existed keeps the same dict, and a run the same key;
+        :meth:`from_dict` restores the default)."""
+        values = asdict(self)
+        for name, default in OMITTED_AT_DEFAULT.items():
+            if values.get(name) == default:
+                del values[name]
+        return values

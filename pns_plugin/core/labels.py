@@ -9,7 +9,19 @@ from pns_plugin.core.edges import CandidateEdges
 from pns_plugin.core.errors import InputError
 from pns_plugin.core.segment import SegmentLayout
 
-__all__ = ["trace_distances", "predecessor_labels", "filter_candidates", "heading_from_trace", "last_valid"]
+__all__ = ["trace_distances", "predecessor_labels", "filter_candidates", "heading_from_trace", "last_valid",
+           "polyline_distances", "TRACE_FORMS"]
+
+#: What "the candidate's observed trace" of Eq. 8 is: its valid observed positions (``"vertices"``, the
+#: paper's rule and LAformer's nearest-vertex rule, the default) or the polyline through them
+#: (``"polyline"``, an extension: the segments between consecutive valid observations, so that at 2 Hz a
+#: car's trace is not a row of points metres apart).
+TRACE_FORMS = ("vertices", "polyline")
+
+
+def _check_trace_form(trace: str) -> None:
+    if trace not in TRACE_FORMS:
+        raise InputError(f"trace must be one of {list(TRACE_FORMS)}, got {trace!r}")
 
 
 def _pairwise(diff: Tensor, distance: str) -> Tensor:
@@ -43,17 +55,105 @@ def _distances(succ: Tensor, cand: Tensor, successor_future: Tensor, candidate_t
     return d.sqrt() if distance == "l2" else d
 
 
-def trace_distances(
+def _compact_trace(trace: Tensor, mask: Tensor | None) -> tuple[Tensor, Tensor]:
+    """``(vertices [n, T_h, 2], count [n])``: each trace's valid vertices first, in their order, the rest
+    filled with the last valid vertex (so the segments past it have length zero); ``count`` valid ones."""
+    n, t_h = trace.shape[:2]
+    if mask is None:
+        return trace, torch.full((n,), t_h, dtype=torch.long, device=trace.device)
+    mask = mask.bool()
+    count = mask.sum(1)
+    order = torch.argsort((~mask).to(torch.uint8), dim=1, stable=True)  # valid steps first, in order
+    steps = torch.arange(t_h, device=trace.device).expand(n, -1)
+    order = order.gather(1, torch.minimum(steps, (count - 1).clamp(min=0)[:, None]))  # repeat the last valid
+    return trace.gather(1, order[..., None].expand(-1, -1, 2)), count
+
+
+def _segment_distance(px: Tensor, py: Tensor, ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor,
+                      distance: str) -> Tensor:
+    """φ from the points ``p`` to the segments ``[a, b]`` (all broadcast together; a zero-length segment is
+    its point). L2: the orthogonal projection clamped to the segment. L1: the L1 distance along a segment is
+    convex and piecewise linear in the segment parameter ``s``, so its minimum is at ``s = 0``, ``s = 1`` or
+    where one coordinate difference vanishes (clamped to ``[0, 1]``)."""
+    wx, wy = bx - ax, by - ay
+    ux, uy = px - ax, py - ay
+    if distance == "l2":
+        length2 = wx * wx + wy * wy
+        s = torch.where(length2 > 0, (ux * wx + uy * wy) / torch.where(length2 > 0, length2, 1.0), 0.0).clamp(0, 1)
+        dx, dy = ux - s * wx, uy - s * wy
+        return torch.sqrt(dx * dx + dy * dy)
+    best = None
+    for s in (torch.zeros_like(wx), torch.ones_like(wx),
+              torch.where(wx != 0, ux / torch.where(wx != 0, wx, 1.0), 0.0).clamp(0, 1),
+              torch.where(wy != 0, uy / torch.where(wy != 0, wy, 1.0), 0.0).clamp(0, 1)):
+        d = (ux - s * wx).abs() + (uy - s * wy).abs()
+        best = d if best is None else torch.minimum(best, d)
+    return best
+
+
+#: (pair, step, segment) distances computed at once by :func:`polyline_distances`.
+POLYLINE_CHUNK_CELLS = 1 << 21
+
+
+def polyline_distances(
     edges: CandidateEdges,
     successor_future: Tensor,
     candidate_trace: Tensor,
     candidate_trace_mask: Tensor | None = None,
     distance: str = "l2",
 ) -> Tensor:
+    """φ between each future position and each candidate's trace *as a polyline* (the extension of
+    :data:`TRACE_FORMS`).
+
+    ``d[e, t] = min_k φ(Y_t^i, [X̂_k^p, X̂_{k+1}^p])`` over the segments between consecutive *valid*
+    observations (a masked step is skipped: its neighbours are joined); a candidate with one valid
+    observation is that point, one with none is ``+inf``.
+
+    Args:
+        edges: successor→candidate pairs (``E``).
+        successor_future: ``[S, T_f, 2]``.
+        candidate_trace: ``[C, T_h, 2]``; candidate_trace_mask: ``[C, T_h]`` bool or ``None``.
+        distance: ``"l2"`` or ``"l1"``.
+
+    Returns:
+        ``[E, T_f]`` distances (never below the vertex form's: every vertex lies on the polyline).
+    """
+    if distance not in ("l2", "l1"):
+        raise InputError(f"distance must be 'l2' or 'l1', got {distance!r}")
+    num_steps, t_h = successor_future.shape[1], candidate_trace.shape[1]
+    out = successor_future.new_full((edges.num_edges, num_steps), float("inf"))
+    if not edges.num_edges or not num_steps or not t_h:
+        return out
+    vertices, count = _compact_trace(candidate_trace, candidate_trace_mask)  # [C, T_h, 2], [C]
+    if t_h == 1:
+        vertices = torch.cat([vertices, vertices], 1)  # one zero-length segment per trace
+    a, b = vertices[:, :-1], vertices[:, 1:]  # [C, T_h - 1, 2] segments
+    per = max(1, POLYLINE_CHUNK_CELLS // max(1, num_steps * a.shape[1]))
+    for e0 in range(0, edges.num_edges, per):
+        succ = edges.successor_index[e0 : e0 + per]
+        cand = edges.candidate_index[e0 : e0 + per]
+        y = successor_future[succ][:, :, None]  # [n, T_f, 1, 2]
+        sa, sb = a[cand][:, None], b[cand][:, None]  # [n, 1, T_h - 1, 2]
+        d = _segment_distance(y[..., 0], y[..., 1], sa[..., 0], sa[..., 1], sb[..., 0], sb[..., 1], distance)
+        d = d.amin(dim=-1)  # [n, T_f]
+        out[e0 : e0 + per] = torch.where((count[cand] > 0)[:, None], d, torch.full_like(d, float("inf")))
+    return out
+
+
+def trace_distances(
+    edges: CandidateEdges,
+    successor_future: Tensor,
+    candidate_trace: Tensor,
+    candidate_trace_mask: Tensor | None = None,
+    distance: str = "l2",
+    trace: str = "vertices",
+) -> Tensor:
     """φ between each future position of the successor and each candidate's observed trace.
 
     ``d[e, t] = min_τ φ(Y_t^i − X_τ^p)`` over the candidate's valid observed steps ``τ`` (the trace
-    is the set of observed positions, as in LAformer's nearest-vertex rule).
+    is the set of observed positions, as in LAformer's nearest-vertex rule); with
+    ``trace="polyline"`` (extension) the distance to the segments between them
+    (:func:`polyline_distances`).
 
     Args:
         edges: successor→candidate pairs.
@@ -61,12 +161,35 @@ def trace_distances(
         candidate_trace: ``[C, T_h, 2]`` observed positions ``X̂`` (same frame as ``Y``).
         candidate_trace_mask: ``[C, T_h]`` bool valid observations, or ``None`` (all valid).
         distance: ``"l2"`` or ``"l1"``.
+        trace: one of :data:`TRACE_FORMS`.
 
     Returns:
         ``[E, T_f]`` distances, ``+inf`` for a candidate with no valid observation.
     """
+    _check_trace_form(trace)
+    if trace == "polyline":
+        return polyline_distances(edges, successor_future, candidate_trace, candidate_trace_mask, distance)
     return _distances(edges.successor_index, edges.candidate_index, successor_future, candidate_trace,
                       candidate_trace_mask, distance)
+
+
+def _polyline_labels(edges: CandidateEdges, successor_future: Tensor, candidate_trace: Tensor,
+                     candidate_trace_mask: Tensor | None, distance: str, max_distance: float | None) -> Tensor:
+    """``[S, T_f]`` Eq. 8 with the polyline trace: the earliest edge attaining each (successor, step)'s
+    minimum of :func:`polyline_distances`, ``-1`` without a finite one (or beyond ``max_distance``)."""
+    num_succ, num_steps = successor_future.shape[:2]
+    d = polyline_distances(edges, successor_future, candidate_trace, candidate_trace_mask, distance)  # [E, T_f]
+    succ = edges.successor_index[:, None].expand(-1, num_steps)
+    nearest = d.new_full((num_succ, num_steps), float("inf")).scatter_reduce_(0, succ, d, "amin")
+    winner = (d == nearest.gather(0, succ)) & torch.isfinite(d)
+    edge = torch.arange(edges.num_edges, device=d.device)[:, None].expand(-1, num_steps)
+    big = torch.iinfo(torch.long).max
+    first = torch.full((num_succ, num_steps), big, dtype=torch.long, device=d.device).scatter_reduce_(
+        0, succ, torch.where(winner, edge, torch.full_like(edge, big)), "amin")
+    keep = torch.isfinite(nearest) & (first < big)
+    if max_distance is not None:
+        keep &= nearest <= max_distance
+    return first.masked_fill(~keep, -1)
 
 
 #: Dense cells (successors × widest successor) handled at once by :func:`predecessor_labels`; each
@@ -89,6 +212,7 @@ def predecessor_labels(
     distance: str = "l2",
     max_distance: float | None = None,
     layout: SegmentLayout | None = None,
+    trace: str = "vertices",
 ) -> Tensor:
     """The true predecessor of each successor at each future step (Eq. 8).
 
@@ -103,6 +227,9 @@ def predecessor_labels(
         distance: φ, ``"l2"`` or ``"l1"``.
         max_distance: optional: steps whose closest trace is farther than this get no label.
         layout: the :class:`~pns_plugin.core.segment.SegmentLayout` of ``edges.successor_index`` (optional).
+        trace: one of :data:`TRACE_FORMS`: ``"vertices"`` (the paper's rule, the default, computed as
+            below) or ``"polyline"`` (extension: the nearest *segment* of the trace,
+            :func:`polyline_distances`, all pairs exhaustively; same tie and masking rules).
 
     Returns:
         ``[S, T_f]`` long: the *edge index* of the true predecessor, or ``-1`` where the step is
@@ -130,7 +257,12 @@ def predecessor_labels(
     labels = successor_future.new_full((num_succ, num_steps), -1, dtype=torch.long)
     if edges.num_edges and distance not in ("l2", "l1"):
         raise InputError(f"distance must be 'l2' or 'l1', got {distance!r}")
-    if edges.num_edges and candidate_trace.shape[1] and num_steps:
+    if trace != "vertices":
+        _check_trace_form(trace)
+        if edges.num_edges and candidate_trace.shape[1] and num_steps:
+            labels = _polyline_labels(edges, successor_future, candidate_trace, candidate_trace_mask, distance,
+                                      max_distance)
+    elif edges.num_edges and candidate_trace.shape[1] and num_steps:
         l2 = distance == "l2"
         layout = layout or SegmentLayout(edges.successor_index, num_succ)
         inf = float("inf")

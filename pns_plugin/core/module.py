@@ -292,6 +292,7 @@ class PnSModule(nn.Module):
             labels = predecessor_labels(
                 edges, inputs.successor_future, inputs.candidate_trace, inputs.candidate_trace_mask,
                 inputs.future_mask, self.config.distance, self.config.label_max_distance, layout=layout,
+                trace=self.config.label_trace,
             )
         if self.intervention == "oracle":
             top_edges, top_probs = _oracle_first(top_edges, top_probs, labels, log_probs)
