@@ -1,4 +1,4 @@
-"""``pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|figure|index|render|summary [args]``.
+"""``pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|figure|index|probes|render|summary [args]``.
 
 ``TABLE`` (1..10) runs one table's script; ``all`` runs all ten and writes ``summary.md`` / ``summary.json``;
 ``campaign`` runs Table 1's full-budget plan as concurrent processes (:mod:`pns_reproductions.campaign`);
@@ -12,6 +12,7 @@
 (:func:`pns_reproductions.rendering.render_results`);
 ``index`` writes ``reproductions/checkpoints/INDEX.json`` (:mod:`pns_reproductions.checkpoints_index`);
 ``curves`` plots the training curves of a results file's runs (:mod:`pns_reproductions.curves`);
+``probes`` runs ``pns probe`` on every dataset the evidence uses (:mod:`pns_reproductions.probes`);
 ``summary`` only rebuilds the summary from the results files already written. ``all`` passes the same
 arguments to every script (a flag one script does not know, e.g. Table 1's
 ``--subsets`` for Table 9, is ignored by that script and listed in its JSON); the tables run in the
@@ -235,14 +236,15 @@ _SUBCOMMANDS = {
     "demo": "pns_reproductions.demo_effects:main",
     "index": "pns_reproductions.checkpoints_index:main",
     "curves": "pns_reproductions.curves:main",
+    "probes": "pns_reproductions.probes:main",
 }
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|figure|index|render|summary "
-              "[args]   "
+        print("usage: pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|figure|index|probes|render|"
+              "summary [args]   "
               "(TABLE = 1..10; `pns reproduce 2 --help` lists a table's flags; `summary --out DIR` rebuilds "
               "summary.md from DIR's table<N>.json)")
         return 0 if argv else 2
@@ -266,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
         number = -1
     if number not in TABLES:
         print(f"pns reproduce: unknown table {which!r}; use 1..10, all, baselines, campaign, curves, demo, effects, "
-              "figure, index, render or summary", file=sys.stderr)
+              "figure, index, probes, render or summary", file=sys.stderr)
         return 2
     return int(_module(number).main(rest) or 0)
 

@@ -62,6 +62,7 @@ def test_quick_demo_writes_table_figures_and_checkpoints(tmp_path, capsys):
                                         progress=False))
     printed = capsys.readouterr().out
     assert "| GATraj+PnS |" in printed and "improvement" in printed and str(tmp_path) in printed
+    assert "trivial tracers against the same Eq. 8 labels: CV-Eq.8 " in printed  # beside the tracing accuracy
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert set(saved["metrics"]) == {"GATraj", "GATraj+PnS"}
     assert {"minFDE_20", "minFDE_1", "minADE_20", "minADE_1"} <= set(saved["improvement_percent"])

@@ -1,4 +1,4 @@
-"""The ``pns`` command line: train, eval, baselines, params, adapters, demo, plot-sample, reproduce.
+"""The ``pns`` command line: train, eval, baselines, probe, params, adapters, demo, plot-sample, reproduce.
 
 Every flag maps to one field of ``TrainConfig``, ``DataSpec``, ``PnSConfig`` or the backbone's
 constructor; ``pns train --help`` lists them with the published defaults.
@@ -73,6 +73,8 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--distance", default="l2", choices=["l2", "l1"], help="φ for the labels")
     g.add_argument("--max-distance", type=float, default=None, help="candidate filter, metres (Table 10: 20)")
     g.add_argument("--fov-deg", type=float, default=None, help="candidate filter, full field of view (Table 10: 180)")
+    g.add_argument("--label-trace", default="vertices", choices=["vertices", "polyline"],
+                   help="Eq. 8's trace: its vertices (paper) or the polyline through them (extension)")
     g.add_argument("--pns-form", default="extended", choices=["paper", "paper_flat", "extended"],
                    help="paper: Eq. 1-6 as written (PnSConfig.paper()); extended: our defaults with every extension")
 
@@ -132,6 +134,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rule", default="per_agent", choices=["per_agent", "per_agent_fde", "per_scene"])
     p.add_argument("--device", default="auto")
     p.add_argument("--out", default=None, help="JSON file (default: eval_<split>.json beside the checkpoint)")
+    p.add_argument("--per-target", default=None, metavar="FILE",
+                   help="write one row per target (sample id, agent id, minADE/minFDE/MR per K, has-predecessor "
+                        "fraction) to FILE (.jsonl or .csv)")
+    p.add_argument("--strata", default=None, choices=["predecessor"],
+                   help="predecessor: the metrics again for the targets with / without a predecessor (d* <= 1 m, "
+                        "pns probe's threshold, for at least half the future)")
 
     p = sub.add_parser("interventions", help="does a trained model's decoder read X^K? (shuffle / mean / oracle)")
     from pns_plugin.apps.interventions import add_arguments as _intervention_args
@@ -195,6 +203,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--out", default=None, help="JSON file: every baseline's metrics and the protocol card")
     g.add_argument("--no-progress", dest="progress", action="store_false")
 
+    p = sub.add_parser("probe", help="where predecessors exist in a dataset, before training: d* against a "
+                                     "cross-scene null, trivial tracers, a verdict (probe.json, .md, .png)")
+    _add_data_args(p)
+    from pns_plugin.apps.probe import add_arguments as _probe_args
+
+    _probe_args(p)
+
     for ep in _command_entry_points().values():
         p = sub.add_parser(ep.name, add_help=False, help=f"{ep.name} [args] (from {ep.value.partition(':')[0]})")
         p.add_argument("rest", nargs=argparse.REMAINDER, help=f"arguments passed to {ep.value}")
@@ -205,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
 #: ``main(argv: list[str]) -> int``. ``pns reproduce`` comes from this group (declared by the
 #: reproductions package), so the library never imports ``pns_reproductions`` itself.
 COMMANDS_GROUP = "pns_plugin.commands"
-_BUILTIN = ("train", "eval", "params", "adapters", "demo", "plot-sample", "baselines")
+_BUILTIN = ("train", "eval", "params", "adapters", "demo", "plot-sample", "baselines", "probe")
 
 
 def _command_entry_points() -> dict:
@@ -266,7 +281,8 @@ def _specs(args: argparse.Namespace):
     if args.pns:
         fov = math.radians(args.fov_deg) if args.fov_deg else None
         pns = PnSConfig.from_form(args.pns_form, top_k=args.top_k, loss_weight=args.loss_weight, distance=args.distance,
-                                  max_distance=args.max_distance, field_of_view=fov).to_dict()
+                                  max_distance=args.max_distance, field_of_view=fov,
+                                  label_trace=args.label_trace).to_dict()
     model = ModelSpec(args.backbone, kwargs, pns)
     given = {"epochs": args.epochs, "lr": args.lr, "eta_min": args.eta_min, "scheduler": args.scheduler,
              "gamma": args.gamma, "select_metric": args.select_metric,
@@ -323,11 +339,24 @@ def cmd_train(args: argparse.Namespace) -> int:
               f"({selection['metric'].split()[0]} = {selection['value']:.4f}{stop}); test with that model:")
     every, moving = split_strata(result["eval"])
     print(format_metrics(every))
+    _print_trivial_tracers(data, model_spec, every)
     if moving:
         print(f"moving targets ({card.get('moving_targets')}; n = {moving.get('num_agents')}): "
               + format_metrics({k: v for k, v in moving.items() if k != "num_agents"}))
     print(f"checkpoint: {result['checkpoint']}  metrics: {Path(args.out) / 'metrics.csv'}")
     return 0
+
+
+def _print_trivial_tracers(data, model_spec, metrics: dict) -> None:
+    """``pns train``: the trivial tracers of the evaluated split beside the trained tracer's top-1 accuracy
+    (from the data alone: the candidates and labels that model is scored on)."""
+    if "pns_top1_acc" not in metrics or model_spec.pns is None:
+        return
+    from pns_plugin.engine.probe import format_tracing, trivial_tracers
+
+    split = "test"
+    tracers = trivial_tracers(data, split, model_spec.pns, float(model_spec.kwargs.get("neighbor_threshold", 10.0)))
+    print(format_tracing({**metrics, **tracers}))
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -364,7 +393,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from pns_plugin.engine.evaluation import split_strata
 
     moving_at = MOVING_THRESHOLD if data.kind == "vehicle" else None
-    metrics = evaluate(model, loader, ks, args.rule, device, progress=True, moving_threshold=moving_at)
+    recorder = _per_target_recorder(args, spec)
+    metrics = evaluate(model, loader, ks, args.rule, device, progress=True, moving_threshold=moving_at,
+                       tracers=True, per_target=recorder)
     card = protocol_card(data, loader, args.split, args.rule, ks)
     card.update(model=run_label(spec, data), checkpoint=str(args.checkpoint), epoch=payload.get("epoch"),
                 device=str(device), environment=run_environment(device),
@@ -375,15 +406,61 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if moving_at is not None:
         card.update(moving_targets=moving_rule(moving_at), num_moving=metrics.get("num_moving"))
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_{args.split}.json")
-    atomic_write_bytes(out, json.dumps({"metrics": metrics, "protocol_card": card}, indent=2, default=str).encode())
+    extra = _write_per_target(args, recorder, ks)
+    atomic_write_bytes(out, json.dumps({"metrics": metrics, "protocol_card": card, **extra}, indent=2,
+                                       default=str).encode())
     print(f"{run_label(spec, data)}  {_data_label(data)} {args.split}  ({card.get('best_of_k_rule')})")
     every, moving = split_strata(metrics)
-    print(format_metrics(every))  # all targets: the line INDEX.json records
+    from pns_plugin.engine.probe import format_tracing, without_tracers
+
+    print(format_metrics(without_tracers(every)))  # all targets: the line INDEX.json records
+    if format_tracing(every):
+        print(format_tracing(every))  # the trained tracer beside the trivial ones (same labelled steps)
+    _print_strata(extra, ks)
     if moving:
         print(f"moving targets ({card['moving_targets']}; n = {moving.get('num_agents')}): "
               + format_metrics({k: v for k, v in moving.items() if k != "num_agents"}))
     print(f"saved: {out}")
     return 0
+
+
+def _per_target_recorder(args: argparse.Namespace, spec):
+    """``pns eval --per-target / --strata``: a recorder of per-target rows, or ``None``."""
+    if args.per_target is None and args.strata is None:
+        return None
+    from pns_plugin.engine.strata import PerTargetRecorder
+
+    if args.per_target is not None and Path(args.per_target).suffix not in (".jsonl", ".csv"):
+        from pns_plugin.core.errors import InputError
+
+        raise InputError(f"--per-target {args.per_target}: the file must end in .jsonl or .csv")
+
+    return PerTargetRecorder(neighbor_threshold=float(spec.kwargs.get("neighbor_threshold", 10.0)))
+
+
+def _write_per_target(args: argparse.Namespace, recorder, ks) -> dict:
+    """Write ``--per-target``; the ``strata`` entry of the eval JSON with ``--strata``."""
+    if recorder is None:
+        return {}
+    from pns_plugin.engine.strata import strata_metrics, write_per_target
+
+    extra: dict[str, Any] = {}
+    if args.per_target is not None:
+        extra["per_target"] = str(write_per_target(recorder.rows, args.per_target))
+    if args.strata == "predecessor":
+        extra["strata"] = {"predecessor": strata_metrics(recorder.rows, ks)}
+    return extra
+
+
+def _print_strata(extra: dict, ks) -> None:
+    if "strata" in extra:
+        from pns_plugin.engine.strata import format_strata
+
+        strata = extra["strata"]["predecessor"]
+        print(f"strata ({strata['rule']}):")
+        print(format_strata(strata, ks))
+    if "per_target" in extra:
+        print(f"per-target rows: {extra['per_target']}")
 
 
 def cmd_convert_checkpoint(args: argparse.Namespace) -> int:
@@ -524,6 +601,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         return cmd_plot_sample(args)
     if args.command == "baselines":
         return cmd_baselines(args)
+    if args.command == "probe":
+        from pns_plugin.apps.probe import run_cli as run_probe
+
+        return run_probe(args)
     command = _command_entry_points().get(args.command)
     if command is None:
         raise AssertionError(args.command)

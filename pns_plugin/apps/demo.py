@@ -329,6 +329,9 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
     figures = _figures(models, histories, batch, succ, out)
 
     base, pns = results[base_name]["eval"], results[pns_name]["eval"]
+    from pns_plugin.engine.probe import trivial_tracers
+
+    tracers = trivial_tracers(data, "test", specs[pns_name].pns)  # beside the tracing accuracy
     keys = ["minADE_20", "minFDE_20", "minADE_1", "minFDE_1"]
     improvement = {k: 100.0 * (base[k] - pns[k]) / base[k] for k in keys}
     summary = {
@@ -343,6 +346,7 @@ def run_demo(cfg: DemoConfig) -> dict[str, Any]:
                    "total_wall_time_s": round(time.perf_counter() - t_all, 1)},
         "metrics": {k: v["eval"] for k, v in results.items()},
         "improvement_percent": improvement,
+        "trivial_tracers": tracers,
         "figures": figures,
         "pns_form": "extended",
         "checkpoints": {k: v["checkpoint"] for k, v in results.items()},
@@ -367,6 +371,12 @@ def _print_summary(summary: dict[str, Any], keys: list[str], out: Path) -> None:
         cells += [f"{100 * acc:.1f} %" if acc is not None else "-", f"{100 * wacc:.1f} %" if wacc is not None else "-"]
         print(f"| {name} | " + " | ".join(cells) + " |")
     print("| improvement | " + " | ".join(f"{imp[k]:+.1f} %" for k in keys) + " | | |")
+    from pns_plugin.engine.probe import TRACER_KEYS
+
+    tracers = summary.get("trivial_tracers") or {}
+    if tracers:
+        print("trivial tracers against the same Eq. 8 labels: "
+              + "; ".join(f"{name} {100 * tracers[key]:.1f} %" for key, name in TRACER_KEYS.items() if key in tracers))
     b = summary["budget"]
     unit = "scenes" if summary["world"]["dataset"] == "world" else "target samples"
     walls = ", ".join(f"{name} {t:.0f} s" for name, t in b["wall_time_s"].items())

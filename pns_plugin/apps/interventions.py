@@ -56,7 +56,8 @@ def run_interventions(model, loader, ks: tuple[int, ...] = (20, 1), device: str 
         for label, intervention in INTERVENTION_ROWS:
             pns.intervention = intervention
             rows.append({"row": label, "intervention": intervention,
-                         "metrics": evaluate(model, loader, ks, rule, device, progress=progress)})
+                         "metrics": evaluate(model, loader, ks, rule, device, progress=progress,
+                                             tracers=intervention is None)})
     finally:
         pns.intervention = None
     return rows
@@ -71,6 +72,11 @@ def format_interventions(rows: list[dict[str, Any]], ks: tuple[int, ...]) -> str
         m = r["metrics"]
         acc = m.get("pns_top1_acc", float("nan"))
         lines.append(f"{r['row']:<38}" + "".join(f"{m[k]:>11.4f}" for k in keys) + f"{acc:>11.3f}")
+    from pns_plugin.engine.probe import format_tracing
+
+    trained = next((r["metrics"] for r in rows if r["intervention"] is None), None)
+    if trained is not None and format_tracing(trained):
+        lines.append(f"as trained, beside the trivial tracers (same labelled steps): {format_tracing(trained)}")
     return "\n".join(lines)
 
 

@@ -26,6 +26,8 @@ def evaluate(
     progress: bool = False,
     miss_threshold: float = 2.0,
     moving_threshold: float | None = None,
+    tracers: bool = False,
+    per_target: Any = None,
 ) -> dict[str, float]:
     """minADE_K / minFDE_K / miss rates over a loader, plus PnS tracing accuracy when attached.
 
@@ -36,6 +38,10 @@ def evaluate(
     *moving* targets only, those whose future reaches that many metres from their current position
     (:func:`pns_plugin.data.vehicle.moving.moving_mask`), as ``moving_<metric>``, with their count
     ``num_moving``. Scene batches (pedestrians) have no such stratum.
+
+    ``tracers`` (PnS attached): the trivial tracers on the same labelled steps as ``pns_top1_acc``, as
+    ``tracer_*_acc`` (:func:`pns_plugin.engine.probe.tracer_counts`). ``per_target``: called as
+    ``per_target(batch, k, errors)`` for every batch and K (:class:`pns_plugin.engine.strata.PerTargetRecorder`).
 
     Returns:
         ``{"minADE_20": ..., "minFDE_20": ..., "MR_20": ..., "MRmax_20": ..., "num_agents": ...,
@@ -62,6 +68,8 @@ def evaluate(
             sel, _ = top_k_modes(modes, probs, k) if k < modes.shape[1] else (modes, probs)
             err = displacement_errors(sel, out["target"], out.get("target_mask"), rule, out.get("scene"),
                                       miss_threshold)
+            if per_target is not None:
+                per_target(batch, k, err)
             for prefix, rows in [("", None)] + ([("moving_", moving)] if moving is not None else []):
                 for name, key in (("minADE", "ade"), ("minFDE", "fde"), ("MR", "miss_fde"), ("MRmax", "miss_max")):
                     acc.update(f"{prefix}{name}_{k}", err[key] if rows is None else err[key][rows])
@@ -71,6 +79,10 @@ def evaluate(
         if is_attached(inner) and pns_output(inner) is not None:
             trace = pns_output(inner)
             acc.add("pns_top1_acc", trace.hits, trace.labelled)
+            if tracers:  # trivial tracers beside the top-1 accuracy, on the same labelled steps
+                from pns_plugin.engine.probe import add_tracer_counts
+
+                add_tracer_counts(acc, batch, trace, inner)
             world = getattr(batch, "predecessor_ids", None)
             if world is not None and trace.top_edges.shape[0] == world.shape[0]:
                 top1 = trace.top_candidates()[..., 0]
