@@ -470,13 +470,12 @@ class ProbeReport:
         row(f"targets with d* ≤ {PREDECESSOR_THRESHOLD:g} m for ≥ half their future",
             lambda f: f"{f['targets_with_predecessor']:.3f}")
         types = self.forms[forms[0]]["under_threshold_by_type"]
-        if len(types) > 1 or forms:
-            lines += ["", "Fraction of steps with d* under each threshold, by successor type (vertex form):", "",
-                      "| type | steps | " + " | ".join(f"≤ {t:g} m" for t in THRESHOLDS) + " |",
-                      "|---|---|" + "---|" * len(THRESHOLDS)]
-            for name, v in types.items():
-                lines.append(f"| {name} | {v['steps']} | " + " | ".join(f"{v[f'{t:g}']:.3f}" for t in THRESHOLDS)
-                             + " |")
+        form = "vertex" if forms[0] == "vertices" else forms[0]
+        lines += ["", f"Fraction of steps with d* under each threshold, by successor type ({form} form):", "",
+                  "| type | steps | " + " | ".join(f"≤ {t:g} m" for t in THRESHOLDS) + " |",
+                  "|---|---|" + "---|" * len(THRESHOLDS)]
+        for name, v in types.items():
+            lines.append(f"| {name} | {v['steps']} | " + " | ".join(f"{v[f'{t:g}']:.3f}" for t in THRESHOLDS) + " |")
         return "\n".join(lines) + "\n"
 
 
