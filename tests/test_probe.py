@@ -293,6 +293,10 @@ def test_pns_eval_prints_the_tracers_and_writes_per_target_rows(tmp_path, capsys
     assert tracing.startswith("tracing top-1 ") and "=" not in tracing and "nearest ahead" in tracing
     assert any(ln.startswith("with a predecessor (n = ") for ln in lines)
     saved = json.loads((tmp_path / "e.json").read_text())
+    # the metrics keep a training evaluation's keys; the tracers sit beside them
+    assert not any(k.startswith("tracer_") for k in saved["metrics"])
+    assert set(saved["trivial_tracers"]) == {"tracer_cv_eq8_acc", "tracer_nearest_now_acc",
+                                             "tracer_nearest_ahead_acc", "tracer_chance_acc"}
     header, *body = rows.read_text().splitlines()
     assert header.startswith("sample_id,agent_id,has_predecessor_fraction,has_predecessor,minADE_")
     assert len(body) == saved["metrics"]["num_agents"]

@@ -396,6 +396,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     recorder = _per_target_recorder(args, spec)
     metrics = evaluate(model, loader, ks, args.rule, device, progress=True, moving_threshold=moving_at,
                        tracers=True, per_target=recorder)
+    from pns_plugin.engine.probe import format_tracing, split_tracers
+
+    metrics, tracing = split_tracers(metrics)  # the metrics keep training's keys; the tracers are saved beside them
     card = protocol_card(data, loader, args.split, args.rule, ks)
     card.update(model=run_label(spec, data), checkpoint=str(args.checkpoint), epoch=payload.get("epoch"),
                 device=str(device), environment=run_environment(device),
@@ -407,15 +410,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
         card.update(moving_targets=moving_rule(moving_at), num_moving=metrics.get("num_moving"))
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_{args.split}.json")
     extra = _write_per_target(args, recorder, ks)
+    if tracing:
+        extra["trivial_tracers"] = tracing
     atomic_write_bytes(out, json.dumps({"metrics": metrics, "protocol_card": card, **extra}, indent=2,
                                        default=str).encode())
     print(f"{run_label(spec, data)}  {_data_label(data)} {args.split}  ({card.get('best_of_k_rule')})")
     every, moving = split_strata(metrics)
-    from pns_plugin.engine.probe import format_tracing, without_tracers
-
-    print(format_metrics(without_tracers(every)))  # all targets: the line INDEX.json records
-    if format_tracing(every):
-        print(format_tracing(every))  # the trained tracer beside the trivial ones (same labelled steps)
+    print(format_metrics(every))  # all targets: the line INDEX.json records
+    if format_tracing({**every, **tracing}):
+        print(format_tracing({**every, **tracing}))  # the trained tracer beside the trivial ones (same steps)
     _print_strata(extra, ks)
     if moving:
         print(f"moving targets ({card['moving_targets']}; n = {moving.get('num_agents')}): "

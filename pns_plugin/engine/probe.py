@@ -48,7 +48,7 @@ from pns_plugin.data.types import AGENT_TYPES, SceneBatch, VehicleBatch
 
 __all__ = [
     "THRESHOLDS", "PREDECESSOR_THRESHOLD", "VERDICT_RULES", "TRACERS", "ProbeGeometry", "ProbeReport",
-    "geometry_of", "probe", "verdict_of", "tracer_counts", "add_tracer_counts", "format_tracing", "without_tracers",
+    "geometry_of", "probe", "verdict_of", "tracer_counts", "add_tracer_counts", "format_tracing", "split_tracers",
     "predecessor_fraction", "exchanged", "trivial_tracers", "TRACER_KEYS", "DEFAULT_BOX",
 ]
 
@@ -642,9 +642,11 @@ def add_tracer_counts(acc: Any, batch: Any, output: Any, model: Any) -> None:
         acc.add(key, hits, n)
 
 
-def without_tracers(metrics: dict[str, Any]) -> dict[str, Any]:
-    """``metrics`` without the ``tracer_*`` keys (the metrics line keeps its fields; the tracers get their own)."""
-    return {k: v for k, v in metrics.items() if k not in TRACER_KEYS}
+def split_tracers(metrics: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``(metrics without the tracer keys, the tracer keys)``: the metrics keep the keys a training's evaluation
+    has (and the line ``pns eval`` prints); the tracers are printed and saved beside them."""
+    return ({k: v for k, v in metrics.items() if k not in TRACER_KEYS},
+            {k: v for k, v in metrics.items() if k in TRACER_KEYS})
 
 
 def format_tracing(metrics: dict[str, Any]) -> str | None:
