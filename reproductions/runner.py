@@ -12,6 +12,7 @@
 (:func:`pns_reproductions.rendering.render_results`);
 ``index`` writes ``reproductions/checkpoints/INDEX.json`` (:mod:`pns_reproductions.checkpoints_index`);
 ``curves`` plots the training curves of a results file's runs (:mod:`pns_reproductions.curves`);
+``probes`` runs ``pns probe`` on every dataset the evidence uses (:mod:`pns_reproductions.probes`);
 ``summary`` only rebuilds the summary from the results files already written;
 ``seal`` seals run records written before seals existed (:mod:`pns_reproductions.records`);
 ``fingerprint --against COMMIT`` compares the numbers of every run family at COMMIT and here and records which
@@ -242,14 +243,15 @@ _SUBCOMMANDS = {
     "fingerprint": "pns_reproductions.fingerprint:main",
     "seal": "pns_reproductions.records:seal_main",
     "verify": "pns_reproductions.verify:main",
+    "probes": "pns_reproductions.probes:main",
 }
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|figure|fingerprint|index|render|"
-              "seal|summary|verify [args]   "
+        print("usage: pns reproduce TABLE|all|baselines|campaign|curves|demo|effects|figure|fingerprint|index|probes|"
+              "render|seal|summary|verify [args]   "
               "(TABLE = 1..10; `pns reproduce 2 --help` lists a table's flags; `summary --out DIR` rebuilds "
               "summary.md from DIR's table<N>.json)")
         return 0 if argv else 2

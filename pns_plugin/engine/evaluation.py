@@ -30,6 +30,8 @@ def evaluate(
     moving_threshold: float | None = None,
     nonfinite_as_miss: bool = False,
     allow_fewer_modes: bool = False,
+    tracers: bool = False,
+    per_target: Any = None,
 ) -> dict[str, float]:
     """minADE_K / minFDE_K / miss rates over a loader, plus PnS tracing accuracy when attached.
 
@@ -51,6 +53,10 @@ def evaluate(
     ``K`` larger than the model's modes is an error (``minADE_20`` of a 4-mode model would be a best-of-4
     labelled best-of-20) unless ``allow_fewer_modes`` (the trivial baselines: one deterministic mode scored
     at every K, as their tables state).
+
+    ``tracers`` (PnS attached): the trivial tracers on the same labelled steps as ``pns_top1_acc``, as
+    ``tracer_*_acc`` (:func:`pns_plugin.engine.probe.tracer_counts`). ``per_target``: called as
+    ``per_target(batch, k, errors)`` for every batch and K (:class:`pns_plugin.engine.strata.PerTargetRecorder`).
 
     Returns:
         ``{"minADE_20": ..., "minFDE_20": ..., "MR_20": ..., "MRmax_20": ..., "num_agents": ...,
@@ -97,6 +103,11 @@ def evaluate(
                                  f"would be a best of {modes.shape[1]}); give K <= {modes.shape[1]}")
             sel, _ = top_k_modes(modes, probs, k) if k < modes.shape[1] else (modes, probs)
             err = displacement_errors(sel, target, mask, rule, scene, miss_threshold)
+            if per_target is not None:
+                if n_bad and nonfinite_as_miss:
+                    raise InputError(f"evaluate: per-target rows cannot be written while {n_bad} non-finite "
+                                     "target(s) are left out (nonfinite_as_miss): drop one of the two")
+                per_target(batch, k, err)
             for prefix, rows in [("", None)] + ([("moving_", scored)] if scored is not None else []):
                 for name, key in (("minADE", "ade"), ("minFDE", "fde"), ("MR", "miss_fde"), ("MRmax", "miss_max")):
                     acc.update(f"{prefix}{name}_{k}", err[key] if rows is None else err[key][rows])
@@ -111,6 +122,10 @@ def evaluate(
         if is_attached(inner) and pns_output(inner) is not None:
             trace = pns_output(inner)
             acc.add("pns_top1_acc", trace.hits, trace.labelled)
+            if tracers:  # trivial tracers beside the top-1 accuracy, on the same labelled steps
+                from pns_plugin.engine.probe import add_tracer_counts
+
+                add_tracer_counts(acc, batch, trace, inner)
             world = getattr(batch, "predecessor_ids", None)
             if world is not None and trace.top_edges.shape[0] == world.shape[0]:
                 top1 = trace.top_candidates()[..., 0]
