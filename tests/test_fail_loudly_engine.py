@@ -483,6 +483,6 @@ def test_resume_differences_ignore_only_the_free_fields():
                                                   checkpoint_every_steps=9)) == []
     assert set(RESUME_FREE_FIELDS) == {"progress", "eval_every", "checkpoint_every_steps"}
     changed = resume_differences(stored, TrainConfig(device="cuda", threads=2, compile=True, clip=None))
-    assert [d.split(":")[0] for d in changed] == ["clip", "device", "threads", "compile"]
+    assert [d.split(":")[0] for d in changed] == ["device", "clip", "threads", "compile"]  # field order
     assert resume_differences({k: v for k, v in stored.items() if k != "gamma"}, TrainConfig(device="cpu")) == []
 

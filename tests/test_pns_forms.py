@@ -204,11 +204,11 @@ def test_laformer_paper_form_trains_every_pns_parameter():
 
 
 def test_pns_train_pns_form_flag():
-    from pns_plugin.apps.cli import _specs, build_parser
+    from pns_plugin.apps.cli import build_parser, train_specs
 
     for argv, expected in ((["--pns-form", "paper"], PnSConfig.paper()), ([], PnSConfig()),
                            (["--pns-form", "paper", "--top-k", "3"], PnSConfig.paper(top_k=3))):
         args = build_parser().parse_args(["train", "--dataset", "world", *argv])
-        assert _specs(args)[1].pns == expected.to_dict()
+        assert train_specs(args)[1].pns == expected.to_dict()
     with pytest.raises(SystemExit):
         build_parser().parse_args(["train", "--pns-form", "mixed"])

@@ -181,14 +181,14 @@ def test_bad_recipe_settings_are_clear_errors(fields, match):
 
 
 def test_cli_flags_map_to_train_config_fields(capsys):
-    from pns_plugin.apps.cli import _specs, build_parser
+    from pns_plugin.apps.cli import build_parser, train_specs
 
     args = build_parser().parse_args(
         ["train", "--backbone", "laformer", "--dataset", "world_targets", "--milestones-frac", "0.32", "0.64", "0.96",
          "--warmup-frac", "0.05", "--schedule-unit", "step", "--gamma", "0.5", "--clip", "0", "--weight-decay",
          "1e-4", "--val-every", "2", "--select-metric", "minFDE_5", "--patience", "3", "--min-delta", "0.01",
          "--min-target-displacement", "2.0", "--target-displacement-span", "window"])
-    data, _, cfg = _specs(args)
+    data, _, cfg = train_specs(args)
     assert cfg.milestones == () and cfg.milestones_frac == LAFORMER_MILESTONES_FRAC and cfg.gamma == 0.5
     assert (cfg.warmup_frac, cfg.schedule_unit, cfg.clip, cfg.weight_decay) == (0.05, "step", None, 1e-4)
     assert (cfg.val_every, cfg.select_metric, cfg.patience, cfg.min_delta) == (2, "minFDE_5", 3, 0.01)

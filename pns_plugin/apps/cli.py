@@ -9,115 +9,32 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "train_specs"]
 
 
 
 def _add_data_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("data (DataSpec)")
-    # No argparse ``choices``: an unknown name is a one-line ``pns: error:`` (InvalidChoiceError from DataSpec).
-    g.add_argument("--dataset", default="eth_ucy",
-                   help="eth_ucy, world, world_targets (the world as one sample per agent, for LAformer), "
-                        "argoverse1, argoverse2, av2_sensor or nuscenes")
-    g.add_argument("--subset", default="zara2", help="ETH/UCY held-out scene: eth, hotel, zara1, zara2, univ")
-    g.add_argument("--protocol", default="gatraj", choices=["gatraj", "sgan"], help="ETH/UCY protocol")
-    g.add_argument("--data-root", default=None, help="data folder (default: $PNS_DATA_ROOT)")
-    g.add_argument("--batch-size", type=int, default=None, help="scenes/samples per batch (default: backbone preset)")
-    g.add_argument("--min-agents", type=int, default=1, help="ETH/UCY: 2 drops single-agent windows")
-    g.add_argument("--rate-hz", type=int, default=10, choices=[2, 10], help="Argoverse 1 sampling rate")
-    g.add_argument("--limit", type=int, default=None, help="at most this many vehicle sequences per split")
-    g.add_argument("--targets", default="focal", choices=["focal", "all"],
-                   help="vehicle data: focal (the focal/AGENT track, the official protocol) or all (every fully "
-                        "observed vehicle is a target; av2_sensor is always all)")
-    g.add_argument("--map", default=None, choices=["hd", "osm_navmap", "none"],
-                   help="vehicle data: hd (the data's own lanes), osm_navmap (Argoverse 1 + OpenStreetMap road centre "
-                        "lines, not lanes) or none (default: the dataset's own, hd where the data has lanes)")
-    g.add_argument("--min-target-displacement", type=float, default=None, metavar="METRES",
-                   help="vehicle data: train only on targets that reach this distance from their current position "
-                        "over --target-displacement-span (val/test keep every target; default: all targets)")
-    g.add_argument("--target-displacement-span", default="future", choices=["future", "window"],
-                   help="future: over the future (the label; the rule of the 'moving' evaluation stratum); window: "
-                        "over observed + future (keeps cars that stop, drops cars that never move)")
-    g.add_argument("--val-fraction", type=float, default=None, metavar="F",
-                   help="ETH/UCY, GATraj protocol: carve a validation split, the last F of every training file's "
-                        "frames (train keeps the frames before; test unchanged; default: none, as published)")
-    g.add_argument("--world-scenes", type=int, default=None, help="generated world: scenes in the train split")
-    g.add_argument("--num-workers", type=int, default=0)
-    g.add_argument("--nuscenes-version", default="v1.0-trainval",
-                   help="nuScenes table version for --dataset nuscenes (v1.0-trainval or v1.0-mini)")
+    from pns_plugin.apps.train_flags import FLAGS
 
-
-def _add_model_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("model")
-    g.add_argument("--backbone", default="gatraj", choices=["gatraj", "laformer"])
-    g.add_argument("--pns", action=argparse.BooleanOptionalAction, default=True, help="attach PnS (default on)")
-    g.add_argument("--hidden-dim", type=int, default=64)
-    g.add_argument("--num-modes", type=int, default=None, help="modes (GATraj 20, LAformer 5 or 10)")
-    g.add_argument("--published-attention", action="store_true",
-                   help="GATraj: reproduce the official degenerate interaction attention")
-    g.add_argument("--loss-reduction", choices=["sum_xy", "official"], default=None,
-                   help="GATraj: the Laplace NLL summed over x, y (sum_xy, the default) or averaged over "
-                        "agents x steps x (x, y) as the official code (official: half the regression weight)")
-    g.add_argument("--use-map", action="store_true", help="LAformer: lanes + lane-aware module (+HD)")
-    g.add_argument("--refinement", action="store_true", help="LAformer: stage-two motion refinement")
-    g.add_argument("--lane-top-k", type=int, default=None,
-                   help="LAformer+HD: lane segments kept per mode by the lane-aware scorer (default: the backbone's)")
-    g = p.add_argument_group("PnS (PnSConfig)")
-    g.add_argument("--top-k", type=int, default=2, help="predecessors per step, K (paper 2)")
-    g.add_argument("--lam", "--loss-weight", dest="loss_weight", type=float, default=0.5, help="λ (paper 0.5)")
-    g.add_argument("--distance", default="l2", choices=["l2", "l1"], help="φ for the labels")
-    g.add_argument("--max-distance", type=float, default=None, help="candidate filter, metres (Table 10: 20)")
-    g.add_argument("--fov-deg", type=float, default=None, help="candidate filter, full field of view (Table 10: 180)")
-    g.add_argument("--label-trace", default="vertices", choices=["vertices", "polyline"],
-                   help="Eq. 8's trace: its vertices (paper) or the polyline through them (extension)")
-    g.add_argument("--pns-form", default="extended", choices=["paper", "paper_flat", "extended"],
-                   help="paper: Eq. 1-6 as written (PnSConfig.paper()); extended: our defaults with every extension")
+    FLAGS.add_data_arguments(p)
 
 
 def _add_train_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("optimisation (TrainConfig; defaults are the backbone's published preset)")
-    g.add_argument("--epochs", type=int, default=None)
-    g.add_argument("--lr", type=float, default=None)
-    g.add_argument("--eta-min", type=float, default=None)
-    g.add_argument("--clip", type=float, default=None, help="gradient-norm clip (0: off; default: the preset's)")
-    g.add_argument("--weight-decay", type=float, default=0.0)
-    g.add_argument("--scheduler", default=None, choices=["cosine", "multistep", "none"],
-                   help="cosine (to --eta-min over the run), multistep (times --gamma at each milestone) or none")
-    g.add_argument("--milestones", type=int, nargs="+", default=None, metavar="EPOCH",
-                   help="multistep milestones in epochs (LAformer preset: 16 32 48)")
-    g.add_argument("--milestones-frac", type=float, nargs="+", default=None, metavar="FRACTION",
-                   help="multistep milestones as fractions of the run, e.g. 0.32 0.64 0.96 (LAformer's 16/32/48 of "
-                        "50 epochs, scaled to any length); replaces the preset's epoch milestones")
-    g.add_argument("--gamma", type=float, default=None, help="multistep factor (LAformer preset 0.3)")
-    g.add_argument("--warmup-frac", type=float, default=0.0, help="linear warm-up over this fraction of the run")
-    g.add_argument("--schedule-unit", default="epoch", choices=["epoch", "step"],
-                   help="advance the schedule after each epoch (the published presets) or each optimiser step")
-    g.add_argument("--val-every", type=int, default=0,
-                   help="evaluate the val split every N epochs and after the last, keep best.pt (lowest "
-                        "--select-metric) and evaluate the test split with it at the end (0: no validation)")
-    g.add_argument("--select-metric", default=None, help="validation metric to minimise (default minADE_<largest K>)")
-    g.add_argument("--patience", type=int, default=0,
-                   help="stop after N validations without a relative improvement of --min-delta (0: never)")
-    g.add_argument("--min-delta", type=float, default=0.0, help="relative improvement that resets --patience")
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda, cuda:1 ...")
-    g.add_argument("--max-steps-per-epoch", type=int, default=None)
-    g.add_argument("--eval-every", type=int, default=0,
-                   help="evaluate the test split every N epochs (0: at the end); not with --val-every")
-    g.add_argument("--checkpoint-every-steps", type=int, default=0)
-    g.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's choice)")
-    g.add_argument("--compile", action="store_true", help="torch.compile the training step's forward and loss")
+    """``pns train``'s settings (generated from the config fields, :mod:`pns_plugin.apps.train_flags`) and its
+    run-folder flags."""
+    from pns_plugin.apps.train_flags import FLAGS
+
+    FLAGS.add_arguments(p)
+    g = p.add_argument_group("run folder")
     g.add_argument("--out", default="runs/latest", help="run folder: metrics.csv/json, last.pt, eval.json")
     g.add_argument("--resume", action="store_true",
                    help="continue from <out>/last.pt, which must exist and come from the same settings")
     g.add_argument("--resume-if-present", action="store_true",
                    help="continue from <out>/last.pt when it exists, else train from scratch")
-    g.add_argument("--no-progress", dest="progress", action="store_false")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -125,8 +42,6 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("train", help="train a backbone ± PnS")
-    _add_data_args(p)
-    _add_model_args(p)
     _add_train_args(p)
 
     p = sub.add_parser("eval", help="evaluate a checkpoint, print and save metrics and the protocol card")
@@ -242,86 +157,18 @@ def _command_entry_points() -> dict:
 
 
 # ---------------------------------------------------------------------------- train
-def _specs(args: argparse.Namespace):
-    from pns_plugin.core.config import PnSConfig
-    from pns_plugin.core.errors import ConfigError
-    from pns_plugin.data.registry import backbone_horizon
-    from pns_plugin.data.spec import DataSpec
-    from pns_plugin.engine.config import TrainConfig
-    from pns_plugin.engine.models import ModelSpec
+def train_specs(args: argparse.Namespace):
+    """``(DataSpec, ModelSpec, TrainConfig)`` of parsed ``pns train`` flags (:mod:`pns_plugin.apps.train_flags`)."""
+    from pns_plugin.apps.train_flags import FLAGS
 
-    _check_data_flags(args)
-    preset = TrainConfig.preset(args.backbone)
-    world = {"num_scenes": args.world_scenes} if args.world_scenes is not None else {}
-    batch_size = args.batch_size if args.batch_size is not None else preset.batch_size
-    chosen_map = {} if args.map is None else {"map": None if args.map == "none" else args.map}  # else the dataset's
-    data = DataSpec(args.dataset, args.subset, args.protocol, args.data_root,
-                    batch_size, args.min_agents, args.rate_hz, args.limit, world,
-                    targets=args.targets, nuscenes_version=args.nuscenes_version, num_workers=args.num_workers,
-                    seed=args.seed, min_target_displacement=args.min_target_displacement,
-                    target_displacement_span=args.target_displacement_span, val_fraction=args.val_fraction,
-                    **chosen_map)
-    obs_len, pred_len = backbone_horizon(data)
-    if args.backbone == "gatraj":
-        if data.kind != "scene":
-            raise ConfigError(f"GATraj runs on pedestrian scene data (eth_ucy, world), not {args.dataset}")
-        modes = 20 if args.num_modes is None else args.num_modes  # `is None`: --num-modes 0 is an error, not 20
-        kwargs: dict[str, Any] = dict(hidden_dim=args.hidden_dim, num_modes=modes,
-                                      obs_len=obs_len, pred_len=pred_len, published_attention=args.published_attention)
-        if args.loss_reduction is not None:
-            kwargs["loss_reduction"] = args.loss_reduction
-    else:
-        if data.kind != "vehicle":
-            raise ConfigError(
-                f"LAformer runs on target-centric data (argoverse1, argoverse2, nuscenes, world_targets), "
-                f"not {args.dataset}"
-            )
-        if args.loss_reduction is not None:
-            raise ConfigError("--loss-reduction is a GATraj option (LAformer's loss has one reduction)")
-        modes = 5 if args.num_modes is None else args.num_modes
-        kwargs = dict(hidden_dim=args.hidden_dim, num_modes=modes, obs_len=obs_len, pred_len=pred_len,
-                      use_map=args.use_map, refinement=args.refinement)
-        if args.use_map and data.map is None:
-            hint = " (Argoverse 1 has no HD map here: --map osm_navmap gives its road centre lines)" \
-                if data.dataset == "argoverse1" else ""
-            raise ConfigError(f"--use-map needs a map, but dataset {data.dataset} has map=None{hint}")
-        if args.lane_top_k is not None:
-            kwargs["lane_top_k"] = args.lane_top_k
-    pns = None
-    if args.pns:
-        fov = math.radians(args.fov_deg) if args.fov_deg is not None else None
-        pns = PnSConfig.from_form(args.pns_form, top_k=args.top_k, loss_weight=args.loss_weight, distance=args.distance,
-                                  max_distance=args.max_distance, field_of_view=fov,
-                                  label_trace=args.label_trace).to_dict()
-    model = ModelSpec(args.backbone, kwargs, pns)
-    given = {"epochs": args.epochs, "lr": args.lr, "eta_min": args.eta_min, "scheduler": args.scheduler,
-             "gamma": args.gamma, "select_metric": args.select_metric,
-             "milestones": None if args.milestones is None else tuple(args.milestones)}
-    if args.clip is not None:
-        given["clip"] = None if args.clip == 0 else args.clip
-    if args.milestones_frac is not None:  # fractions replace the preset's epoch milestones
-        given.update(milestones_frac=tuple(args.milestones_frac), milestones=given["milestones"] or ())
-    elif args.scheduler == "cosine" and args.milestones is None:  # a cosine run reads no milestones: drop the preset's
-        given["milestones"] = ()
-    train = TrainConfig.preset(
-        args.backbone, **{k: v for k, v in given.items() if v is not None or k == "clip"}, batch_size=batch_size,
-        weight_decay=args.weight_decay, seed=args.seed, device=args.device,
-        max_steps_per_epoch=args.max_steps_per_epoch, eval_every=args.eval_every,
-        checkpoint_every_steps=args.checkpoint_every_steps, progress=args.progress, threads=args.threads,
-        compile=args.compile, warmup_frac=args.warmup_frac, schedule_unit=args.schedule_unit,
-        val_every=args.val_every, patience=args.patience, min_delta=args.min_delta,
-    )
-    return data, model, train
+    return FLAGS.specs(args)
 
 
 def _check_data_flags(args: argparse.Namespace) -> None:
     """One-line errors for data flags that the data layer would pass on to torch or numpy unchecked."""
-    from pns_plugin.core.errors import ConfigError
+    from pns_plugin.apps.train_flags import FLAGS
 
-    for flag, lo in (("num_workers", 0), ("min_agents", 1), ("limit", 1), ("seed", 0)):
-        value = getattr(args, flag, None)
-        if value is not None and value < lo:
-            raise ConfigError(f"--{flag.replace('_', '-')} must be >= {lo}, got {value}")
+    FLAGS.check(args)
 
 
 def _data_label(data) -> str:
@@ -330,7 +177,7 @@ def _data_label(data) -> str:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    data, model_spec, train_cfg = _specs(args)
+    data, model_spec, train_cfg = train_specs(args)
     from pns_plugin.engine.models import run_label
     from pns_plugin.engine.run import run_training
 

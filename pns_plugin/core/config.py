@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
 from pns_plugin.core.errors import ConfigError, InputTypeError
+from pns_plugin.core.flags import flag
 
 __all__ = ["PnSConfig", "PAPER_VALUES", "PAPER_FLAT_VALUES", "FORMS", "MAX_TOP_K", "OMITTED_AT_DEFAULT"]
 
@@ -141,15 +142,21 @@ class PnSConfig:
             and ``fusion="concat"``) or ``"initial_state"``.
     """
 
-    top_k: int = 2
-    loss_weight: float = 0.5
-    distance: Literal["l2", "l1"] = "l2"
+    top_k: int = field(default=2, metadata=flag("--top-k", "predecessors per step, K (paper 2)", write="always"))
+    loss_weight: float = field(default=0.5, metadata=flag("--lam", "λ (paper 0.5)", aliases=("--loss-weight",),
+                                                         write="always"))
+    distance: Literal["l2", "l1"] = field(default="l2", metadata=flag("--distance", "φ for the labels",
+                                                                       choices=("l2", "l1"), write="always"))
     num_heads: int = 4
     hidden_dim: int | None = None
-    max_distance: float | None = None
-    field_of_view: float | None = None
+    max_distance: float | None = field(default=None, metadata=flag(
+        "--max-distance", "candidate filter, metres (Table 10: 20)"))
+    field_of_view: float | None = field(default=None, metadata=flag(
+        "--fov-deg", "candidate filter, full field of view (Table 10: 180)", unit="degrees", dest="fov_deg"))
     label_max_distance: float | None = None
-    label_trace: Literal["vertices", "polyline"] = "vertices"
+    label_trace: Literal["vertices", "polyline"] = field(default="vertices", metadata=flag(
+        "--label-trace", "Eq. 8's trace: its vertices (paper) or the polyline through them (extension)",
+        choices=("vertices", "polyline")))
     step_embedding: bool = True
     zero_init_fusion: bool = False
     add_loss_to_output: bool = True

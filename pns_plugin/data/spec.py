@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
+from pns_plugin.core.flags import flag
+
 __all__ = ["DataSpec", "TARGETS", "MAPS", "DEFAULT_MAP"]
 
 #: ``DataSpec.targets``: ``"focal"`` (the dataset's own focal/AGENT track) or ``"all"`` (every fully
@@ -58,24 +60,49 @@ class DataSpec:
         seed: shuffling seed.
     """
 
-    dataset: str = "eth_ucy"
-    subset: str | None = "zara2"
-    protocol: str = "gatraj"
-    data_root: str | None = None
-    batch_size: int = 32
-    min_agents: int = 1
-    rate_hz: int = 10
-    limit: int | None = None
-    world: dict[str, Any] = field(default_factory=dict)
+    # No ``choices`` on --dataset: an unknown name is a one-line ``pns: error:`` (InvalidChoiceError from DataSpec).
+    dataset: str = field(default="eth_ucy", metadata=flag(
+        "--dataset", "eth_ucy, world, world_targets (the world as one sample per agent, for LAformer), argoverse1, "
+        "argoverse2, av2_sensor or nuscenes", write="always"))
+    subset: str | None = field(default="zara2", metadata=flag(
+        "--subset", "ETH/UCY held-out scene: eth, hotel, zara1, zara2, univ", reads=("eth_ucy",)))
+    protocol: str = field(default="gatraj", metadata=flag("--protocol", "ETH/UCY protocol", choices=("gatraj", "sgan"),
+                                                          reads=("eth_ucy",)))
+    data_root: str | None = field(default=None, metadata=flag("--data-root", "data folder (default: $PNS_DATA_ROOT)"))
+    batch_size: int = field(default=32, metadata=flag(
+        "--batch-size", "scenes/samples per batch (default: backbone preset)", write="always", preset=True))
+    min_agents: int = field(default=1, metadata=flag("--min-agents", "ETH/UCY: 2 drops single-agent windows",
+                                                     reads=("eth_ucy",), minimum=1))
+    rate_hz: int = field(default=10, metadata=flag("--rate-hz", "Argoverse 1 sampling rate", choices=(2, 10),
+                                                   reads=("vehicle",)))
+    limit: int | None = field(default=None, metadata=flag(
+        "--limit", "at most this many vehicle sequences per split", minimum=1))
+    world: dict[str, Any] = field(default_factory=dict, metadata=flag(
+        "--world-scenes", "generated world: scenes in the train split", key="num_scenes", dest="world_scenes"))
     eval_scenes: int | None = None
-    nuscenes_version: str = "v1.0-trainval"
-    targets: Literal["focal", "all"] = "focal"
-    map: Literal["hd", "osm_navmap", "default"] | None = DEFAULT_MAP
-    min_target_displacement: float | None = None
-    target_displacement_span: Literal["future", "window"] = "future"
-    val_fraction: float | None = None
-    num_workers: int = 0
-    seed: int = 0
+    nuscenes_version: str = field(default="v1.0-trainval", metadata=flag(
+        "--nuscenes-version", "nuScenes table version for --dataset nuscenes (v1.0-trainval or v1.0-mini)"))
+    targets: Literal["focal", "all"] = field(default="focal", metadata=flag(
+        "--targets", "vehicle data: focal (the focal/AGENT track, the official protocol) or all (every fully observed "
+        "vehicle is a target; av2_sensor is always all)", choices=("focal", "all"), reads=("vehicle",)))
+    map: Literal["hd", "osm_navmap", "default"] | None = field(default=DEFAULT_MAP, metadata=flag(
+        "--map", "vehicle data: hd (the data's own lanes), osm_navmap (Argoverse 1 + OpenStreetMap road centre lines, "
+        "not lanes) or none (default: the dataset's own, hd where the data has lanes)",
+        choices=("hd", "osm_navmap", "none"), off="none", reads=("vehicle",)))
+    min_target_displacement: float | None = field(default=None, metadata=flag(
+        "--min-target-displacement", "vehicle data: train only on targets that reach this distance from their current "
+        "position over --target-displacement-span (val/test keep every target; default: all targets)",
+        metavar="METRES"))
+    target_displacement_span: Literal["future", "window"] = field(default="future", metadata=flag(
+        "--target-displacement-span", "future: over the future (the label; the rule of the 'moving' evaluation "
+        "stratum); window: over observed + future (keeps cars that stop, drops cars that never move)",
+        choices=("future", "window")))
+    val_fraction: float | None = field(default=None, metadata=flag(
+        "--val-fraction", "ETH/UCY, GATraj protocol: carve a validation split, the last F of every training file's "
+        "frames (train keeps the frames before; test unchanged; default: none, as published)", metavar="F"))
+    num_workers: int = field(default=0, metadata=flag("--num-workers", "DataLoader workers", minimum=0))
+    seed: int = field(default=0, metadata=flag("--seed", "shuffling seed (pns train: the run's --seed)", shared=True,
+                                               minimum=0))
 
     def __post_init__(self) -> None:
         from pns_plugin.data.catalog import dataset_names

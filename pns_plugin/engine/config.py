@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from pns_plugin.core.errors import ConfigError, InputTypeError
+from pns_plugin.core.flags import flag
 
 __all__ = ["TrainConfig", "SCHEDULERS", "SCHEDULE_UNITS", "LAFORMER_MILESTONES_FRAC", "RESUME_FREE_FIELDS",
            "resume_differences"]
@@ -98,30 +99,57 @@ class TrainConfig:
         compile: run the training step's forward and loss through ``torch.compile``.
     """
 
-    epochs: int = 1000
-    lr: float = 5e-4
-    eta_min: float = 1e-5
-    scheduler: str = "cosine"
-    milestones: tuple[int, ...] = ()
-    milestones_frac: tuple[float, ...] = ()
-    gamma: float = 0.3
-    warmup_frac: float = 0.0
-    schedule_unit: str = "epoch"
-    weight_decay: float = 0.0
-    clip: float | None = 1.0
-    seed: int = 0
-    device: str = "auto"
-    max_steps_per_epoch: int | None = None
-    eval_every: int = 0
-    val_every: int = 0
-    select_metric: str | None = None
-    patience: int = 0
-    min_delta: float = 0.0
-    checkpoint_every_steps: int = 0
-    progress: bool = True
-    threads: int | None = None
-    batch_size: int = 32
-    compile: bool = False
+    # Field order is the order ``pns train`` commands are written in (pns_plugin.apps.train_flags).
+    epochs: int = field(default=1000, metadata=flag("--epochs", "epochs (default: the preset's)", write="always",
+                                                    preset=True))
+    lr: float = field(default=5e-4, metadata=flag("--lr", "initial learning rate, Adam", write="always", preset=True))
+    eta_min: float = field(default=1e-5, metadata=flag("--eta-min", "final learning rate of the cosine schedule",
+                                                       write="always", preset=True))
+    scheduler: str = field(default="cosine", metadata=flag(
+        "--scheduler", "cosine (to --eta-min over the run), multistep (times --gamma at each milestone) or none",
+        choices=SCHEDULERS, write="always", preset=True))
+    weight_decay: float = field(default=0.0, metadata=flag("--weight-decay", "Adam weight decay (L2)",
+                                                           write="always"))
+    seed: int = field(default=0, metadata=flag("--seed", "seed of everything", write="always"))
+    device: str = field(default="auto", metadata=flag("--device", "auto (CUDA when present), cpu, cuda, cuda:1 ...",
+                                                      write="always"))
+    clip: float | None = field(default=1.0, metadata=flag(
+        "--clip", "gradient-norm clip (0: off; default: the preset's)", write="always", preset=True, off=0))
+    milestones: tuple[int, ...] = field(default=(), metadata=flag(
+        "--milestones", "multistep milestones in epochs (LAformer preset: 16 32 48)", write="preset", preset=True,
+        nargs="+", metavar="EPOCH"))
+    milestones_frac: tuple[float, ...] = field(default=(), metadata=flag(
+        "--milestones-frac", "multistep milestones as fractions of the run, e.g. 0.32 0.64 0.96 (LAformer's 16/32/48 "
+        "of 50 epochs, scaled to any length); replaces the preset's epoch milestones", nargs="+",
+        metavar="FRACTION"))
+    gamma: float = field(default=0.3, metadata=flag("--gamma", "multistep factor (LAformer preset 0.3)",
+                                                    write="preset", preset=True))
+    warmup_frac: float = field(default=0.0, metadata=flag("--warmup-frac",
+                                                          "linear warm-up over this fraction of the run"))
+    schedule_unit: str = field(default="epoch", metadata=flag(
+        "--schedule-unit", "advance the schedule after each epoch (the published presets) or each optimiser step",
+        choices=SCHEDULE_UNITS))
+    val_every: int = field(default=0, metadata=flag(
+        "--val-every", "evaluate the val split every N epochs and after the last, keep best.pt (lowest "
+        "--select-metric) and evaluate the test split with it at the end (0: no validation)"))
+    select_metric: str | None = field(default=None, metadata=flag(
+        "--select-metric", "validation metric to minimise (default minADE_<largest K>)", preset=True))
+    patience: int = field(default=0, metadata=flag(
+        "--patience", "stop after N validations without a relative improvement of --min-delta (0: never)"))
+    min_delta: float = field(default=0.0, metadata=flag("--min-delta",
+                                                        "relative improvement that resets --patience"))
+    max_steps_per_epoch: int | None = field(default=None, metadata=flag("--max-steps-per-epoch",
+                                                                        "cap on batches per epoch"))
+    eval_every: int = field(default=0, metadata=flag(
+        "--eval-every", "evaluate the test split every N epochs (0: at the end); not with --val-every"))
+    checkpoint_every_steps: int = field(default=0, metadata=flag("--checkpoint-every-steps",
+                                                                 "also checkpoint every N steps inside an epoch"))
+    threads: int | None = field(default=None, metadata=flag("--threads",
+                                                            "torch intra-op threads (default: torch's choice)"))
+    compile: bool = field(default=False, metadata=flag("--compile",
+                                                       "torch.compile the training step's forward and loss"))
+    progress: bool = field(default=True, metadata=flag("--no-progress", "no tqdm progress bars", negate=True))
+    batch_size: int = 32  # the preset's; the loader's is DataSpec.batch_size, which --batch-size sets (and this)
 
     def __post_init__(self) -> None:
         def bad(name: str, expected: str) -> ConfigError:

@@ -14,9 +14,10 @@ from torch import nn
 from pns_plugin.attach import attach
 from pns_plugin.core.config import PnSConfig
 from pns_plugin.core.errors import ConfigError, InputError
+from pns_plugin.core.flags import flag
 
-__all__ = ["ModelSpec", "BACKBONES", "KWARG_RULES", "build_model", "register_backbone", "run_label",
-           "check_backbone_kwargs", "model_num_modes"]
+__all__ = ["ModelSpec", "BACKBONES", "KWARG_RULES", "BackboneOptions", "DERIVED_KWARGS", "build_model",
+           "register_backbone", "run_label", "check_backbone_kwargs", "model_num_modes"]
 
 #: name → ``"module:Class"``; imported only when a model is built (the core never imports PyG).
 BACKBONES: dict[str, str] = {
@@ -59,6 +60,35 @@ class ModelSpec:
         if self.kwargs.get("use_map"):
             name += "+HD"
         return name + ("+PnS" if self.pns is not None else "")
+
+
+@dataclass
+class BackboneOptions:
+    """The backbone constructor arguments ``pns train`` sets, each with its flag (the rest keep the backbone's
+    defaults). An option applies to the backbones its flag names; ``obs_len`` / ``pred_len`` come from the data
+    (:data:`DERIVED_KWARGS`). ``None`` leaves the argument out of the model's kwargs."""
+
+    hidden_dim: int = field(default=64, metadata=flag("--hidden-dim", "backbone width D"))
+    num_modes: int | None = field(default=None, metadata=flag(
+        "--num-modes", "modes (GATraj 20, LAformer 5 or 10)", backbone_default={"gatraj": 20, "laformer": 5}))
+    published_attention: bool = field(default=False, metadata=flag(
+        "--published-attention", "GATraj: reproduce the official degenerate interaction attention",
+        backbones=("gatraj",)))
+    loss_reduction: str | None = field(default=None, metadata=flag(
+        "--loss-reduction", "GATraj: the Laplace NLL summed over x, y (sum_xy, the default) or averaged over agents x "
+        "steps x (x, y) as the official code (official: half the regression weight)", choices=("sum_xy", "official"),
+        backbones=("gatraj",)))
+    use_map: bool = field(default=False, metadata=flag("--use-map", "LAformer: lanes + lane-aware module (+HD)",
+                                                       backbones=("laformer",)))
+    refinement: bool = field(default=False, metadata=flag("--refinement", "LAformer: stage-two motion refinement",
+                                                          backbones=("laformer",)))
+    lane_top_k: int | None = field(default=None, metadata=flag(
+        "--lane-top-k", "LAformer+HD: lane segments kept per mode by the lane-aware scorer (default: the backbone's)",
+        backbones=("laformer",)))
+
+
+#: Backbone kwargs derived from the data (``backbone_horizon``), never flags.
+DERIVED_KWARGS = ("obs_len", "pred_len")
 
 
 #: Range rules of backbone constructor arguments, by argument name, for every backbone (the bundled ones and
