@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -18,8 +17,11 @@ from pns_plugin.core.module import PnSInputs, PnSOutput
 __all__ = ["PnSAdapter", "AdapterInfo", "ForwardContext", "Capture", "AdapterError", "UnreadableOutputError",
            "CONTRACT_VERSION"]
 
-#: The adapter contract this module defines (v1: ``read_batch``/``build_inputs``/``inject``, deprecated).
+#: The adapter contract this module defines. Contract v1 (``read_batch`` / ``build_inputs`` / ``inject`` on raw
+#: ``(args, kwargs)``, ``ctx.captures[...]``) was removed: :meth:`PnSAdapter.contract_version` refuses it by name.
 CONTRACT_VERSION = 2
+#: The methods of the removed contract v1; an adapter that defines one of them is refused with the port to v2.
+V1_METHODS = ("read_batch", "build_inputs", "inject")
 
 
 class AdapterError(PnSError, TypeError):
@@ -76,7 +78,6 @@ class ForwardContext:
         config: the attached :class:`~pns_plugin.PnSConfig`.
         output: the :class:`~pns_plugin.PnSOutput` of this pass, once the fusion site has run.
         site_calls: how many times the fusion site was entered in this pass.
-        batch: contract v1 only: what :meth:`PnSAdapter.read_batch` returned.
     """
 
     def __init__(
@@ -86,14 +87,12 @@ class ForwardContext:
         site: dict[str, Any] | None = None,
         config: PnSConfig | None = None,
         successor_argument: str | None = None,
-        batch: Any = None,
         captures: dict[str, list[Any]] | None = None,
     ) -> None:
         self.inputs: Mapping[str, Any] = {} if inputs is None else inputs
         self.site: dict[str, Any] | None = site
         self.config = config
         self.successor_argument = successor_argument
-        self.batch = batch
         self.output: PnSOutput | None = None
         self.site_calls = 0
         self._captures: dict[str, list[Any]] = {} if captures is None else captures
@@ -121,16 +120,6 @@ class ForwardContext:
     def outputs(self, name: str) -> list[Any]:
         """Every output of capture ``name`` in this pass, in call order (``[]`` when it has not run)."""
         return list(self._captures.get(name, ()))
-
-    @property
-    def captures(self) -> dict[str, list[Any]]:
-        """Contract v1: ``{name: [outputs in call order]}``. Deprecated: use :meth:`last` / :meth:`outputs`."""
-        warnings.warn(
-            "ForwardContext.captures[...] is deprecated (adapter contract v1); use ctx.last(name) for the latest "
-            "output of a capture, or ctx.outputs(name) for all of them",
-            DeprecationWarning, stacklevel=2,
-        )
-        return self._captures
 
     # ---------------------------------------------------------------------------------------- successor
     @property
@@ -174,8 +163,8 @@ class PnSAdapter(ABC):
     :meth:`combine_loss` (how ``λ·L_PnS`` enters the model's output) and :attr:`repeated_site`.
 
     Contract v1 (``read_batch``, ``build_inputs``, ``inject`` on raw ``(args, kwargs)`` and
-    ``ctx.captures[...]``) still works, with a ``DeprecationWarning``; it will be removed in a
-    later release.
+    ``ctx.captures[...]``) is gone: an adapter written for it is refused by :meth:`contract_version`
+    with the port to v2.
     """
 
     #: Short name shown by ``list_adapters`` and stored in checkpoints.
@@ -270,37 +259,27 @@ class PnSAdapter(ABC):
             )
         return combined
 
-    # ------------------------------------------------------------------------------ contract v1 (deprecated)
-    def read_batch(self, model: nn.Module, args: tuple, kwargs: dict) -> Any:
-        """Contract v1 (deprecated): called on entry to ``model.forward``; stored as ``ctx.batch``."""
-        return None
-
-    def build_inputs(self, model: nn.Module, ctx: ForwardContext, args: tuple, kwargs: dict) -> PnSInputs:
-        """Contract v1 (deprecated): :meth:`pns_inputs` from the fusion site's raw ``(args, kwargs)``."""
-        raise AdapterError(f"{type(self).__name__} implements neither pns_inputs (contract v2) nor build_inputs (v1)")
-
-    def inject(self, model: nn.Module, fused: Tensor, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
-        """Contract v1 (deprecated): the site's ``(args, kwargs)`` with ``h^i`` replaced by ``fused``."""
-        raise AdapterError(f"{type(self).__name__} (contract v1) must implement inject(model, fused, args, kwargs)")
-
     def contract_version(self) -> int:
-        """``2`` when :meth:`pns_inputs` is implemented, ``1`` for a v1 adapter (``build_inputs``).
+        """``2``, the one contract :func:`~pns_plugin.attach` drives (:meth:`pns_inputs` implemented).
 
         Raises:
-            AdapterError: neither is implemented, or a v1 adapter lacks ``inject``.
+            AdapterError: :meth:`pns_inputs` is not implemented; for an adapter of the removed contract v1
+                (``read_batch`` / ``build_inputs`` / ``inject``), the message says how to port it.
         """
         if _overrides(self, "pns_inputs"):
             return 2
-        if _overrides(self, "build_inputs"):
-            if not _overrides(self, "inject"):
-                raise AdapterError(
-                    f"{type(self).__name__} implements build_inputs (contract v1) but not inject(model, fused, args, "
-                    "kwargs); port it to contract v2: successor_argument + pns_inputs(model, ctx)"
-                )
-            return 1
+        v1 = [m for m in V1_METHODS if callable(getattr(type(self), m, None))]
+        if v1:
+            raise AdapterError(
+                f"{type(self).__name__} implements the removed adapter contract v1 ({', '.join(v1)} on raw (args, "
+                "kwargs)); port it to contract v2: name successor_argument (and captures), move build_inputs to "
+                "pns_inputs(model, ctx) reading ctx.inputs / ctx.successor / ctx.last(name), and drop inject "
+                "(the fused encoding replaces ctx.successor; override inject_fused to write it elsewhere) — "
+                "docs/adapters.md, 'Writing an adapter'"
+            )
         raise AdapterError(
-            f"{type(self).__name__} implements neither pns_inputs(model, ctx) (contract v2) nor build_inputs "
-            "(contract v1); see 'Writing an adapter' in the pns_plugin docs (docs/adapters.md)"
+            f"{type(self).__name__} does not implement pns_inputs(model, ctx) (contract v2); see 'Writing an "
+            "adapter' in the pns_plugin docs (docs/adapters.md)"
         )
 
 

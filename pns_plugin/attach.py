@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import inspect
 import os
-import warnings
 from typing import Any
 
 import torch
@@ -137,13 +136,11 @@ def unbind_arguments(sig: CallSignature, arguments: dict[str, Any]) -> tuple[tup
     return tuple(args), kwargs
 
 
-def _pns_step(adapter: PnSAdapter, version: int, model: nn.Module, pns: PnSModule, ctx: ForwardContext,
-              args: tuple, kwargs: dict) -> PnSOutput:
+def _pns_step(adapter: PnSAdapter, model: nn.Module, pns: PnSModule, ctx: ForwardContext) -> PnSOutput:
     """The adapter's inputs and the PnS module: the part of an attached forward that reads sizes on the host."""
-    inputs = adapter.pns_inputs(model, ctx) if version == 2 else adapter.build_inputs(model, ctx, args, kwargs)
+    inputs = adapter.pns_inputs(model, ctx)
     if not isinstance(inputs, PnSInputs):
-        method = "pns_inputs" if version == 2 else "build_inputs"
-        raise AdapterError(f"{type(adapter).__name__}.{method} returned {type(inputs).__name__}, expected PnSInputs")
+        raise AdapterError(f"{type(adapter).__name__}.pns_inputs returned {type(inputs).__name__}, expected PnSInputs")
     return pns(inputs)
 
 
@@ -199,8 +196,8 @@ class _AttachState:
     """What ``attach`` keeps on the model: the adapter and the patched modules. The context of the running
     pass and the last :class:`PnSOutput` (graph tensors) are dropped on copy and pickle."""
 
-    def __init__(self, adapter: PnSAdapter, version: int, trace_core: bool) -> None:
-        self.adapter, self.version, self.trace_core = adapter, version, trace_core
+    def __init__(self, adapter: PnSAdapter, trace_core: bool) -> None:
+        self.adapter, self.trace_core = adapter, trace_core
         self.patched: list[nn.Module] = []
         self.context: ForwardContext | None = None
         self.last: PnSOutput | None = None
@@ -212,11 +209,8 @@ class _AttachState:
         model = patch.module
         pns: PnSModule = model.get_submodule(PREFIX)
         outer = self.context
-        if self.version == 2:
-            ctx = ForwardContext(bind_arguments(patch.signature, args, kwargs), config=pns.config,
-                                 successor_argument=self.adapter.successor_argument)
-        else:
-            ctx = ForwardContext(config=pns.config, batch=self.adapter.read_batch(model, args, kwargs))
+        ctx = ForwardContext(bind_arguments(patch.signature, args, kwargs), config=pns.config,
+                             successor_argument=self.adapter.successor_argument)
         self.context = ctx
         try:
             output = patch.original(*args, **kwargs)
@@ -253,26 +247,22 @@ class _AttachState:
                     "unchanged) or 'reuse' (the first call's fused encoding injected into every call)."
                 )
             fused = ctx.output.fused
-        if self.version == 2:
-            ctx.site = bind_arguments(patch.signature, args, kwargs)
+        ctx.site = bind_arguments(patch.signature, args, kwargs)
         if fused is None:
             pns: PnSModule = model.get_submodule(PREFIX)
             step = _pns_step if self.trace_core else _pns_step_eager
-            ctx.output = step(adapter, self.version, model, pns, ctx, args, kwargs)
+            ctx.output = step(adapter, model, pns, ctx)
             fused = ctx.output.fused
-            if ctx.output.step_context is not None and not (
-                    self.version == 2 and adapter.inject_step_context(model, ctx, ctx.output.step_context)):
+            if ctx.output.step_context is not None and not adapter.inject_step_context(
+                    model, ctx, ctx.output.step_context):
                 # the decoder has no per-step input: the documented fallback, the steps' mean into h^i
                 fused = fused + ctx.output.step_context.mean(dim=1)
                 ctx.output.fused, ctx.output.decoder_path = fused, "initial_state_fallback"
         elif ctx.output.decoder_path == "per_step":  # repeated_site="reuse": the same per-step input again
             adapter.inject_step_context(model, ctx, ctx.output.step_context)
-        if self.version == 2:
-            adapter.inject_fused(model, ctx, fused)
-            args, kwargs = unbind_arguments(patch.signature, ctx.site)
-            ctx.site = None
-        else:
-            args, kwargs = adapter.inject(model, fused, args, kwargs)
+        adapter.inject_fused(model, ctx, fused)
+        args, kwargs = unbind_arguments(patch.signature, ctx.site)
+        ctx.site = None
         return patch.original(*args, **kwargs)
 
 
@@ -365,20 +355,11 @@ def attach(
             config = PnSConfig.from_dict({**config.to_dict(), **overrides})
     if adapter is None or isinstance(adapter, str):
         adapter = find_adapter(model, adapter)
-    version = adapter.contract_version()
+    adapter.contract_version()  # 2, or an AdapterError (a v1 adapter is told how to port it)
     site = adapter.fusion_site(model)
     if site is model:
         raise AttachError("the adapter's fusion_site must be a submodule of the model, not the model itself")
-    if version == 2:
-        _check_v2(adapter, site)
-    else:
-        warnings.warn(
-            f"{type(adapter).__name__} implements the adapter contract v1 (read_batch / build_inputs / inject on raw "
-            "(args, kwargs), ctx.captures[...]); it keeps working for this release. Port it to v2: "
-            "successor_argument, captures and pns_inputs(model, ctx) with ctx.inputs / ctx.successor / "
-            "ctx.last(name) (docs/adapters.md, 'Writing an adapter').",
-            DeprecationWarning, stacklevel=2,
-        )
+    _check_v2(adapter, site)
     param = next(model.parameters(), None)
     pns = PnSModule(adapter.encoding_dim(model), adapter.num_future_steps(model), config)
     if param is not None:
@@ -386,7 +367,7 @@ def attach(
     pns.train(model.training)
     model.add_module(PREFIX, pns)
     trace_core = os.environ.get(TRACE_CORE_ENV, "") not in ("", "0")
-    state = _AttachState(adapter, version, trace_core)
+    state = _AttachState(adapter, trace_core)
     object.__setattr__(model, _STATE, state)
     try:
         for name, spec in adapter.capture_sites(model).items():

@@ -1,7 +1,7 @@
 """Adapter contract v2 (named arguments, typed captures, PyG edges) and its sharp edges closed.
 
 Deep copies and pickles after a training forward, outputs ``combine_loss`` cannot read, a fusion site
-entered twice, no host reads under ``torch.compile`` (graph breaks counted), contract v1 still working.
+entered twice, no host reads under ``torch.compile`` (graph breaks counted), contract v1 refused with its port.
 """
 
 from __future__ import annotations
@@ -47,7 +47,6 @@ def load(name: str, path: Path):
 
 
 example = load("custom_adapter", ROOT / "examples" / "custom_adapter.py")
-legacy = load("legacy_v1_adapter", ROOT / "tests" / "legacy_v1_adapter.py")
 
 
 def batch(b=3, a=4):
@@ -196,7 +195,7 @@ def test_contract_violations_are_adapter_errors_naming_the_fix():
         def fusion_site(self, model):
             return model.decoder
 
-    with pytest.raises(AdapterError, match=r"neither pns_inputs\(model, ctx\) \(contract v2\) nor build_inputs"):
+    with pytest.raises(AdapterError, match=r"does not implement pns_inputs\(model, ctx\) \(contract v2\)"):
         attached(adapter=Nothing())
 
     class WrongReturn(example.TinyAdapter):
@@ -209,41 +208,33 @@ def test_contract_violations_are_adapter_errors_naming_the_fix():
 
 
 # ------------------------------------------------------------------------------------------ contract v1
-def test_contract_v1_adapters_keep_working_with_a_deprecation_warning():
-    obs, mask, future = batch()
-    torch.manual_seed(0)
-    model = legacy.TinyPredictor().eval()
-    before = model(obs, mask)["loc"]
-    with pytest.warns(DeprecationWarning, match="contract v1"):
-        pns_plugin.attach(model, adapter=legacy.TinyAdapter())
-    model.train()
-    with pytest.warns(DeprecationWarning, match=r"ForwardContext.captures\[...\] is deprecated"):
-        out = model(obs, mask, future)
-    trace = pns_plugin.pns_output(model)
-    assert torch.equal(out["pns_loss"], trace.loss) and trace.labels.shape == (3, 12)
-    out["loss"].backward()
-    assert all(p.grad is not None for p in model.pns.parameters())
-    pns_plugin.detach(model)
-    assert torch.equal(model.eval()(obs, mask)["loc"], before)
+def test_a_contract_v1_adapter_is_refused_with_the_port_to_v2():
+    """Contract v1 (read_batch / build_inputs / inject on raw (args, kwargs)) was removed: attaching an adapter
+    written for it is one AdapterError that names its v1 methods and the v2 replacements, and the model is left
+    untouched."""
 
+    class V1Adapter(PnSAdapter):
+        def encoding_dim(self, model):
+            return 32
 
-def test_v1_and_v2_adapters_give_the_same_pns_on_the_same_inputs():
-    """The v2 example minus its tokens is the v1 example: same parameters, same fused encodings."""
+        def num_future_steps(self, model):
+            return 12
 
-    class NoTokens(example.TinyAdapter):
-        def pns_inputs(self, model, ctx):
-            inputs = super().pns_inputs(model, ctx)
-            inputs.successor_tokens = None
-            return inputs
+        def fusion_site(self, model):
+            return model.decoder
 
-    obs, mask, future = batch()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        v1 = attached(legacy.TinyPredictor(), legacy.TinyAdapter())
-        v2 = attached(example.TinyPredictor(), NoTokens())
-        v2.load_state_dict(v1.state_dict())
-        out1, out2 = v1(obs, mask, future), v2(obs, mask, future)
-    assert torch.equal(out1["loss"], out2["loss"]) and torch.equal(out1["loc"], out2["loc"])
+        def build_inputs(self, model, ctx, args, kwargs):
+            raise AssertionError("never called")
+
+        def inject(self, model, fused, args, kwargs):
+            raise AssertionError("never called")
+
+    model = example.TinyPredictor()
+    with pytest.raises(AdapterError, match=r"removed adapter contract v1 \(build_inputs, inject on raw") as err:
+        pns_plugin.attach(model, adapter=V1Adapter())
+    assert "pns_inputs(model, ctx)" in str(err.value) and "successor_argument" in str(err.value)
+    assert not pns_plugin.is_attached(model) and not hasattr(model, "pns")
+    assert "forward" not in model.__dict__ and "forward" not in model.decoder.__dict__
 
 
 # ------------------------------------------------------------------------------------------ PyG edges
