@@ -29,6 +29,7 @@ LAYERS = {
     "pns_adapters": "adapters",
     "pns_plugin.engine": "engine",
     "pns_plugin.apps": "apps",
+    "pns_plugin.experiments": "apps",
     "pns_plugin.__main__": "apps",
     "pns_reproductions": "reproductions",
     "benchmarks": "benchmarks",

@@ -1,4 +1,4 @@
-"""The ``pns`` command line: train, eval, baselines, probe, params, adapters, demo, plot-sample, reproduce.
+"""The ``pns`` command line: train, eval, baselines, probe, experiment, params, adapters, demo, plot-sample, reproduce.
 
 Every flag maps to one field of ``TrainConfig``, ``DataSpec``, ``PnSConfig`` or the backbone's
 constructor; ``pns train --help`` lists them with the published defaults.
@@ -133,6 +133,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     _probe_args(p)
 
+    p = sub.add_parser("experiment", help="a paired-seed comparison of your own from a TOML spec: effects with CIs, "
+                                          "the competence gate, verdicts, a probe and a figure")
+    from pns_plugin.experiments.cli import add_arguments as _experiment_args
+
+    _experiment_args(p)
+
     for ep in _command_entry_points().values():
         p = sub.add_parser(ep.name, add_help=False, help=f"{ep.name} [args] (from {ep.value.partition(':')[0]})")
         p.add_argument("rest", nargs=argparse.REMAINDER, help=f"arguments passed to {ep.value}")
@@ -143,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
 #: ``main(argv: list[str]) -> int``. ``pns reproduce`` comes from this group (declared by the
 #: reproductions package), so the library never imports ``pns_reproductions`` itself.
 COMMANDS_GROUP = "pns_plugin.commands"
-_BUILTIN = ("train", "eval", "params", "adapters", "demo", "plot-sample", "baselines", "probe")
+_BUILTIN = ("train", "eval", "params", "adapters", "demo", "plot-sample", "baselines", "probe", "experiment")
 
 
 def _command_entry_points() -> dict:
@@ -516,6 +522,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from pns_plugin.apps.probe import run_cli as run_probe
 
         return run_probe(args)
+    if args.command == "experiment":
+        from pns_plugin.experiments.cli import run_cli as run_experiment
+
+        return run_experiment(args)
     command = _command_entry_points().get(args.command)
     if command is None:
         raise AssertionError(args.command)

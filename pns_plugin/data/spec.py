@@ -79,7 +79,9 @@ class DataSpec:
         "--limit", "at most this many vehicle sequences per split", minimum=1))
     world: dict[str, Any] = field(default_factory=dict, metadata=flag(
         "--world-scenes", "generated world: scenes in the train split", key="num_scenes", dest="world_scenes"))
-    eval_scenes: int | None = None
+    eval_scenes: int | None = field(default=None, metadata=flag(
+        "--eval-scenes", "generated world: scenes of the val and test splits (default: a fifth of the train scenes)",
+        minimum=1))
     nuscenes_version: str = field(default="v1.0-trainval", metadata=flag(
         "--nuscenes-version", "nuScenes table version for --dataset nuscenes (v1.0-trainval or v1.0-mini)"))
     targets: Literal["focal", "all"] = field(default="focal", metadata=flag(
