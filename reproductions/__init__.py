@@ -1,9 +1,8 @@
-"""One reproduction script per table of the PnS paper (``pns reproduce N|all``, ``python -m pns_reproductions.tableN``).
+"""The PnS paper's tables as experiment specs (``specs/table<N>.toml``) on :mod:`pns_plugin.experiments`.
 
-The paper's numbers live in :mod:`pns_reproductions.paper_numbers`; the shared machinery in one module per
-idea (see :mod:`pns_reproductions.common`, which gathers their public names); effects with confidence
-intervals in :mod:`pns_reproductions.effects`; the GPU campaign in :mod:`pns_reproductions.campaign`;
-``pns reproduce`` dispatches through :func:`pns_reproductions.runner.main`.
+``pns reproduce N|all`` (:mod:`pns_reproductions.runner`) runs a table's spec; the paper's numbers are in each spec's
+``[paper]``; what is bespoke in a table's report is in :mod:`pns_reproductions.hooks`; the numerics fingerprint, the
+record checks, the probes and the shipped checkpoints have a module each.
 """
 
-__all__ = ["paper_numbers", "common", "runner", "effects", "campaign"]
+__all__ = ["tables", "hooks", "runner"]

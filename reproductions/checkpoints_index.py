@@ -163,9 +163,8 @@ def index_entry(name: str, checkpoint: str | Path, command: str, split: str = "t
     :func:`run_threads` of the checkpoint). A command without ``--threads`` whose thread count is
     unknown is refused: it would not say how to re-make the numbers.
     """
-    from pns_reproductions.provenance import tree_state
-
     from pns_plugin.engine.checkpoint import load_checkpoint_file
+    from pns_plugin.experiments.provenance import tree_state
 
     payload = load_checkpoint_file(checkpoint)
     data = payload["data_spec"]
@@ -192,7 +191,7 @@ def update_index(entry: dict[str, Any], folder: str | Path = CHECKPOINTS) -> Pat
 
 
 def main(argv: list[str] | None = None) -> int:
-    from pns_reproductions.flags import check_tree
+    from pns_reproductions.tables import check_tree
 
     p = argparse.ArgumentParser(prog="pns reproduce index", description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", action="append", required=True, metavar="NAME=PATH",

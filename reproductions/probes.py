@@ -15,7 +15,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pns_reproductions.flags import DirtyTreeError, check_tree, provenance_stamp
+from pns_reproductions.tables import DirtyTreeError, check_tree
+
+from pns_plugin.experiments.provenance import stamp as provenance_stamp
 
 __all__ = ["PROBES", "OUT", "main", "index_markdown"]
 
@@ -100,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     from pns_plugin.utils.atomic import atomic_write_text
 
     out = Path(args.out)
-    stamp = provenance_stamp(args)
+    stamp = provenance_stamp(args.tree, args.allow_dirty)
     for name in args.only or list(PROBES):
         _, flags = PROBES[name]
         argv_probe = ["probe", *flags, "--out", str(out / name), "--no-progress"]

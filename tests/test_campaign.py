@@ -8,72 +8,65 @@ import time
 from pathlib import Path
 
 import pytest
-from pns_reproductions import campaign, run_cache
-from pns_reproductions.flags import parse_args
-from pns_reproductions.forms import form_available
-from pns_reproductions.paper_numbers import ETH_UCY_SUBSETS
+from pns_reproductions import campaign
 
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
-CONFIGS = 3 if form_available("paper") else 2  # published GATraj, + PnS paper form, + PnS extended form
+SUBSETS = ("eth", "hotel", "univ", "zara1", "zara2")
+CONFIGS = 3  # published GATraj, + PnS paper form, + PnS extended form
 
 
 def test_campaign_smoke_runs_the_whole_plan_and_writes_the_results(tmp_path):
     out, work = tmp_path / "results", tmp_path / "runs"
-    run_cache.clear_session()
     t0 = time.perf_counter()
-    rc = campaign.main(["--smoke", "--jobs", "2", "--out", str(out), "--work-dir", str(work)])
+    assert campaign.main(["--smoke", "--jobs", "2", "--out", str(out), "--work-dir", str(work)]) == 0
     elapsed = time.perf_counter() - t0
-    assert rc == 0
     runs = [p for p in work.iterdir() if (p / "reproduction.json").is_file()]
-    assert len(runs) == len(ETH_UCY_SUBSETS) * CONFIGS * 3
+    assert len(runs) == len(SUBSETS) * CONFIGS * 3
     t1 = json.loads((out / "table1.json").read_text())
     assert t1["setup"]["smoke"] and t1["provenance"]["commit"]
     measured = [r for r in t1["rows"] if r["status"] == "measured" and not r["row"].startswith("Improvement")]
-    assert len(measured) == len(ETH_UCY_SUBSETS) * CONFIGS
+    assert len(measured) == len(SUBSETS) * CONFIGS
     for row in measured:
         card = row["protocol_card"]
         assert card["seeds"] == [0, 1, 2] and card["pns_form"] == row["pns_form"]
         assert all(run["pns_train_command"].startswith("pns train --backbone gatraj") for run in card["runs"])
     # every effect has its three seeds, a t interval and a verdict; effects.json holds them all
     entries = t1["effect_entries"]
-    assert len(entries) == len(ETH_UCY_SUBSETS) * 2 * (CONFIGS - 1)
+    assert len(entries) == len(SUBSETS) * 2 * (CONFIGS - 1)
     assert all(len(e["seeds"]) == 3 and e["verdict"] in ("confirmed", "contradicted", "inconclusive")
                for e in entries)
     effects = json.loads((out / "effects.json").read_text())
     assert effects["effects"] == entries and effects["commit"] == t1["provenance"]["commit"]
     assert (out / "table3.json").is_file()
     print(f"campaign --smoke: {len(runs)} runs in {elapsed:.1f} s")  # the suite's budget is < 60 s (not asserted)
-    # run again: nothing trains (every run is known to this process), the same numbers come back
-    t0 = time.perf_counter()
+    # again, in this process: nothing trains (every run is in the work folder), the same numbers come back
     assert campaign.main(["--smoke", "--jobs", "0", "--out", str(out), "--work-dir", str(work)]) == 0
     again = json.loads((out / "table1.json").read_text())
-    assert again["effect_entries"] == entries
-    assert all(all(again_row["protocol_card"]["reused_runs"]) for again_row in again["rows"]
-               if again_row["status"] == "measured" and not again_row["row"].startswith("Improvement"))
-    run_cache.clear_session()
+    if t1["setup"]["provenance"]["tree_clean"]:  # runs of uncommitted code are never reused by another process
+        assert again["effect_entries"] == entries
+        assert all(all(r["protocol_card"]["reused_runs"]) for r in again["rows"]
+                   if r["status"] == "measured" and not r["row"].startswith("Improvement"))
 
 
 @pytest.mark.skipif(not DATA_ROOT or not Path(DATA_ROOT, "eth_ucy_srlstm").is_dir(), reason="needs ETH/UCY")
 def test_campaign_plan_defaults_to_the_published_schedule(tmp_path):
-    args = parse_args(campaign.build_parser(), campaign._argv(["--out", str(tmp_path), "--allow-dirty"]))
-    jobs = campaign.plan_jobs(args)
-    assert len(jobs) == len(ETH_UCY_SUBSETS) * CONFIGS * 3 and args.seeds == [0, 1, 2]
-    data, spec, cfg = jobs[0]["run"][:3]
-    assert jobs[0]["subset"] == "univ" and jobs[-1]["subset"] == "hotel"  # the longest first
+    from test_recipes import _reproduction_jobs
+
+    argv = campaign.campaign_argv(["--out", str(tmp_path)])
+    assert argv[argv.index("--seeds") + 1: argv.index("--seeds") + 4] == ["0", "1", "2"] and "--paper-budget" in argv
+    jobs = _reproduction_jobs(1, argv)
+    assert len(jobs) == len(SUBSETS) * CONFIGS * 3
+    cfg = jobs[0].cfg
     assert (cfg.epochs, cfg.batch_size, cfg.max_steps_per_epoch, cfg.scheduler) == (1000, 32, None, "cosine")
-    assert data.dataset == "eth_ucy" and spec.kwargs["published_attention"] is True
-    args = parse_args(campaign.build_parser(), campaign._argv(["--epochs", "20", "--subsets", "hotel", "zara2",
-                                                               "--jobs", "4", "--out", str(tmp_path),
-                                                               "--allow-dirty"]))
-    jobs = campaign.plan_jobs(args)
-    assert {j["run"][2].epochs for j in jobs} == {20} and {j["subset"] for j in jobs} == {"hotel", "zara2"}
+    assert jobs[0].data.dataset == "eth_ucy" and jobs[0].spec.kwargs["published_attention"] is True
+    jobs = _reproduction_jobs(1, campaign.campaign_argv(["--epochs", "20", "--subsets", "hotel", "zara2"]))
+    assert {j.cfg.epochs for j in jobs} == {20} and {j.data.subset for j in jobs} == {"hotel", "zara2"}
 
 
 def test_table1_baseline_only_trains_the_published_gatraj_alone(tmp_path):
     """``--baseline-only``: the competence check before the PnS runs; the PnS rows read why they did not run."""
     from pns_reproductions import table1
 
-    run_cache.clear_session()
     out = tmp_path / "results"
     assert table1.main(["--smoke", "--world-standin", "--baseline-only", "--subsets", "hotel", "--out", str(out),
                         "--work-dir", str(tmp_path / "runs"), "--allow-dirty"]) == 0
@@ -81,5 +74,6 @@ def test_table1_baseline_only_trains_the_published_gatraj_alone(tmp_path):
     assert rows["GATraj [hotel]"]["status"] == "measured"
     for label in ("GATraj+PnS [hotel]", "GATraj+PnS [extended] [hotel]"):
         assert rows[label]["status"] == "not run: --baseline-only (the published GATraj's competence check)"
+    assert rows["GATraj (fixed attention, ours) [hotel]"]["status"] == "not run: pass --with-fixed"
+    assert rows["GATraj [eth]"]["status"].startswith("not run: subset not selected (this budget runs hotel;")
     assert [p.name.split("-")[0] for p in (tmp_path / "runs").iterdir()] == ["gatraj"]
-    run_cache.clear_session()

@@ -115,7 +115,9 @@ def test_pns_experiment_runs_the_worked_example_end_to_end(tmp_path, capsys, mon
     assert not re.search(r"(^|\s)/", command)  # no absolute path
     for name in ("experiment_world.md", "baselines.json", "effects.png", "probe/probe.json"):
         assert (out / name).is_file(), name
-    clean = table["setup"]["provenance"]["tree_clean"]  # runs of uncommitted code are never reused elsewhere
+    from pns_plugin.experiments.provenance import training_sources_dirty
+
+    clean = not training_sources_dirty()  # runs of uncommitted training code are never reused elsewhere
     assert len(list((out / "runs").glob("*.json"))) == (6 if clean else 0)
     # again, reuse-only: nothing trains; the same numbers come back (from a committed tree)
     assert main(["experiment", str(EXAMPLE), "--out", "out", "--work-dir", "runs", "--reuse-only", "--no-probe",

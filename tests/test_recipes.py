@@ -373,59 +373,54 @@ def test_the_same_command_and_threads_give_the_same_checkpoint_bit_for_bit(name,
     assert a["environment"]["torch_threads"] == 1 and a["train_config"]["threads"] == 1
 
 
-def test_reproduction_recipe_is_the_measured_competence_recipe():
+def _reproduction_jobs(number: int, argv: list[str]):
+    """The jobs table ``number`` plans for its command line ``argv`` (no training, no data needed)."""
+    from pns_reproductions import tables
+
+    from pns_plugin.experiments.runner import Runner
+    from pns_plugin.experiments.store import RunStore
+
+    args = tables.parser(number).parse_args(argv)
+    args.smoke, args.allow_dirty = getattr(args, "smoke", False), True
+    runner = Runner(tables.experiment(number), tables.params_of(number, args),
+                    RunStore("unused", code_version="v", clean=True), tables.paper(number))
+    runner.args = args
+    return [job for item in runner.plan() for _, _, job in item["jobs"]]
+
+
+def test_reproduction_recipe_is_the_measured_competence_recipe(tmp_path):
     """``pns reproduce ... --recipe``: validation every epoch, LAformer's cosine to 1e-5 with weight decay, and
     ETH/UCY's validation carved from the training files (the published schedule stays the default)."""
-    import argparse
-
-    from pns_reproductions.budgets import RECIPE_BUDGETS, resolve_budget, schedule_of, train_config
-
-    args = argparse.Namespace(recipe=True, smoke=False, paper_budget=False, epochs=None, max_steps_per_epoch=None,
-                              batch_size=None, limit=None)
-    budget = resolve_budget(args, "laformer", RECIPE_BUDGETS["gatraj"])
-    assert (budget.name, budget.epochs, budget.max_steps_per_epoch, budget.batch_size) == ("recipe", 80, None, 16)
-    cfg = train_config("laformer", budget, 3, "cpu", threads=1, schedule=schedule_of(args))
-    assert (cfg.scheduler, cfg.eta_min, cfg.weight_decay, cfg.milestones, cfg.val_every) == (
+    (tmp_path / "argoverse1_forecasting_subset" / "data").mkdir(parents=True)
+    (tmp_path / "eth_ucy_srlstm").mkdir()
+    root = ["--data-root", str(tmp_path)]
+    cfg = _reproduction_jobs(5, ["--recipe", *root])[0].cfg
+    assert (cfg.epochs, cfg.batch_size, cfg.max_steps_per_epoch) == (80, 16, None)
+    assert (cfg.scheduler, cfg.eta_min, cfg.weight_decay, tuple(cfg.milestones), cfg.val_every) == (
         "cosine", 1e-5, 1e-4, (), 1)
-    gatraj = train_config("gatraj", resolve_budget(args, "gatraj", budget), 3, "cpu", threads=1, schedule="recipe")
-    assert (gatraj.scheduler, gatraj.val_every, gatraj.epochs, gatraj.max_steps_per_epoch) == ("cosine", 1, 20, 150)
-    published = train_config("laformer", budget, 3, "cpu", threads=1)
+    gatraj = _reproduction_jobs(1, ["--recipe", *root])[0]
+    assert (gatraj.cfg.scheduler, gatraj.cfg.val_every, gatraj.cfg.epochs, gatraj.cfg.max_steps_per_epoch) == (
+        "cosine", 1, 20, 150)
+    assert gatraj.data.val_fraction == 0.1 and _reproduction_jobs(1, root)[0].data.val_fraction is None
+    assert _reproduction_jobs(1, ["--recipe", "--protocol", "sgan", *root]) == []  # no sgan files here
+    published = _reproduction_jobs(5, root)[0].cfg
     assert published.val_every == 0 and published.scheduler == TrainConfig.preset("laformer").scheduler
+    assert tuple(published.milestones) == (16, 32, 48)
 
 
-def test_table1_recipe_carves_validation_and_its_command_rebuilds_the_spec():
-    import argparse
+def test_every_recipe_run_is_exactly_its_pns_train_command(tmp_path):
+    """Each run a recipe plans rebuilds its specs from its own command (the cosine run without milestones, the
+    carved ETH/UCY validation split, the road map's map rows)."""
+    from pns_plugin.apps.train_flags import FLAGS
 
-    from pns_reproductions.budgets import RECIPE_BUDGETS, train_config
-    from pns_reproductions.commands import equivalence
-    from pns_reproductions.table1 import BASELINE, eth_spec, gatraj_spec
-
-    budget = RECIPE_BUDGETS["gatraj"]
-    args = argparse.Namespace(recipe=True, smoke=False, world_standin=False, data_root=None, protocol="gatraj")
-    data = eth_spec(args, "zara2", budget)
-    assert data.val_fraction == 0.1
-    plain = eth_spec(argparse.Namespace(**{**vars(args), "recipe": False}), "zara2", budget)
-    assert plain.val_fraction is None
-    cfg = train_config("gatraj", budget, 0, "cpu", threads=1, schedule="recipe")
-    eq = equivalence(data, gatraj_spec(BASELINE), cfg, out="runs/x")
-    assert eq["pns_train_equivalent"] is True, eq
-    assert "--val-fraction 0.1" in eq["pns_train_command"] and "--val-every 1" in eq["pns_train_command"]
-
-
-def test_laformer_recipe_command_rebuilds_the_spec():
-    """The recipe's cosine run has no milestones; ``pns train --scheduler cosine`` drops the preset's 16/32/48
-    (a cosine schedule never reads them), so the command rebuilds the identical TrainConfig."""
-    from pns_reproductions.budgets import RECIPE_BUDGETS, train_config
-    from pns_reproductions.commands import equivalence, specs_from_command
-    from pns_reproductions.vehicle import laformer_spec
-
-    from pns_plugin.data.spec import DataSpec
-
-    budget = RECIPE_BUDGETS["laformer"]
-    data = DataSpec(dataset="argoverse1", data_root="/data", batch_size=16, rate_hz=2, targets="focal", map=None)
-    cfg = train_config("laformer", budget, 0, "cpu", threads=1, schedule="recipe")
-    assert cfg.scheduler == "cosine" and tuple(cfg.milestones) == ()
-    eq = equivalence(data, laformer_spec(data, 10), cfg, out="runs/x")
-    assert eq["pns_train_equivalent"] is True, eq["differences"]
-    _, _, multistep = specs_from_command(["--backbone", "laformer", "--dataset", "argoverse1", "--map", "none"])
-    assert tuple(multistep.milestones) == (16, 32, 48)  # the preset's multistep schedule keeps them
+    for folder in ("argoverse1_forecasting_subset/data", "argoverse1_navmap_osm", "eth_ucy_srlstm"):
+        (tmp_path / folder).mkdir(parents=True)
+    root = ["--data-root", str(tmp_path)]
+    for number, argv in ((1, ["--recipe"]), (2, ["--recipe", "--dataset", "argoverse1"]), (5, ["--recipe"]),
+                         (10, ["--recipe", "--seeds", "0", "1"])):
+        jobs = _reproduction_jobs(number, argv + root)
+        assert jobs, number
+        for job in jobs:
+            info = FLAGS.equivalence(job.data, job.spec, job.cfg, out="runs/x", portable=True)
+            assert info["pns_train_equivalent"], (number, info["differences"])
+            assert "--val-every 1" in info["pns_train_command"]

@@ -7,19 +7,13 @@ import shutil
 from pathlib import Path
 
 import pytest
-from pns_reproductions import fingerprint, run_cache
-from pns_reproductions.effects import collect_effects
-from pns_reproductions.provenance import REPO_ROOT
-from pns_reproductions.records import (
-    SEAL,
-    RecordError,
-    check_seal,
-    read_record,
-    record_sha256,
-    seal,
-    seal_main,
-    write_record,
-)
+from pns_reproductions.runner import seal_command as seal_main
+from pns_reproductions.tables import effects_config
+
+from pns_plugin.experiments import fingerprint
+from pns_plugin.experiments.provenance import REPO_ROOT
+from pns_plugin.experiments.records import SEAL, RecordError, check_seal, read_record, record_sha256, seal, write_record
+from pns_plugin.experiments.report import collect_effects
 
 RESULTS = REPO_ROOT / "reproductions" / "results"
 
@@ -88,7 +82,7 @@ def _results_copy(tmp_path: Path, table: str = "table8.json") -> tuple[Path, dic
 
 def test_effects_refuse_a_tampered_record_and_a_table_that_disagrees_with_its_records(tmp_path):
     out, data = _results_copy(tmp_path)
-    effects = collect_effects(out)
+    effects = collect_effects(out, config=effects_config())
     assert {e["table"] for e in effects["effects"]} == {8} and len(effects["effects"]) == 8
     run_id = data["rows"][1]["protocol_card"]["runs"][0]["run_id"]
     path = out / "runs" / f"{run_id}.json"
@@ -96,36 +90,16 @@ def test_effects_refuse_a_tampered_record_and_a_table_that_disagrees_with_its_re
     record["eval"]["minADE_10"] *= 1.07  # the tampering: numbers edited, seal left
     path.write_text(json.dumps(record))
     with pytest.raises(RecordError, match=f"{run_id}.json: run record does not match its record_sha256"):
-        collect_effects(out)
+        collect_effects(out, config=effects_config())
     write_record(path, record)  # ... and the seal recomputed: the table no longer matches its records
     with pytest.raises(RecordError, match=r"table8\.json: row 'lambda=0\.1 \[extended\]', minADE_10 of seed 0"):
-        collect_effects(out)
+        collect_effects(out, config=effects_config())
     path.unlink()
     with pytest.raises(RecordError, match=f"cites run {run_id}, which has no record"):
-        collect_effects(out)
+        collect_effects(out, config=effects_config())
 
 
-# ------------------------------------------------------------------------------------------------ families
-def _key(**changes):
-    key = json.loads(json.loads((RESULTS / "runs" / "laformer-pns-082823bd997694e2.json").read_text())["key_src"])
-    for path, value in changes.items():
-        part, field = path.split(".")
-        key[part] = {**key[part], field: value}
-    return key
-
-
-def test_a_family_ignores_seeds_sizes_and_where_a_run_lives_but_not_what_it_computes():
-    base = fingerprint.family_id(_key())
-    for change in ({"data.seed": 7, "train.seed": 7}, {"train.epochs": 3}, {"train.max_steps_per_epoch": 2},
-                   {"data.limit": 20}, {"train.threads": 2}, {"code_version": "other"}):
-        key = _key(**{k: v for k, v in change.items() if "." in k})
-        if "code_version" in change:
-            key["code_version"] = change["code_version"]
-        assert fingerprint.family_id(key) == base, change
-    for change in ({"data.rate_hz": 10}, {"data.targets": "all"}, {"train.lr": 0.5}, {"model.pns": None}):
-        assert fingerprint.family_id(_key(**change)) != base, change
-
-
+# ------------------------------------------------------------------------------------------------ ledger
 def _comparison(base: str, head: str, families: dict[str, bool]) -> dict:
     return {"base": {"commit": base * 5, "code_version": base}, "head": {"commit": head * 5, "code_version": head},
             "machine": "m", "families": {f: {"same": same, "head": f"{head}-{f}"} for f, same in families.items()}}
@@ -145,52 +119,46 @@ def test_the_numerics_version_follows_comparisons_in_which_the_family_stayed_the
     assert fingerprint.numerics_version("f", "b", loop) in ("a", "b")  # terminates
 
 
-# ------------------------------------------------------------------------------------------------ carry-over
-@pytest.fixture()
-def code(monkeypatch):
-    state = {"version": "v1", "clean": True, "ledger": {"comparisons": []}}
-    monkeypatch.setattr(run_cache, "_CODE", state)
-    run_cache._SESSION.clear()
-    yield state
-    run_cache._SESSION.clear()
+def test_a_ledger_file_gives_the_run_store_its_numerics_and_travels_to_a_pool(tmp_path):
+    import pickle
+
+    path = tmp_path / "fingerprints.json"
+    assert fingerprint.Ledger.read(path).numerics("f", "v4") == "v4"  # no ledger yet: nothing carries over
+    path.write_text(json.dumps({"comparisons": [_comparison("v1", "v2", {"f": True})]}))
+    book = pickle.loads(pickle.dumps(fingerprint.Ledger.read(path)))
+    assert book.numerics("f", "v2") == "v1" and book.numerics("g", "v2") == "v2"
+    assert [c["base"] for c in book.carry_over("f", "v2")] == ["v1" * 5]
+    from pns_reproductions.fingerprint import LEDGER, ledger
+
+    assert LEDGER.parent == RESULTS and ledger().path == LEDGER
 
 
-def _tiny_world():
-    from pns_plugin.data.spec import DataSpec
-    from pns_plugin.engine.config import TrainConfig
-    from pns_plugin.engine.models import ModelSpec
+# ------------------------------------------------------------------------------------------------ verify
+def test_verify_compares_every_number_but_the_times_and_names_the_largest_difference():
+    from pns_plugin.experiments.verify import compare_numbers
 
-    data = DataSpec("world", world={"num_scenes": 8}, eval_scenes=4, batch_size=4)
-    spec = ModelSpec("gatraj", {"hidden_dim": 8, "num_modes": 3, "obs_len": 8, "pred_len": 12}, None)
-    cfg = TrainConfig.preset("gatraj", epochs=1, max_steps_per_epoch=1, threads=1, progress=False, device="cpu")
-    return data, spec, cfg
+    record = {"eval": {"minADE_10": 1.0, "minFDE_10": 2.0}, "history": [{"loss": 3.0, "epoch_time_s": 9.0}]}
+    assert compare_numbers(record, json.loads(json.dumps(record)))["identical"]
+    rerun = {"eval": {"minADE_10": 1.0, "minFDE_10": 2.2}, "history": [{"loss": 3.0, "epoch_time_s": 1.0}]}
+    diff = compare_numbers(record, rerun)
+    assert not diff["identical"] and diff["compared"] == 3 and diff["largest"]["field"] == "eval.minFDE_10"
+    assert compare_numbers(record, {"eval": {"minADE_10": 1.0}, "history": [{"loss": 3.0}]})["missing"] == [
+        "eval.minFDE_10"]
 
 
-def test_a_record_carries_over_exactly_when_the_ledger_says_its_family_kept_its_numbers(tmp_path, code):
-    data, spec, cfg = _tiny_world()
-    store = tmp_path / "store"
-    first = run_cache.run_once(data, spec, cfg, (3, 1), tmp_path / "work", store=store)
-    family = first["family"]
-    assert first["numerics_version"] == "v1" and not first["reused"]
-    (stored,) = store.glob("*.json")
-    assert read_record(stored)["eval"] == first["eval"]
+def test_verify_chooses_named_sampled_or_the_cheapest_record_of_each_family(tmp_path):
+    from pns_plugin.experiments.verify import choose_records
 
-    def fresh(version: str, ledger: dict):
-        run_cache._SESSION.clear()
-        code.update(version=version, ledger=ledger)
-        return run_cache.finished_run(data, spec, cfg, (3, 1), tmp_path / "elsewhere", store=store)
-
-    assert fresh("v2", {"comparisons": []}) is None  # unknown code version: nothing carries over
-    assert fresh("v2", {"comparisons": [_comparison("v1", "v2", {family: False})]}) is None  # numbers changed
-    moved = fresh("v2", {"comparisons": [_comparison("v1", "v2", {family: True})]})
-    assert moved["reused"] and moved["eval"] == first["eval"]
-    assert moved["carried_over"]["from_code_version"] == "v1" and moved["carried_over"]["to_code_version"] == "v2"
-    assert moved["carried_over"]["by"][0]["fingerprint"] == f"v2-{family}"
-    record = json.loads(stored.read_text())
-    record["eval"]["minADE_3"] = 0.0
-    stored.write_text(json.dumps(record))
-    with pytest.raises(RecordError, match="does not match its record_sha256"):  # never silently retrained
-        fresh("v2", {"comparisons": [_comparison("v1", "v2", {family: True})]})
+    store = tmp_path / "runs"
+    for name, fam, wall in (("a", 1, 5.0), ("b", 1, 2.0), ("c", 2, 7.0)):
+        key = {"data": {"seed": 0, "dataset": f"d{fam}"}, "model": {}, "train": {"seed": 0}, "ks": [1],
+               "rule": "r", "split": "test"}
+        write_record(store / f"{name}.json", {"key_src": json.dumps(key), "wall_s": wall})
+    assert [p.name for p in choose_records(store, ["c"], None, 0, None, False)] == ["c.json"]
+    assert [p.name for p in choose_records(store, [], None, 0, None, True)] == ["b.json", "c.json"]
+    assert [p.name for p in choose_records(store, [], 5, 0, 6.0, False)] == ["a.json", "b.json"]
+    with pytest.raises(RecordError, match="no such run record"):
+        choose_records(store, ["zzz"], None, 0, None, False)
 
 
 # ------------------------------------------------------------------------------------------------ fingerprint
@@ -234,7 +202,7 @@ def test_fingerprint_sees_numbers_not_text(tmp_path):
     _edit(numbers / "backbones/laformer/decoder.py", "F.elu(self.scale_head(hidden)) + 1.0 + 1e-3",
           "F.elu(self.scale_head(hidden)) + (1.0 + 1e-3)")
 
-    from pns_reproductions.provenance import code_version
+    from pns_plugin.experiments.provenance import code_version
 
     assert len({code_version(base), code_version(text), code_version(numbers)}) == 3  # all three are new code
     got = {name: fingerprint.fingerprint_tree(tree, specs, tmp_path / f"work-{name}", jobs=2)
@@ -245,6 +213,17 @@ def test_fingerprint_sees_numbers_not_text(tmp_path):
     assert digest["numbers"]["laformer"] != digest["base"]["laformer"]
     assert "history" in {k for k in got["base"]["laformer"]["parts"]
                          if got["base"]["laformer"]["parts"][k] != got["numbers"]["laformer"]["parts"][k]}
+
+
+def _tiny_world():
+    from pns_plugin.data.spec import DataSpec
+    from pns_plugin.engine.config import TrainConfig
+    from pns_plugin.engine.models import ModelSpec
+
+    data = DataSpec("world", world={"num_scenes": 8}, eval_scenes=4, batch_size=4)
+    spec = ModelSpec("gatraj", {"hidden_dim": 8, "num_modes": 3, "obs_len": 8, "pred_len": 12}, None)
+    cfg = TrainConfig.preset("gatraj", epochs=1, max_steps_per_epoch=1, threads=1, progress=False, device="cpu")
+    return data, spec, cfg
 
 
 def test_run_training_pins_threads_before_it_builds_the_model_and_the_data(tmp_path, monkeypatch):

@@ -11,9 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from pns_reproductions import paper_numbers
-from pns_reproductions.common import Effect, Measurement, Report, Row, git_commit, relative_change
-from pns_reproductions.forms import form_available
+from pns_reproductions.tables import experiment, paper
 
 REPO = Path(__file__).resolve().parents[1]
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
@@ -23,79 +21,42 @@ needs_data = pytest.mark.skipif(not DATA_ROOT or not Path(DATA_ROOT).is_dir(),
 
 # ------------------------------------------------------------------------------------------- paper numbers
 def test_every_table_has_its_numbers():
-    assert sorted(paper_numbers.TABLES) == list(range(1, 11))
-    assert paper_numbers.paper(2, "LAformer+PnS", "minADE_5").value == 1.49
-    assert paper_numbers.paper(1, "GATraj+PnS", "zara2:minADE_20").value == 0.11
-    assert paper_numbers.paper(9, "LAformer+HD, batch 32", "time_ms").value == 215.0
-    assert paper_numbers.paper(10, "threshold", "minFDE_10").value == 2.34
-    assert paper_numbers.paper(4, "AgentFormer", "minFDE_1").value is None  # "-" in the paper
-    cell = paper_numbers.paper(5, "PT off", "minFDE_10")
+    assert all(paper(n).rows for n in range(1, 11))
+    assert paper(2).cell("LAformer+PnS", "minADE_5").value == 1.49
+    assert paper(1).cell("GATraj+PnS", "zara2:minADE_20").value == 0.11
+    assert paper(9).cell("LAformer+HD, batch 32", "time_ms").value == 215.0
+    assert paper(10).cell("threshold", "minFDE_10").value == 2.34
+    assert paper(4).cell("AgentFormer", "minFDE_1").value is None  # "-" in the paper
+    cell = paper(5).cell("PT off", "minFDE_10")
     assert cell.value == 2.63 and cell.source == "Table 5, row PT off, column mFDE_10"
+    assert paper(5).inconsistencies and paper(3).row_notes["LED"].startswith("quoted from")
 
 
 def test_unknown_cells_raise():
     with pytest.raises(KeyError):
-        paper_numbers.paper(11, "x", "y")
+        paper(6).cell("k=4", "minADE_10")
     with pytest.raises(KeyError):
-        paper_numbers.paper(6, "k=4", "minADE_10")
-    with pytest.raises(KeyError):
-        paper_numbers.paper(6, "k=1", "minADE_5")
+        paper(6).cell("k=1", "minADE_5")
 
 
 def test_scripts_hold_no_paper_numbers():
-    """The paper's distinctive values appear only in paper_numbers.py, never in a script's logic."""
+    """The paper's distinctive values are in the specs' [paper] tables, never in a script's logic."""
     distinctive = ["1.57", "1.49", "1.19", "2.24", "2.63", "3.28", "2.36", "2.43", "2.45", "2.53", "2.34",
                    "0.93", "8.08", "377", "482", "215", "0.42", "0.38"]
     for path in sorted((REPO / "reproductions").glob("*.py")):
-        if path.name == "paper_numbers.py":
-            continue
         text = path.read_text()
         for value in distinctive:
             assert value not in text, f"{path.name} contains the paper value {value}"
 
 
-# ------------------------------------------------------------------------------------------- report format
-def _measurement(values, seeds=(0,)):
-    per_seed = {k: list(v) for k, v in values.items()}
-    mean = {k: sum(v) / len(v) for k, v in per_seed.items()}
-    std = {k: (None if len(v) == 1 else 0.1) for k, v in per_seed.items()}
-    card = {"dataset": "argoverse1", "split": "test", "num_samples": 3, "ks": [10, 5, 1]}
-    return Measurement(mean, std, per_seed, list(seeds), [card] * len(seeds), 1.0, [False] * len(seeds), "argoverse1")
-
-
-def test_report_marks_not_run_and_differences(tmp_path):
-    rows = [Row("PT on", 5, "PT on", "measured", _measurement({"minADE_5": [1.0, 1.2], "minFDE_5": [2.0, 2.0],
-                                                               "minADE_10": [1.1, 1.1], "minFDE_10": [2.0, 2.2]},
-                                                              seeds=(0, 1))),
-            Row("PT off", 5, "PT off", "not run: nuScenes not available under the data root")]
-    report = Report(5, "test", ["minADE_5", "minFDE_5", "minADE_10", "minFDE_10"], rows,
-                    {"card": {"git_commit": "abc", "seeds": [0, 1]}, "budget": "tiny"},
-                    effects=[Effect("PT off vs PT on", "minADE_5", "PT on", "PT off")])
-    md, js = report.write(tmp_path)
-    data = json.loads(js.read_text())
-    on, off = data["rows"]
-    cell = on["metrics"]["minADE_5"]
-    assert cell["paper"] == 1.49 and cell["paper_source"] == "Table 5, row PT on, column mADE_5"
-    assert cell["measured"] == pytest.approx(1.1) and cell["diff"] == pytest.approx(1.1 - 1.49)
-    assert cell["per_seed"] == [1.0, 1.2]
-    assert on["protocol_card"]["git_commit"] == "abc" and on["protocol_card"]["seeds"] == [0, 1]
-    # a row that was not run never carries a measured value (in particular not the paper's)
-    assert off["status"].startswith("not run")
-    assert all(c["measured"] is None and c["diff"] is None for c in off["metrics"].values())
-    text = md.read_text()
-    assert "1.100 ± 0.100 (n=2)" in text
-    assert "not run: nuScenes not available under the data root" in text
-    assert data["effects"][0]["ours_percent"] is None  # the other row was not run
-
-
-def test_relative_change():
-    assert relative_change(2.0, 1.5) == pytest.approx(-25.0)
-    assert relative_change(None, 1.0) is None and relative_change(0.0, 1.0) is None
-
-
-def test_git_commit_is_a_hash_or_unknown():
-    commit = git_commit()
-    assert commit == "unknown" or len(commit.split("+")[0]) == 40
+def test_every_table_is_a_spec_and_reproductions_stays_small():
+    """Ten specs, one per table, on the library's runner; the reproductions package holds at most 2,500 lines of
+    Python (the issue's bound)."""
+    for n in range(1, 11):
+        assert (REPO / "reproductions" / "specs" / f"table{n}.toml").is_file()
+        assert experiment(n).table == n and experiment(n).arms
+    lines = sum(len(p.read_text().splitlines()) for p in (REPO / "reproductions").rglob("*.py"))
+    assert lines <= 2500, f"reproductions/ holds {lines} lines of Python"
 
 
 # ------------------------------------------------------------------------------------------- smoke runs
@@ -135,9 +96,7 @@ def test_every_script_runs_in_smoke_mode(tmp_path):
     assert status["LAformer+HD"].startswith("not run: nuScenes")
     assert status["argoverse1: LAformer+road map"] == "measured" and "argoverse1: LAformer+HD" not in status
     assert status["av2_sensor: LAformer+HD"] == "measured"
-    # the paper form's row is measured where PnSConfig.paper() exists, and says why not where it does not
-    assert status["argoverse1: LAformer+PnS"] == ("measured" if form_available("paper") else
-                                                  "not run: PnSConfig.paper() is not available in this checkout")
+    assert status["argoverse1: LAformer+PnS"] == "measured"
     forms = {r["row"]: r["pns_form"] for r in t2["rows"]}
     assert forms["argoverse1: LAformer"] is None and forms["argoverse1: LAformer+PnS"] == "paper"
     assert forms["argoverse1: LAformer+PnS [extended]"] == "extended"
@@ -182,37 +141,49 @@ def test_missing_data_root_marks_rows_not_run(tmp_path, monkeypatch):
     assert all(r["status"].startswith("not run: Argoverse 1") for r in data["rows"])
 
 
+def fake_runs(calls: list, tmp_path: Path, value=None):
+    """A ``RunStore.run`` that records its job and returns metrics that depend on the row and the seed."""
+    def run(self, job):
+        use_map, pns = bool(job.spec.kwargs.get("use_map")), job.spec.pns is not None
+        calls.append({"dataset": job.data.dataset, "version": job.data.nuscenes_version, "map": job.data.map,
+                      "targets": job.data.targets, "use_map": use_map, "pns": pns, "seed": job.cfg.seed,
+                      "split": job.split, "obs_pred": (job.spec.kwargs["obs_len"], job.spec.kwargs["pred_len"]),
+                      "form": job.spec.pns and __import__("pns_plugin").PnSConfig.from_dict(job.spec.pns).form,
+                      "moving": job.data.min_target_displacement})
+        v = value(job) if value else 1.0 + 0.1 * use_map
+        metrics = {f"{m}_{k}": v for m in ("minADE", "minFDE") for k in job.ks}
+        record = {"eval": metrics, "card": {"dataset": job.data.dataset, "split": job.split, "seed": job.cfg.seed},
+                  "wall_s": 0.0, "reused": False, "run_dir": f"runs/x-{len(calls)}", "git_commit": "abc"}
+        if self.store is not None:  # a sealed record, as a real run leaves in the store
+            from pns_plugin.experiments.records import write_record
+
+            self.store.mkdir(parents=True, exist_ok=True)
+            write_record(self.store / f"x-{len(calls)}.json", record)
+        return record
+    return run
+
+
 def test_nuscenes_path_runs_every_row_on_the_val_split(tmp_path, monkeypatch):
     """With ``<root>/v1.0-trainval`` present, Table 2 trains all four rows (the +HD ones with lanes) on nuScenes'
-    train split and evaluates on ``val`` (run_training itself is replaced: no devkit data is needed)."""
-    from pns_reproductions import run_cache, table2
+    train split and evaluates on ``val`` (the runs are faked: no devkit data is needed)."""
+    from pns_reproductions import table2
 
-    calls = []
+    from pns_plugin.experiments.store import RunStore
 
-    def fake_run_once(data, spec, cfg, ks, work_dir, reuse=True, rule="per_agent", eval_split="test", store=None):
-        calls.append((data.dataset, data.nuscenes_version, spec.kwargs.get("use_map"), spec.pns is not None,
-                      spec.kwargs["obs_len"], spec.kwargs["pred_len"], eval_split))
-        metrics = {f"{m}_{k}": 1.0 + 0.1 * spec.kwargs.get("use_map", False) for m in ("minADE", "minFDE")
-                   for k in ks}
-        return {"eval": metrics, "card": {"dataset": data.dataset, "split": eval_split}, "wall_s": 0.0,
-                "reused": False, "run_dir": str(tmp_path / "x"), "git_commit": "abc"}
-
-    monkeypatch.setattr(run_cache, "run_once", fake_run_once)
+    calls: list = []
+    monkeypatch.setattr(RunStore, "run", fake_runs(calls, tmp_path))
     (tmp_path / "v1.0-trainval").mkdir()
     assert table2.main(["--smoke", "--dataset", "nuscenes", "--data-root", str(tmp_path), "--out",
                         str(tmp_path / "out")]) == 0
     data = json.loads((tmp_path / "out" / "table2.json").read_text())
     status = {r["row"]: r for r in data["rows"]}
-    names = ["LAformer", "LAformer+PnS [extended]", "LAformer+HD", "LAformer+HD+PnS [extended]"]
-    if form_available("paper"):
-        names += ["LAformer+PnS", "LAformer+HD+PnS"]
-    for name in names:
+    for name in ("LAformer", "LAformer+PnS", "LAformer+PnS [extended]", "LAformer+HD", "LAformer+HD+PnS",
+                 "LAformer+HD+PnS [extended]"):
         assert status[name]["status"] == "measured" and not status[name]["standin"]
-    expected = [(False, False), (False, True), (True, False), (True, True)]
-    if form_available("paper"):  # the paper-form and the extended-form PnS rows
-        expected = sorted(expected + [(False, True), (True, True)])
-    assert sorted(c[2:4] for c in calls) == expected
-    assert all(c[0] == "nuscenes" and c[1] == "v1.0-trainval" and c[4:] == (5, 12, "val") for c in calls)
+    assert sorted((c["use_map"], c["pns"]) for c in calls) == sorted(
+        [(False, False), (False, True), (False, True), (True, False), (True, True), (True, True)])
+    assert all(c["dataset"] == "nuscenes" and c["version"] == "v1.0-trainval" and c["obs_pred"] == (5, 12)
+               and c["split"] == "val" for c in calls)
 
 
 # ------------------------------------------------------------------------------------------- demo ablation
@@ -255,13 +226,11 @@ def test_demo_ablation_smoke_records_its_effects(tmp_path):
     demo = json.loads((tmp_path / "results" / "demo.json").read_text())
     rows = demo["ablation"]["rows"]
     assert list(rows) == [r for r in ABLATION_ROWS]
-    paper = "measured" if form_available("paper") else "not run: PnSConfig.paper() is not available in this checkout"
-    assert rows["GATraj+PnS (paper form)"]["status"] == paper
+    assert rows["GATraj+PnS (paper form)"]["status"] == "measured"
     assert rows["GATraj + fair control"]["model_spec"]["backbone"] == "gatraj_fair_control"
     assert rows["GATraj+PnS (extended, λ = 0)"]["model_spec"]["pns"]["loss_weight"] == 0.0
-    done = [c for c in COMPARISONS if "paper form" not in c[0] or form_available("paper")]
     effects = json.loads((tmp_path / "results" / "effects.json").read_text())["effects"]
-    assert len(effects) == len(done) * len(METRICS) and {e["table"] for e in effects} == {"demo"}
+    assert len(effects) == len(COMPARISONS) * len(METRICS) and {e["table"] for e in effects} == {"demo"}
     assert all(e["seeds"] == [0, 1, 2] and e["paper_relative_change"] is None for e in effects)
 
 
@@ -289,29 +258,8 @@ def test_index_commands_record_the_threads_a_run_trained_with():
     assert run_threads({"train_config": {}}) is None
 
 
-def test_reproduction_configs_carry_their_threads_and_the_scaled_schedule():
-    import torch
-    from pns_reproductions.budgets import BUDGETS, Budget, train_config
-    from pns_reproductions.commands import build_specs, equivalence
-
-    from pns_plugin.engine.schedules import milestone_positions
-
-    cfg = train_config("laformer", BUDGETS[("laformer", "smoke")], 0, "cpu")
-    assert cfg.threads == torch.get_num_threads() and cfg.milestones == (16, 32, 48)
-    assert train_config("gatraj", BUDGETS[("gatraj", "smoke")], 0, "cpu", threads=2).threads == 2
-    scaled = train_config("laformer", Budget("default", 50, None, 16), 0, "cpu", schedule="scaled")
-    assert milestone_positions(scaled, 50) == (16, 32, 48) and milestone_positions(scaled, 25) == (8, 16, 24)
-    data, spec, _ = build_specs(["--backbone", "laformer", "--dataset", "argoverse1", "--rate-hz", "2",
-                                 "--batch-size", "16"])
-    info = equivalence(data, spec, scaled, "runs/x")
-    assert info["pns_train_equivalent"], info["differences"]
-    words = info["pns_train_command"].split()
-    assert words[words.index("--threads") + 1] == str(torch.get_num_threads())
-    assert words[words.index("--milestones-frac") + 1: words.index("--milestones-frac") + 4] == ["0.32", "0.64", "0.96"]
-
-
 def test_recipe_flags_round_trip_through_the_generated_command():
-    from pns_reproductions.commands import build_specs, equivalence
+    from pns_plugin.apps.train_flags import FLAGS
 
     cases = [
         ["--backbone", "laformer", "--dataset", "argoverse1", "--rate-hz", "2", "--targets", "all",
@@ -322,12 +270,23 @@ def test_recipe_flags_round_trip_through_the_generated_command():
         ["--backbone", "laformer", "--dataset", "argoverse1", "--milestones", "5", "9", "--gamma", "0.5"],
         ["--backbone", "gatraj", "--dataset", "eth_ucy", "--clip", "0", "--scheduler", "multistep",
          "--milestones-frac", "0.5", "0.75"],
+        ["--backbone", "gatraj", "--dataset", "world", "--world-scenes", "12", "--eval-scenes", "4"],
     ]
     for argv in cases:
-        data, spec, cfg = build_specs(argv)
-        info = equivalence(data, spec, cfg, "runs/x")
+        data, spec, cfg = FLAGS.parse(argv)
+        info = FLAGS.equivalence(data, spec, cfg, "runs/x")
         assert info["pns_train_equivalent"], (argv, info["differences"])
-    assert cfg.clip is None and "--clip 0" in info["pns_train_command"]
+    assert FLAGS.parse(cases[2])[2].clip is None and "--clip 0" in FLAGS.command(*FLAGS.parse(cases[2]))
+
+
+def test_a_difference_is_named():
+    from pns_plugin.apps.train_flags import FLAGS
+
+    data, spec, cfg = FLAGS.parse(["--dataset", "world"])
+    spec.kwargs["neighbor_threshold"] = 7.0  # a backbone argument pns train has no flag for
+    info = FLAGS.equivalence(data, spec, cfg)
+    assert not info["pns_train_equivalent"]
+    assert info["differences"] == ["ModelSpec.kwargs.neighbor_threshold: run 7.0, pns train gives None"]
 
 
 @needs_data
@@ -392,7 +351,6 @@ def test_the_shipped_checkpoints_reproduce_their_index():
         assert metrics == e["metrics"], e["name"]
 
 
-# ------------------------------------------------------------------------------------------- training curves
 def _fake_results(tmp_path, histories):
     """A ``table<N>.json`` with one measured row per key of ``histories`` and its runs' reproduction.json."""
     rows = []
@@ -404,48 +362,14 @@ def _fake_results(tmp_path, histories):
             (tmp_path / "work" / "runs" / run_id / "reproduction.json").write_text(json.dumps({"history": hist}))
             runs.append({"run_id": run_id, "seed": seed})
         rows.append({"row": label, "status": "measured", "protocol_card": {"runs": runs}})
-    rows.append({"row": "skipped", "status": "not run: no data"})
-    rows.append({"row": "Improvement", "status": "measured", "protocol_card": None})  # derived from the others
     path = tmp_path / "table5.json"
     path.write_text(json.dumps({"rows": rows, "provenance": {"commit": "a" * 40}}))
     return path
 
 
-def test_curves_plot_every_seed_of_every_measured_row(tmp_path):
-    from pns_reproductions.curves import collect_curves, main
-
-    hist = lambda *v: [{"epoch": i + 1, "loss": x, "reg": x / 2} for i, x in enumerate(v)]  # noqa: E731
-    path = _fake_results(tmp_path, {"PT on": {0: hist(4, 3, 2, 2.0), 1: hist(5, 4, 3, 2.5)},
-                                    "PT off": {0: hist(6, 5, 4, 4.0)}})
-    data = collect_curves(path, tmp_path / "work")
-    assert data["commit"] == "a" * 40 and set(data["rows"]) == {"PT on", "PT off"}
-    assert data["rows"]["PT on"]["1"]["loss"] == [[1, 5.0], [2, 4.0], [3, 3.0], [4, 2.5]]
-    # tail change: mean over seeds of (v[-1] - v[-4]) / |v[-4]|: (2-4)/4 = -0.5 and (2.5-5)/5 = -0.5
-    assert data["tail_change"]["PT on"]["loss"] == -0.5 and data["tail_change"]["PT off"]["reg"] == round(-1 / 3, 4)
-    assert main([str(path), "--work-dir", str(tmp_path / "work")]) == 0
-    assert (tmp_path / "table5_curves.png").stat().st_size > 1000
-    assert json.loads((tmp_path / "table5_curves.json").read_text()) == data
-
-
-def test_curves_show_the_validation_curve_beside_the_training_curve(tmp_path):
-    from pns_reproductions.curves import collect_curves, write_curves
-
-    def hist(*vals):
-        return [{"epoch": i + 1, "loss": 3.0 - i, "reg": 1.0, **({} if v is None else
-                 {"val_minADE_10": v, "val_minADE_5": v + 1, "val_minADE_1": v + 2})} for i, v in enumerate(vals)]
-
-    path = _fake_results(tmp_path, {"val": {0: hist(None, 2.0, None, 1.5)}, "no val": {0: hist(None, None)}})
-    data = collect_curves(path, tmp_path / "work")
-    assert data["val_keys"] == ["val_minADE_10"]
-    assert data["rows"]["val"]["0"]["val_minADE_10"] == [[2, 2.0], [4, 1.5]]
-    assert "val_minADE_10" not in data["rows"]["no val"]["0"]
-    png, _ = write_curves(path, tmp_path / "work")
-    assert png.stat().st_size > 1000
-
-
 def test_curves_read_run_records_from_the_run_store_the_table_was_made_with(tmp_path, capsys):
     """Runs trained with ``pns reproduce N --run-store DIR`` have their records in DIR, not beside the results."""
-    from pns_reproductions.curves import main
+    from pns_reproductions.runner import curves_command as main
 
     hist = [{"epoch": 1, "loss": 2.0, "reg": 1.0}, {"epoch": 2, "loss": 1.0, "reg": 0.5}]
     path = _fake_results(tmp_path, {"PT on": {0: hist}})
@@ -461,7 +385,7 @@ def test_curves_read_run_records_from_the_run_store_the_table_was_made_with(tmp_
 
 
 def test_curves_name_the_missing_run(tmp_path, capsys):
-    from pns_reproductions.curves import main
+    from pns_reproductions.runner import curves_command as main
 
     path = _fake_results(tmp_path, {"PT on": {0: [{"epoch": 1, "loss": 1.0, "reg": 0.5}]}})
     assert main([str(path), "--work-dir", str(tmp_path / "elsewhere")]) == 1

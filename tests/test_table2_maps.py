@@ -10,14 +10,31 @@ import time
 from pathlib import Path
 
 import pytest
-from pns_reproductions import run_cache, table2, table4
-from pns_reproductions.datasets import MAP_DATASETS, MINI_LABEL, dataset_budget, estimated_run_seconds
-from pns_reproductions.forms import form_available, form_of
+from pns_reproductions import table2, table4
+from pns_reproductions.hooks import DATASETS, recovered_share
+from pns_reproductions.tables import experiment, paper, params_of, parser
+from test_reproductions import fake_runs
+
+from pns_plugin.experiments.runner import Runner
+from pns_plugin.experiments.store import RunStore
 
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
 needs_data = pytest.mark.skipif(not DATA_ROOT or not Path(DATA_ROOT).is_dir(),
                                 reason="PNS_DATA_ROOT is not set to the data folder")
 SMALL = ("av2_sensor", "nuscenes_scenarionet", "argoverse2", "argoverse1")
+MINI_LABEL = "nuScenes v1.0-mini, 10 scenes"
+FOLDERS = {"av2_sensor": ["av2_sensor_tracks_with_maps"], "nuscenes_scenarionet": ["nuscenes_mini_scenarionet"],
+           "argoverse2": ["av2_motion_forecasting_sample"],
+           "argoverse1": ["argoverse1_forecasting_subset/data", "argoverse1_navmap_osm"]}
+
+
+def runner(argv: list[str]) -> Runner:
+    """Table 2's runner for a command line (nothing runs)."""
+    args = parser(2).parse_args(argv)
+    args.smoke = getattr(args, "smoke", False)
+    r = Runner(experiment(2), params_of(2, args), RunStore("unused", code_version="v", clean=True), paper(2))
+    r.args = args
+    return r
 MAP_LABEL = {"av2_sensor": "HD", "nuscenes_scenarionet": "HD", "argoverse2": "HD", "argoverse1": "road map"}
 
 
@@ -39,7 +56,7 @@ def expected_rows(key: str) -> dict[str, str | None]:
 def test_recovered_share_by_hand():
     # seed 0: map gain 1.0, PnS gain 0.2 -> 20 %; seed 1: 0.5 / 0.0 -> 0 %; seed 2: 0.5 / 0.1 -> 20 %;
     # seed 3: the map is worse (gain -0.2): no share for that seed
-    got = table2.recovered_share([2.0, 1.5, 1.8, 1.0], [1.8, 1.5, 1.7, 1.1], [1.0, 1.0, 1.3, 1.2])
+    got = recovered_share([2.0, 1.5, 1.8, 1.0], [1.8, 1.5, 1.7, 1.1], [1.0, 1.0, 1.3, 1.2])
     assert got["map_gain"] == pytest.approx([1.0, 0.5, 0.5, -0.2])
     assert got["pns_gain"] == pytest.approx([0.2, 0.0, 0.1, -0.1])
     assert got["share_percent"][:3] == pytest.approx([20.0, 0.0, 20.0]) and got["share_percent"][3] is None
@@ -53,98 +70,93 @@ def test_recovered_share_by_hand():
 
 
 def test_recovered_share_edge_cases():
-    two = table2.recovered_share([2.0, 2.0], [1.5, 1.0], [1.0, 1.0])
+    two = recovered_share([2.0, 2.0], [1.5, 1.0], [1.0, 1.0])
     assert two["share_percent"] == pytest.approx([50.0, 100.0]) and two["ci95"] is None and two["n"] == 2
-    none = table2.recovered_share([1.0, 1.0, 1.0], [0.9, 0.9, 0.9], [1.1, 1.0, 1.2])  # the map never helps
+    none = recovered_share([1.0, 1.0, 1.0], [0.9, 0.9, 0.9], [1.1, 1.0, 1.2])  # the map never helps
     assert none["n"] == 0 and none["mean_percent"] is None and none["share_of_means_percent"] is None
     with pytest.raises(ValueError):
-        table2.recovered_share([1.0], [1.0, 2.0], [1.0])
+        recovered_share([1.0], [1.0, 2.0], [1.0])
 
 
 def test_paper_share_is_the_papers_own_ratio():
-    share = table2.paper_share()  # (LAformer - LAformer+PnS) / (LAformer - LAformer+HD) of the paper's Table 2
+    share = runner([]).hooks.paper_share()  # (LAformer - LAformer+PnS) / (LAformer - LAformer+HD), its Table 2
     assert share["minADE_5"] == pytest.approx(100 * (1.57 - 1.49) / (1.57 - 1.19))
     assert share["minADE_10"] == pytest.approx(100 * (1.32 - 1.19) / (1.32 - 0.93))
 
 
 # ------------------------------------------------------------------------------------------- labels and budgets
-def test_road_map_rows_are_never_hd():
-    rows = table2.variants(MAP_DATASETS["argoverse1"])
-    map_rows = [v for v in rows if v.use_map]
-    assert [v.label for v in map_rows] == ["argoverse1: LAformer+road map", "argoverse1: LAformer+road map+PnS"]
-    assert all("HD" not in v.label and v.paper_row is None for v in map_rows)
-    assert all("HD" not in e.label and "HD" not in e.base and "HD" not in e.other
-               for e in table2.effects_of(MAP_DATASETS["argoverse1"]))
-    assert MAP_DATASETS["argoverse1"].map_flags == ("--map", "osm_navmap")
-    hd = table2.variants(MAP_DATASETS["av2_sensor"])
-    assert [v.paper_row for v in hd] == ["LAformer", "LAformer+PnS", "LAformer+HD", "LAformer+HD+PnS"]
-    paper = table2.variants(MAP_DATASETS["nuscenes"])  # the paper's data keeps the paper's labels
-    assert [v.label for v in paper] == ["LAformer", "LAformer+PnS", "LAformer+HD", "LAformer+HD+PnS"]
+def test_road_map_rows_are_never_hd(tmp_path):
+    r = runner(["--dataset", "all"])
+    labels = [item["label"] for item in r.plan() if item["block"].name == "argoverse1"]
+    assert "argoverse1: LAformer+road map" in labels and not any("HD" in label for label in labels)
+    effects = [e for e in r.effects() if e.label.startswith("argoverse1:")]
+    assert effects and all("HD" not in e.label and "HD" not in e.base and "HD" not in e.other for e in effects)
+    av1 = next(b for b in experiment(2).blocks if b.name == "argoverse1")
+    assert av1.tag_options == {"map": {"map": "osm_navmap"}}
+    items = [i for i in r.plan() if i["block"].name == "av2_sensor" and i["form"] in (None, "paper")
+             and i["arm"].improvement is None]
+    assert [i["block"].text(i["arm"].paper_row) for i in items] == ["LAformer", "LAformer+PnS", "LAformer+HD",
+                                                                    "LAformer+HD+PnS"]
+    paper_data = [i["label"] for i in r.plan() if i["block"].name == "nuscenes" and i["form"] in (None, "paper")
+                  and i["arm"].improvement is None]  # the paper's data keeps the paper's labels
+    assert paper_data == ["LAformer", "LAformer+PnS", "LAformer+HD", "LAformer+HD+PnS"]
 
 
 def test_every_dataset_has_a_smoke_and_a_default_budget():
-    args = table2.parser().parse_args(["--smoke"])
-    for key, plan in MAP_DATASETS.items():
-        smoke = dataset_budget(args, key)
-        assert (smoke.name, smoke.epochs, smoke.max_steps_per_epoch, smoke.batch_size) == ("smoke", 1, 2, 8)
-        assert smoke.limit == plan.smoke_limit
-        default = dataset_budget(table2.parser().parse_args([]), key)
-        assert default.name == "default" and default.max_steps_per_epoch is None and default.limit is None
-        assert default.epochs == plan.default.epochs
-        if key in SMALL:  # the documented default fits this CPU: 3 seeds x 6 rows in at most 5 h, one process
-            free, mapped = (estimated_run_seconds(key, default, m) for m in (False, True))
+    defaults = {"nuscenes": 25, "av2_sensor": 10, "nuscenes_scenarionet": 4, "argoverse2": 50, "argoverse1": 25}
+    limits = {"nuscenes": 40, "argoverse1": 40}
+    smoke, default = runner(["--smoke"]), runner([])
+    for block in experiment(2).blocks:
+        s = smoke.recipe(block)[1]
+        assert (s.name, s.epochs, s.max_steps_per_epoch, s.batch_size) == ("smoke", 1, 2, 8)
+        assert s.limit == limits.get(block.name, 1)
+        d = default.recipe(block)[1]
+        assert d.name == "default" and d.max_steps_per_epoch is None and d.limit is None
+        assert d.epochs == defaults[block.name]
+        if block.name in SMALL:  # the documented default fits this CPU: 3 seeds x 6 rows in at most 5 h, one process
+            free, mapped = (default.hooks.estimate(block.name, m) for m in (False, True))
             assert free is not None and mapped is not None and 3 * 3 * (free + mapped) <= 5 * 3600
-    over = dataset_budget(table2.parser().parse_args(["--epochs", "3", "--batch-size", "32"]), "av2_sensor")
+    over = runner(["--epochs", "3", "--batch-size", "32"]).recipe(experiment(2).blocks[1])[1]
     assert (over.name, over.epochs, over.batch_size) == ("default+overrides", 3, 32)
 
 
 def test_several_datasets_with_their_own_epochs():
     import argparse
 
-    args = table2.parser().parse_args(["--datasets", "av2_sensor", "argoverse2", "--epochs", "7",
-                                       "--dataset-epochs", "av2_sensor=3"])
-    assert table2.selected_keys(args) == ["av2_sensor", "argoverse2"]
-    assert dataset_budget(table2.dataset_args(args, "av2_sensor"), "av2_sensor").epochs == 3
-    assert dataset_budget(table2.dataset_args(args, "argoverse2"), "argoverse2").epochs == 7
-    assert table2.selected_keys(table2.parser().parse_args(["--dataset", "argoverse1"])) == ["argoverse1"]
-    assert table2.selected_keys(table2.parser().parse_args([])) == list(MAP_DATASETS)
+    r = runner(["--datasets", "av2_sensor", "argoverse2", "--epochs", "7", "--dataset-epochs", "av2_sensor=3"])
+    assert [b.name for b in r.selected_blocks()] == ["av2_sensor", "argoverse2"]
+    assert [r.recipe(b)[1].epochs for b in r.selected_blocks()] == [3, 7]
+    assert [b.name for b in runner(["--dataset", "argoverse1"]).selected_blocks()] == ["argoverse1"]
+    assert [b.name for b in runner([]).selected_blocks()] == [b.name for b in experiment(2).blocks]
+    from pns_reproductions.tables import _key_value
+
     for bad in ("av2_sensor", "nope=3", "av2_sensor=0", "av2_sensor=x"):
         with pytest.raises(argparse.ArgumentTypeError, match="KEY=EPOCHS"):
-            table2._key_value(bad)
+            _key_value([b.name for b in experiment(2).blocks])(bad)
 
 
 # ------------------------------------------------------------------------------------------- plumbing (no training)
-def _fake_runs(calls, tmp_path):
-    """A ``run_once`` that records its arguments and returns metrics that depend on the row and the seed."""
-    def fake(data, spec, cfg, ks, work_dir, reuse=True, rule="per_agent", eval_split="test", store=None):
-        use_map, pns = bool(spec.kwargs.get("use_map")), spec.pns is not None
-        calls.append({"dataset": data.dataset, "map": data.map, "targets": data.targets, "use_map": use_map,
-                      "pns": pns, "seed": cfg.seed, "split": eval_split})
-        # LAformer 2.0, +PnS 1.9, +map 1.6, +map+PnS 1.55 (+ 0.01 * seed): the map's gain 0.4, PnS's 0.1 -> 25 %
-        value = (1.6 if use_map else 2.0) - (0.05 if use_map and pns else 0.1 if pns else 0.0) + 0.01 * cfg.seed
-        value += 0.02 * cfg.seed * pns * (not use_map)  # makes the per-seed shares differ: 25, 20, 15 %
-        metrics = {f"{m}_{k}": value for m in ("minADE", "minFDE") for k in ks}
-        return {"eval": metrics, "card": {"dataset": data.dataset, "split": eval_split}, "wall_s": 0.0,
-                "reused": False, "run_dir": str(tmp_path / "x"), "git_commit": "abc"}
-    return fake
+def _value(job):
+    """LAformer 2.0, +PnS 1.9, +map 1.6, +map+PnS 1.55 (+ 0.01 * seed): the map's gain 0.4, PnS's 0.1 -> 25 %."""
+    use_map, pns, seed = bool(job.spec.kwargs.get("use_map")), job.spec.pns is not None, job.cfg.seed
+    value = (1.6 if use_map else 2.0) - (0.05 if use_map and pns else 0.1 if pns else 0.0) + 0.01 * seed
+    return value + 0.02 * seed * pns * (not use_map)  # makes the per-seed shares differ: 25, 20, 15 %
 
 
 def test_all_rows_go_through_the_run_cache(tmp_path, monkeypatch):
-    """``--dataset all``: every row of every small dataset is one ``run_cache.run_once`` per seed, on the right data
+    """``--dataset all``: every row of every small dataset is one run of the run store per seed, on the right data
     (map-free rows without lanes on Argoverse 1, its road-map rows with ``map='osm_navmap'``), and the share has
     its CI from 3 seeds."""
     calls: list[dict] = []
-    monkeypatch.setattr(run_cache, "run_once", _fake_runs(calls, tmp_path))
+    monkeypatch.setattr(RunStore, "run", fake_runs(calls, tmp_path, _value))
     root = tmp_path / "data"
-    for plan in MAP_DATASETS.values():
-        if plan.key != "nuscenes":
-            (root / plan.folders[0]).mkdir(parents=True)
-            for f in plan.map_folders:
-                (root / f).mkdir(parents=True)
+    for folders in FOLDERS.values():
+        for f in folders:
+            (root / f).mkdir(parents=True)
     out = tmp_path / "out"
     assert table2.main(["--smoke", "--dataset", "all", "--data-root", str(root), "--seeds", "0", "1", "2",
                         "--out", str(out), "--work-dir", str(tmp_path / "runs")]) == 0
-    n_forms = 2 if form_available("paper") else 1
+    n_forms = 2
     per_dataset = {key: [c for c in calls if c["dataset"] == key] for key in SMALL}
     for key, got in per_dataset.items():
         assert len(got) == 3 * (2 + 2 * n_forms), key  # (LAformer, +map, PnS rows in each form) x 3 seeds
@@ -168,16 +180,14 @@ def test_all_rows_go_through_the_run_cache(tmp_path, monkeypatch):
     # the road map's effects are read against stated hypotheses; the map-free PnS effect against the paper
     eff = {(e["comparison"], e["metric"], e["pns_form"]): e for e in data["effect_entries"]}
     assert eff[("argoverse1: LAformer+road map vs LAformer", "minADE_5", None)]["paper_relative_change"] is None
-    assert eff[("av2_sensor: LAformer+PnS vs LAformer", "minADE_5", "paper" if n_forms == 2 else "extended")][
+    assert eff[("av2_sensor: LAformer+PnS vs LAformer", "minADE_5", "paper")][
         "paper_relative_change"] == pytest.approx(100 * (1.49 - 1.57) / 1.57)
 
 
 def _argoverse1_folders(tmp_path: Path) -> Path:
     """A data root with Argoverse 1's folders and its road-map folders (empty: the runs are faked)."""
     root = tmp_path / "data"
-    plan = MAP_DATASETS["argoverse1"]
-    (root / plan.folders[0]).mkdir(parents=True)
-    for f in plan.map_folders:
+    for f in FOLDERS["argoverse1"]:
         (root / f).mkdir(parents=True)
     return root
 
@@ -186,76 +196,75 @@ def test_map_seeds_run_the_map_rows_on_their_own_seeds(tmp_path, monkeypatch):
     """``--map-seeds 0 1 2`` with ``--seeds 0 1 2 3 4``: the map rows train 3 seeds, the map-free rows 5; the
     map's effect and the recovered share pair the seeds 0-2 that both rows have."""
     calls: list[dict] = []
-    monkeypatch.setattr(run_cache, "run_once", _fake_runs(calls, tmp_path))
+    monkeypatch.setattr(RunStore, "run", fake_runs(calls, tmp_path, _value))
     root = _argoverse1_folders(tmp_path)
     out = tmp_path / "out"
     assert table2.main(["--smoke", "--dataset", "argoverse1", "--data-root", str(root), "--seeds", "0", "1", "2",
                         "3", "4", "--map-seeds", "0", "1", "2", "--map-forms", "paper", "--out", str(out),
                         "--work-dir", str(tmp_path / "runs")]) == 0
     assert sorted({c["seed"] for c in calls if c["use_map"]}) == [0, 1, 2]
-    n_forms = 2 if form_available("paper") else 1
-    assert len([c for c in calls if c["use_map"]]) == 3 * (1 + (n_forms == 2))  # +map, +map+PnS paper only
-    assert len([c for c in calls if not c["use_map"]]) == 5 * (1 + n_forms)
+    assert len([c for c in calls if c["use_map"]]) == 3 * 2  # +map, +map+PnS paper only
+    assert len([c for c in calls if not c["use_map"]]) == 5 * 3
     assert sorted({c["seed"] for c in calls if not c["use_map"]}) == [0, 1, 2, 3, 4]
     data = json.loads((out / "table2.json").read_text())
     eff = {(e["comparison"], e["metric"], e["pns_form"]): e for e in data["effect_entries"]}
     assert eff[("argoverse1: LAformer+road map vs LAformer", "minADE_5", None)]["seeds"] == [0, 1, 2]
-    assert eff[("argoverse1: LAformer+PnS vs LAformer", "minADE_5", "paper" if form_available("paper")
-                else "extended")]["seeds"] == [0, 1, 2, 3, 4]
+    assert eff[("argoverse1: LAformer+PnS vs LAformer", "minADE_5", "paper")]["seeds"] == [0, 1, 2, 3, 4]
     share = next(s for s in data["map_gain_recovered"] if s["metric"] == "minADE_5")
     assert share["status"] == "measured" and share["seeds"] == [0, 1, 2] and share["paired_on_seeds"] == [0, 1, 2]
     assert share["share_percent"] == pytest.approx([25.0, 20.0, 15.0])
     assert "map rows: 0, 1, 2 (--map-seeds)" in data["setup"]["seeds"]
-    if n_forms == 2:
-        rows = {r["row"]: r for r in data["rows"]}
-        assert rows["argoverse1: LAformer+road map+PnS [extended]"]["status"] == (
-            "not run: the extended form was not selected (--map-forms paper)")
-        assert rows["argoverse1: LAformer+PnS [extended]"]["status"] == "measured"
+    rows = {r["row"]: r for r in data["rows"]}
+    assert rows["argoverse1: LAformer+road map+PnS [extended]"]["status"] == (
+        "not run: the extended form was not selected (--map-forms paper)")
+    assert rows["argoverse1: LAformer+PnS [extended]"]["status"] == "measured"
 
 
 def test_reuse_only_trains_nothing_and_names_the_seeds_left_out(tmp_path, monkeypatch):
     """``--reuse-only``: every row is read from finished runs; the map+PnS row without a seed-2 run rests on seeds
     0-1 (its card names seed 2), a row without any run reads 'not run', and run_once is never called."""
     records: list[dict] = []
-    fake = _fake_runs(records, tmp_path)
+    fake = fake_runs(records, tmp_path, _value)
 
-    def finished(data, spec, cfg, ks, work_dir, rule="per_agent", eval_split="test", store=None):
-        use_map, pns = bool(spec.kwargs.get("use_map")), spec.pns is not None
-        if use_map and pns and (cfg.seed == 2 or form_of(spec.pns) == "extended"):
+    def finished(self, job):
+        use_map, pns = bool(job.spec.kwargs.get("use_map")), job.spec.pns is not None
+        form = job.spec.pns and __import__("pns_plugin").PnSConfig.from_dict(job.spec.pns).form
+        if use_map and pns and (job.cfg.seed == 2 or form == "extended"):
             return None  # the map+PnS rows: paper form on seeds 0-1 only, extended form never
-        return {**fake(data, spec, cfg, ks, work_dir, eval_split=eval_split), "reused": True}
+        return {**fake(self, job), "reused": True}
 
     def no_training(*a, **k):
         raise AssertionError("--reuse-only trained a run")
 
-    monkeypatch.setattr(run_cache, "finished_run", finished)
-    monkeypatch.setattr(run_cache, "run_once", no_training)
+    monkeypatch.setattr(RunStore, "finished", finished)
+    monkeypatch.setattr(RunStore, "run", no_training)
     root = _argoverse1_folders(tmp_path)
     out = tmp_path / "out"
     assert table2.main(["--smoke", "--dataset", "argoverse1", "--data-root", str(root), "--seeds", "0", "1", "2",
                         "--reuse-only", "--out", str(out), "--work-dir", str(tmp_path / "runs")]) == 0
     rows = {r["row"]: r for r in json.loads((out / "table2.json").read_text())["rows"]}
-    if form_available("paper"):
-        partial = rows["argoverse1: LAformer+road map+PnS"]
-        assert partial["status"] == "measured" and partial["protocol_card"]["seeds"] == [0, 1]
-        assert partial["protocol_card"]["seeds_not_run"] == [2]
+    partial = rows["argoverse1: LAformer+road map+PnS"]
+    assert partial["status"] == "measured" and partial["protocol_card"]["seeds"] == [0, 1]
+    assert partial["protocol_card"]["seeds_not_run"] == [2]
     assert rows["argoverse1: LAformer+road map"]["protocol_card"]["seeds"] == [0, 1, 2]
     assert rows["argoverse1: LAformer+road map+PnS [extended]"]["status"].startswith("not run: no seed of [0, 1, 2]")
 
 
 def test_results_refuse_a_dirty_tree(tmp_path, monkeypatch):
     """Without ``--smoke``, a dirty tree is refused before anything trains unless ``--allow-dirty`` (then stamped)."""
-    from pns_reproductions import flags
-    from pns_reproductions.provenance import TreeState
+    from pns_reproductions import tables
+    from pns_reproductions.tables import DirtyTreeError
 
-    monkeypatch.setattr(flags, "tree_state", lambda: TreeState("a" * 40, True, ("x.py",)))
+    from pns_plugin.experiments.provenance import TreeState
+
+    monkeypatch.setattr(tables, "tree_state", lambda: TreeState("a" * 40, True, ("x.py",)))
     calls: list[dict] = []
-    monkeypatch.setattr(run_cache, "run_once", _fake_runs(calls, tmp_path))
+    monkeypatch.setattr(RunStore, "run", fake_runs(calls, tmp_path, _value))
     root = tmp_path / "data"
-    (root / MAP_DATASETS["argoverse2"].folders[0]).mkdir(parents=True)
+    (root / FOLDERS["argoverse2"][0]).mkdir(parents=True)
     argv = ["--dataset", "argoverse2", "--data-root", str(root), "--out", str(tmp_path / "out"), "--work-dir",
             str(tmp_path / "runs")]
-    with pytest.raises(flags.DirtyTreeError):
+    with pytest.raises(DirtyTreeError):
         table2.main(argv)
     assert calls == [] and not (tmp_path / "out").exists()
     assert table2.main(argv + ["--allow-dirty"]) == 0
@@ -270,7 +279,6 @@ def smoke(tmp_path_factory):
     the runs made in this process)."""
     tmp = tmp_path_factory.mktemp("table2_maps")
     work = str(tmp / "runs")
-    run_cache.clear_session()
     seconds = {}
     for key in SMALL:
         t0 = time.perf_counter()
@@ -294,9 +302,6 @@ def test_smoke_measures_every_row_with_its_label_and_form(smoke, key):
     assert set(rows) == set(want)
     for label, form in want.items():
         row = rows[label]
-        if form == "paper" and not form_available("paper"):
-            assert row["status"].startswith("not run")
-            continue
         assert row["status"] == "measured", (label, row["status"])
         assert row["pns_form"] == form and row["standin"] is True
         # never compared with the paper's numbers: no paper value, no difference
@@ -345,8 +350,6 @@ def test_table4_mini_rows_are_measured_and_labelled(smoke):
     mini = {k: r for k, r in rows.items() if k.endswith(f"[{MINI_LABEL}]")}
     assert len(mini) == 4
     for row in mini.values():
-        if row["pns_form"] == "paper" and not form_available("paper"):
-            continue
         assert row["status"] == "measured" and row["standin"] is True and row["dataset"] == "nuscenes_scenarionet"
         assert all(c["paper"] is None and c["diff"] is None for c in row["metrics"].values())
         assert "--dataset nuscenes_scenarionet" in row["protocol_card"]["runs"][0]["pns_train_command"]
@@ -363,12 +366,11 @@ def test_moving_target_option_reaches_every_row_and_leaves_the_default_unchanged
     for flags, want in ((["--targets", "all", "--min-target-displacement", "2"], 2.0), ([], None)):
         specs: list = []
 
-        def fake(data, spec, cfg, ks, work_dir, reuse=True, rule="per_agent", eval_split="test", store=None,
-                 specs=specs):
-            specs.append(data)
-            return _fake_runs([], tmp_path)(data, spec, cfg, ks, work_dir, eval_split=eval_split)
+        def fake(self, job, specs=specs):
+            specs.append(job.data)
+            return fake_runs([], tmp_path, _value)(self, job)
 
-        monkeypatch.setattr(run_cache, "run_once", fake)
+        monkeypatch.setattr(RunStore, "run", fake)
         out = tmp_path / f"out{len(flags)}"
         assert table2.main(["--smoke", "--dataset", "argoverse1", "--data-root", str(root), "--seeds", "0", "1", "2",
                             "--map-forms", "paper", *flags, "--out", str(out),
@@ -381,7 +383,7 @@ def test_moving_target_option_reaches_every_row_and_leaves_the_default_unchanged
         # the effects' split names the rule, so they never share a key with the default table's effects
         assert data["effect_entries"]
         splits = {e["split"] for e in data["effect_entries"]} | {e["split"] for e in data["effects"] if e["split"]}
-        default = "argoverse1: " + MAP_DATASETS["argoverse1"].title
+        default = "argoverse1: " + DATASETS()["argoverse1"]["title"]
         want_split = (default + " (every fully observed vehicle a training target; training targets moving "
                       ">= 2 m over the future; evaluated on the usual targets)") if flags else default
         assert splits == {want_split}, splits
@@ -390,5 +392,5 @@ def test_moving_target_option_reaches_every_row_and_leaves_the_default_unchanged
 def test_moving_target_option_rejects_a_distance_that_is_not_one():
     for bad in ("-1", "two", "nan"):
         with pytest.raises(SystemExit):
-            table2.parser().parse_args(["--min-target-displacement", bad])
-    assert table2.parser().parse_args(["--min-target-displacement", "2"]).min_target_displacement == 2.0
+            parser(2).parse_args(["--min-target-displacement", bad])
+    assert parser(2).parse_args(["--min-target-displacement", "2"]).min_target_displacement == 2.0

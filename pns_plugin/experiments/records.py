@@ -8,6 +8,10 @@ record carries ``record_sha256``: the sha256 of its canonical JSON (:func:`canon
 :func:`seal_store` (``pns reproduce seal``) seals the records that have none (once, for records written before
 seals existed).
 
+Records written before their commands were portable held the machine's paths; :func:`portable_store` rewrites
+exactly their path-bearing fields (:data:`PATH_FIELDS`) to portable forms and reseals them, once, transparently
+(``pns reproduce portable``); no other field, and never a number, changes.
+
 A seal proves that a record was not edited after it was sealed; it does not prove that its numbers came from
 its command. A record edited *and* resealed is caught by rerunning it (``pns reproduce verify``).
 """
@@ -16,13 +20,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shlex
 from pathlib import Path
 from typing import Any
 
 from pns_plugin.core.errors import PnSError
 
 __all__ = ["SEAL", "RecordError", "canonical_bytes", "record_sha256", "seal", "check_seal", "read_record",
-           "write_record", "check_cited_runs", "seal_store"]
+           "write_record", "check_cited_runs", "seal_store", "PATH_FIELDS", "portable_run_command", "portable_record",
+           "portable_store"]
 
 #: The field that holds a record's seal.
 SEAL = "record_sha256"
@@ -154,3 +160,55 @@ def seal_store(store: str | Path, check: bool = False) -> tuple[int, int, list[P
             write_record(path, record)
             sealed += 1
     return checked, sealed, unsealed
+
+
+# ------------------------------------------------------------------------------------------------ portable paths
+#: The fields of a run record that :func:`portable_record` may change (and the seal over them).
+PATH_FIELDS = ("run_dir", "data_spec.data_root", "pns_train.pns_train_command", "pns_eval_command", SEAL)
+
+
+def portable_run_command(command: str, command_dir: str) -> str:
+    """A record's ``pns train`` command without ``--data-root`` and writing to ``--out <command_dir>/<run>``, or its
+    ``pns eval`` command reading that folder's checkpoint; any other command as it is."""
+    if command.startswith("pns train "):
+        words, out, i = shlex.split(command)[2:], [], 0
+        while i < len(words):
+            if words[i] in ("--data-root", "--out"):
+                out += [] if words[i] == "--data-root" else ["--out", f"{command_dir}/{Path(words[i + 1]).name}"]
+                i += 2
+                continue
+            out.append(words[i])
+            i += 1
+        return "pns train " + shlex.join(out)
+    if command.startswith("pns eval "):
+        words = shlex.split(command)
+        checkpoint = Path(words[2])
+        words[2] = f"{command_dir}/{checkpoint.parent.name}/{checkpoint.name}"
+        return shlex.join(words)
+    return command
+
+
+def portable_record(record: dict[str, Any], command_dir: str) -> dict[str, Any]:
+    """A sealed record with its path-bearing fields (:data:`PATH_FIELDS`) portable, resealed: ``run_dir``
+    ``<command_dir>/<run>``, ``data_spec.data_root`` ``None`` (the data comes from ``$PNS_DATA_ROOT``), the
+    commands by :func:`portable_run_command`."""
+    out = json.loads(json.dumps(record))
+    out["run_dir"] = f"{command_dir}/{Path(record['run_dir']).name}"
+    out["data_spec"]["data_root"] = None
+    out["pns_train"]["pns_train_command"] = portable_run_command(record["pns_train"]["pns_train_command"], command_dir)
+    out["pns_eval_command"] = portable_run_command(record["pns_eval_command"], command_dir)
+    return seal(out)
+
+
+def portable_store(store: str | Path, command_dir: str, check: bool = False) -> list[Path]:
+    """Make every record of ``store`` portable (:func:`portable_record`; a record whose seal fails is refused, never
+    resealed); ``check``: only say which are not. Returns the records that were (or would be) rewritten."""
+    changed = []
+    for path in sorted(Path(store).glob("*.json")):
+        record = read_record(path)
+        new = portable_record(record, command_dir)
+        if new != record:
+            changed.append(path)
+            if not check:
+                write_record(path, new)
+    return changed
