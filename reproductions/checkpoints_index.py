@@ -67,9 +67,9 @@ def portable_command(command: str, name: str, threads: int | None = None) -> str
     ``$PNS_DATA_ROOT``) and ``--out X`` replaced by ``--out runs/<name>``; with ``threads``, a command
     that has no ``--threads`` gets ``--threads <threads>`` before its ``--out``.
 
-    >>> portable_command("pns train --data-root /data --epochs 2 --out /tmp/r", "a")
+    >>> portable_command("pns train --data-root /data --epochs 2 --out /mnt/r", "a")
     'pns train --epochs 2 --out runs/a'
-    >>> portable_command("pns train --epochs 2 --out /tmp/r", "a", threads=1)
+    >>> portable_command("pns train --epochs 2 --out /mnt/r", "a", threads=1)
     'pns train --epochs 2 --threads 1 --out runs/a'
     """
     import shlex

@@ -8,6 +8,7 @@ import json
 import re
 import shlex
 import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -137,3 +138,48 @@ def test_a_table_refuses_a_dirty_tree_before_training(monkeypatch, tmp_path, cap
         table5.main(["--out", str(tmp_path), "--work-dir", str(tmp_path / "runs")])
     assert exc.value.code == 2 and "refusing to write results from a dirty working tree" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
+
+
+# ------------------------------------------------------------------------------------------------ portable paths
+_MACHINE = re.compile(r"/(work|tmp|root|home)/")
+#: The commit before the path migration (its records still held this machine's paths).
+BEFORE_MIGRATION = "7954efe54506d385c73811116620c1a7d33f22c0"
+
+
+def test_no_committed_record_or_results_file_names_a_machine_path():
+    found = [p.relative_to(REPO).as_posix() for p in sorted(RESULTS.rglob("*")) if p.suffix in (".json", ".md")
+             and _MACHINE.search(p.read_text())]
+    assert found == [], found
+    from pns_reproductions.portable import main
+
+    assert main(["--check"]) == 0
+
+
+def test_the_migration_changed_only_the_path_fields_of_every_record():
+    """Every committed record against its content before the migration: only ``run_dir``, ``data_spec.data_root``,
+    the ``pns train`` / ``pns eval`` commands and the seal differ, and each is the portable form of the old one."""
+    from pns_reproductions.portable import RECORD_FIELDS, portable_record
+
+    git = subprocess.run(["git", "cat-file", "-e", f"{BEFORE_MIGRATION}^{{commit}}"], cwd=REPO, capture_output=True)
+    if git.returncode != 0:
+        pytest.skip(f"the pre-migration commit {BEFORE_MIGRATION} is not in this checkout's history")
+    records = sorted((RESULTS / "runs").glob("*.json"))
+    assert len(records) >= 160
+    for path in records:
+        rel = path.relative_to(REPO).as_posix()
+        old = json.loads(subprocess.run(["git", "show", f"{BEFORE_MIGRATION}:{rel}"], cwd=REPO, capture_output=True,
+                                        check=True, text=True).stdout)
+        new = json.loads(path.read_text())
+        flat_old, flat_new = _flat(old), _flat(new)
+        changed = {k for k in set(flat_old) | set(flat_new) if flat_old.get(k) != flat_new.get(k)}
+        assert changed <= set(RECORD_FIELDS), (path.name, sorted(changed - set(RECORD_FIELDS)))
+        assert new == portable_record(old), path.name
+
+
+def _flat(value, prefix=""):
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            out.update(_flat(v, f"{prefix}.{k}" if prefix else k))
+        return out
+    return {prefix: json.dumps(value, sort_keys=True)}
