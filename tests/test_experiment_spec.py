@@ -127,3 +127,50 @@ def test_pns_experiment_runs_the_worked_example_end_to_end(tmp_path, capsys, mon
         assert again["effect_entries"][0]["treatment"] == table["effect_entries"][0]["treatment"]
     else:
         assert all(r["status"].startswith("not run: no seed of [0, 1, 2] has a finished run") for r in again["rows"])
+
+
+OWN_PACKAGE = '''
+import dataclasses
+
+from pns_plugin.data.catalog import get_dataset, register_dataset
+from pns_plugin.engine.models import register_backbone
+
+register_backbone("my_model", "pns_backbones.gatraj:GATraj")   # any module a registered adapter claims
+register_dataset(dataclasses.replace(get_dataset("world"), name="my_world"))
+'''
+
+
+def test_pns_experiment_runs_a_users_registered_model_and_dataset(tmp_path, monkeypatch, capsys):
+    """The spec's ``code`` packages are imported first (their registrations take effect), their sources join the
+    run key, a backbone without a published preset trains with the TrainConfig defaults, and each run's
+    ``pns train`` command names the user's backbone and dataset."""
+    from pns_plugin.apps.cli import main
+    from pns_plugin.data import catalog
+    from pns_plugin.engine import models
+
+    for registry, name in ((models.BACKBONES, "my_model"), (catalog._registered, "my_world")):
+        monkeypatch.setitem(registry, name, None)  # undone after the test (the package's import sets it)
+        monkeypatch.delitem(registry, name)
+    (tmp_path / "my_pns_pkg").mkdir()
+    (tmp_path / "my_pns_pkg" / "__init__.py").write_text(OWN_PACKAGE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.chdir(tmp_path)
+    text = MINIMAL.replace('options = { backbone = "gatraj", dataset = "world" }',
+                           'code = ["my_pns_pkg"]\nseeds = [0, 1, 2]\nmetrics = ["minADE_6"]\noptions = { backbone = '
+                           '"my_model", dataset = "my_world", world_scenes = 12, eval_scenes = 4, hidden_dim = 16, '
+                           'num_modes = 6 }')
+    text = text.replace("epochs = 1", "epochs = 1\nmax_steps_per_epoch = 2\nbatch_size = 4")
+    spec = _spec(tmp_path, text, "own.toml")
+    assert main(["experiment", str(spec), "--out", "out", "--work-dir", "runs", "--no-probe"]) == 0
+    table = json.loads((tmp_path / "out" / "own.json").read_text())
+    assert [r["status"] for r in table["rows"]] == ["measured", "measured"]
+    command = table["rows"][1]["protocol_card"]["runs"][0]["pns_train_command"]
+    assert "--backbone my_model --dataset my_world" in command
+    effects = json.loads((tmp_path / "out" / "effects.json").read_text())["effects"]
+    assert [e["metric"] for e in effects] == ["minADE_6"] and e_ci(effects[0])
+    assert "B vs A  minADE_6" in capsys.readouterr().out
+
+
+def e_ci(entry) -> bool:
+    lo, hi = entry["ci95"]
+    return lo <= entry["relative_change_mean"] <= hi

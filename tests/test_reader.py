@@ -74,7 +74,8 @@ def test_the_readme_is_a_short_first_screen_with_the_figure_and_links_that_resol
     assert "](reproductions/results/effects.png)" in text and (RESULTS / "effects.png").is_file()
     links = re.findall(r"\]\(([^)#]+)\)", text)
     for page in ("docs/reproducing.md", "docs/adapters.md", "docs/data.md", "docs/performance.md",
-                 "docs/architecture.md", "docs/distributed.md", "docs/demo.md", "docs/training.md"):
+                 "docs/architecture.md", "docs/distributed.md", "docs/demo.md", "docs/training.md",
+                 "docs/experiments.md"):
         assert page in links, f"the first screen does not link {page}"
     for link in links:
         assert (REPO / link).exists(), f"README links {link}, which does not exist"

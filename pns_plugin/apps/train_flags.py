@@ -29,11 +29,11 @@ from pns_plugin.core.errors import ConfigError
 from pns_plugin.core.flags import cli_of
 from pns_plugin.data.spec import DataSpec
 from pns_plugin.engine.config import TrainConfig
-from pns_plugin.engine.models import DERIVED_KWARGS, BackboneOptions, ModelSpec
+from pns_plugin.engine.models import BACKBONES, DERIVED_KWARGS, BackboneOptions, ModelSpec
 
 __all__ = ["Option", "TrainFlags", "FLAGS", "PNS_FORM_CHOICES", "BACKBONE_CHOICES"]
 
-#: ``--backbone`` choices (the backbones with a published preset).
+#: The backbones with a published preset (``--backbone`` also takes any registered one).
 BACKBONE_CHOICES = ("gatraj", "laformer")
 #: ``--pns-form`` choices.
 PNS_FORM_CHOICES = ("paper", "paper_flat", "extended")
@@ -157,7 +157,8 @@ class TrainFlags:
         """Every ``pns train`` setting: data, model, PnS and optimisation groups."""
         self.add_data_arguments(parser)
         group = parser.add_argument_group("model")
-        group.add_argument("--backbone", default="gatraj", choices=list(BACKBONE_CHOICES))
+        # the published backbones and any registered before the parser is built (an experiment's own model)
+        group.add_argument("--backbone", default="gatraj", choices=list(dict.fromkeys([*BACKBONE_CHOICES, *BACKBONES])))
         group.add_argument("--pns", action=argparse.BooleanOptionalAction, default=True, help="attach PnS (default on)")
         for o in self.model:
             self._add(group, o)
@@ -256,7 +257,14 @@ class TrainFlags:
             given.setdefault("milestones", ())
         elif getattr(args, "scheduler", None) == "cosine" and "milestones" not in given:
             given["milestones"] = ()
-        return self.train_cls.preset(backbone, **given, batch_size=batch_size)
+        return self.preset(backbone, **given, batch_size=batch_size)
+
+    def preset(self, backbone: str, **overrides: Any):
+        """The backbone's published :class:`TrainConfig` preset; a registered backbone without one trains with
+        the :class:`TrainConfig` defaults (as the writer assumes)."""
+        if backbone in BACKBONE_CHOICES:
+            return self.train_cls.preset(backbone, **overrides)
+        return self.train_cls(**overrides)
 
     def specs(self, args: argparse.Namespace):
         """``(DataSpec, ModelSpec, TrainConfig)`` of parsed ``pns train`` flags.
@@ -267,7 +275,7 @@ class TrainFlags:
         """
         self.check(args)
         backbone = getattr(args, "backbone", "gatraj")
-        preset = self.train_cls.preset(backbone)
+        preset = self.preset(backbone)
         data = self.data_spec(args, batch_size=preset.batch_size)
         if backbone == "gatraj" and data.kind != "scene":
             raise ConfigError(f"GATraj runs on pedestrian scene data (eth_ucy, world), not {data.dataset}")
@@ -340,7 +348,7 @@ class TrainFlags:
             form_values = self.pns_cls.from_form(form)
             for o in self.pns:
                 self._emit(o, getattr(config, o.name), getattr(form_values, o.name), False, words)
-        preset = (self.train_cls.preset(spec.backbone) if spec.backbone in BACKBONE_CHOICES else self.train_cls())
+        preset = self.preset(spec.backbone)
         defaults = self.train_cls()
         for o in self.train:
             reference = getattr(preset if o.entry["write"] == "preset" else defaults, o.name)

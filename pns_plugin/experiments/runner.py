@@ -496,6 +496,8 @@ class Runner:
     def __init__(self, experiment: Experiment, params: Params, store: RunStore, paper: PaperTable | None = None):
         self.experiment, self.params, self.store, self.paper = experiment, params, store, paper
         self.reasons = {**_REASONS, **experiment.texts.get("not_run", {}), **params.reasons}
+        for module in experiment.code:  # a user's own model and data: registered when their package is imported
+            importlib.import_module(module)
         self.hooks = load_hooks(experiment.hooks)(self)
         self.budgets: dict[str, Budget] = {}
 

@@ -339,9 +339,14 @@ class RunStore:
 
 
 def _worker(store: RunStore, job: Job, threads: int) -> dict[str, Any]:
-    """One run in a worker process (top level, so a spawned process can import it)."""
+    """One run in a worker process (top level, so a spawned process can import it); the store's code modules are
+    imported first, so a backbone or dataset they register exists here too."""
+    import importlib
+
     import torch
 
+    for module in store.code_modules:
+        importlib.import_module(module)
     if threads:
         torch.set_num_threads(threads)
     return store.run(job)
