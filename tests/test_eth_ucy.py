@@ -510,6 +510,19 @@ def test_protocol_card(data_root, tmp_path):
     assert eth.skips == {"eth": 6} and eth.num_single_agent_windows == 301 and eth.best_of_k_rule is None
 
 
+def test_a_card_of_data_from_the_environments_root_names_no_machine_path(data_root):
+    """A DataSpec without ``data_root`` (a portable ``pns train`` command: the data from ``$PNS_DATA_ROOT``) still
+    gets file paths relative to the root in its protocol card."""
+    from pns_plugin.data.catalog import get_dataset
+    from pns_plugin.data.spec import DataSpec
+
+    spec = DataSpec(dataset="eth_ucy", subset="univ", protocol="gatraj", data_root=None)
+    entry = get_dataset("eth_ucy")
+    card = entry.full_card(spec, entry.load(spec, "test", False), "test", BEST_OF_K_PER_AGENT, 20)
+    assert [f["path"] for f in card["files"]] == ["eth_ucy_srlstm/ucy/univ/students001/true_pos_.csv",
+                                                   "eth_ucy_srlstm/ucy/univ/students003/true_pos_.csv"]
+
+
 # ------------------------------------------------------------------------------------------ choices and roots
 def test_unknown_choices_list_valid_ones(data_root):
     with pytest.raises(

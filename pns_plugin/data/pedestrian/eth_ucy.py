@@ -735,9 +735,11 @@ def _horizon(spec) -> tuple[int, int]:
 
 def _full_card(spec, windows, split: str, best_of_k_rule: str, k: int) -> dict:
     from pns_plugin.data.protocol import card_for
+    from pns_plugin.data.roots import resolve_data_root
 
+    # file paths relative to the root the data came from ($PNS_DATA_ROOT included): a card names no machine path
     return card_for(windows, protocol=spec.protocol, subset=spec.subset, split=split, best_of_k_rule=best_of_k_rule,
-                    k=k, data_root=spec.data_root, val_fraction=spec.val_fraction).to_dict()
+                    k=k, data_root=resolve_data_root(spec.data_root), val_fraction=spec.val_fraction).to_dict()
 
 
 #: The catalog entry (``DataSpec(dataset="eth_ucy")``).
