@@ -162,17 +162,20 @@ def effects_command(rest: list[str]) -> int:
     p.add_argument("--smoke", action="store_true")
     p.add_argument("--readme", default=None, help=f"Markdown file whose effects block is regenerated ({EFFECTS_DOC})")
     p.add_argument("--check", action="store_true", help="exit 1 when the effects block differs (writes nothing)")
+    p.add_argument("--run-store", default=None, help="the run store the evidence files' runs were recorded in "
+                   "(default: <out>/runs): every cited run's record is checked (seal, and the per-seed numbers)")
     p.add_argument("--no-figure", dest="figure", action="store_false", help="do not redraw the figures")
     args = p.parse_args(rest)
     out = _out_dir(rest)
+    config = effects_config(store=args.run_store)
     if args.check:
         doc = Path(args.readme) if args.readme else REPO_ROOT / EFFECTS_DOC
         same = readme_block(doc.read_text(), EFFECTS_SOURCE) == render_readme_snippet(
-            collect_effects(out, config=effects_config()), EFFECTS_SOURCE)
+            collect_effects(out, config=config), EFFECTS_SOURCE)
         print(f"{doc}: effects block is " + ("up to date" if same else "STALE: run pns reproduce effects --readme "
                                            + str(doc)))
         return 0 if same else 1
-    path = write(out, config=effects_config())
+    path = write(out, config=config)
     print(f"effects: {path}")
     if args.figure:
         for stale, kind in ((False, "effects"), (True, "stale effects")):

@@ -53,8 +53,9 @@ def paper(number: int) -> PaperTable:
     return PaperTable.from_dict(number, {**raw, "rows": rows})
 
 
-def effects_config(results: str | Path | None = None) -> EffectsConfig:
-    """How ``effects.json`` is made from the results folder: the table files, then the demo's."""
+def effects_config(results: str | Path | None = None, store: str | Path | None = None) -> EffectsConfig:
+    """How ``effects.json`` is made from the results folder: the table files, then the demo's; their cited runs'
+    records in ``store`` (default ``<results>/runs``)."""
     import re
 
     def files(folder: Path) -> list[Path]:
@@ -70,7 +71,8 @@ def effects_config(results: str | Path | None = None) -> EffectsConfig:
         return None
 
     common = specs._toml(SPECS / "common.toml")["experiment"]
-    return EffectsConfig(files=files, check_only=dict(common["check_only"]), legacy_expected=legacy)
+    return EffectsConfig(files=files, check_only=dict(common["check_only"]), legacy_expected=legacy,
+                         store=None if store is None else str(store))
 
 
 # ------------------------------------------------------------------------------------------------ the command line
@@ -340,7 +342,7 @@ def run_table(number: int, argv: list[str] | None = None, allow_unknown: bool = 
     report = build_report(runner, command_line(number, args.argv), args.tree, args)
     report.name = args.name
     report.wall_s = time.perf_counter() - t0
-    config = effects_config()
+    config = effects_config(store=runner.store.store)  # the table's own --run-store checks its runs
     config.work_dir = str(runner.store.work_dir)
     md, js = report.write(args.out, config)
     print(md.read_text())

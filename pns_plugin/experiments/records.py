@@ -97,18 +97,19 @@ def _metric_values(record: dict[str, Any]) -> dict[str, float]:
 
 
 def check_cited_runs(path: str | Path, results: dict[str, Any], store: str | Path,
-                     work_dir: str | Path | None = None) -> int:
-    """Check that every run a results file cites (``rows[].protocol_card.runs[].run_id``) has a record in
-    ``store`` (or, for a run made from a dirty tree, which is never stored, in ``<work_dir>/<run>/reproduction.json``)
-    whose seal matches, and that every per-seed number of the row is that seed's record's number; returns how many
-    runs were checked.
+                     work_dir: str | Path | None = None) -> list[str]:
+    """Check every stored run a results file cites (``rows[].protocol_card.runs[]`` whose card says it was made from
+    clean training sources: the runs the store keeps): its record in ``store`` must match its seal, and every
+    per-seed number of the row must be that seed's record's number. A run of a dirty tree (never stored) is checked
+    against its own ``<work_dir>/<run>/reproduction.json`` when that is there. Returns the cited stored runs that
+    have no record in ``store`` (the caller decides: such a file cannot be verified).
 
     Raises:
-        RecordError: naming the results file, the row and the run (a missing record, a failed seal, or a
-            per-seed value that no record of that seed holds).
+        RecordError: naming the results file, the row and the run (a failed seal, or a per-seed value that no
+            record of that seed holds).
     """
     path, store = Path(path), Path(store)
-    checked = 0
+    missing: list[str] = []
     for row in results.get("rows") or []:
         card = row.get("protocol_card") if isinstance(row, dict) else None
         runs = [r for r in ((card or {}).get("runs") or []) if isinstance(r, dict) and r.get("run_id")]
@@ -118,12 +119,14 @@ def check_cited_runs(path: str | Path, results: dict[str, Any], store: str | Pat
         by_seed: dict[Any, list[dict[str, float]]] = {}
         for run in runs:
             where = store / f"{run['run_id']}.json"
-            if not where.is_file() and work_dir is not None:
-                where = Path(work_dir) / run["run_id"] / "reproduction.json"
-            if not where.is_file():
-                raise RecordError(f"{path}: row {name!r} cites run {run['run_id']}, which has no record in {store}")
+            if not run.get("training_sources_clean"):
+                where = Path(work_dir) / run["run_id"] / "reproduction.json" if work_dir is not None else None
+                if where is None or not where.is_file():
+                    continue  # never stored: nothing to check it against
+            elif not where.is_file():
+                missing.append(run["run_id"])
+                continue
             by_seed.setdefault(run.get("seed"), []).append(_metric_values(read_record(where)))
-            checked += 1
         seeds = list(card.get("seeds") or [])
         for metric, cell in (row.get("metrics") or {}).items():
             values = cell.get("per_seed") if isinstance(cell, dict) else None
@@ -135,7 +138,7 @@ def check_cited_runs(path: str | Path, results: dict[str, Any], store: str | Pat
                 if held and float(value) not in held:
                     raise RecordError(f"{path}: row {name!r}, {metric} of seed {seed} reads {value!r}, but its run "
                                       f"record holds {held[0]!r}: the results file does not match its records")
-    return checked
+    return missing
 
 
 def seal_store(store: str | Path, check: bool = False) -> tuple[int, int, list[Path]]:

@@ -596,9 +596,10 @@ def collect_effects(results: str | Path, head: str | None = None, config: Effect
 
     Only files of one commit are its evidence: those stamped with ``head`` (default: the current HEAD) when any are,
     else those of the newest commit the files name. Clean files of other commits go under ``"stale"``; files of
-    other commits written from a dirty tree, or without a stamp, under ``"excluded"``. Every run a current file
-    cites must have its sealed record in the store, and every per-seed number must be its record's
-    (:func:`~pns_plugin.experiments.records.check_cited_runs`).
+    other commits written from a dirty tree, or without a stamp, under ``"excluded"``. Every stored run a current
+    file cites must match its sealed record in the store, and every per-seed number must be its record's
+    (:func:`~pns_plugin.experiments.records.check_cited_runs`); a clean file citing a run the store has no record
+    of cannot be checked, so it is excluded (named, with why).
     """
     from pns_plugin.experiments.records import check_cited_runs
 
@@ -636,8 +637,13 @@ def collect_effects(results: str | Path, head: str | None = None, config: Effect
         if not stamp.get("tree_clean", False):
             dirty.append(path.name)
         if not (data_of[path].get("setup") or {}).get("smoke"):  # smoke output is never evidence and keeps no records
-            check_cited_runs(path, data_of[path], Path(config.store) if config.store else results / "runs",
-                             config.work_dir)
+            missing = check_cited_runs(path, data_of[path], Path(config.store) if config.store else results / "runs",
+                                       config.work_dir)
+            if missing and stamp.get("tree_clean"):  # evidence that cannot be checked against its records is not
+                excluded.append({"file": path.name, "commit": stamp.get("commit"),
+                                 "why": f"cites {len(missing)} run(s) with no record in the run store (first: "
+                                        f"{missing[0]}): its numbers cannot be checked against their records"})
+                continue
         effects += [(e, path.name) for e in entries]
     baselines = _load(results / BASELINES_FILE) or {}
 
