@@ -222,3 +222,23 @@ def test_a_stated_no_change_hypothesis_declares_its_margin_and_its_power():
     direction = effect_entry(2, "map vs none", "av1", "minADE_10", None, [0, 1, 2, 3], base, treat, None,
                              expected="decrease")
     assert direction["equivalence_margin"] is None and direction["seeds_needed"] is None
+
+
+def test_bad_input_errors_are_pns_errors_the_cli_prints_in_one_line(tmp_path):
+    """The library's errors on bad input derive from PnSError (one ``pns: error:`` line from the CLI) and still from
+    the built-in class callers catch (ValueError, KeyError)."""
+    from pns_plugin.core.errors import PnSError
+    from pns_plugin.experiments.curves import collect_curves
+    from pns_plugin.experiments.runner import PaperTable
+
+    for call in (lambda: relative_changes([1.0], [1.0, 2.0]), lambda: paired_t_ci([1.0, 2.0]),
+                 lambda: verdict((1.0, 0.0), -5.0), lambda: t_quantile(0.0, 3)):
+        with pytest.raises(PnSError) as info:
+            call()
+        assert isinstance(info.value, ValueError)
+    paper = PaperTable(1, columns={"m": "M"}, rows={"GATraj": {"m": 0.1}})
+    with pytest.raises(PnSError, match=r"Table 1 has rows \['GATraj'\], not 'LAformer'") as info:
+        paper.cell("LAformer", "m")
+    assert isinstance(info.value, KeyError) and not str(info.value).startswith("'")
+    with pytest.raises(PnSError, match="not a readable results file"):
+        collect_curves(tmp_path / "missing.json", tmp_path)

@@ -25,6 +25,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.experiments.runner import Status
 
 __all__ = ["collect_curves", "write_curves", "validation_key"]
@@ -47,10 +48,10 @@ def _runs_of(results: dict[str, Any], path: Path) -> list[tuple[str, int, str]]:
             continue  # not run, or derived from other rows (e.g. Table 1's Improvement rows): nothing trained
         runs = row["protocol_card"].get("runs") or []
         if not runs:
-            raise ValueError(f"{path}: rows[{i}] ({row.get('row')!r}) is measured but its protocol_card has no runs")
+            raise InputError(f"{path}: rows[{i}] ({row.get('row')!r}) is measured but its protocol_card has no runs")
         for j, run in enumerate(runs):
             if "run_id" not in run or "seed" not in run:
-                raise ValueError(f"{path}: rows[{i}].protocol_card.runs[{j}]: expected 'run_id' and 'seed'")
+                raise InputError(f"{path}: rows[{i}].protocol_card.runs[{j}]: expected 'run_id' and 'seed'")
             out.append((row["row"], int(run["seed"]), run["run_id"]))
     return out
 
@@ -71,7 +72,7 @@ def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_
     try:
         results = json.loads(results_path.read_text())
     except (OSError, ValueError) as exc:
-        raise ValueError(f"{results_path}: not a readable results file ({exc})") from exc
+        raise InputError(f"{results_path}: not a readable results file ({exc})") from exc
     rows: dict[str, dict[str, dict[str, list]]] = {}
     val_keys: list[str] = []
     for row, seed, run_id in _runs_of(results, results_path):
@@ -80,12 +81,12 @@ def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_
         if not summary.is_file() and stored.is_file():
             summary = stored
         if not summary.is_file():
-            raise FileNotFoundError(f"{results_path}: row {row!r} seed {seed}: run {run_id} has no {summary} "
+            raise InputError(f"{results_path}: row {row!r} seed {seed}: run {run_id} has no {summary} "
                                     f"and no stored record {stored} (pass the --work-dir the runs were made in, "
                                     f"or the --run-store their records are in)")
         history = json.loads(summary.read_text()).get("history") or []
         if not history:
-            raise ValueError(f"{summary}: field 'history' is empty (expected one entry per epoch)")
+            raise InputError(f"{summary}: field 'history' is empty (expected one entry per epoch)")
         val_key = validation_key(history)
         if val_key is not None and val_key not in val_keys:
             val_keys.append(val_key)

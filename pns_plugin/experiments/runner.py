@@ -19,13 +19,13 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from pns_plugin.core.errors import ConfigError, PnSError
+from pns_plugin.core.errors import ConfigError, InputError, PnSError
 from pns_plugin.experiments import stats
 from pns_plugin.experiments.spec import Arm, Block, Experiment, Recipe
 from pns_plugin.experiments.store import Job, RunStore
 
 __all__ = ["Status", "Budget", "Params", "Measurement", "Row", "Hooks", "Runner", "fmt", "EXTENDED_SUFFIX",
-           "load_hooks", "PaperTable", "PaperCell"]
+           "load_hooks", "PaperTable", "PaperCell", "UnknownPaperCell"]
 
 #: Label suffix of a PnS arm's row in its second (and later) form: ``"LAformer+PnS [extended]"``.
 EXTENDED_SUFFIX = " [{form}]"
@@ -76,6 +76,13 @@ class PaperCell:
         return f"Table {self.table}, row {self.row}, column {self.column or self.metric}"
 
 
+class UnknownPaperCell(PnSError, KeyError):
+    """A row or column the paper's table does not have."""
+
+    def __str__(self) -> str:  # KeyError's own str() quotes the message
+        return str(self.args[0]) if self.args else ""
+
+
 @dataclass(frozen=True)
 class PaperTable:
     """A published table the rows are compared with: caption, dataset and protocol it states, column headings,
@@ -92,9 +99,10 @@ class PaperTable:
 
     def cell(self, row: str, metric: str) -> PaperCell:
         if row not in self.rows:
-            raise KeyError(f"Table {self.number} has rows {list(self.rows)}, not {row!r}")
+            raise UnknownPaperCell(f"Table {self.number} has rows {list(self.rows)}, not {row!r}")
         if metric not in self.rows[row]:
-            raise KeyError(f"Table {self.number}, row {row!r} has columns {list(self.rows[row])}, not {metric!r}")
+            raise UnknownPaperCell(f"Table {self.number}, row {row!r} has columns {list(self.rows[row])}, "
+                                   f"not {metric!r}")
         return PaperCell(self.number, row, metric, self.rows[row][metric], self.columns.get(metric, metric))
 
     @classmethod
@@ -231,7 +239,7 @@ class Measurement:
         """
         missing = [s for s in seeds if s not in self.seeds]
         if missing:
-            raise ValueError(f"seeds {missing} are not among this measurement's seeds {self.seeds}")
+            raise InputError(f"seeds {missing} are not among this measurement's seeds {self.seeds}")
         index = [self.seeds.index(s) for s in seeds]
         per_seed = {k: [v[i] for i in index] for k, v in self.per_seed.items() if index}
         mean = {k: statistics.fmean(v) for k, v in per_seed.items()}

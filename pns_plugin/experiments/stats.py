@@ -34,6 +34,8 @@ import statistics
 from collections.abc import Sequence
 from typing import Any
 
+from pns_plugin.core.errors import InputError
+
 __all__ = ["NO_CHANGE_PERCENT", "MIN_SEEDS", "EQUIVALENCE_MARGIN", "COMPETENCE_FACTOR", "POWER", "ALPHA",
            "EFFECT_KEYS", "STALE_WHY", "InsufficientSeeds", "t_quantile", "relative_change", "relative_changes",
            "paired_t_ci", "paired_bootstrap_ci", "verdict", "seeds_needed", "competence", "effect_entry", "judge",
@@ -58,7 +60,7 @@ STALE_WHY = ("made by the code of an earlier commit: its runs are not reused and
              "code is drawn from them (issue 23 reruns them)")
 
 
-class InsufficientSeeds(ValueError):
+class InsufficientSeeds(InputError):
     """Fewer than three paired seeds: no confidence interval is computed."""
 
 
@@ -67,9 +69,9 @@ def t_quantile(p: float, df: float) -> float:
     from scipy.stats import t
 
     if not 0.0 < p < 1.0:
-        raise ValueError(f"p must be in (0, 1), got {p}")
+        raise InputError(f"p must be in (0, 1), got {p}")
     if df <= 0:
-        raise ValueError(f"degrees of freedom must be > 0, got {df}")
+        raise InputError(f"degrees of freedom must be > 0, got {df}")
     return float(t.ppf(p, df))
 
 
@@ -83,11 +85,11 @@ def relative_change(base: float | None, other: float | None) -> float | None:
 def relative_changes(baseline: Sequence[float], treatment: Sequence[float]) -> list[float]:
     """Per-seed ``100 · (treatment − baseline) / baseline`` (paired by position)."""
     if len(baseline) != len(treatment):
-        raise ValueError(f"paired values need the same number of seeds, got {len(baseline)} and {len(treatment)}")
+        raise InputError(f"paired values need the same number of seeds, got {len(baseline)} and {len(treatment)}")
     out = []
     for b, t in zip(baseline, treatment):
         if b == 0:
-            raise ValueError("a baseline value of 0 has no relative change")
+            raise InputError("a baseline value of 0 has no relative change")
         out.append(100.0 * (t - b) / b)
     return out
 
@@ -104,7 +106,7 @@ def paired_t_ci(values: Sequence[float], confidence: float = 0.95) -> tuple[floa
     if n < MIN_SEEDS:
         raise InsufficientSeeds(f"a confidence interval needs >= {MIN_SEEDS} paired seeds, got {n}")
     if any(not math.isfinite(v) for v in values):
-        raise ValueError(f"non-finite per-seed value in {list(values)}")
+        raise InputError(f"non-finite per-seed value in {list(values)}")
     mean = statistics.fmean(values)
     half = t_quantile(0.5 + confidence / 2.0, n - 1) * statistics.stdev(values) / math.sqrt(n)
     return mean, mean - half, mean + half
@@ -124,7 +126,7 @@ def paired_bootstrap_ci(baseline: Sequence[Sequence[float]], treatment: Sequence
     base = [np.asarray(b, dtype=float) for b in baseline]
     treat = [np.asarray(t, dtype=float) for t in treatment]
     if len(base) != len(treat) or any(b.shape != t.shape for b, t in zip(base, treat)):
-        raise ValueError("baseline and treatment must hold the same seeds and test samples")
+        raise InputError("baseline and treatment must hold the same seeds and test samples")
     if len(base) < MIN_SEEDS:
         raise InsufficientSeeds(f"a confidence interval needs >= {MIN_SEEDS} paired seeds, got {len(base)}")
 
@@ -152,7 +154,7 @@ def _direction(paper_change: float | None, expected: str | None) -> str:
             "decrease" if paper_change < 0 else "increase")
     if expected in ("decrease", "increase", "no change"):
         return expected
-    raise ValueError("a verdict needs the paper's change or an expected direction")
+    raise InputError("a verdict needs the paper's change or an expected direction")
 
 
 def verdict(ci: tuple[float, float], paper_change: float | None, expected: str | None = None,
@@ -162,7 +164,7 @@ def verdict(ci: tuple[float, float], paper_change: float | None, expected: str |
     ``"increase"``, ``"no change"``); ``margin``: the equivalence margin of a no-change row."""
     lo, hi = ci
     if lo > hi:
-        raise ValueError(f"a CI needs lo <= hi, got {ci}")
+        raise InputError(f"a CI needs lo <= hi, got {ci}")
     direction = _direction(paper_change, expected)
     contains_zero = lo <= 0.0 <= hi
     if direction == "no change":
@@ -185,7 +187,7 @@ def seeds_needed(sd: float, paper_change: float | None, margin: float = EQUIVALE
     if paper_change is None:
         return None
     if sd < 0 or not math.isfinite(sd):
-        raise ValueError(f"sd must be finite and >= 0, got {sd}")
+        raise InputError(f"sd must be finite and >= 0, got {sd}")
     import numpy as np
     from scipy.stats import t
 
