@@ -1,12 +1,17 @@
 """Eq. 8–9 (ground-truth predecessor labels) and the Table 10 filter against brute-force loops."""
 
 import math
+import sys
+from pathlib import Path
 
 import pytest
 import torch
 
 from pns_plugin import CandidateEdges, filter_candidates, predecessor_labels
 from pns_plugin.core.labels import heading_from_trace
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import reference_maths as ref  # noqa: E402
 
 
 def brute_force_labels(succ_idx, cand_idx, future, future_mask, trace, trace_mask, distance, max_distance=None):
@@ -141,30 +146,13 @@ def test_filter_uses_last_valid_observation_not_padding():
     assert out.edges.candidate_index.tolist() == [2]
 
 
-def exhaustive_labels(edges, future, trace, trace_mask=None, future_mask=None, distance="l2", max_distance=None):
-    """Every (pair, step, vertex) distance, then the first minimum of each successor (vectorised reference)."""
-    from pns_plugin.core.labels import trace_distances
-
-    d = trace_distances(edges, future, trace, trace_mask, distance)  # [E, T_f]
-    s, t = future.shape[:2]
-    labels = torch.full((s, t), -1, dtype=torch.long)
-    for i in range(s):
-        ids = (edges.successor_index == i).nonzero().squeeze(1)
-        if ids.numel() == 0:
-            continue
-        best, arg = d[ids].min(dim=0)  # first minimum in edge order
-        ok = torch.isfinite(best) if max_distance is None else torch.isfinite(best) & (best <= max_distance)
-        labels[i] = torch.where(ok, ids[arg], torch.full_like(arg, -1))
-    if future_mask is not None:
-        labels = labels.masked_fill(~future_mask, -1)
-    return labels
-
-
 @pytest.mark.parametrize("distance", ["l2", "l1"])
 @pytest.mark.parametrize("seed", range(6))
-def test_pruned_labels_equal_the_exhaustive_form_on_crowds_with_ties(monkeypatch, distance, seed):
+def test_pruned_labels_equal_a_plain_loop_on_crowds_with_ties(monkeypatch, distance, seed):
     """The bounds only skip work: clustered crowds, static candidates (a box that is a point), exact
-    duplicate traces (ties: the earliest edge), masked vertices, a candidate never observed, chunks."""
+    duplicate traces (ties: the earliest edge), masked vertices, a candidate never observed, chunks. The
+    expected labels come from :func:`reference_maths.predecessor_labels`, a plain-float loop over every
+    (successor, step, candidate, vertex) that shares no code with the package (``trace_distances`` included)."""
     import pns_plugin.core.labels as labels_mod
 
     g = torch.Generator().manual_seed(seed)
@@ -184,7 +172,9 @@ def test_pruned_labels_equal_the_exhaustive_form_on_crowds_with_ties(monkeypatch
     trace_mask[11] = False  # never observed
     future_mask = torch.rand(n, t_f, generator=g) > 0.1
     for kwargs in ({}, {"trace_mask": trace_mask, "future_mask": future_mask}, {"max_distance": 1.5}):
-        want = exhaustive_labels(edges, future, trace, distance=distance, **kwargs)
+        want = ref.predecessor_labels(edges.successor_index, edges.candidate_index, future, trace,
+                                      kwargs.get("trace_mask"), kwargs.get("future_mask"), distance,
+                                      kwargs.get("max_distance"))
         for chunk, small in ((1 << 15, 0), (7, 0), (1 << 15, 1 << 30), (7, 1 << 30)):  # pruned, then exhaustive
             monkeypatch.setattr(labels_mod, "LABEL_CHUNK_PAIRS", chunk)
             monkeypatch.setattr(labels_mod, "SMALL_LABEL_PROBLEM", small)
