@@ -79,6 +79,55 @@ def gru(xs: Tensor, cell) -> Tensor:
     return torch.stack(out)
 
 
+def backbone_mlp(x: Tensor, module) -> Tensor:
+    """``pns_backbones.common.MLP``: ``Linear → LayerNorm → ReLU`` (``→ Linear`` when it has four layers)."""
+    net = module.net
+    y = relu(layer_norm(linear(x, net[0]), net[1]))
+    return linear(y, net[3]) if len(net) > 3 else y
+
+
+def elu(x: Tensor) -> Tensor:
+    return torch.where(x > 0, x, torch.exp(x) - 1)
+
+
+def lstm(xs: Tensor, h: Tensor, c: Tensor, cell) -> Tensor:
+    """A one-layer LSTM over ``xs [T, in]`` from ``(h, c)``, gates stacked ``i, f, g, o``; → ``[T, H]``.
+
+    ``i, f, o = σ(·)``, ``g = tanh(·)`` of ``W_i x + b_i + W_h h + b_h``; ``c' = f ⊙ c + i ⊙ g``, ``h' = o ⊙ tanh(c')``.
+    """
+    hid = h.shape[0]
+    out = []
+    for x in xs:
+        gates = cell.weight_ih_l0 @ x + cell.bias_ih_l0 + cell.weight_hh_l0 @ h + cell.bias_hh_l0
+        i, f = sigmoid(gates[:hid]), sigmoid(gates[hid : 2 * hid])
+        g, o = torch.tanh(gates[2 * hid : 3 * hid]), sigmoid(gates[3 * hid :])
+        c = f * c + i * g
+        h = o * torch.tanh(c)
+        out.append(h)
+    return torch.stack(out)
+
+
+def gatraj_decoder(dec, h: Tensor, c: Tensor, x_encoded: Tensor, step_input: Tensor | None = None):
+    """GATraj's Laplace MDN decoder as its docstring states it, agent by agent and mode by mode.
+
+    ``mode = MLP(x)`` → ``M`` embeddings; ``π_m = MLP(MLP([h ; mode_m]))``; an LSTM from ``(h, c)`` fed
+    ``mode_m (+ step_input_t)`` for ``T_f`` steps; ``loc = MLP(out)``, ``scale = ELU(MLP(out)) + 1 + min_scale``.
+
+    Returns ``loc, scale [N, M, T_f, 2]`` and ``pi [N, M]``.
+    """
+    n, m, d, t = h.shape[0], dec.num_modes, dec.hidden_dim, dec.pred_len
+    loc, scale, pi = h.new_zeros(n, m, t, 2), h.new_zeros(n, m, t, 2), h.new_zeros(n, m)
+    for a in range(n):
+        modes = backbone_mlp(x_encoded[a], dec.mode_proj).view(m, d)
+        for k in range(m):
+            pi[a, k] = backbone_mlp(backbone_mlp(torch.cat([h[a], modes[k]]), dec.pi[0]), dec.pi[1])[0]
+            xs = modes[k].expand(t, d) + (step_input[a] if step_input is not None else 0)
+            out = lstm(xs, h[a], c[a], dec.lstm)
+            loc[a, k] = backbone_mlp(out, dec.loc)
+            scale[a, k] = elu(backbone_mlp(out, dec.scale)) + 1.0 + dec.min_scale
+    return loc, scale, pi
+
+
 def multi_head_attention(query: Tensor, keys: Tensor, valid: Tensor, mha) -> Tensor:
     """``nn.MultiheadAttention`` (packed projections) for one query ``[D]`` over ``keys [L, D]``
     (``valid [L]`` bool), head by head: ``softmax(q_h k_h^T / sqrt(d_h)) v_h``, then the output projection."""

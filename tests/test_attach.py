@@ -119,9 +119,24 @@ def test_direct_forward_calls_are_covered(tiny):
             return {"loc": loc}
 
     obs, mask, future = batch()
-    model = pns_plugin.attach(Direct())
-    model(obs, mask, future)
-    assert pns_plugin.pns_output(model) is not None and pns_plugin.pns_output(model).labels is not None
+    torch.manual_seed(0)
+    model = pns_plugin.attach(Direct()).eval()
+    called = pns_plugin.attach(TinyPredictor()).eval()  # the same weights, reached through module calls
+    called.load_state_dict(model.state_dict())
+    plain = TinyPredictor().eval()
+    plain.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith("pns.")})
+    with torch.no_grad():
+        direct_loc = model(obs, mask, future)["loc"]
+        direct = pns_plugin.pns_output(model)
+        called_loc = called(obs, mask, future)["loc"]
+        reference = pns_plugin.pns_output(called)
+        plain_loc = plain(obs, mask, future)["loc"]
+    # PnS ran on the direct calls exactly as on module calls: same pairs, logits, labels and decoder input ...
+    assert direct is not reference and torch.equal(direct.edges.candidate_index, reference.edges.candidate_index)
+    assert torch.equal(direct.logits, reference.logits) and torch.equal(direct.labels, reference.labels)
+    assert (direct.labels >= 0).any() and torch.equal(direct.fused, reference.fused)
+    # ... and its fused encoding reached the decoder: the prediction is the attached one, not the plain one
+    assert torch.equal(direct_loc, called_loc) and not torch.allclose(direct_loc, plain_loc)
 
 
 def test_deepcopy_and_pickle_keep_a_working_attached_model(tiny):

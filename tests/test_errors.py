@@ -29,15 +29,22 @@ BUILTIN_ERRORS = {n for n in dir(builtins) if isinstance(getattr(builtins, n), t
                   and issubclass(getattr(builtins, n), BaseException)}
 
 
-def test_no_bare_builtin_exception_is_raised():
-    """``raise ValueError(...)`` and friends never appear: every raise names one of the package's classes."""
+def builtin_raises(paths) -> list[str]:
+    """``path:line: raise Name(...)`` for every ``raise`` of a builtin exception class outside :data:`ALLOWED`."""
     bad = []
-    for _, path in modules():
+    for path in paths:
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Raise) and isinstance(node.exc, ast.Call) and isinstance(node.exc.func, ast.Name):
                 name = node.exc.func.id
                 if name in BUILTIN_ERRORS and name not in ALLOWED:
-                    bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: raise {name}(...)")
+                    bad.append(f"{path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}:{node.lineno}: "
+                               f"raise {name}(...)")
+    return bad
+
+
+def test_no_bare_builtin_exception_is_raised():
+    """``raise ValueError(...)`` and friends never appear: every raise names one of the package's classes."""
+    bad = builtin_raises(path for _, path in modules())
     assert not bad, "raise a PnSError subclass instead:\n" + "\n".join(bad)
 
 
@@ -59,8 +66,15 @@ def test_every_exception_class_of_the_package_is_a_pns_error():
     assert seen >= 10 and not bad, "\n".join(bad)
 
 
-def test_the_check_sees_a_builtin_raise():
-    """The scan finds ``raise ValueError(...)`` (the test can fail)."""
-    tree = ast.parse("def f():\n    raise ValueError('x')\n")
-    raised = [n.exc.func.id for n in ast.walk(tree) if isinstance(n, ast.Raise)]
-    assert raised == ["ValueError"] and "ValueError" in BUILTIN_ERRORS and not issubclass(ValueError, PnSError)
+def test_the_scan_finds_a_builtin_raise_in_a_file(tmp_path):
+    """The same scan as above, run on a file that raises ``ValueError`` (the check can fail), an allowed builtin
+    and a package error: exactly the ``ValueError`` line is reported."""
+    path = tmp_path / "module.py"
+    path.write_text("from pns_plugin.core.errors import InputError\n\n"
+                    "def f(x):\n"
+                    "    if x:\n"
+                    "        raise InputError('fine')\n"
+                    "    if x is None:\n"
+                    "        raise NotImplementedError\n"
+                    "    raise ValueError('x')\n")
+    assert builtin_raises([path]) == [f"{path}:8: raise ValueError(...)"]

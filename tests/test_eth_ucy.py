@@ -311,13 +311,11 @@ def test_windowset_concat_select_and_arrays_roundtrip(data_root):
     assert c.select(np.arange(c.num_windows)).equals(c)
 
 
-def test_window_extraction_is_fast(data_root):
-    import time
-
-    t0 = time.perf_counter()
+def test_univ_test_split_has_its_24334_agents(data_root):
+    """The largest test split read from the CSVs (its extraction time is measured in
+    ``benchmarks/pipeline_timings``, case ``eth_ucy_univ_test_windows``)."""
     ws = _load("univ", "test", data_root=data_root)
     assert ws.num_agents == 24334
-    assert time.perf_counter() - t0 < 5.0
 
 
 # ------------------------------------------------------------------------------------------ cache
@@ -384,9 +382,26 @@ def test_default_cache_dir(monkeypatch, tmp_path):
     assert cache_mod.default_cache_dir() == pathlib.Path.home() / ".cache" / "pns_plugin"
 
 
-def test_progress_bar_path_runs(data_root, tmp_path):
+def test_progress_bar_wraps_every_file_of_the_split_and_changes_nothing(data_root, tmp_path, monkeypatch):
+    """``progress=True`` hands the split's files to a tqdm bar (desc "ETH/UCY test", unit "file"; tqdm itself
+    decides whether to draw) and yields exactly the windows of ``progress=False``."""
+    import tqdm.auto
+
+    bars = []
+
+    class Recorder:  # stands in for tqdm: records what it was given, iterates like it
+        def __init__(self, items, **kwargs):
+            self.items, self.kwargs = list(items), kwargs
+            bars.append(self)
+
+        def __iter__(self):
+            return iter(self.items)
+
+    monkeypatch.setattr(tqdm.auto, "tqdm", Recorder)
     ws = load_eth_ucy("zara2", "test", data_root=data_root, cache_dir=tmp_path, progress=True)
-    assert ws.num_windows == 998
+    assert len(bars) == 1 and bars[0].kwargs["desc"] == "ETH/UCY test" and bars[0].kwargs["unit"] == "file"
+    assert [f.path for f in bars[0].items] == [f.path for f in split_files("zara2", "test", data_root=data_root)]
+    assert ws.num_windows == 998 and ws.equals(_load("zara2", "test", data_root=data_root))
 
 
 # ------------------------------------------------------------------------------------------ dataset / collate

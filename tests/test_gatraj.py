@@ -1,8 +1,10 @@
 """GATraj backbone: exact parameter count, shapes, loss, both attention modes worked by hand, invariances."""
 
+import sys
+from pathlib import Path
+
 import pytest
 import torch
-from pns_backbones.common import mdn_loss
 from pns_backbones.gatraj import (
     PUBLISHED_NUM_PARAMETERS,
     GATraj,
@@ -13,6 +15,9 @@ from pns_backbones.gatraj import (
 )
 
 from pns_plugin.data.types import SceneBatch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import reference_maths as ref  # noqa: E402
 
 
 def scene_batch(counts=(1, 3, 5, 2), seed=0, spread=6.0, future=True):
@@ -74,8 +79,11 @@ def test_forward_shapes_loss_and_targets(published):
     assert (out["scale"] > 1e-3).all()
     for key in ("loss", "reg", "cls"):
         assert out[key].dim() == 0 and torch.isfinite(out[key])
-    expected = mdn_loss(out["loc"], out["scale"], out["pi"], out["target"])
-    assert torch.allclose(out["loss"], expected["loss"]) and torch.allclose(out["loss"], out["reg"] + out["cls"])
+    # the loss against the hand-written Eq. 8-9 (best-ADE mode's Laplace NLL, mean over steps, x + y; soft-target CE)
+    target = batch.positions[:, 8:] - batch.positions[:, 7:8]
+    expected = ref.mdn_terms(out["loc"].detach(), out["scale"].detach(), out["pi"].detach(), target)
+    for key in ("loss", "reg", "cls"):
+        assert torch.allclose(out[key], expected[key], atol=1e-5), key
     out["loss"].backward()
     grads = [p.grad for name, p in model.named_parameters() if "interaction" not in name or not published]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
@@ -95,11 +103,23 @@ def test_wrong_window_lengths_are_rejected():
         GATraj(pred_len=8)(scene_batch())
 
 
-def test_single_agent_scenes_are_finite():
-    for published in (False, True):
-        model = GATraj(published_attention=published).eval()
-        out = model(scene_batch(counts=(1, 1)))
-        assert all(torch.isfinite(out[k]).all() for k in ("loc", "scale", "pi", "loss"))
+@pytest.mark.parametrize("published", [False, True])
+def test_single_agent_scenes_are_predicted_as_if_alone_and_scored_by_the_reference(published):
+    """Scenes of one agent have no neighbour: each agent's prediction equals its prediction in a batch of its own,
+    and the loss is the hand-written Eq. 8-9 of those outputs (finite: no empty softmax, no 0/0)."""
+    torch.manual_seed(0)
+    model = GATraj(published_attention=published).eval()
+    batch = scene_batch(counts=(1, 1, 1))
+    with torch.no_grad():
+        out = model(batch)
+        for a in range(3):
+            alone = model(SceneBatch(batch.positions[a : a + 1], torch.zeros(1, dtype=torch.long), 1))
+            for key in ("loc", "scale", "pi"):
+                assert torch.allclose(out[key][a], alone[key][0], atol=1e-5), (a, key)
+    target = batch.positions[:, 8:] - batch.positions[:, 7:8]
+    expected = ref.mdn_terms(out["loc"], out["scale"], out["pi"], target)
+    for key in ("loss", "reg", "cls"):
+        assert torch.isfinite(out[key]) and torch.allclose(out[key], expected[key], atol=1e-5), key
 
 
 def test_deterministic_given_the_seed():
@@ -126,13 +146,26 @@ def test_scenes_do_not_interact_and_translation_does_not_matter():
     assert torch.allclose(ref["loc"], shifted["loc"], atol=1e-4)
 
 
-def test_decoder_forward_called_directly_equals_call():
-    dec = LaplaceMDNDecoder(64, 20, 12)
-    h, c, x = torch.randn(3, 5, 64).unbind(0)
-    a, b = dec(h, c, x), dec.forward(h, c, x)
-    assert all(torch.equal(u, v) for u, v in zip(a, b))
-    # every mode starts from the same (h, c): modes differ only through their embedding
-    assert a[0].shape == (5, 20, 12, 2)
+@pytest.mark.parametrize("path", ["no_grad", "dense", "best_mode"])
+def test_decoder_equals_a_hand_written_lstm_rollout_on_every_path(path):
+    """``loc, scale, pi`` of each of the decoder's three code paths (no autograd; autograd on every mode; autograd
+    on the best mode only, given the target) equal :func:`reference_maths.gatraj_decoder` (an LSTM cell loop and
+    the MLPs written out, on the decoder's weights), in float64."""
+    torch.manual_seed(0)
+    dec = LaplaceMDNDecoder(16, 6, 5).double()
+    g = torch.Generator().manual_seed(1)
+    h, c, x = torch.randn(3, 4, 16, generator=g, dtype=torch.float64).unbind(0)
+    u = torch.randn(4, 5, 16, generator=g, dtype=torch.float64)
+    want = ref.gatraj_decoder(dec, h, c, x, u)
+    if path == "no_grad":
+        with torch.no_grad():
+            got = dec(h, c, x, step_input=u)
+    elif path == "dense":
+        got = dec(h, c, x, step_input=u)
+    else:
+        got = dec(h, c, x, target=torch.randn(4, 5, 2, generator=g, dtype=torch.float64), step_input=u)
+    for a, b in zip(got, want):
+        assert a.shape == b.shape and torch.allclose(a, b, atol=1e-12, rtol=1e-10), (a - b).abs().max()
 
 
 # ---------------------------------------------------------------------------------------------- attention

@@ -3,6 +3,7 @@
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -13,6 +14,9 @@ from torch import nn
 import pns_plugin
 from pns_plugin.attach import bind_arguments, forward_signature, unbind_arguments
 from pns_plugin.data.types import SceneBatch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import reference_maths as ref  # noqa: E402
 
 
 def scene_batch(counts=(1, 3, 5, 2), seed=0, spread=5.0):
@@ -128,13 +132,32 @@ def test_detach_restores_the_original_outputs_exactly():
 
 
 @pytest.mark.parametrize("published", [False, True])
-def test_single_agent_scenes_are_finite(published):
+def test_single_agent_scenes_have_no_pairs_no_labels_and_a_zero_pns_term(published):
+    """An agent alone in its scene has no candidate: no pair, no label, no selected predecessor, and it adds
+    nothing to ``L_PnS`` (exactly 0 for a batch of lone agents); the losses stay finite and backpropagate."""
     model = attached(published)
-    for counts in ((1,), (1, 1, 3)):
-        out = model(scene_batch(counts))
+    for counts in ((1,), (1, 1, 5)):
+        batch = scene_batch(counts)
+        out = model(batch)
+        trace = pns_plugin.pns_output(model)
+        alone = torch.bincount(batch.batch, minlength=len(counts))[batch.batch] == 1  # [N] agents alone
+        paired = torch.zeros(batch.num_agents, dtype=torch.bool)
+        paired[trace.edges.successor_index] = True
+        paired[trace.edges.candidate_index] = True
+        assert not (paired & alone).any(), counts
+        assert (trace.labels[alone] == -1).all() and (trace.top_edges[alone] == -1).all()
+        if alone.all():
+            assert out["pns_loss"].item() == 0.0 and trace.labelled == 0
+        else:  # the lone agents add nothing: L_PnS is the reference over the paired agents' labelled steps
+            assert trace.labelled > 0
+            want = ref.pns_loss(trace.logits.detach(), trace.edges.successor_index, batch.num_agents, trace.labels)
+            assert torch.allclose(out["pns_loss"], want, atol=1e-6) and want > 0
+        lam = model.pns.config.loss_weight
+        assert torch.allclose(out["loss"], out["reg"] + out["cls"] + lam * out["pns_loss"])
         for key in ("loc", "scale", "pi", "loss", "pns_loss"):
             assert torch.isfinite(out[key]).all(), (counts, key)
         out["loss"].backward()
+        assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
 
 
 def test_decoder_positional_and_keyword_calls_are_fused():

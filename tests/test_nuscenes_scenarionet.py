@@ -156,17 +156,42 @@ def test_dataspec_entry_card_and_map_choice(val_samples):
         ns.DATASET.load(DataSpec("nuscenes_scenarionet", None, map="osm_navmap"), "val", False)
 
 
-def test_a_training_batch_runs_through_laformer_hd(val_samples):
+def test_a_real_training_batch_through_laformer_hd_is_scored_by_the_reference(val_samples):
+    """On six real mini-val samples: ``loss = L_NLL + L_cls + λ_lane L_lane`` with every term recomputed by hand —
+    the NLL and cls of LAformer's mixture outputs (``tests/reference_maths.py``), the lane labels by a plain loop
+    (nearest vertex of a lane with at least one valid segment) and the lane NLL from the model's log-probabilities."""
+    import sys
+
     import torch
     from pns_backbones.laformer import LAformer
 
     from pns_plugin.data.vehicle.dataset import collate_vehicle
 
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import reference_maths as ref
+
     (samples, _), _ = val_samples
     batch = collate_vehicle(samples[:6])
     torch.manual_seed(0)
-    out = LAformer(obs_len=5, pred_len=12, use_map=True, hidden_dim=32)(batch)
-    assert torch.isfinite(out["loss"]) and torch.isfinite(out["lane_loss"])
+    model = LAformer(obs_len=5, pred_len=12, use_map=True, hidden_dim=32)
+    out = model(batch)
+    mdn = ref.mdn_terms(out["loc"].detach(), out["scale"].detach(), out["pi"].detach(), batch.future,
+                        batch.future_mask.bool(), "sum", "sum")
+    assert torch.allclose(out["reg"], mdn["reg"], rtol=1e-5) and torch.allclose(out["cls"], mdn["cls"], rtol=1e-5)
+    b, m = batch.lanes.shape[:2]
+    point = batch.lane_mask.bool()
+    usable = point & (point[..., 1:] & point[..., :-1]).any(-1, keepdim=True)  # lanes the model scores
+    lanes = torch.arange(b * m)
+    labels = ref.predecessor_labels(lanes // m, lanes, batch.future, batch.lanes.reshape(b * m, -1, 2),
+                                    usable.reshape(b * m, -1), batch.future_mask.bool())
+    labels = torch.where(labels >= 0, labels % m, labels)  # lane index within the sample
+    assert torch.equal(out["lane_labels"], labels) and (labels >= 0).sum() > 0
+    log_p = out["lane_log_probs"].detach()
+    per_sample = [-sum(float(log_p[i, labels[i, t], t]) for t in range(labels.shape[1]) if labels[i, t] >= 0)
+                  for i in range(b) if (labels[i] >= 0).any()]
+    lane_loss = model.lane_loss_weight * sum(per_sample) / len(per_sample)
+    assert out["lane_loss"].item() == pytest.approx(lane_loss, rel=1e-5)
+    assert out["loss"].item() == pytest.approx(mdn["reg"].item() + mdn["cls"].item() + lane_loss, rel=1e-5)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -4,6 +4,8 @@ decoder at step ``t`` (Eq. 6 and the decoder text), checked against hand-worked 
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -13,6 +15,9 @@ import pns_plugin
 from pns_plugin import CandidateEdges, PnSConfig, PnSInputs, PnSModule
 from pns_plugin.core.encoder import SuccessorFrameEncoder
 from pns_plugin.core.geometry import to_successor_frame
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import reference_maths as ref  # noqa: E402
 
 
 # ------------------------------------------------------------------------------------------ Eq. 4–5
@@ -63,40 +68,58 @@ def test_masked_steps_and_other_successors_are_never_read():
     assert torch.isfinite(a.successor).all() and torch.isfinite(a.candidates).all()
 
 
-def test_a_successor_without_candidates_and_different_horizons():
+def test_a_successor_without_candidates_is_encoded_alone_and_a_shorter_horizon_is_left_padded():
     g = torch.Generator().manual_seed(2)
     succ, cand = torch.randn(2, 6, 2, generator=g), torch.randn(3, 4, 2, generator=g)
     edges = CandidateEdges(torch.tensor([0, 0]), torch.tensor([1, 2]), 2, 3)  # successor 1 has none
-    out = SuccessorFrameEncoder(8)(edges, succ, cand)
+    torch.manual_seed(0)
+    enc = SuccessorFrameEncoder(8).eval()
+    out = enc(edges, succ, cand)
     assert out.tokens.shape == (2, 6, 8) and out.candidates.shape == (2, 8)
-    assert torch.isfinite(out.successor).all() and torch.isfinite(out.candidates).all()
+    # both horizons end now: the 4-step traces are the 6-step ones with two unobserved steps in front
+    padded = torch.cat([torch.full((3, 2, 2), 7.0), cand], dim=1)  # values under the mask are never read
+    padded_mask = torch.cat([torch.zeros(3, 2, dtype=torch.bool), torch.ones(3, 4, dtype=torch.bool)], dim=1)
+    same = enc(edges, succ, padded, None, padded_mask)
+    for name in ("successor", "candidates", "tokens"):
+        assert torch.allclose(getattr(out, name), getattr(same, name), atol=1e-6), name
+    # successor 1 without candidates attends to itself only: as if it were alone in an empty scene
+    none = CandidateEdges(torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long), 1, 0)
+    alone = enc(none, succ[1:], cand[:0])
+    assert torch.allclose(out.successor[1], alone.successor[0], atol=1e-6)
+    assert torch.allclose(out.tokens[1], alone.tokens[0], atol=1e-6)
+    assert not torch.allclose(out.successor[0], enc(none, succ[:1], cand[:0]).successor[0], atol=1e-3)  # 0 sees some
 
 
 # ------------------------------------------------------------------------------------------ Eq. 6 + decoder input
-def test_step_context_is_the_mlp_of_h_i_and_x_k_t_by_hand():
+def test_step_context_is_the_mlp_of_h_i_and_x_k_t_against_the_reference():
+    """``u_t = MLP([h^i ; X^K_t])`` with ``X^K_t = [(h^p, prob)]`` of the top-K by probability (Eq. 6), every term
+    from the references: encodings (Eq. 4–5), probabilities (Eq. 1–3), the top-K by sorting, the MLP written out."""
     g = torch.Generator().manual_seed(0)
     d, t_f, k, n = 4, 3, 2, 5
-    edges = CandidateEdges.within_groups(torch.tensor([0, 0, 0, 1, 2]))  # agent 4 has no candidate
-    h = torch.randn(n, d, generator=g)
-    trace, future = torch.randn(n, 6, 2, generator=g).cumsum(1), torch.randn(n, t_f, 2, generator=g)
+    edges = CandidateEdges.within_groups(torch.tensor([0, 0, 0, 1, 2]))  # agent 4 has no candidate, 3 has one
+    h = torch.randn(n, d, generator=g, dtype=torch.float64)
+    trace = torch.randn(n, 6, 2, generator=g, dtype=torch.float64).cumsum(1)
+    future = torch.randn(n, t_f, 2, generator=g, dtype=torch.float64)
     torch.manual_seed(0)
-    module = PnSModule(d, t_f, PnSConfig.paper(top_k=k))
+    module = PnSModule(d, t_f, PnSConfig.paper(top_k=k)).double()
     with torch.no_grad():
         module.fusion.net[-1].weight.normal_()  # a trained-looking output layer (it starts at zero)
     out = module(PnSInputs(h, h, edges, trace, trace, successor_future=future))
-    enc = module.encoder(edges, trace, trace)
     assert torch.equal(out.fused, h)  # the paper form leaves h^i to the backbone; X^K goes in per step
-    probs = out.probs
+    enc = ref.successor_frame_encoder(module.encoder, edges.successor_index, edges.candidate_index, n, trace, trace)
+    logits = ref.tracer_logits(module.tracer, enc["successor"], enc["candidates"], edges.successor_index,
+                               range(edges.num_edges), enc["tokens"])
+    probs = ref.per_successor_log_softmax(logits, edges.successor_index, n).exp()
     for s in range(n):
         mine = (edges.successor_index == s).nonzero().flatten().tolist()
         for t in range(t_f):
-            ranked = sorted(mine, key=lambda e: -float(probs[e, t].detach()))[:k]
+            ranked = sorted(mine, key=lambda e: -float(probs[e, t]))[:k]
             parts = []
             for j in range(k):
-                parts += [enc.candidates[ranked[j]], probs[ranked[j], t : t + 1]] if j < len(ranked) else \
-                    [torch.zeros(d), torch.zeros(1)]
-            expected = module.fusion.net(torch.cat([enc.successor[s], *parts]))
-            assert torch.allclose(out.step_context[s, t], expected, atol=1e-5), (s, t)
+                parts += [enc["candidates"][ranked[j]], probs[ranked[j], t : t + 1]] if j < len(ranked) else \
+                    [torch.zeros(d, dtype=torch.float64), torch.zeros(1, dtype=torch.float64)]
+            expected = ref.mlp(torch.cat([enc["successor"][s], *parts]), module.fusion.net)
+            assert torch.allclose(out.step_context[s, t], expected, atol=1e-12), (s, t)
     assert out.decoder_path == "per_step"
 
 

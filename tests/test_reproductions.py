@@ -7,7 +7,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -93,9 +92,22 @@ def test_relative_change():
     assert relative_change(None, 1.0) is None and relative_change(0.0, 1.0) is None
 
 
-def test_git_commit_is_a_hash_or_unknown():
-    commit = git_commit()
-    assert commit == "unknown" or len(commit.split("+")[0]) == 40
+def test_git_commit_is_this_checkout_s_head_and_unknown_only_outside_git(monkeypatch):
+    """In a git checkout the stamp is ``git rev-parse HEAD`` (+ ``"+dirty"`` when ``git status`` lists anything);
+    ``"unknown"`` only where git cannot answer (no checkout, no git)."""
+    from pns_reproductions import provenance
+
+    if (REPO / ".git").exists():
+        git = ["git", "-C", str(REPO)]
+        head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+        status = subprocess.run([*git, "status", "--porcelain", "--untracked-files=all"], capture_output=True,
+                                text=True, check=True).stdout
+        assert len(head) == 40 and all(c in "0123456789abcdef" for c in head)
+        assert git_commit() == head + ("+dirty" if status.strip() else "")
+    else:  # an unpacked archive: git has no answer, and the stamp says so
+        assert git_commit() == "unknown"
+    monkeypatch.setattr(provenance, "_git", lambda *args, **kwargs: None)  # git missing or failing
+    assert git_commit() == "unknown"
 
 
 # ------------------------------------------------------------------------------------------- smoke runs
@@ -105,9 +117,7 @@ def test_every_script_runs_in_smoke_mode(tmp_path):
     from pns_reproductions.runner import main
 
     out = tmp_path / "results"
-    t0 = time.perf_counter()
     rc = main(["all", "--smoke", "--out", str(out), "--work-dir", str(tmp_path / "runs")])
-    elapsed = time.perf_counter() - t0
     assert rc == 0
     for n in range(1, 11):
         data = json.loads((out / f"table{n}.json").read_text())
@@ -148,7 +158,7 @@ def test_every_script_runs_in_smoke_mode(tmp_path):
     assert stand and all("measured" not in c and c["standin"] is not None for c in stand[0]["metrics"].values())
     assert all(r["status"].startswith("not run: nuScenes") for r in t4["rows"] if r["row"].startswith("LAformer")
                and not r["standin"])
-    print(f"smoke: all ten tables in {elapsed:.1f} s")  # reported, never asserted (speed is for benchmarks/)
+    # (its wall time: benchmarks/pipeline_timings, case reproduce_all_smoke)
 
 
 @needs_data

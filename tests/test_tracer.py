@@ -1,6 +1,8 @@
 """Eq. 1–3 (tracer), Eq. 5 (top-K), Eq. 7 (loss) and the PnS module's invariants."""
 
 import math
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -9,6 +11,9 @@ from pns_plugin import CandidateEdges, PnSConfig, PnSInputs, PnSModule, pns_loss
 from pns_plugin.core.aggregate import select_top_k
 from pns_plugin.core.segment import segment_log_softmax, segment_softmax, segment_topk
 from pns_plugin.core.tracer import PredecessorTracer
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import reference_maths as ref  # noqa: E402
 
 D, T_F, T_H = 16, 6, 5
 
@@ -142,13 +147,22 @@ def test_gradients_reach_every_pns_parameter():
     assert missing == []
 
 
-def test_filtered_module_uses_only_near_candidates():
+def test_filtered_module_keeps_exactly_the_candidates_within_max_distance():
     edges, h, tokens, trace, future = scene()
     far = trace.clone()
-    far[1:] += 100.0  # everybody but agent 0 is far from agent 0 ... and from each other per scene
+    far[1:] += 100.0  # agent 0 is 100 m from everybody; the others keep their relative positions (a few metres)
+    far[5] = far[4] + torch.tensor([0.0, 21.0])  # agent 5 walks 21 m beside agent 4 (its only neighbour)
     module = PnSModule(D, T_F, PnSConfig(max_distance=20.0))
     out = module(PnSInputs(h, h, edges, far, far, successor_tokens=tokens, successor_future=future))
-    assert not (out.edges.successor_index == 0).any()
+    want = set()
+    for i, j in zip(edges.successor_index.tolist(), edges.candidate_index.tolist()):
+        dx, dy = (far[j, -1] - far[i, -1]).tolist()  # judged at the last observed positions
+        if math.hypot(dx, dy) <= 20.0:
+            want.add((i, j))
+    kept = set(zip(out.edges.successor_index.tolist(), out.edges.candidate_index.tolist()))
+    assert kept == want
+    assert not any(i == 0 or j == 0 for i, j in kept)  # agent 0 is far from every candidate
+    assert {(1, 2), (2, 1), (1, 3), (3, 1), (2, 3), (3, 2)} == kept  # the near pairs are kept, 0's and 4-5 dropped
     assert torch.isfinite(out.fused).all()
 
 
@@ -192,11 +206,17 @@ def test_relative_trace_features_hand_worked():
     assert g[0].tolist() == [0.0] * 7  # never observed: zeros and the flag off
 
 
-def test_paper_formulation_without_relative_trace():
+def test_without_relative_trace_the_logits_are_eq2_of_the_backbone_encodings_alone():
+    """``relative_trace=False``: no trace encoder, and the tracer scores ``(h^i, h^p, s^{i,p})`` of the backbone's
+    encodings only (no per-pair feature is added to ``h^p``): the logits equal the reference Eq. 1-2."""
     edges, h, tokens, trace, future = scene()
-    module = PnSModule(D, T_F, PnSConfig(relative_trace=False))
+    torch.manual_seed(0)
+    module = PnSModule(D, T_F, PnSConfig(relative_trace=False)).double()
     assert module.trace_encoder is None
+    h, tokens, trace, future = h.double(), tokens.double(), trace.double(), future.double()
     out = module(PnSInputs(h, h, edges, trace, trace, successor_tokens=tokens, successor_future=future))
+    want = ref.tracer_logits(module.tracer, h, h, edges.successor_index, edges.candidate_index, tokens)
+    assert torch.allclose(out.logits, want, atol=1e-12)
     assert torch.isfinite(out.fused).all()
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -212,12 +211,20 @@ def test_config_validation_and_overrides():
     assert ((angles >= 40 - 1e-4) & (angles <= 60 + 1e-4)).all()
 
 
-def test_generate_2000_scenes():
-    start = time.perf_counter()
-    w = generate_world(WorldConfig(num_scenes=2000, seed=0))
-    elapsed = time.perf_counter() - start
-    print(f"generated 2000 scenes, {w.num_agents} agents in {elapsed:.2f} s")
-    assert w.num_scenes == 2000
+def test_a_2000_scene_world_keeps_every_invariant_at_scale():
+    """2,000 scenes (the default training size; its generation time is in ``benchmarks/pipeline_timings``): every
+    scene present and non-empty, complete finite tracks, valid predecessor ids, the key successor of every scene
+    with predecessors following someone, and the share of scenes without predecessors at its configured rate."""
+    cfg = WorldConfig(num_scenes=2000, seed=0)
+    w = generate_world(cfg)
+    assert w.num_scenes == 2000 == len(w) and w.offsets.shape == (2001,) and (np.diff(w.offsets) >= 1).all()
+    assert w.positions.shape == (w.num_agents, 20, 2) and np.isfinite(w.positions).all()
+    _check_ids(w.predecessor_ids, w.offsets)
+    key = w.role == ROLE_KEY_SUCCESSOR
+    scene_pred = w.has_predecessor[w.scene_index]
+    assert (w.predecessor_ids[key & scene_pred] >= 0).all()
+    share = float((~w.has_predecessor).mean())  # binomial, n = 2000: sd 0.008 around 0.15
+    assert abs(share - cfg.no_predecessor_prob) < 0.04, share
 
 
 def test_arrays_round_trip(tmp_path):
