@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from pathlib import Path
 
 import pytest
@@ -20,9 +19,7 @@ CONFIGS = 3 if form_available("paper") else 2  # published GATraj, + PnS paper f
 def test_campaign_smoke_runs_the_whole_plan_and_writes_the_results(tmp_path):
     out, work = tmp_path / "results", tmp_path / "runs"
     run_cache.clear_session()
-    t0 = time.perf_counter()
     rc = campaign.main(["--smoke", "--jobs", "2", "--out", str(out), "--work-dir", str(work)])
-    elapsed = time.perf_counter() - t0
     assert rc == 0
     runs = [p for p in work.iterdir() if (p / "reproduction.json").is_file()]
     assert len(runs) == len(ETH_UCY_SUBSETS) * CONFIGS * 3
@@ -42,9 +39,8 @@ def test_campaign_smoke_runs_the_whole_plan_and_writes_the_results(tmp_path):
     effects = json.loads((out / "effects.json").read_text())
     assert effects["effects"] == entries and effects["commit"] == t1["provenance"]["commit"]
     assert (out / "table3.json").is_file()
-    print(f"campaign --smoke: {len(runs)} runs in {elapsed:.1f} s")  # the suite's budget is < 60 s (not asserted)
+    # (its wall time: benchmarks/pipeline_timings, case campaign_smoke)
     # run again: nothing trains (every run is known to this process), the same numbers come back
-    t0 = time.perf_counter()
     assert campaign.main(["--smoke", "--jobs", "0", "--out", str(out), "--work-dir", str(work)]) == 0
     again = json.loads((out / "table1.json").read_text())
     assert again["effect_entries"] == entries

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -177,7 +176,6 @@ def test_real_argoverse1_samples_map_free_with_pns():
     from pns_plugin.data.vehicle.argoverse1 import load_argoverse1_file
     from pns_plugin.data.vehicle.dataset import collate_vehicle
 
-    start = time.perf_counter()
     samples = [load_argoverse1_file(path, rate_hz=10) for path in _av1_files(3)]
     batch = collate_vehicle(samples)
     assert batch.agents.shape[2] == 20 and batch.future.shape[1] == 30
@@ -196,4 +194,4 @@ def test_real_argoverse1_samples_map_free_with_pns():
         together = model(batch)
         alone = model(collate_vehicle(samples[:1]))
     assert torch.allclose(together["loc"][0], alone["loc"][0], atol=1e-4)
-    assert time.perf_counter() - start < 30
+    # its wall time: benchmarks/pipeline_timings, case laformer_pns_av1_3_samples

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import time
 from pathlib import Path
 
 import pytest
@@ -266,22 +265,16 @@ def test_results_refuse_a_dirty_tree(tmp_path, monkeypatch):
 # ------------------------------------------------------------------------------------------- real smoke runs
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
-    """Each small dataset's ``--smoke`` path run on its own (timed), then ``--dataset all`` and Table 4 (both reuse
-    the runs made in this process)."""
+    """Each small dataset's ``--smoke`` path run on its own, then ``--dataset all`` and Table 4 (both reuse the runs
+    made in this process). Their wall times are measured in ``benchmarks/pipeline_timings`` (``table2_smoke_*``)."""
     tmp = tmp_path_factory.mktemp("table2_maps")
     work = str(tmp / "runs")
     run_cache.clear_session()
-    seconds = {}
     for key in SMALL:
-        t0 = time.perf_counter()
         assert table2.main(["--smoke", "--dataset", key, "--out", str(tmp / key), "--work-dir", work]) == 0
-        seconds[key] = time.perf_counter() - t0
     assert table2.main(["--smoke", "--dataset", "all", "--out", str(tmp / "all"), "--work-dir", work]) == 0
     assert table4.main(["--smoke", "--out", str(tmp / "all"), "--work-dir", work]) == 0
-    print("smoke seconds per dataset:", {k: round(v, 1) for k, v in seconds.items()})
-    # seconds here (5-30 s on a loaded 2-core machine); the bound only catches a smoke path that trains for real
-    assert all(v < 300 for v in seconds.values()), seconds
-    return {"dir": tmp, "seconds": seconds, "t2": json.loads((tmp / "all" / "table2.json").read_text()),
+    return {"dir": tmp, "t2": json.loads((tmp / "all" / "table2.json").read_text()),
             "t4": json.loads((tmp / "all" / "table4.json").read_text()),
             "md": (tmp / "all" / "table2.md").read_text()}
 
