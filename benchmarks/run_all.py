@@ -24,7 +24,7 @@ from typing import Any
 from benchmarks import common
 from benchmarks.readme import performance_section, write_readme
 
-BENCHMARKS = ("latency", "scaling", "training_throughput", "label_building")
+BENCHMARKS = ("latency", "scaling", "training_throughput", "label_building", "pipeline_timings")
 
 
 def run(name: str, args: argparse.Namespace, extra: list[str]) -> dict[str, Any]:

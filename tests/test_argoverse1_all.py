@@ -4,12 +4,12 @@ and ``map="osm_navmap"`` (OpenStreetMap road centre lines, not lanes, cut around
 from __future__ import annotations
 
 import json
-import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_data_root, require_dataset
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -22,10 +22,10 @@ HEADER = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME\n"
 
 
 def _root() -> Path:
-    root = os.environ.get("PNS_DATA_ROOT")
-    if not root or not (Path(root) / av1.DATASET_DIR).is_dir() or not (Path(root) / osm.NAVMAP_DIR).is_dir():
-        pytest.skip(f"needs $PNS_DATA_ROOT/{av1.DATASET_DIR} and {osm.NAVMAP_DIR}")
-    return Path(root)
+    """The data root holding both folders (skip only without a data root; a missing folder fails: conftest)."""
+    require_dataset(av1.DATASET_DIR)
+    require_dataset(osm.NAVMAP_DIR)
+    return require_data_root()
 
 
 def _csv(path: Path, tracks: dict[str, tuple[str, range]], city: str = "PIT") -> Path:

@@ -23,7 +23,7 @@ from pns_plugin.data.vehicle.dataset import collate_vehicle
 pytest.importorskip("pyarrow", reason="pyarrow reads the Argoverse 2 parquet files")
 
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT")
-needs_data = pytest.mark.skipif(not DATA_ROOT, reason="PNS_DATA_ROOT is not set (folder with the datasets)")
+needs_data = pytest.mark.usefixtures("data_root")  # skip only without a data root; see tests/conftest.py
 TEST_SCENARIO = "0a0af725-fbc3-41de-b969-3be718f694e2"
 VAL_SCENARIO = "00a0ec58-1fb9-4a2b-bfd7-f4e5da7a9eff"
 

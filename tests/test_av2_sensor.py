@@ -25,7 +25,7 @@ pa = pytest.importorskip("pyarrow", reason="pyarrow reads the Argoverse 2 feathe
 import pyarrow.feather as feather  # noqa: E402
 
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT")
-needs_data = pytest.mark.skipif(not DATA_ROOT, reason="PNS_DATA_ROOT is not set (folder with the datasets)")
+needs_data = pytest.mark.usefixtures("data_root")  # skip only without a data root; see tests/conftest.py
 #: MANIFEST.md of av2_sensor_tracks_with_maps: (vehicle windows, of which moving > 2 m), ego not added.
 MANIFEST_WINDOWS = {
     "7fab2350-7eaf-3b7e-a39d-6937a4c1bede": (469, 205),
@@ -428,9 +428,8 @@ def test_real_logs_moving_vehicles_lie_on_their_lanes():
 
 
 @pytest.fixture(scope="module")
-def test_split():
-    if not DATA_ROOT:
-        pytest.skip("PNS_DATA_ROOT is not set")
+def test_split(dataset_dir):
+    dataset_dir(sensor.DATASET_DIR)
     return sensor.load_av2_sensor("test", DATA_ROOT, use_cache=False, progress=False)
 
 

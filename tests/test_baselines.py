@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 
 import numpy as np
 import pytest
@@ -167,7 +166,7 @@ def test_pns_baselines_bad_input_names_the_flag(capsys):
     assert issubclass(InputError, PnSError)
 
 
-@pytest.mark.skipif(not os.environ.get("PNS_DATA_ROOT"), reason="PNS_DATA_ROOT is not set (real Argoverse 1 data)")
+@pytest.mark.usefixtures("data_root")  # skip only without a data root (tests/conftest.py)
 def test_pns_baselines_command_on_a_small_real_subset(capsys):
     from pns_plugin.apps.cli import main
 

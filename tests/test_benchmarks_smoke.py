@@ -1,19 +1,17 @@
 """Every benchmark runs end to end in smoke mode and writes its result files with the expected keys.
 
 Timings are never asserted (they depend on the machine); only that the JSON/Markdown files exist and
-carry the documented structure. The benchmarks read the real datasets from ``PNS_DATA_ROOT``.
+carry the documented structure. The benchmarks read the real datasets from ``PNS_DATA_ROOT`` (those tests use the
+``data_root`` fixture of tests/conftest.py: skipped only without a data root); the README tests need no data.
 """
 
 import importlib
 import json
-import os
 
 import pytest
 
-pytestmark = pytest.mark.skipif(
-    not os.environ.get("PNS_DATA_ROOT"),
-    reason="PNS_DATA_ROOT is not set (the benchmarks run on the real ETH/UCY and Argoverse 2 data)",
-)
+#: The benchmarks read ETH/UCY, Argoverse 1 and 2 from the data root: skip only without one (tests/conftest.py).
+needs_data = pytest.mark.usefixtures("data_root")
 
 COMMON_KEYS = {"benchmark", "environment", "config", "results", "targets", "wall_time_s"}
 ENV_KEYS = {"torch", "torch_threads", "cpu_model", "git_commit", "device", "timestamp_utc"}
@@ -24,6 +22,7 @@ CASES = {
     "scaling": (["--memory-limit-gb", "0"], {"headline_threads"}),
     "training_throughput": ([], {"headline_threads", "graph_breaks"}),
     "label_building": ([], {"headline_threads"}),
+    "pipeline_timings": ([], {"headline_threads"}),
 }
 
 
@@ -40,6 +39,7 @@ def _check(out, name, extra_keys):
     return payload
 
 
+@needs_data
 @pytest.mark.parametrize("name", list(CASES))
 def test_benchmark_smoke_writes_results(name, tmp_path):
     args, extra = CASES[name]
@@ -73,12 +73,17 @@ def test_benchmark_smoke_writes_results(name, tmp_path):
         names = {t["target"] for t in payload["targets"]}
         assert {"graph breaks of the attached model under torch.compile",
                 "LAformer+PnS training step speed-up over 33b4850"} <= names
+    elif name == "pipeline_timings":
+        assert set(res) == {"eth_ucy_univ_test_windows", "laformer_pns_av1_3_samples", "world_2000_scenes"}
+        assert all({"median_ms", "min_ms", "n", "seconds"} <= set(r) and r["n"] == 1 for r in res.values())
+        assert payload["targets"] == []  # smoke sizes are not the measured cases: no target is judged on them
     else:
         assert res and all(r["same_labels"] for r in res.values())
         assert all({"vectorised", "python_loop", "speedup", "pairs", "exhaustive_vectorised", "speedup_vs_exhaustive"}
                    <= set(r) for r in res.values())
 
 
+@needs_data
 def test_run_all_summary_and_readme_snippet(tmp_path):
     from benchmarks import label_building, run_all
 

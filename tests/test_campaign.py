@@ -3,16 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
-from pathlib import Path
 
-import pytest
 from pns_reproductions import campaign, run_cache
 from pns_reproductions.flags import parse_args
 from pns_reproductions.forms import form_available
 from pns_reproductions.paper_numbers import ETH_UCY_SUBSETS
 
-DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
 CONFIGS = 3 if form_available("paper") else 2  # published GATraj, + PnS paper form, + PnS extended form
 
 
@@ -49,8 +45,8 @@ def test_campaign_smoke_runs_the_whole_plan_and_writes_the_results(tmp_path):
     run_cache.clear_session()
 
 
-@pytest.mark.skipif(not DATA_ROOT or not Path(DATA_ROOT, "eth_ucy_srlstm").is_dir(), reason="needs ETH/UCY")
-def test_campaign_plan_defaults_to_the_published_schedule(tmp_path):
+def test_campaign_plan_defaults_to_the_published_schedule(tmp_path, dataset_dir):
+    dataset_dir("eth_ucy_srlstm")  # skip only without a data root; a missing ETH/UCY folder fails (conftest)
     args = parse_args(campaign.build_parser(), campaign._argv(["--out", str(tmp_path), "--allow-dirty"]))
     jobs = campaign.plan_jobs(args)
     assert len(jobs) == len(ETH_UCY_SUBSETS) * CONFIGS * 3 and args.seeds == [0, 1, 2]

@@ -20,14 +20,9 @@ def test_eval_with_data_root_override(tmp_path, capsys):
     assert saved["protocol_card"]["dataset"] == "world" and "minFDE_20" in saved["metrics"]
 
 
-def test_use_map_without_a_map_is_one_line(capsys, monkeypatch, tmp_path):
+def test_use_map_without_a_map_is_one_line(capsys, monkeypatch, tmp_path, dataset_dir):
     """``--use-map`` on data without a map is a one-line error that points at the road map for Argoverse 1."""
-    import os
-
-    if not os.environ.get("PNS_DATA_ROOT"):
-        import pytest
-
-        pytest.skip("PNS_DATA_ROOT is not set (folder with the datasets)")
+    dataset_dir("argoverse1_forecasting_subset")
     assert main(["train", "--backbone", "laformer", "--dataset", "argoverse1", "--use-map", "--hidden-dim", "32",
                  "--out", str(tmp_path / "r"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

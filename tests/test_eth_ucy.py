@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import pathlib
 import re
 from collections import defaultdict
@@ -49,13 +48,11 @@ from pns_plugin.data.windows import WindowSet, concat_windowsets, extract_window
 
 
 @pytest.fixture(scope="session")
-def data_root() -> pathlib.Path:
-    root = os.environ.get("PNS_DATA_ROOT")
-    if not root:
-        pytest.skip(
-            "PNS_DATA_ROOT is not set: it must point at the folder holding eth_ucy_srlstm/ and eth_ucy_sgan/"
-        )
-    return pathlib.Path(root)
+def data_root(data_root, dataset_dir) -> pathlib.Path:
+    """The suite's data root (tests/conftest.py: skip only without one), holding both ETH/UCY folders (else: fail)."""
+    dataset_dir(eth_ucy.SRLSTM_DIR)
+    dataset_dir(eth_ucy.SGAN_DIR)
+    return data_root
 
 
 @pytest.fixture(autouse=True)

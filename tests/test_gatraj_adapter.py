@@ -1,12 +1,12 @@
 """GATraj + PnS through the real ``gatraj`` entry point: wiring, gradients, detach, and training on real data."""
 
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import torch
+from conftest import require_dataset
 from pns_adapters.gatraj import GATrajAdapter, is_gatraj, pns_adapter_info, pns_get_adapter
 from pns_backbones.gatraj import GATraj, count_parameters
 from torch import nn
@@ -177,11 +177,11 @@ def test_decoder_positional_and_keyword_calls_are_fused():
 
 # ---------------------------------------------------------------------------------------------- real data
 def real_batch(num_scenes=8, min_agents=3):
-    if not os.environ.get("PNS_DATA_ROOT"):
-        pytest.skip("PNS_DATA_ROOT is not set: it must name the folder holding eth_ucy_srlstm/ (the real ETH/UCY data)")
-    from pns_plugin.data.pedestrian.eth_ucy import SceneDataset, collate_scenes, load_eth_ucy
+    """Real zara1 test scenes (skip only without a data root; a missing eth_ucy_srlstm/ fails: tests/conftest.py)."""
+    from pns_plugin.data.pedestrian.eth_ucy import SRLSTM_DIR, SceneDataset, collate_scenes, load_eth_ucy
 
-    windows = load_eth_ucy("zara1", "test", protocol="gatraj", use_cache=False, progress=False)
+    root = require_dataset(SRLSTM_DIR).parent
+    windows = load_eth_ucy("zara1", "test", protocol="gatraj", data_root=root, use_cache=False, progress=False)
     dataset = SceneDataset(windows, "zara1")
     sizes = windows.offsets[1:] - windows.offsets[:-1]
     chosen = [i for i in range(len(dataset)) if sizes[i] >= min_agents][::40][:num_scenes]

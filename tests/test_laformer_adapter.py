@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
 import pytest
 import torch
+from conftest import require_dataset
 from pns_adapters.laformer import LAformerAdapter, is_laformer, parameter_counts
 from pns_backbones.laformer import LAformer, count_parameters
 
@@ -160,16 +160,14 @@ def test_parameter_counts_of_the_four_configurations():
 
 
 def _av1_files(n):
-    root = os.environ.get("PNS_DATA_ROOT")
-    if not root:
-        pytest.skip("PNS_DATA_ROOT is not set (it should point at the shared data folder, e.g. /work/shared/data)")
-    from pns_plugin.data.vehicle.argoverse1 import argoverse1_dir
+    """The first ``n`` Argoverse 1 CSVs: skip only without a data root (tests/conftest.py); a missing folder or a
+    loader error fails the test."""
+    from pns_plugin.data.vehicle.argoverse1 import DATASET_DIR, argoverse1_dir
 
-    try:
-        folder = argoverse1_dir(root)
-    except Exception as err:  # noqa: BLE001 - any data-root problem means: skip
-        pytest.skip(f"no Argoverse 1 CSVs under PNS_DATA_ROOT={root}: {err}")
-    return sorted(Path(folder).glob("*.csv"), key=lambda p: (len(p.stem), p.stem))[:n]
+    folder = argoverse1_dir(require_dataset(DATASET_DIR).parent)
+    files = sorted(Path(folder).glob("*.csv"), key=lambda p: (len(p.stem), p.stem))[:n]
+    assert len(files) == n, f"{folder} holds {len(files)} CSVs, expected at least {n}"
+    return files
 
 
 def test_real_argoverse1_samples_map_free_with_pns():

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_dataset
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -28,11 +29,9 @@ def _needs_devkit() -> None:
 
 
 def _folder() -> Path:
+    """The mini set (the devkit is an optional extra; skip only without a data root, a missing folder fails)."""
     _needs_devkit()
-    root = os.environ.get("PNS_DATA_ROOT")
-    if not root or not (Path(root) / ns.DATASET_DIR).is_dir():
-        pytest.skip(f"needs $PNS_DATA_ROOT/{ns.DATASET_DIR}")
-    return Path(root) / ns.DATASET_DIR
+    return require_dataset(ns.DATASET_DIR)
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +41,7 @@ def scenes():
 
 @pytest.fixture(scope="module")
 def val_samples():
-    _folder()  # skips with its reason when the mini set is not under $PNS_DATA_ROOT
+    _folder()  # skips only without a data root (or the devkit); a missing mini set fails
     cache = tempfile.mkdtemp(prefix="pns_ns_cache_")
     first = ns.load_nuscenes_scenarionet("val", cache_dir=cache, progress=False)
     again = ns.load_nuscenes_scenarionet("val", cache_dir=cache, progress=False)

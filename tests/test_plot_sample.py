@@ -12,7 +12,7 @@ from pns_plugin.apps.cli import main
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT")
-needs_data = pytest.mark.skipif(not DATA_ROOT, reason="PNS_DATA_ROOT is not set (folder with the datasets)")
+needs_data = pytest.mark.usefixtures("data_root")  # skip only without a data root; see tests/conftest.py
 SMALL_WORLD = ["--world-scenes", "20"]
 
 

@@ -16,8 +16,7 @@ from pns_reproductions.forms import form_available
 
 REPO = Path(__file__).resolve().parents[1]
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
-needs_data = pytest.mark.skipif(not DATA_ROOT or not Path(DATA_ROOT).is_dir(),
-                                reason="PNS_DATA_ROOT is not set to the data folder")
+needs_data = pytest.mark.usefixtures("data_root")  # skip only without a data root; see tests/conftest.py
 
 
 # ------------------------------------------------------------------------------------------- paper numbers

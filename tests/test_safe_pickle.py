@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_dataset
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -121,11 +122,8 @@ def test_truncated_or_non_pickle_is_a_format_error(tmp_path):
 
 
 def _nuscenes_files():
-    root = os.environ.get("PNS_DATA_ROOT")
-    folder = Path(root) / NUSCENES if root else None
-    if folder is None or not folder.is_dir():
-        pytest.skip(f"needs $PNS_DATA_ROOT/{NUSCENES}")
-    return sorted(folder.rglob("*.pkl"))
+    """The mini set's pickles (skip only without a data root; a missing folder fails: tests/conftest.py)."""
+    return sorted(require_dataset(NUSCENES).rglob("*.pkl"))
 
 
 def test_the_scenarionet_files_name_only_numpy_array_globals_and_load():

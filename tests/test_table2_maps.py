@@ -14,8 +14,7 @@ from pns_reproductions.datasets import MAP_DATASETS, MINI_LABEL, dataset_budget,
 from pns_reproductions.forms import form_available, form_of
 
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
-needs_data = pytest.mark.skipif(not DATA_ROOT or not Path(DATA_ROOT).is_dir(),
-                                reason="PNS_DATA_ROOT is not set to the data folder")
+needs_data = pytest.mark.usefixtures("data_root")  # skip only without a data root; see tests/conftest.py
 SMALL = ("av2_sensor", "nuscenes_scenarionet", "argoverse2", "argoverse1")
 MAP_LABEL = {"av2_sensor": "HD", "nuscenes_scenarionet": "HD", "argoverse2": "HD", "argoverse1": "road map"}
 

@@ -39,7 +39,7 @@ from pns_plugin.data.vehicle.resample import downsample_sample, filter_neighbour
 from pns_plugin.data.vehicle.sample import Extent, UnusableSampleError, VehicleSample
 
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT")
-needs_data = pytest.mark.skipif(not DATA_ROOT, reason="PNS_DATA_ROOT is not set (folder with the datasets)")
+needs_data = pytest.mark.usefixtures("data_root")  # skip only without a data root; see tests/conftest.py
 AV2_SCENARIO = "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 HEADER = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME"
 
