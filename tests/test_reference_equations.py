@@ -273,3 +273,28 @@ def test_eq10_total_loss_of_laformer_pns(form):
     mdn = ref.mdn_terms(out["loc"], out["scale"], out["pi"], batch.future, batch.future_mask, "sum", "sum")
     l_pns = _reference_pns_loss(inputs, trace, model.pns.config)
     close(out["loss"], lam * l_pns + mdn["cls"] + mdn["reg"])
+
+
+# ------------------------------------------------------------------------------------------ the docs' table
+def test_the_equation_table_of_the_contributing_docs_names_existing_tests():
+    """Every ``tests/<file>.py::<test>`` (or ``::<test>`` of the file before it) of docs/contributing.md's equation
+    table is a test function of that file, and every row says "yes"."""
+    import ast
+    import re
+
+    repo = Path(__file__).resolve().parents[1]
+    text = (repo / "docs" / "contributing.md").read_text()
+    table = text[text.index("## The equation table"):text.index("## The skip policy")]
+    rows = [line for line in table.splitlines() if line.startswith("| Eq.") or line.startswith("| the label")]
+    assert len(rows) == 11 and all(line.split("|")[2].strip().startswith("yes") for line in rows)
+    names, current = [], None
+    for path, name in re.findall(r"`(tests/[\w/]+\.py)?::(\w+)", table):
+        current = path or current
+        names.append((current, name))
+    assert len(names) >= 15
+    defined: dict[str, set[str]] = {}
+    for path, name in names:
+        if path not in defined:
+            tree = ast.parse((repo / path).read_text())
+            defined[path] = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+        assert name in defined[path], f"docs/contributing.md names {path}::{name}, which does not exist"
