@@ -16,12 +16,13 @@ by chance on a shared 2-core machine). Cases, each with the bound a test used to
 - ``table2_smoke_<dataset>``: ``pns reproduce table2 --smoke --dataset <dataset>`` for each small map dataset
   (formerly ``tests/test_table2_maps.py``, < 300 s each; a larger figure means the smoke path trains for real);
 - ``campaign_smoke``: ``pns reproduce campaign --smoke --jobs 2`` (formerly printed by ``tests/test_campaign.py``,
-  the suite's budget < 60 s);
+  the suite's budget < 60 s, a process start included here);
 - ``reproduce_all_smoke``: ``pns reproduce all --smoke`` (formerly printed by ``tests/test_reproductions.py``; no
   target).
 
 ``--smoke`` runs the first three at small sizes (univ → hotel, one Argoverse 1 sequence, 200 scenes) and skips the
-reproduction smokes. The reproduction cases run at the headline thread setting only (they spawn their own work).
+reproduction smokes. The reproduction cases run as ``python -m pns_plugin reproduce ...`` processes (the process
+start is in their figure), at the headline thread setting only.
 Each case: one warm-up call (except the reproduction smokes, which start from an empty run cache every time), then
 ``--repeats`` timed calls; medians.
 """
@@ -29,6 +30,8 @@ Each case: one warm-up call (except the reproduction smokes, which start from an
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -90,28 +93,22 @@ def _world(smoke: bool) -> Callable[[], Any]:
 
 
 def _reproduction(name: str) -> Callable[[], Any]:
-    from pns_reproductions import run_cache
+    """One ``pns reproduce ...`` process (benchmarks do not import ``pns_reproductions``; the process start, a few
+    seconds, is part of the figure), into a fresh temporary results and work folder (so nothing is reused)."""
 
     def run() -> None:
-        run_cache.clear_session()
         with tempfile.TemporaryDirectory(prefix="pns_pipeline_") as tmp:
-            out, work = str(Path(tmp) / "out"), str(Path(tmp) / "runs")
+            where = ["--out", str(Path(tmp) / "out"), "--work-dir", str(Path(tmp) / "runs")]
             if name.startswith("table2_smoke_"):
-                from pns_reproductions import table2
-
-                rc = table2.main(["--smoke", "--dataset", name[len("table2_smoke_"):], "--out", out,
-                                  "--work-dir", work])
+                args = ["2", "--smoke", "--dataset", name[len("table2_smoke_"):], *where]
             elif name == "campaign_smoke":
-                from pns_reproductions import campaign
-
-                rc = campaign.main(["--smoke", "--jobs", "2", "--out", out, "--work-dir", work])
+                args = ["campaign", "--smoke", "--jobs", "2", *where]
             else:
-                from pns_reproductions.runner import main
-
-                rc = main(["all", "--smoke", "--out", out, "--work-dir", work])
-        run_cache.clear_session()
-        if rc:
-            raise RuntimeError(f"{name}: exit status {rc}")
+                args = ["all", "--smoke", *where]
+            proc = subprocess.run([sys.executable, "-m", "pns_plugin", "reproduce", *args], cwd=common.REPO_ROOT,
+                                  capture_output=True, text=True)
+        if proc.returncode:
+            raise RuntimeError(f"{name}: exit status {proc.returncode}\n{(proc.stdout + proc.stderr)[-2000:]}")
 
     return run
 
