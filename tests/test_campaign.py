@@ -3,26 +3,19 @@
 from __future__ import annotations
 
 import json
-import os
-import time
-from pathlib import Path
 
-import pytest
 from pns_reproductions import campaign, run_cache
 from pns_reproductions.flags import parse_args
 from pns_reproductions.forms import form_available
 from pns_reproductions.paper_numbers import ETH_UCY_SUBSETS
 
-DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
 CONFIGS = 3 if form_available("paper") else 2  # published GATraj, + PnS paper form, + PnS extended form
 
 
 def test_campaign_smoke_runs_the_whole_plan_and_writes_the_results(tmp_path):
     out, work = tmp_path / "results", tmp_path / "runs"
     run_cache.clear_session()
-    t0 = time.perf_counter()
     rc = campaign.main(["--smoke", "--jobs", "2", "--out", str(out), "--work-dir", str(work)])
-    elapsed = time.perf_counter() - t0
     assert rc == 0
     runs = [p for p in work.iterdir() if (p / "reproduction.json").is_file()]
     assert len(runs) == len(ETH_UCY_SUBSETS) * CONFIGS * 3
@@ -42,9 +35,8 @@ def test_campaign_smoke_runs_the_whole_plan_and_writes_the_results(tmp_path):
     effects = json.loads((out / "effects.json").read_text())
     assert effects["effects"] == entries and effects["commit"] == t1["provenance"]["commit"]
     assert (out / "table3.json").is_file()
-    print(f"campaign --smoke: {len(runs)} runs in {elapsed:.1f} s")  # the suite's budget is < 60 s (not asserted)
+    # (its wall time: benchmarks/pipeline_timings, case campaign_smoke)
     # run again: nothing trains (every run is known to this process), the same numbers come back
-    t0 = time.perf_counter()
     assert campaign.main(["--smoke", "--jobs", "0", "--out", str(out), "--work-dir", str(work)]) == 0
     again = json.loads((out / "table1.json").read_text())
     assert again["effect_entries"] == entries
@@ -53,8 +45,8 @@ def test_campaign_smoke_runs_the_whole_plan_and_writes_the_results(tmp_path):
     run_cache.clear_session()
 
 
-@pytest.mark.skipif(not DATA_ROOT or not Path(DATA_ROOT, "eth_ucy_srlstm").is_dir(), reason="needs ETH/UCY")
-def test_campaign_plan_defaults_to_the_published_schedule(tmp_path):
+def test_campaign_plan_defaults_to_the_published_schedule(tmp_path, dataset_dir):
+    dataset_dir("eth_ucy_srlstm")  # skip only without a data root; a missing ETH/UCY folder fails (conftest)
     args = parse_args(campaign.build_parser(), campaign._argv(["--out", str(tmp_path), "--allow-dirty"]))
     jobs = campaign.plan_jobs(args)
     assert len(jobs) == len(ETH_UCY_SUBSETS) * CONFIGS * 3 and args.seeds == [0, 1, 2]
