@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from pns_plugin.data.errors import DataError, DataFormatError, DataRootError
@@ -29,13 +29,15 @@ def _root() -> Path:
 
 
 def _csv(path: Path, tracks: dict[str, tuple[str, range]], city: str = "PIT") -> Path:
-    """A synthetic sequence: ``tracks[id] = (OBJECT_TYPE, steps)``; track k drives along +x at y = 4k."""
-    rows = [HEADER]
+    """A synthetic sequence: ``tracks[id] = (OBJECT_TYPE, steps)``; track k drives along +x at y = 4k. Rows in
+    time order (as Argoverse 1 writes them; a file running backwards in time is refused), tracks in the
+    order given within a timestamp."""
+    rows = []
     for k, (tid, (otype, steps)) in enumerate(tracks.items()):
         for t in steps:
-            rows.append(f"{t * 0.1:.1f},{tid},{otype},{1000.0 + 1.5 * t:.3f},{500.0 + 4.0 * k:.3f},{city}\n")
+            rows.append((t, k, f"{t * 0.1:.1f},{tid},{otype},{1000.0 + 1.5 * t:.3f},{500.0 + 4.0 * k:.3f},{city}\n"))
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("".join(rows))
+    path.write_text(HEADER + "".join(row for _, _, row in sorted(rows)))
     return path
 
 
@@ -59,8 +61,11 @@ def test_every_complete_track_is_a_target_in_its_own_frame(tmp_path):
         assert np.allclose(s.to_global(s.future), seq.positions[row, 20:50], atol=1e-6)
         assert np.allclose(s.future[:, 0], 0.0, atol=1e-6) and (np.diff(s.future[:, 1]) > 0).all()  # heading +y
         assert s.num_agents == 4  # everybody else is a neighbour
-    # the AV comes first among the neighbours of a non-AV target (0.1 s steps: row at y = 4 * 3)
-    assert np.allclose(samples[1].to_global(samples[1].agents[1, -1]), seq.positions[3, 19], atol=1e-6)
+    # the AV comes first among the neighbours of a non-AV target (y = 500 + 4 * 3; row 2 of the file's first
+    # appearances a, ag, av, short: "short" starts at step 10)
+    assert list(seq.track_ids) == ["a", "ag", "av", "short"]
+    assert np.allclose(samples[1].to_global(samples[1].agents[1, -1]), [1028.5, 512.0], atol=1e-6)
+    assert np.allclose(seq.positions[2, 19], [1028.5, 512.0])
 
 
 def test_no_complete_track_is_a_counted_skip_and_eval_stays_on_the_agent(tmp_path):
@@ -247,14 +252,12 @@ def test_small_graph_query_and_polylines(tmp_path):
     assert osm.extent_radius(None) == 100.0 and osm.extent_radius(av1.DEFAULT_EXTENT) == pytest.approx(94.34, 1e-3)
 
 
-FUZZ = settings(max_examples=40, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 _TMP = Path(tempfile.mkdtemp(prefix="pns_osm_fuzz_"))
 _JSON = st.recursive(st.none() | st.booleans() | st.integers(-3, 5) | st.floats(allow_nan=True) | st.text(max_size=2),
                      lambda kids: st.lists(kids, max_size=3) | st.dictionaries(st.sampled_from(["id", "x", "y"]), kids,
                                                                                 max_size=3), max_leaves=8)
 
 
-@FUZZ
 @given(st.sampled_from(["nodes", "adjacency"]), st.integers(0, 2), st.sampled_from(["id", "x", "y", None]), _JSON)
 def test_fuzzed_road_graphs_load_or_raise_a_format_error(key, index, sub, value):
     obj = _graph()

@@ -197,14 +197,18 @@ def _av1(tmp, rows, name="1.csv"):
 
 
 def _av1_shuffled(tmp):
+    """Rows shuffled: Argoverse 1 lists every row of a timestamp before any later one, so a file whose
+    TIMESTAMP runs backwards is refused at the first such line (issue 35: it used to load silently)."""
     rows = av1_rows(others=2)
     rng = np.random.default_rng(1)
     body = [rows[1:][i] for i in rng.permutation(len(rows) - 1)]
-    a, b = _av1(tmp, rows), _av1(tmp, [AV1_HEADER] + body, "2.csv")
-    assert np.array_equal(a.agents[0], b.agents[0]) and np.array_equal(a.future, b.future)
-    # neighbours come in (documented) order of first appearance in the file: the same set
-    assert sorted(map(lambda r: r.tobytes(), a.agents[1:])) == sorted(map(lambda r: r.tobytes(), b.agents[1:]))
-    return b
+    stamps = [float(r.split(",")[0]) for r in body]
+    first = next(i for i in range(1, len(stamps)) if stamps[i] < stamps[i - 1])  # by hand: line first + 2
+    with pytest.raises(DataFormatError, match=rf"2\.csv, line {first + 2}, column 1 \(field 'TIMESTAMP'\): "
+                                              rf"TIMESTAMP {stamps[first]!r} is earlier than {stamps[first - 1]!r} "
+                                              rf"on line {first + 1}; expected the rows in non-decreasing TIMESTAMP"):
+        _av1(tmp, [AV1_HEADER] + body, "2.csv")
+    return _av1(tmp, rows)  # the same rows in file order load
 
 
 def _av1_huge(tmp):
@@ -215,7 +219,9 @@ def _av1_huge(tmp):
 
 
 def _av1_single_obs_neighbour(tmp):
-    s = _av1(tmp, av1_rows(extra=("100.500,o-once,OTHERS,16.0,23.0,PIT",)))
+    rows = av1_rows()
+    rows.insert(rows.index(next(r for r in rows if r.startswith("100.600,"))), "100.500,o-once,OTHERS,16.0,23.0,PIT")
+    s = _av1(tmp, rows)  # in its timestamp's place: rows run forwards in time
     assert s.num_neighbours == 2 and sorted(s.agent_mask.sum(1).tolist()) == [1, 20, 20]
     return s
 
@@ -369,7 +375,7 @@ CASES = [
     Case("av1-huge-1e7", "every coordinate + 1e7 m", _av1_huge,
          outcome="the same target-frame sample (max difference < 1e-6 m: float64 until the target frame)"),
     Case("av1-non-monotonic", "rows shuffled", _av1_shuffled,
-         outcome="identical target history/future and neighbours (these in documented first-appearance order)"),
+         outcome="DataFormatError naming the first line whose TIMESTAMP is earlier than the line above it"),
     Case("av1-single-obs-neighbour", "a neighbour seen at one step", _av1_single_obs_neighbour,
          outcome="kept, 1 valid step masked in"),
     Case("av1-single-obs-target", "the AGENT seen at one step", lambda t: _av1(t, av1_rows(agent_steps={49})),

@@ -12,13 +12,13 @@ from collections import defaultdict
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from pns_plugin.core.errors import InputError
 from pns_plugin.data import cache as cache_mod
 from pns_plugin.data.cache import CacheWarning, cache_key, cache_path, cached_windowset
-from pns_plugin.data.errors import DataError, DataRootError, InvalidChoiceError
+from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, InvalidChoiceError
 from pns_plugin.data.pedestrian import eth_ucy
 from pns_plugin.data.pedestrian.eth_ucy import (
     GATRAJ_SPLITS,
@@ -260,7 +260,6 @@ def test_windows_equal_brute_force_on_small_written_file(tmp_path):
     assert list(ws.agents_per_window) == [1, 1, 1, 1, 1, 1, 2]  # ped 2 misses frame 40
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     pairs=st.sets(st.tuples(st.integers(0, 40), st.integers(0, 5)), max_size=150),
     skip=st.integers(1, 3),
@@ -271,8 +270,8 @@ def test_windows_equal_brute_force_on_small_written_file(tmp_path):
 )
 def test_windows_equal_brute_force_random(pairs, skip, obs_len, pred_len, min_agents, seed):
     """Random tables inside ``extract_windows``' contract: every sample on the frame grid of step ``skip``
-    (``phase + skip * i``; gaps allowed), as the readers' data is. Samples off that grid are the known
-    limitation of the next test."""
+    (``phase + skip * i``; gaps allowed), as the readers' data is. Samples off that grid are an error
+    (the next test)."""
     phase = seed % skip
     rows = sorted((phase + skip * i, ped) for i, ped in pairs)
     table = np.array([(f, p, 0.5 * f + p, p - 0.25 * f) for f, p in rows], dtype=np.float64).reshape(-1, 4)
@@ -281,19 +280,19 @@ def test_windows_equal_brute_force_random(pairs, skip, obs_len, pred_len, min_ag
     assert_matches_brute_force(ws, brute_force_windows(table, skip, obs_len, pred_len, min_agents))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known limitation, found by the property test above: extract_windows links a pedestrian's consecutive "
-    "samples only when they are exactly `skip` frames apart, so a sample between two grid points (frames 19, "
-    "20, 21 at skip 2) hides the window 19 -> 21 instead of raising an error. The readers' data is on the grid "
-    "(_verify_skip checks the most common step); raising an InputError that names the pedestrian and frames "
-    "changes a training source and waits for the next training-code change"))
-def test_samples_off_the_frame_grid_are_not_silently_dropped():
+def test_samples_off_the_frame_grid_are_not_silently_dropped(tmp_path):
+    """Found by the property test above: a sample between two grid points (frames 19, 20, 21 at skip 2)
+    used to unlink its neighbours and hide the window 19 -> 21; it is now an error naming the pedestrian
+    and the frames (issue 35: nothing silently dropped)."""
     table = np.array([(f, 2, 0.5 * f + 2, 2 - 0.25 * f) for f in (19, 20, 21)], dtype=np.float64)
-    try:
-        ws = extract_windows(table, 2, obs_len=1, pred_len=1)
-    except InputError:
-        return  # a clear error is an acceptable answer too
-    assert_matches_brute_force(ws, brute_force_windows(table, 2, 1, 1))
+    with pytest.raises(InputError, match=r"pedestrian 2 has samples at frames 19 and 20, 1 apart; expected every "
+                                         r"sample of a pedestrian on one grid of frame step 2"):
+        extract_windows(table, 2, obs_len=1, pred_len=1)
+    path = tmp_path / "off_grid.txt"
+    path.write_text("".join(f"{f}\t2\t1.0\t2.0\n" for f in (0, 10, 20, 25, 30)))
+    with pytest.raises(DataFormatError, match=rf"{re.escape(str(path))} \(field 'frame'\): pedestrian 2 has samples "
+                                              r"at frames 20 and 25, 5 apart"):
+        extract_windows(read_sgan_txt(path), 10, obs_len=2, pred_len=1, file=path)
 
 
 def test_windowset_concat_select_and_arrays_roundtrip(data_root):

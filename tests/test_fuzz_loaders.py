@@ -22,12 +22,14 @@ import torch
 from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
+from pns_plugin.core.errors import InputError
 from pns_plugin.data.errors import DataError
 from pns_plugin.data.pedestrian.eth_ucy import MAX_ABS_COORDINATE, collate_scenes, read_sgan_txt, read_srlstm_csv
 from pns_plugin.data.windows import extract_windows
 
-FUZZ = settings(max_examples=40, deadline=None, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+#: The profile's settings (tests/conftest.py: derandomised by default) plus ``filter_too_much``: some
+#: mutations are rejected by ``assume``.
+FUZZ = settings(suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 TMP = Path(tempfile.mkdtemp(prefix="pns_fuzz_"))  # hypothesis examples do not get function fixtures
 
 CELLS = st.one_of(
@@ -51,7 +53,11 @@ def _check_table(table: np.ndarray) -> None:
     assert (np.abs(table[:, 2:]) <= MAX_ABS_COORDINATE).all()
     pairs = table[:, :2].astype(np.int64)
     assert len(np.unique(pairs, axis=0)) == len(pairs)
-    ws = extract_windows(table, 10, obs_len=2, pred_len=1)
+    try:
+        ws = extract_windows(table, 10, obs_len=2, pred_len=1)
+    except InputError as exc:  # a sample off its pedestrian's frame grid: named, never silently dropped
+        assert "has samples at frames" in str(exc)
+        return
     assert np.isfinite(ws.positions).all()
 
 
@@ -352,7 +358,7 @@ def _assert_finite_outputs(model, batch) -> None:
     assert torch.isfinite(out["loc"]).all() and torch.isfinite(out["pi"]).all()
 
 
-@settings(max_examples=15, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=15)  # cost: each example builds and trains a model step
 @given(st.lists(st.integers(1, 4), min_size=1, max_size=3), st.sampled_from([0.3, 30.0, 3000.0]),
        st.floats(-MAX_ABS_COORDINATE + 1e3, MAX_ABS_COORDINATE - 1e3), st.booleans(), st.integers(0, 2**16))
 def test_gatraj_pns_finite_on_random_scenes(agents_per_scene, spacing, offset, thresholds, seed):
@@ -368,7 +374,7 @@ def test_gatraj_pns_finite_on_random_scenes(agents_per_scene, spacing, offset, t
     _assert_finite_outputs(_model("gatraj", thresholds), batch)
 
 
-@settings(max_examples=6, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=6)  # cost: each example builds and trains a model step
 @given(st.integers(0, 3), st.sampled_from([1.0, 200.0]), st.booleans(), st.integers(0, 2**16))
 def test_laformer_pns_finite_on_random_samples(n_neighbours, spacing, thresholds, seed):
     from pns_plugin.data.vehicle.build import build_sample

@@ -35,6 +35,8 @@ class DataFormatError(DataError):
         column: 1-based column (cell) number, or ``None``.
         field: name of the field involved (``"frame"``, ``"ped"``, ``"x"``, ``"y"``), or ``None``.
         detail: what was found and what was expected.
+        reason: set only when given: the tag under which a split loader counts the skipped file
+            (:class:`~pns_plugin.data.vehicle.LoadReport`; ``"bad_format"`` when there is none).
     """
 
     def __init__(
@@ -45,7 +47,10 @@ class DataFormatError(DataError):
         line: int | None = None,
         column: int | None = None,
         field: str | None = None,
+        reason: str | None = None,
     ) -> None:
+        if reason is not None:
+            self.reason = reason
         self.path = os.fspath(path)
         self.line = line
         self.column = column

@@ -12,7 +12,7 @@ from pns_plugin.data.errors import EmptySplitError
 from pns_plugin.data.samplers import EvalShardSampler, SceneBatchSampler
 from pns_plugin.data.spec import DataSpec
 
-__all__ = ["build_loader", "load_split", "backbone_horizon"]
+__all__ = ["build_loader", "load_split", "load_split_with_report", "skipped_fields", "backbone_horizon"]
 
 
 def backbone_horizon(spec: DataSpec) -> tuple[int, int]:
@@ -21,22 +21,51 @@ def backbone_horizon(spec: DataSpec) -> tuple[int, int]:
 
 
 def load_split(spec: DataSpec, split: str, progress: bool = True) -> Any:
-    """The split's windows (scene data) or samples (vehicle data).
+    """The split's windows (scene data) or samples (vehicle data): :func:`load_split_with_report` less its report."""
+    return load_split_with_report(spec, split, progress)[0]
+
+
+def load_split_with_report(spec: DataSpec, split: str, progress: bool = True) -> tuple[Any, Any]:
+    """``(windows or samples, report)``: the split and the vehicle loader's
+    :class:`~pns_plugin.data.vehicle.LoadReport` (``None`` for scene data and for loaders without one).
 
     Vehicle loaders' skips are announced with their counts (a warning naming the first one); a
     split left with no sample at all is an :class:`~pns_plugin.data.errors.EmptySplitError`.
     """
     entry = get_dataset(spec.dataset)
     if entry.kind == "scene":
-        return entry.load(spec, split, progress)
+        return entry.load(spec, split, progress), None
     samples, report = entry.load(spec, split, progress)
     if report is not None and report.num_skipped:
         first = next(iter(report.examples.values()), [""])[0]
         warnings.warn(f"{report.summary()}; first: {first}", stacklevel=2)
     if not samples:
-        detail = f"no usable sample ({report.summary()})" if report is not None else "no usable sample"
+        detail = "no usable sample"
+        if report is not None:
+            detail += f" ({report.summary()})"
+            if report.num_skipped:
+                detail += f"; first: {next(iter(report.examples.values()), [''])[0]}"
         raise EmptySplitError(detail, split=split)
-    return samples
+    return samples, report
+
+
+def skipped_fields(spec: DataSpec, report: Any) -> dict[str, dict]:
+    """``{"skipped": {reason: count}, "skipped_inputs": {reason: [first names]}}`` of a split's load
+    (names relative to the data root where they lie under it); both empty when nothing was skipped.
+
+    Scene datasets skip nothing: the ETH/UCY readers raise on a bad file (it is never left out) and
+    the generated world has no input files, so their report is ``None`` and both fields are empty.
+    """
+    if report is None:
+        return {"skipped": {}, "skipped_inputs": {}}
+    from pns_plugin.data.errors import DataRootError
+    from pns_plugin.data.roots import resolve_data_root
+
+    try:
+        root = resolve_data_root(spec.data_root)
+    except DataRootError:
+        root = None
+    return report.card_fields(root)
 
 
 def build_loader(
@@ -50,11 +79,13 @@ def build_loader(
     """A DataLoader over one split; training loaders reshuffle per epoch (``set_epoch``) and shard
     across ``world_size`` ranks; evaluation loaders keep the order (and shard without padding).
 
-    The loader carries ``split`` and ``target_filter`` (``None``, or for a ``train`` split filtered
-    by ``spec.min_target_displacement``: ``{"min_target_displacement", "span", "kept", "dropped"}``).
+    The loader carries ``split``, ``target_filter`` (``None``, or for a ``train`` split filtered
+    by ``spec.min_target_displacement``: ``{"min_target_displacement", "span", "kept", "dropped"}``),
+    ``skipped`` (``{reason: count}`` of the inputs the dataset's loader skipped) and ``skipped_inputs``
+    (``{reason: [the first few input names]}``), see :func:`skipped_fields`.
     """
     entry = get_dataset(spec.dataset)
-    data = load_split(spec, split, progress)
+    data, report = load_split_with_report(spec, split, progress)
     target_filter = None
     if spec.min_target_displacement is not None:
         if entry.kind != "vehicle":
@@ -92,4 +123,7 @@ def build_loader(
         loader.windows = data  # type: ignore[attr-defined]
     loader.split = split  # type: ignore[attr-defined]
     loader.target_filter = target_filter  # type: ignore[attr-defined]
+    fields = skipped_fields(spec, report)
+    loader.skipped = fields["skipped"]  # type: ignore[attr-defined]
+    loader.skipped_inputs = fields["skipped_inputs"]  # type: ignore[attr-defined]
     return loader

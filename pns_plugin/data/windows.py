@@ -30,8 +30,11 @@ Not reproduced: GATraj's ``train_index = data_index[:, int(n*val_fraction)+1:]``
 The extraction is vectorised: rows are sorted by (ped, frame), a "link" marks consecutive rows of
 the same pedestrian exactly ``skip`` frames apart, and a sliding sum (cumsum difference) over
 ``T - 1`` links finds every complete track in one pass. This is equivalent to a dense frame × ped
-presence grid with a sliding-window sum, but needs no grid (frames need not share one residue
-modulo ``skip``; the SR-LSTM ETH file mixes three).
+presence grid with a sliding-window sum, but needs no grid (the frames of different pedestrians need
+not share one residue modulo ``skip``; the SR-LSTM ETH file mixes three). One pedestrian's samples
+must: a sample between two of its grid points would unlink them and hide every window across it, so
+it is an error naming the pedestrian and the frames (none of the 82 shipped ETH/UCY files has one:
+every per-pedestrian step there is exactly the file's skip).
 """
 
 from __future__ import annotations
@@ -317,6 +320,26 @@ def infer_skip(table: np.ndarray) -> int | None:
     return int(values[np.argmax(counts)])
 
 
+def _check_on_grid(f: np.ndarray, p: np.ndarray, skip: int, file: str | os.PathLike) -> None:
+    """Every sample of a pedestrian on one grid of step ``skip``: consecutive samples (``f``, ``p``
+    sorted by ped, then frame) a multiple of ``skip`` apart. A sample between two grid points would
+    unlink its neighbours and silently hide the windows across it, so it is an error naming the
+    pedestrian and both frames (``DataFormatError`` naming ``file`` when given, else ``InputError``)."""
+    same = p[1:] == p[:-1]
+    off = np.flatnonzero(same & ((f[1:] - f[:-1]) % skip != 0))
+    if not off.size:
+        return
+    i = int(off[0])
+    detail = (f"pedestrian {int(p[i])} has samples at frames {int(f[i])} and {int(f[i + 1])}, {int(f[i + 1] - f[i])} "
+              f"apart; expected every sample of a pedestrian on one grid of frame step {skip} (a sample between two "
+              "grid points would hide the windows across it)")
+    if os.fspath(file):
+        from pns_plugin.data.errors import DataFormatError
+
+        raise DataFormatError(file, detail, field="frame")
+    raise InputError(detail)
+
+
 def extract_windows(
     table: np.ndarray,
     skip: int,
@@ -333,7 +356,8 @@ def extract_windows(
 
     Args:
         table: ``[K, 4]`` ``(frame, ped, x, y)``; integer-valued frame and ped ids, no duplicated
-            (frame, ped) pair (the readers guarantee both).
+            (frame, ped) pair (the readers guarantee both); a pedestrian's samples a multiple of ``skip``
+            apart (gaps allowed), else an error naming the pedestrian and frames (see :func:`_check_on_grid`).
         skip: frame-id step between consecutive samples (6 for SR-LSTM ETH, 10 otherwise).
         obs_len, pred_len: window length ``T = obs_len + pred_len``.
         min_agents: keep a window only if it has at least this many complete tracks (1 keeps
@@ -363,10 +387,11 @@ def extract_windows(
         min_agents=min_agents,
     )
     k = table.shape[0]
+    order, f, p = _sorted_by_ped(table)
+    _check_on_grid(f, p, skip, file)
     if k < t:
         return WindowSet.empty(obs_len, pred_len, **meta)
 
-    order, f, p = _sorted_by_ped(table)
     xy = table[order, 2:4]
     link = (p[1:] == p[:-1]) & (f[1:] - f[:-1] == skip)  # [K-1]
     c = np.concatenate([[0], np.cumsum(link, dtype=np.int64)])  # c[i] = links before row i

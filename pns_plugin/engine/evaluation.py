@@ -112,7 +112,12 @@ def format_metrics(metrics: dict[str, float], keys: Iterable[str] | None = None)
 
 
 def protocol_card(spec, loader, split: str, rule: str, ks) -> dict[str, Any]:
-    """A JSON-ready protocol card for an evaluation (dataset, split, counts, best-of-K rule, K)."""
+    """A JSON-ready protocol card for an evaluation (dataset, split, counts, best-of-K rule, K).
+
+    A loader from :func:`pns_plugin.data.registry.build_loader` also gives ``skipped`` (``{reason:
+    count}`` of the inputs its dataset loader left out, ``{}`` when none) and ``skipped_inputs``
+    (``{reason: [the first few file names or sample ids]}``), so the card says what was not scored.
+    """
     from pns_plugin.data.catalog import get_dataset
 
     entry = get_dataset(spec.dataset)
@@ -127,6 +132,9 @@ def protocol_card(spec, loader, split: str, rule: str, ks) -> dict[str, Any]:
             card.update(entry.card(spec))
         card.update(best_of_k_rule=BEST_OF_K_RULES[rule])
     card["ks"] = list(ks)
+    if hasattr(loader, "skipped"):
+        card["skipped"] = dict(loader.skipped)
+        card["skipped_inputs"] = {k: list(v) for k, v in getattr(loader, "skipped_inputs", {}).items()}
     return card
 
 

@@ -97,6 +97,9 @@ WINDOW_RULE = "gatraj-complete-tracks-v1"
 #: 1e5 m is 8 mm; at 1e7 m it is 1 m, which would silently quantise every step of a pedestrian, so
 #: larger coordinates are rejected (shift such data to a local origin first).
 MAX_ABS_COORDINATE = 1e5
+#: Largest accepted ``|frame|`` / ``|ped|`` id: every integer up to 2**53 is exact in float64 (the readers'
+#: table) and in int64 (the window extraction), and differences of such ids cannot overflow.
+MAX_ABS_ID = 2**53
 
 
 @dataclass(frozen=True)
@@ -193,11 +196,11 @@ def _check_values(path: pathlib.Path, table: np.ndarray, locate, locate_obs, des
         )
     for c in (0, 1):
         col = table[:, c]
-        nonint = np.flatnonzero(col != np.round(col))
+        nonint = np.flatnonzero((col != np.round(col)) | (np.abs(col) > MAX_ABS_ID))
         if nonint.size:
             r = int(nonint[0])
             raise DataFormatError(
-                path, f"found {_fmt(col[r])}; expected an integer {FIELDS[c]} id", **locate(r, c)
+                path, f"found {_fmt(col[r])}; expected an integer {FIELDS[c]} id within +-2**53", **locate(r, c)
             )
     frames = table[:, 0].astype(np.int64)
     peds = table[:, 1].astype(np.int64)
@@ -246,9 +249,9 @@ def read_sgan_txt(path: str | os.PathLike, *, split: str | None = None) -> np.nd
     Raises:
         EmptySplitError: the file holds no data row.
         DataFormatError: wrong column count (first bad line), non-numeric cell, NaN/inf,
-            ``|x|`` or ``|y|`` above :data:`MAX_ABS_COORDINATE`, non-integer frame or ped id,
-            duplicated (frame, ped) pair (both line numbers). Rows may come in any frame order
-            (window extraction sorts them).
+            ``|x|`` or ``|y|`` above :data:`MAX_ABS_COORDINATE`, non-integer frame or ped id (or one beyond
+            :data:`MAX_ABS_ID`), duplicated (frame, ped) pair (both line numbers). Rows may come in any
+            frame order: window extraction sorts them, so the windows do not depend on the row order.
     """
     path = pathlib.Path(path)
     data = _read_bytes(path)
@@ -329,9 +332,9 @@ def read_srlstm_csv(path: str | os.PathLike, *, split: str | None = None) -> np.
     Raises:
         EmptySplitError: the file holds no data.
         DataFormatError: not exactly 4 rows, rows of different length, non-numeric cell, NaN/inf,
-            ``|x|`` or ``|y|`` above :data:`MAX_ABS_COORDINATE`, non-integer frame/ped id,
-            duplicated (frame, ped) pair. Cells are located by line (= row)
-            and column, both 1-based.
+            ``|x|`` or ``|y|`` above :data:`MAX_ABS_COORDINATE`, non-integer frame/ped id (or one beyond
+            :data:`MAX_ABS_ID`), duplicated (frame, ped) pair. Cells are located by line (= row) and
+            column, both 1-based. Columns may come in any frame order (as the txt rows).
     """
     path = pathlib.Path(path)
     data = _read_bytes(path)

@@ -26,7 +26,11 @@ goes by ``int(sha256(name.encode()).hexdigest(), 16) % 10``: 0–6 → ``train``
 :class:`~pns_plugin.data.errors.DataFormatError` naming the file and line/column: missing column
 (line 1), non-numeric cell, empty/NaN/infinite cell, a coordinate beyond
 :data:`~pns_plugin.data.vehicle.MAX_ABS_COORDINATE`, wrong number of cells, a duplicated
-(``TIMESTAMP``, ``TRACK_ID``) pair (both lines named); rows may come in any order; :class:`UnusableSequenceError`
+(``TIMESTAMP``, ``TRACK_ID``) pair (both lines named), and a ``TIMESTAMP`` earlier than the row above it
+(the files list every row of a timestamp before any later one: a file whose rows run backwards is
+reordered or spliced, not a sequence, so it is refused naming that line and the line above it; a split
+load counts it as ``"unordered_timestamps"``);
+blank lines are skipped and never shift the line numbers; :class:`UnusableSequenceError`
 (a ``DataFormatError`` with a ``reason``) for no ``AGENT`` track (``"no_agent"``), several ``AGENT``
 track ids (``"multiple_agents"``) and an ``AGENT`` track without every one of the 50 steps
 (``"incomplete_agent"``). A sequence with no other track is valid (zero neighbours).
@@ -73,6 +77,7 @@ import hashlib
 import io
 import math
 import os
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -142,6 +147,8 @@ PRED_STEPS = 30
 NUM_STEPS = OBS_STEPS + PRED_STEPS
 REQUIRED_COLUMNS = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y")
 NUMERIC_COLUMNS = ("TIMESTAMP", "X", "Y")
+#: A number as the CSV reader (pyarrow) takes it; Python's ``float`` also takes ``1_0`` and other digits.
+_NUMBER = re.compile(r"^[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf|infinity)$", re.IGNORECASE | re.ASCII)
 
 
 #: A well-formed file whose sequence cannot give a sample; ``reason`` names why.
@@ -243,6 +250,8 @@ def _locate_bad_cell(path: str, data: bytes, columns: list[str]) -> DataFormatEr
         for name, col in numeric.items():
             cell = row[col].strip()
             try:
+                if not _NUMBER.match(cell):
+                    raise ValueError(cell)
                 value = float(cell)
             except ValueError:
                 return DataFormatError(
@@ -261,6 +270,21 @@ def _locate_bad_cell(path: str, data: bytes, columns: list[str]) -> DataFormatEr
                     field=name,
                 )
     return DataFormatError(path, "the CSV could not be parsed (no bad cell found by the slow scan)")
+
+
+def _row_lines(data: bytes) -> np.ndarray:
+    """``[R]`` 1-based line number of each data row: the lines after the header that are not blank
+    (the reader skips empty lines, and a line holding only ``\\r``), so errors name the right line."""
+    buf = np.frombuffer(data, np.uint8)
+    if buf.size == 0:
+        return np.zeros(0, np.int64)
+    ends = np.flatnonzero(buf == 10)
+    starts = np.concatenate([[0], ends + 1])
+    length = np.concatenate([ends, [buf.size]]) - starts
+    first = buf[np.minimum(starts, buf.size - 1)]
+    blank = (length == 0) | ((length == 1) & (first == 13))
+    lines = np.flatnonzero(~blank) + 1
+    return lines[lines > 1].astype(np.int64)
 
 
 def _parse_table(path: str, data: bytes):
@@ -301,7 +325,7 @@ def _parse_table(path: str, data: bytes):
             raise DataFormatError(
                 path,
                 f"empty, NaN or infinite value in column {name}",
-                line=row + 2,
+                line=_line_of(data, row),
                 column=columns.index(name) + 1,
                 field=name,
             )
@@ -310,12 +334,18 @@ def _parse_table(path: str, data: bytes):
             raise DataFormatError(
                 path,
                 f"value {arr[row]:g} in column {name} is beyond {MAX_ABS_COORDINATE:g} m; not a position",
-                line=row + 2,
+                line=_line_of(data, row),
                 column=columns.index(name) + 1,
                 field=name,
             )
         cols[name] = arr
-    return table, cols
+    return table, cols, columns
+
+
+def _line_of(data: bytes, row: int) -> int:
+    """1-based line of data row ``row`` (0-based, blank lines not counted) of the file's bytes."""
+    lines = _row_lines(data)
+    return int(lines[row]) if 0 <= row < len(lines) else row + 2
 
 
 def read_argoverse1_csv(path: str | os.PathLike, data: bytes | None = None) -> Av1Sequence:
@@ -326,7 +356,7 @@ def read_argoverse1_csv(path: str | os.PathLike, data: bytes | None = None) -> A
     if data is None:
         with open(path, "rb") as fh:
             data = fh.read()
-    table, cols = _parse_table(path, data)
+    table, cols, columns = _parse_table(path, data)
     tid = table.column("TRACK_ID").combine_chunks()
     if tid.null_count or bool(pc.any(pc.equal(pc.utf8_trim_whitespace(tid), "")).as_py()):
         row = int(
@@ -334,7 +364,7 @@ def read_argoverse1_csv(path: str | os.PathLike, data: bytes | None = None) -> A
                 pc.fill_null(pc.equal(pc.utf8_trim_whitespace(tid), ""), True).to_numpy(zero_copy_only=False)
             )[0]
         )
-        raise DataFormatError(path, "empty TRACK_ID", line=row + 2, field="TRACK_ID")
+        raise DataFormatError(path, "empty TRACK_ID", line=_line_of(data, row), field="TRACK_ID")
     enc = tid.dictionary_encode()
     track_idx = enc.indices.to_numpy(zero_copy_only=False).astype(np.int64)
     track_ids = np.asarray(enc.dictionary.to_pylist(), dtype=object)
@@ -348,8 +378,22 @@ def read_argoverse1_csv(path: str | os.PathLike, data: bytes | None = None) -> A
         raise DataFormatError(
             path,
             f"duplicated (TIMESTAMP, TRACK_ID) pair ({float(timestamps[time_idx[b]])!r}, {track_ids[track_idx[b]]}), "
-            f"also on line {a + 2}; expected one row per track and timestamp",
-            line=b + 2,
+            f"also on line {_line_of(data, a)}; expected one row per track and timestamp",
+            line=_line_of(data, b),
+        )
+    ts = cols["TIMESTAMP"]  # after the duplicates: an appended copy of a row is named as one
+    back = np.flatnonzero(ts[1:] < ts[:-1])
+    if back.size:
+        row = int(back[0]) + 1
+        raise DataFormatError(
+            path,
+            f"TIMESTAMP {float(ts[row])!r} is earlier than {float(ts[row - 1])!r} on line {_line_of(data, row - 1)}; "
+            "expected the rows in non-decreasing TIMESTAMP order (every row of a timestamp before any later one, "
+            "as Argoverse 1 writes its files)",
+            line=_line_of(data, row),
+            column=columns.index("TIMESTAMP") + 1,
+            field="TIMESTAMP",
+            reason="unordered_timestamps",
         )
     positions = np.zeros((n, t, 2), dtype=np.float64)
     mask = np.zeros((n, t), dtype=bool)

@@ -110,9 +110,11 @@ from pns_plugin.data.vehicle.sample import (
     DEFAULT_EXTENT,
     LANE_ATTRS,
     MAX_ABS_COORDINATE,
+    MAX_POLYLINE_LENGTH,
     Extent,
     UnusableSampleError,
     VehicleSample,
+    polyline_length,
 )
 from pns_plugin.utils.progress import bar_disabled
 
@@ -368,6 +370,24 @@ def _polyline(points, path: str, sid, key: str) -> np.ndarray:
                               field=key) from exc
 
 
+def _check_polyline(points: np.ndarray, path: str, sid, key: str) -> np.ndarray:
+    """``points`` when every finite coordinate lies within :data:`MAX_ABS_COORDINATE` and a finite line
+    is at most :data:`MAX_POLYLINE_LENGTH` long; a ``DataFormatError`` naming the lane and key otherwise
+    (a NaN/inf point is left to the caller, which leaves such a lane out and counts it)."""
+    finite = np.isfinite(points)
+    big = finite & (np.abs(np.where(finite, points, 0.0)) > MAX_ABS_COORDINATE)
+    if big.any():
+        k = int(np.flatnonzero(big.any(axis=1))[0])
+        raise DataFormatError(path, f"lane segment {sid}: point {k} of {key} is {points[k].tolist()}; expected "
+                              f"metres within {MAX_ABS_COORDINATE:g}", field=key)
+    if finite.all():
+        length = polyline_length(points)
+        if length > MAX_POLYLINE_LENGTH:
+            raise DataFormatError(path, f"lane segment {sid}: {key} is {length:.4g} m long; expected at most "
+                                  f"{MAX_POLYLINE_LENGTH:g} m (a corrupt point?)", field=key)
+    return points
+
+
 def boundary_midline(left: np.ndarray, right: np.ndarray, spacing: float = 1.0) -> np.ndarray:
     """Centre line of a lane from its two boundaries: ``[K, 2]``, the midpoints of both boundaries
     resampled at the same ``K`` arc-length fractions (``K = max(len(left), len(right), ⌈L/spacing⌉ + 1)``
@@ -406,6 +426,8 @@ def read_av2_map(path: str | os.PathLike) -> Av2Map:
             obj = json.load(fh)
     except json.JSONDecodeError as exc:
         raise DataFormatError(path, f"invalid JSON: {exc.msg}", line=exc.lineno, column=exc.colno) from exc
+    except UnicodeDecodeError as exc:
+        raise DataFormatError(path, f"not UTF-8 text ({exc}); expected a JSON map archive") from None
     if not isinstance(obj, dict) or "lane_segments" not in obj:
         raise DataFormatError(path, "no 'lane_segments' key; not an Argoverse 2 map archive")
     segs = obj["lane_segments"]
@@ -421,10 +443,12 @@ def read_av2_map(path: str | os.PathLike) -> Av2Map:
                                   field="lane_segments")
         sid = seg.get("id", "?")
         if "centerline" in seg:
-            pts = _polyline(seg["centerline"], path, sid, "centerline")
+            pts = _check_polyline(_polyline(seg["centerline"], path, sid, "centerline"), path, sid, "centerline")
         elif "left_lane_boundary" in seg and "right_lane_boundary" in seg:
-            left = _polyline(seg["left_lane_boundary"], path, sid, "left_lane_boundary")
-            right = _polyline(seg["right_lane_boundary"], path, sid, "right_lane_boundary")
+            left = _check_polyline(_polyline(seg["left_lane_boundary"], path, sid, "left_lane_boundary"), path, sid,
+                                   "left_lane_boundary")
+            right = _check_polyline(_polyline(seg["right_lane_boundary"], path, sid, "right_lane_boundary"), path, sid,
+                                    "right_lane_boundary")
             if min(len(left), len(right)) < 2 or not (np.isfinite(left).all() and np.isfinite(right).all()):
                 skipped += 1
                 continue
@@ -630,7 +654,7 @@ def load_argoverse2(
         except DataError as exc:
             if strict:
                 raise
-            rep.skip(getattr(exc, "reason", "bad_format"), str(exc))
+            rep.skip(getattr(exc, "reason", "bad_format"), str(exc), getattr(exc, "path", d))
     rep.num_samples = len(samples)
     if rep.num_skipped:
         warnings.warn(f"load_argoverse2: {rep.summary()}", stacklevel=2)
@@ -797,11 +821,8 @@ def wants_lanes(map_kind) -> bool:
 def count_skipped_lanes(report: LoadReport, amap: Av2Map | None) -> None:
     """Count a map's unusable lane segments in ``report`` (reason ``unusable_lane_segment``)."""
     if amap is not None and amap.skipped_lanes:
-        report.skipped["unusable_lane_segment"] += amap.skipped_lanes
-        bucket = report.examples.setdefault("unusable_lane_segment", [])
-        if len(bucket) < report.max_examples:
-            bucket.append(f"{amap.path}: {amap.skipped_lanes} lane segment(s) with < 2 points or a NaN/inf "
-                          "coordinate left out")
+        report.skip("unusable_lane_segment", f"{amap.path}: {amap.skipped_lanes} lane segment(s) with < 2 points or a "
+                    "NaN/inf coordinate left out", amap.path, count=amap.skipped_lanes)
 
 
 def scenario_samples(
@@ -838,7 +859,7 @@ def scenario_samples(
                                        pred_steps=pred, sample_id=scn.scenario_id, **common)
         if not sample.future_mask.any():
             rep.skip("inference_only", f"{scn.path}: focal track {scn.track_ids[scn.focal_index]} has no future "
-                     f"step after timestep {scn.last_observed} (a test scenario); usable for inference only")
+                     f"step after timestep {scn.last_observed} (a test scenario); usable for inference only", scn.path)
             return out
         rep.dropped_neighbours += dropped
         return [sample]
@@ -847,7 +868,7 @@ def scenario_samples(
     windows = run_windows(scn.mask, eligible, obs, pred, window_stride)
     if not windows:
         rep.skip("no_complete_window", f"{scn.path}: no vehicle track is recorded at all {obs + pred} steps of a "
-                 f"window")
+                 f"window", scn.path)
     for target, now in windows:
         sample, dropped = _make_sample(scn, amap, target, now, obs_steps=obs, pred_steps=pred,
                                        sample_id=f"{scn.scenario_id}:{scn.track_ids[target]}@{now}", **common)

@@ -54,8 +54,10 @@ never seen in training. Any other log goes by ``sha256(log_id) mod 10``: 0–6 t
 Sizes: :data:`SPLIT_SIZES`.
 
 **Bad input.** A feather file that is unreadable or lacks a column, a null/NaN/inf number (row and
-column named), a zero or non-unit quaternion, a pose table missing an annotation timestamp or holding
-one twice, a duplicated (track, timestamp) annotation, sweeps not at 10 Hz, a missing pose/annotation
+column named), a negative ``timestamp_ns``, a zero or non-unit quaternion, a pose table missing an
+annotation timestamp or holding one twice, a duplicated (track, timestamp) annotation, sweeps not at
+10 Hz or spanning more than :data:`~pns_plugin.data.vehicle.argoverse2.MAX_TIMESTEPS` steps (one corrupt
+timestamp far away; the arrays are ``[tracks, steps]``), a missing pose/annotation
 file, a map without ``lane_segments`` → :class:`~pns_plugin.data.errors.DataFormatError` /
 ``DataRootError`` naming the file. :func:`load_av2_sensor` skips a log that raises and counts it under
 its reason (``strict=True`` re-raises); an empty folder is an ``EmptySplitError`` naming it.
@@ -84,6 +86,7 @@ from pns_plugin.data.errors import DataFormatError, DataRootError, EmptySplitErr
 from pns_plugin.data.roots import resolve_data_root
 from pns_plugin.data.types import AGENT_TYPES
 from pns_plugin.data.vehicle.argoverse2 import (
+    MAX_TIMESTEPS,
     Av2Map,
     count_skipped_lanes,
     read_av2_map,
@@ -320,6 +323,11 @@ def _read_columns(path: Path, required: tuple[str, ...], what: str) -> dict[str,
             if not np.issubdtype(arr.dtype, np.integer):
                 raise DataFormatError(path, f"column timestamp_ns has type {col.type}; expected integer "
                                       "nanoseconds", field=c)
+            bad = (arr < 0) | (arr > 2**63 - 1)  # negative ones would overflow the int64 differences
+            if bad.any():
+                row = int(np.flatnonzero(bad)[0])
+                raise DataFormatError(path, f"timestamp_ns {int(arr[row])} at row {row}; expected nanoseconds since "
+                                      "the epoch (0 <= timestamp_ns < 2**63)", field=c)
             out[c] = arr.astype(np.int64)
             continue
         try:
@@ -396,7 +404,12 @@ def read_sensor_log(log_dir: str | os.PathLike, add_ego: bool = True) -> SensorL
         if not _SWEEP_DT[0] <= median <= _SWEEP_DT[1]:
             raise DataFormatError(ann_path, f"sweeps are {median:.4g} s apart (median); expected 10 Hz (0.1 s)",
                                   field="timestamp_ns")
-        steps_of_sweep = np.concatenate([[0], np.cumsum(np.maximum(1, np.round(dt / median)).astype(np.int64))])
+        gaps = np.maximum(1, np.round(dt / median))  # steps between consecutive sweeps
+        if gaps.sum() + 1 > MAX_TIMESTEPS:
+            raise DataFormatError(ann_path, f"the sweeps span {gaps.sum() + 1:.4g} steps of {median:.4g} s "
+                                  f"(timestamp_ns {int(sweeps[0])} to {int(sweeps[-1])}); expected at most "
+                                  f"{MAX_TIMESTEPS} (a log is about 157)", field="timestamp_ns")
+        steps_of_sweep = np.concatenate([[0], np.cumsum(gaps.astype(np.int64))])
     else:
         steps_of_sweep = np.zeros(1, dtype=np.int64)
     steps = steps_of_sweep[sweep_of_row]

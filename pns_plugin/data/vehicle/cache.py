@@ -19,8 +19,10 @@ from pns_plugin.utils.paths import resolve_cache_dir
 __all__ = ["save_samples", "load_samples", "resolve_cache_dir", "settings_digest", "file_digests", "cached_split",
            "finish_split"]
 
-#: Bump when the processing changes, so that old caches are not reused.
-CACHE_FORMAT_VERSION = 1
+#: Bump when the processing changes, so that old caches are not reused. 2: the cached report also keeps
+#: the names of the first skipped inputs per reason (``LoadReport.inputs``), and Argoverse 1 files whose
+#: timestamps run backwards are refused (no sample of the shipped data changes).
+CACHE_FORMAT_VERSION = 2
 
 
 def settings_digest(settings: dict, inputs: Sequence[tuple[str, str]] = ()) -> str:

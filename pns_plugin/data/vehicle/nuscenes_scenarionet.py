@@ -63,10 +63,12 @@ and correlated; never compare their metrics with the paper's trainval numbers.
 **Bad input** (:func:`read_scenarionet_scene`, :class:`~pns_plugin.data.errors.DataFormatError`
 naming the file and the field): not a dict, a missing key (``tracks``, ``metadata.sample_rate``,
 ``tracks['<id>'].state.position`` …), a wrong shape, a NaN/inf or out-of-range position or heading
-at an annotated step, a lane polyline with a NaN/inf point, a ``sample_rate`` that does not divide
-0.5 s. :func:`load_nuscenes_scenarionet` skips such files and counts them by reason in its
-:class:`~pns_plugin.data.vehicle.LoadReport` (``strict=True`` re-raises); an empty folder is an
-:class:`~pns_plugin.data.errors.EmptySplitError`, a missing one a ``DataRootError``.
+at an annotated step, a lane polyline with a NaN/inf point or longer than
+:data:`~pns_plugin.data.vehicle.sample.MAX_POLYLINE_LENGTH`, a ``length`` that is not an integer from 1
+to :data:`MAX_STEPS`, a ``sample_rate`` that does not divide 0.5 s into 1 to :data:`MAX_STEPS` steps (a
+denormal or zero one included: never an overflow). :func:`load_nuscenes_scenarionet` skips such files and
+counts them by reason in its :class:`~pns_plugin.data.vehicle.LoadReport` (``strict=True`` re-raises); an
+empty folder is an :class:`~pns_plugin.data.errors.EmptySplitError`, a missing one a ``DataRootError``.
 
 **Cache.** ``<cache_dir>/nuscenes_scenarionet_<split>_<key>.npz`` (atomic), ``key`` = sha256 of the
 settings and every file's (name, sha256).
@@ -102,8 +104,10 @@ from pns_plugin.data.vehicle.sample import (
     DEFAULT_EXTENT,
     LANE_ATTRS,
     MAX_ABS_COORDINATE,
+    MAX_POLYLINE_LENGTH,
     Extent,
     VehicleSample,
+    polyline_length,
 )
 from pns_plugin.utils.progress import bar_disabled
 
@@ -133,6 +137,9 @@ N_PAST = 4
 N_FUTURE = 12
 DT = KEYFRAME_PERIOD_S
 REQUIRED_KEYS = ("id", "length", "metadata", "tracks", "map_features")
+#: Largest accepted ``length`` (steps; a nuScenes scene has about 200 at 10 Hz): the arrays are
+#: ``[tracks, length]``, so a corrupt length must not allocate them.
+MAX_STEPS = 100_000
 LANE_FEATURE_TYPES = ("LANE_SURFACE_STREET",)
 TARGET_TYPE = "VEHICLE"
 #: ScenarioNet type → ``AGENT_TYPES`` code of the neighbours kept; the order is the neighbour order.
@@ -208,8 +215,9 @@ def read_scenarionet_scene(path: str | os.PathLike) -> ScenarioNetScene:
         _get(path, obj, key, key)
     scene_id = str(obj["id"])
     length = obj["length"]
-    if isinstance(length, bool) or not isinstance(length, (int, np.integer)) or int(length) < 1:
-        raise DataFormatError(path, f"length {length!r}; expected a positive integer", field="length")
+    if isinstance(length, bool) or not isinstance(length, (int, np.integer)) or not 1 <= int(length) <= MAX_STEPS:
+        raise DataFormatError(path, f"length {length!r}; expected a positive integer of at most {MAX_STEPS} steps",
+                              field="length")
     length = int(length)
     meta = obj["metadata"]
     rate = _get(path, meta, "sample_rate", "metadata.sample_rate")
@@ -277,6 +285,9 @@ def read_scenarionet_scene(path: str | os.PathLike) -> ScenarioNetScene:
                                      .all(axis=1)))[0])
             raise DataFormatError(path, f"point {k} is {xy[k].tolist()}; expected finite metres",
                                   field=f"{where}.polyline")
+        if polyline_length(xy) > MAX_POLYLINE_LENGTH:
+            raise DataFormatError(path, f"the lane is {polyline_length(xy):.4g} m long; expected at most "
+                                  f"{MAX_POLYLINE_LENGTH:g} m (a corrupt point?)", field=f"{where}.polyline")
         if len(xy) < 2:
             skipped += 1
             continue
@@ -289,10 +300,12 @@ def read_scenarionet_scene(path: str | os.PathLike) -> ScenarioNetScene:
 
 def keyframe_steps(scene: ScenarioNetScene) -> np.ndarray:
     """``[K]`` steps of the 2 Hz keyframes: ``0, s, 2s, …`` with ``s = 0.5 s / sample_rate`` (5 at 10 Hz)."""
-    stride = KEYFRAME_PERIOD_S / scene.sample_rate
-    if abs(stride - round(stride)) > 1e-6 or round(stride) < 1:
+    stride = KEYFRAME_PERIOD_S / scene.sample_rate  # inf for a denormal sample_rate, huge for a tiny one
+    if not (math.isfinite(stride) and 0.5 <= stride <= MAX_STEPS) or abs(stride - round(stride)) > 1e-6:
         raise DataFormatError(scene.path, f"sample_rate {scene.sample_rate!r} s does not divide the "
-                              f"{KEYFRAME_PERIOD_S} s keyframe period", field="metadata.sample_rate")
+                              f"{KEYFRAME_PERIOD_S} s keyframe period; expected {KEYFRAME_PERIOD_S} s / sample_rate to "
+                              f"be a whole number of steps from 1 to {MAX_STEPS} (0.1 s: 5)",
+                              field="metadata.sample_rate")
     return np.arange(0, scene.num_steps, int(round(stride)), dtype=np.int64)
 
 
@@ -476,7 +489,7 @@ def load_nuscenes_scenarionet(
             n_bad += 1
             continue
         if scene.scene_id in scenes:
-            report.skip("duplicate_scene", f"{p}: scene {scene.scene_id} is also in {scenes[scene.scene_id].path}")
+            report.skip("duplicate_scene", f"{p}: scene {scene.scene_id} is also in {scenes[scene.scene_id].path}", p)
             n_bad += 1
             continue
         scenes[scene.scene_id] = scene
@@ -485,7 +498,7 @@ def load_nuscenes_scenarionet(
     else:
         names = [s for s in sorted(wanted) if s in scenes]
         for missing in sorted(set(wanted) - set(scenes)):
-            report.skip("missing_scene", f"{missing} ({SPLIT_LISTS[split]}) is not under {folder}")
+            report.skip("missing_scene", f"{missing} ({SPLIT_LISTS[split]}) is not under {folder}", missing)
     if limit is not None:
         names = names[: max(int(limit), 0)]
     report.num_inputs = len(names) + n_bad
@@ -498,8 +511,9 @@ def load_nuscenes_scenarionet(
         with report.guard(strict):
             got, dropped = scene_samples(scene, with_map=with_map, extent=extent, lane_radius=lane_radius,
                                          points_per_segment=points_per_segment, ego_neighbour=ego_neighbour)
-            for _ in range(scene.skipped_lanes):
-                report.skip("lane_under_2_points", f"{scene.path}: a lane polyline with fewer than 2 points left out")
+            if scene.skipped_lanes:
+                report.skip("lane_under_2_points", f"{scene.path}: {scene.skipped_lanes} lane polyline(s) with fewer "
+                            "than 2 points left out", scene.path, count=scene.skipped_lanes)
             samples.extend(got)
             report.dropped_neighbours += dropped
     return finish_split(samples, report, cache_path, settings, start)

@@ -29,8 +29,9 @@ unknown intersection and traffic control, and a straight edge never turns.
 **Bad input** (:func:`read_road_graph`, a :class:`~pns_plugin.data.errors.DataFormatError` naming the
 file and the field): invalid JSON (line, column), a missing ``nodes`` / ``adjacency`` key,
 ``adjacency`` and ``nodes`` of different lengths, a node without a finite ``x``/``y`` within
-:data:`~pns_plugin.data.vehicle.MAX_ABS_COORDINATE`, a duplicated node id, a successor id that is no
-node.
+:data:`~pns_plugin.data.vehicle.MAX_ABS_COORDINATE`, a duplicated node id (or an integer id beyond 64 bits),
+a successor id that is no node, an edge longer than :data:`~pns_plugin.data.vehicle.sample.MAX_POLYLINE_LENGTH`
+(the spatial index would cover millions of cells).
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ import numpy as np
 from pns_plugin.core.errors import InputError
 from pns_plugin.data.errors import DataFormatError, DataRootError
 from pns_plugin.data.roots import resolve_data_root
-from pns_plugin.data.vehicle.sample import LANE_ATTRS, MAX_ABS_COORDINATE, Extent
+from pns_plugin.data.vehicle.sample import LANE_ATTRS, MAX_ABS_COORDINATE, MAX_POLYLINE_LENGTH, Extent
 
 __all__ = ["NAVMAP_DIR", "CITIES", "RoadGraph", "read_road_graph", "load_road_graph", "navmap_dir",
            "extent_radius", "city_graph_path"]
@@ -176,8 +177,10 @@ def read_road_graph(path: str | os.PathLike, cell: float = DEFAULT_CELL) -> Road
         if not isinstance(node, dict) or "id" not in node:
             raise DataFormatError(path, f"{node!r}; expected an object with id, x, y", field=f"nodes[{i}]")
         nid = node["id"]
-        if isinstance(nid, bool) or not isinstance(nid, (int, str)):
-            raise DataFormatError(path, f"node id {nid!r}; expected an integer or a string", field=f"nodes[{i}].id")
+        if isinstance(nid, bool) or not isinstance(nid, (int, str)) or (isinstance(nid, int) and
+                                                                       not -2**63 <= nid < 2**63):
+            raise DataFormatError(path, f"node id {nid!r}; expected an integer (64-bit) or a string",
+                                  field=f"nodes[{i}].id")
         if nid in row_of:
             raise DataFormatError(path, f"node id {nid!r} also at nodes[{row_of[nid]}]; expected unique ids",
                                   field=f"nodes[{i}].id")
@@ -187,7 +190,7 @@ def read_road_graph(path: str | os.PathLike, cell: float = DEFAULT_CELL) -> Road
             if key not in node:
                 raise DataFormatError(path, f"missing key {key!r}", field=f"nodes[{i}].{key}")
             xy[i, c] = _number(path, node[key], f"nodes[{i}].{key}")
-    edges = []
+    edges, where = [], []
     for i, succ in enumerate(adjacency):
         if not isinstance(succ, list):
             raise DataFormatError(path, f"is a {type(succ).__name__}; expected a list of {{id}}",
@@ -197,7 +200,15 @@ def read_road_graph(path: str | os.PathLike, cell: float = DEFAULT_CELL) -> Road
             if not isinstance(nid, (int, str)) or isinstance(nid, bool) or nid not in row_of:
                 raise DataFormatError(path, f"successor {item!r} is not a node id", field=f"adjacency[{i}][{j}].id")
             edges.append((i, row_of[nid]))
+            where.append((i, j))
     edge_arr = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    lengths = np.hypot(*(xy[edge_arr[:, 1]] - xy[edge_arr[:, 0]]).T)  # coordinates are bounded: no overflow
+    if (lengths > MAX_POLYLINE_LENGTH).any():
+        e = int(np.flatnonzero(lengths > MAX_POLYLINE_LENGTH)[0])
+        i, j = where[e]
+        raise DataFormatError(path, f"the edge from nodes[{i}] to nodes[{edge_arr[e, 1]}] is {lengths[e]:.4g} m long; "
+                              f"expected at most {MAX_POLYLINE_LENGTH:g} m (a corrupt node?)",
+                              field=f"adjacency[{i}][{j}]")
     return RoadGraph(path, Path(path).stem, ids, xy, edge_arr, cell)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -15,7 +16,9 @@ class LoadReport:
     """What a dataset loader did: how many samples it produced and why it skipped the others.
 
     ``skipped`` counts skipped inputs by reason; ``examples`` keeps the first messages (with the
-    file/line) of each reason so that nothing is skipped silently.
+    file/line) of each reason and ``inputs`` the names (paths, sample ids) of the first skipped
+    inputs of each reason, so that nothing is skipped silently. :meth:`card_fields` is what a
+    protocol card records of it.
     """
 
     dataset: str = ""
@@ -24,6 +27,7 @@ class LoadReport:
     num_samples: int = 0
     skipped: Counter = field(default_factory=Counter)
     examples: dict[str, list[str]] = field(default_factory=dict)
+    inputs: dict[str, list[str]] = field(default_factory=dict)
     dropped_neighbours: int = 0
     from_cache: bool = False
     cache_path: str | None = None
@@ -35,11 +39,18 @@ class LoadReport:
     def num_skipped(self) -> int:
         return int(sum(self.skipped.values()))
 
-    def skip(self, reason: str, message: str) -> None:
-        self.skipped[reason] += 1
+    def skip(self, reason: str, message: str, name: str | os.PathLike | None = None, count: int = 1) -> None:
+        """Count ``count`` skipped inputs (or parts of one, such as lane segments) under ``reason``;
+        keep ``message`` and the input's ``name`` (its file or sample id) among the first few."""
+        self.skipped[reason] += int(count)
         bucket = self.examples.setdefault(reason, [])
         if len(bucket) < self.max_examples:
             bucket.append(message)
+        if name is not None:
+            names = self.inputs.setdefault(reason, [])
+            name = os.fspath(name)
+            if len(names) < self.max_examples and name not in names:
+                names.append(name)
 
     @contextlib.contextmanager
     def guard(self, strict: bool = False, fatal: tuple[type[BaseException], ...] = ()) -> Iterator[None]:
@@ -63,7 +74,7 @@ class LoadReport:
         except DataError as exc:
             if strict:
                 raise
-            self.skip(getattr(exc, "reason", "bad_format"), str(exc))
+            self.skip(getattr(exc, "reason", "bad_format"), str(exc), getattr(exc, "path", None))
 
     def to_dict(self) -> dict:
         return {
@@ -73,6 +84,7 @@ class LoadReport:
             "num_samples": self.num_samples,
             "skipped": dict(self.skipped),
             "examples": self.examples,
+            "inputs": self.inputs,
             "dropped_neighbours": self.dropped_neighbours,
         }
 
@@ -85,8 +97,22 @@ class LoadReport:
             num_samples=int(d.get("num_samples", 0)),
             skipped=Counter(d.get("skipped", {})),
             examples={k: list(v) for k, v in d.get("examples", {}).items()},
+            inputs={k: list(v) for k, v in d.get("inputs", {}).items()},
             dropped_neighbours=int(d.get("dropped_neighbours", 0)),
         )
+
+    def card_fields(self, root: str | os.PathLike | None = None) -> dict:
+        """``{"skipped": {reason: count}, "skipped_inputs": {reason: [first names]}}`` for a protocol
+        card; names under ``root`` (the data root) are written relative to it."""
+        base = None if root is None else os.path.abspath(root)
+
+        def rel(name: str) -> str:
+            if base is None or not os.path.isabs(name) or not name.startswith(base + os.sep):
+                return name
+            return os.path.relpath(name, base)
+
+        return {"skipped": {k: int(v) for k, v in sorted(self.skipped.items())},
+                "skipped_inputs": {k: [rel(n) for n in v] for k, v in sorted(self.inputs.items())}}
 
     def summary(self) -> str:
         text = (

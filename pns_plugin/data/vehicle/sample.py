@@ -10,7 +10,8 @@ from pns_plugin.core.errors import InputError
 from pns_plugin.data.errors import DataFormatError
 from pns_plugin.data.vehicle.frame import from_target_frame
 
-__all__ = ["LANE_ATTRS", "MAX_ABS_COORDINATE", "DEFAULT_EXTENT", "Extent", "UnusableSampleError", "VehicleSample"]
+__all__ = ["LANE_ATTRS", "MAX_ABS_COORDINATE", "MAX_POLYLINE_LENGTH", "polyline_length", "DEFAULT_EXTENT", "Extent",
+           "UnusableSampleError", "VehicleSample"]
 
 #: Names of the columns of ``VehicleSample.lane_attrs`` / ``VehicleBatch.lane_attrs``.
 LANE_ATTRS = ("is_intersection", "turn", "has_traffic_control")
@@ -20,6 +21,20 @@ LANE_ATTRS = ("is_intersection", "turn", "has_traffic_control")
 #: and moved to the target frame, so city-scale or UTM coordinates (1e7 m) keep sub-micrometre
 #: precision; beyond 1e9 m (25 times the Earth's circumference) a value is corrupt, not a place.
 MAX_ABS_COORDINATE = 1e9
+#: Longest accepted lane centre line, lane boundary or road edge (metres, along the polyline). Lanes are
+#: resampled at about 1 m before they are clipped to the extent box, so one corrupt point far away would
+#: make billions of points; the shipped maps' longest are 114 m (Argoverse 2), 269 m (nuScenes-mini) and
+#: 493 m (OpenStreetMap road edges).
+MAX_POLYLINE_LENGTH = 10_000.0
+
+
+def polyline_length(points: np.ndarray) -> float:
+    """Length (m) of a ``[N, 2]`` polyline, ``inf`` when its coordinates overflow (no warning)."""
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 2:
+        return 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        return float(np.hypot(*np.diff(pts[:, :2], axis=0).T).sum())
 
 
 class UnusableSampleError(DataFormatError):
