@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, EmptySplitError
@@ -294,7 +294,6 @@ def test_empty_or_missing_folder_is_a_clear_error(tmp_path):
 # Fuzz: mutated scenarios give a valid scene (with finite samples) or a DataError naming the file
 # ---------------------------------------------------------------------------------------------
 
-FUZZ = settings(max_examples=40, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 _TMP = Path(tempfile.mkdtemp(prefix="pns_ns_fuzz_"))
 _VALUES = st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 300),
                     st.text(max_size=3), st.just(np.full((3,), np.nan)), st.just(np.zeros((101, 2))),
@@ -305,7 +304,6 @@ _PATHS = [("tracks", "veh0", "state", "position"), ("tracks", "veh0", "state", "
           ("map_features", "lane0"), ("map_features",), ("id",), ("tracks",)]
 
 
-@FUZZ
 @given(st.lists(st.tuples(st.sampled_from(_PATHS), _VALUES, st.booleans()), min_size=1, max_size=3),
        st.integers(0, 100), st.floats(-1e12, 1e12))
 def test_fuzzed_scenarios(mutations, step, value):

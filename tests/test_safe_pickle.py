@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from pns_plugin.data.errors import DataError, DataFormatError
@@ -138,13 +138,11 @@ def test_the_scenarionet_files_name_only_numpy_array_globals_and_load():
     assert isinstance(scene["tracks"], dict) and scene["metadata"]["sample_rate"] == pytest.approx(0.1)
 
 
-FUZZ = settings(max_examples=60, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 _MARKER = Path(tempfile.mkdtemp(prefix="pns_pickle_fuzz_")) / "PWNED"
 _BASE = _marker_pickle(_MARKER, 4, nested=True)
 _GOOD = pickle.dumps({"position": np.arange(12.0).reshape(6, 2), "valid": np.ones(6), "ids": ["a", "b"]}, protocol=4)
 
 
-@FUZZ
 @given(st.sampled_from([_BASE, _GOOD]), st.lists(st.tuples(st.integers(0, 10_000), st.integers(0, 255)),
                                                  max_size=6), st.integers(0, 10_000))
 @example(_GOOD, [(152, 3)], 365)  # a dtype byte that made numpy raise SystemError (found by this test)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, InvalidChoiceError
@@ -93,7 +93,6 @@ def test_heading_from_displacements_skips_tiny_steps_and_falls_back():
     assert target_heading(masked, np.array([True, False, True])) == pytest.approx(math.pi / 2)
 
 
-@settings(max_examples=60, deadline=None)
 @given(
     heading=st.floats(-math.pi, math.pi, allow_nan=False),
     speed=st.floats(0.5, 30.0),
