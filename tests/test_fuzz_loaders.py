@@ -6,7 +6,14 @@ Readers fuzzed: ETH/UCY Social-GAN ``.txt`` and SR-LSTM ``.csv`` (random bytes, 
 mutations of valid files), window extraction (row order, duplicates), Argoverse 1 CSVs (mutations
 of a valid sequence), Argoverse 2 parquet scenarios and map JSONs (mutations / random JSON), and
 GATraj+PnS / LAformer+PnS on random scenes (one agent, far-apart agents with the paper's
-thresholds, coordinates up to the accepted bounds).
+thresholds, coordinates up to the accepted bounds). The readers on mutated *real* files, against
+brute-force readers: ``tests/test_fuzz_real_files.py``.
+
+The default hypothesis profile is derandomised (``tests/conftest.py``); the randomised fuzz profile
+runs on demand, and each failure it finds is pinned here as an ``@example``::
+
+    PNS_DATA_ROOT=/path/to/data .venv/bin/python -m pytest -q -p no:cacheprovider \
+        --hypothesis-profile=fuzz tests/test_fuzz_loaders.py tests/test_fuzz_real_files.py
 """
 
 from __future__ import annotations

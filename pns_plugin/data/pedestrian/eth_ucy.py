@@ -49,7 +49,7 @@ from torch.utils.data import Dataset
 from pns_plugin.core.errors import InputError
 from pns_plugin.data.cache import cache_key, cached_windowset, default_cache_dir, file_sha256
 from pns_plugin.data.catalog import DatasetEntry
-from pns_plugin.data.checks import first_duplicate
+from pns_plugin.data.checks import first_duplicate, first_lone_carriage_return
 from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
 from pns_plugin.data.roots import dataset_dir, resolve_data_root
 from pns_plugin.data.types import SceneBatch
@@ -97,9 +97,10 @@ WINDOW_RULE = "gatraj-complete-tracks-v1"
 #: 1e5 m is 8 mm; at 1e7 m it is 1 m, which would silently quantise every step of a pedestrian, so
 #: larger coordinates are rejected (shift such data to a local origin first).
 MAX_ABS_COORDINATE = 1e5
-#: Largest accepted ``|frame|`` / ``|ped|`` id: every integer up to 2**53 is exact in float64 (the readers'
-#: table) and in int64 (the window extraction), and differences of such ids cannot overflow.
-MAX_ABS_ID = 2**53
+#: Largest accepted ``|frame|`` / ``|ped|`` id (the shipped files stay below 20,000). The readers parse ids
+#: as float64: up to 1e9 its spacing is below 1.2e-7, so a fractional id is still seen as one, and ids
+#: convert to int64 exactly (beyond 2**53 a float64 cannot even tell 9007199254740993 from ...992).
+MAX_ABS_ID = 10**9
 
 
 @dataclass(frozen=True)
@@ -148,7 +149,12 @@ _NUMBER = re.compile(rb"^[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf|in
 def _read_bytes(path: pathlib.Path) -> bytes:
     if not path.is_file():
         raise DataRootError(f"trajectory file {path} not found")
-    return path.read_bytes()
+    data = path.read_bytes()
+    lone_cr = first_lone_carriage_return(data)
+    if lone_cr is not None:
+        raise DataFormatError(path, "found a carriage return (\\r) inside the line; expected lines ending in \\n or "
+                              "\\r\\n", line=lone_cr)
+    return data
 
 
 def _data_line_numbers(data: bytes, *, whitespace_is_blank: bool) -> np.ndarray:
@@ -200,7 +206,8 @@ def _check_values(path: pathlib.Path, table: np.ndarray, locate, locate_obs, des
         if nonint.size:
             r = int(nonint[0])
             raise DataFormatError(
-                path, f"found {_fmt(col[r])}; expected an integer {FIELDS[c]} id within +-2**53", **locate(r, c)
+                path, f"found {_fmt(col[r])}; expected an integer {FIELDS[c]} id within +-{MAX_ABS_ID:.0e}",
+                **locate(r, c),
             )
     frames = table[:, 0].astype(np.int64)
     peds = table[:, 1].astype(np.int64)
@@ -248,7 +255,8 @@ def read_sgan_txt(path: str | os.PathLike, *, split: str | None = None) -> np.nd
 
     Raises:
         EmptySplitError: the file holds no data row.
-        DataFormatError: wrong column count (first bad line), non-numeric cell, NaN/inf,
+        DataFormatError: a carriage return inside a line, wrong column count (first bad line), non-numeric
+            cell, NaN/inf,
             ``|x|`` or ``|y|`` above :data:`MAX_ABS_COORDINATE`, non-integer frame or ped id (or one beyond
             :data:`MAX_ABS_ID`), duplicated (frame, ped) pair (both line numbers). Rows may come in any
             frame order: window extraction sorts them, so the windows do not depend on the row order.
@@ -331,7 +339,8 @@ def read_srlstm_csv(path: str | os.PathLike, *, split: str | None = None) -> np.
 
     Raises:
         EmptySplitError: the file holds no data.
-        DataFormatError: not exactly 4 rows, rows of different length, non-numeric cell, NaN/inf,
+        DataFormatError: a carriage return inside a line, not exactly 4 rows, rows of different length,
+            non-numeric cell, NaN/inf,
             ``|x|`` or ``|y|`` above :data:`MAX_ABS_COORDINATE`, non-integer frame/ped id (or one beyond
             :data:`MAX_ABS_ID`), duplicated (frame, ped) pair. Cells are located by line (= row) and
             column, both 1-based. Columns may come in any frame order (as the txt rows).

@@ -30,7 +30,8 @@ goes by ``int(sha256(name.encode()).hexdigest(), 16) % 10``: 0–6 → ``train``
 (the files list every row of a timestamp before any later one: a file whose rows run backwards is
 reordered or spliced, not a sequence, so it is refused naming that line and the line above it; a split
 load counts it as ``"unordered_timestamps"``);
-blank lines are skipped and never shift the line numbers; :class:`UnusableSequenceError`
+a carriage return inside a line; blank lines are skipped and never shift the line numbers;
+:class:`UnusableSequenceError`
 (a ``DataFormatError`` with a ``reason``) for no ``AGENT`` track (``"no_agent"``), several ``AGENT``
 track ids (``"multiple_agents"``) and an ``AGENT`` track without every one of the 50 steps
 (``"incomplete_agent"``). A sequence with no other track is valid (zero neighbours).
@@ -85,7 +86,7 @@ from pathlib import Path
 import numpy as np
 
 from pns_plugin.data.catalog import DatasetEntry
-from pns_plugin.data.checks import first_duplicate
+from pns_plugin.data.checks import first_duplicate, first_lone_carriage_return
 from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
 from pns_plugin.data.roots import resolve_data_root
 from pns_plugin.data.types import AGENT_TYPES
@@ -356,6 +357,10 @@ def read_argoverse1_csv(path: str | os.PathLike, data: bytes | None = None) -> A
     if data is None:
         with open(path, "rb") as fh:
             data = fh.read()
+    lone_cr = first_lone_carriage_return(data)
+    if lone_cr is not None:
+        raise DataFormatError(path, "a carriage return (\\r) inside the line; expected lines ending in \\n or \\r\\n",
+                              line=lone_cr)
     table, cols, columns = _parse_table(path, data)
     tid = table.column("TRACK_ID").combine_chunks()
     if tid.null_count or bool(pc.any(pc.equal(pc.utf8_trim_whitespace(tid), "")).as_py()):

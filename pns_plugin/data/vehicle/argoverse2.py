@@ -76,7 +76,11 @@ the lane's left and right boundaries (:func:`boundary_midline`).
 **Bad input.** :func:`read_av2_scenario` raises :class:`~pns_plugin.data.errors.DataFormatError`
 (naming the file, the column and the row) for an unreadable parquet, a missing column, a null/NaN/inf
 number, a coordinate beyond :data:`~pns_plugin.data.vehicle.MAX_ABS_COORDINATE`, a non-integer or
-out-of-range timestep and a duplicated (``track_id``, ``timestep``) pair; rows may come in any order.
+out-of-range timestep and a duplicated (``track_id``, ``timestep``) pair; rows may come in any order (each
+is placed by its own ``timestep``; tracks are numbered in order of first appearance). :func:`read_av2_map`
+raises it for a map that is not UTF-8 JSON and for a lane point beyond ``MAX_ABS_COORDINATE`` or a centre
+line or boundary longer than :data:`~pns_plugin.data.vehicle.sample.MAX_POLYLINE_LENGTH` (lanes are
+resampled at 1 m before they are clipped: one corrupt point would make billions of points).
 
 **Data root.** :func:`load_argoverse2` reads every scenario folder (a folder holding a
 ``scenario_*.parquet``) under ``<data_root>/av2_motion_forecasting_sample`` (``data_root`` or
