@@ -250,11 +250,7 @@ def _locate_bad_cell(path: str, data: bytes, columns: list[str]) -> DataFormatEr
             )
         for name, col in numeric.items():
             cell = row[col].strip()
-            try:
-                if not _NUMBER.match(cell):
-                    raise ValueError(cell)
-                value = float(cell)
-            except ValueError:
+            if not _NUMBER.match(cell):  # every cell it matches is a float
                 return DataFormatError(
                     path,
                     f"non-numeric value {cell!r} in column {name}",
@@ -262,6 +258,7 @@ def _locate_bad_cell(path: str, data: bytes, columns: list[str]) -> DataFormatEr
                     column=col + 1,
                     field=name,
                 )
+            value = float(cell)
             if not math.isfinite(value):
                 return DataFormatError(
                     path,
