@@ -456,7 +456,8 @@ def _result_files(results: Path) -> list[Path]:
     return files + demos
 
 
-def collect_effects(results: str | Path, head: str | None = None) -> dict[str, Any]:
+def collect_effects(results: str | Path, head: str | None = None,
+                    run_store: str | Path | None = None) -> dict[str, Any]:
     """``{"commit", "effects"}`` from the ``effect_entries`` of every results file in ``results``.
 
     Only files of one commit are its evidence: the files stamped with ``head`` (default: the current HEAD)
@@ -465,10 +466,15 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
     files of other commits written from a dirty tree, or without a stamp, are listed under ``"excluded"``;
     when the chosen files were written from a dirty tree (with ``--allow-dirty`` or ``--smoke``) the file
     says so under ``"allow_dirty"``.
+
+    Every run a clean evidence file cites (not a ``--smoke`` or ``--allow-dirty`` file: their runs are never
+    stored) must have its sealed
+    record in ``run_store`` (default ``<results>/runs``) holding the file's per-seed numbers
+    (:func:`~pns_reproductions.records.check_cited_runs`): a tampered record raises
+    :class:`~pns_reproductions.records.RecordError`.
     """
     from pns_reproductions.provenance import newest_commit, results_stamp, tree_state
-    from pns_reproductions.records import check_cited_runs
-    from pns_reproductions.run_cache import default_store
+    from pns_reproductions.records import STORE_DIR, check_cited_runs
 
     results = Path(results)
     found, data_of = [], {}
@@ -503,7 +509,8 @@ def collect_effects(results: str | Path, head: str | None = None) -> dict[str, A
             continue
         if not stamp.get("tree_clean", False):
             dirty.append(path.name)
-        check_cited_runs(path, data_of[path], default_store(results))  # a tampered record is refused
+        if stamp.get("tree_clean") and not stamp.get("smoke"):  # smoke and dirty-tree runs are never stored
+            check_cited_runs(path, data_of[path], Path(run_store) if run_store else results / STORE_DIR)
         effects += [(e, path.name) for e in entries]
     baselines = _load_baselines(results)
     judged = [judge(e, _best_trivial(baselines, e, file)) for e, file in effects]
@@ -542,12 +549,12 @@ def _best_trivial(baselines: dict[str, Any], entry: dict[str, Any], file: str | 
     return {"name": " / ".join(names), "value": statistics.fmean(float(f["value"]) for f in found)}
 
 
-def write_effects(results: str | Path, head: str | None = None) -> Path:
+def write_effects(results: str | Path, head: str | None = None, run_store: str | Path | None = None) -> Path:
     """Rebuild ``<results>/effects.json`` (see :func:`collect_effects`); returns its path."""
     from pns_plugin.utils.atomic import atomic_write_text
 
     path = Path(results) / "effects.json"
-    atomic_write_text(path, json.dumps(collect_effects(results, head), indent=2) + "\n")
+    atomic_write_text(path, json.dumps(collect_effects(results, head, run_store), indent=2) + "\n")
     return path
 
 

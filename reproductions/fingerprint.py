@@ -428,9 +428,8 @@ def compare(base_tree: Path, head_tree: Path, families: list[Family], data_root:
 
 def main(argv: list[str] | None = None) -> int:
     """``pns reproduce fingerprint --against COMMIT [--jobs 2] [--store DIR] [--ledger FILE] [--no-write]``."""
-    from pns_reproductions.flags import DEFAULT_RESULTS
     from pns_reproductions.provenance import REPO_ROOT, code_version, tree_state
-    from pns_reproductions.run_cache import default_store
+    from pns_reproductions.records import DEFAULT_STORE
 
     p = argparse.ArgumentParser(prog="pns reproduce fingerprint",
                                 description="Which run families compute the same numbers at COMMIT and in this "
@@ -450,7 +449,7 @@ def main(argv: list[str] | None = None) -> int:
     data_root = args.data_root or os.environ.get("PNS_DATA_ROOT")
     if not data_root:
         raise FingerprintError("no data root: pass --data-root or set PNS_DATA_ROOT")
-    store = Path(args.store) if args.store else default_store(DEFAULT_RESULTS)
+    store = Path(args.store) if args.store else DEFAULT_STORE
     families = store_families(store)
     if args.families:
         unknown = sorted(set(args.families) - {f.id for f in families})

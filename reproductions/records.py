@@ -22,10 +22,13 @@ from typing import Any
 from pns_plugin.core.errors import PnSError
 
 __all__ = ["SEAL", "RecordError", "canonical_bytes", "record_sha256", "seal", "check_seal", "read_record",
-           "write_record", "check_cited_runs", "seal_main"]
+           "write_record", "check_cited_runs", "seal_main", "STORE_DIR", "DEFAULT_STORE"]
 
 #: The field that holds a record's seal.
 SEAL = "record_sha256"
+#: The run store's folder inside a results folder, and the package's own store (the committed records).
+STORE_DIR = "runs"
+DEFAULT_STORE = Path(__file__).resolve().parent / "results" / STORE_DIR
 
 
 class RecordError(PnSError, ValueError):
@@ -133,14 +136,11 @@ def seal_main(argv: list[str]) -> int:
     with a seal are checked, never resealed); ``--check`` only checks and exits 1 on any unsealed record."""
     import argparse
 
-    from pns_reproductions.common import DEFAULT_RESULTS
-    from pns_reproductions.run_cache import default_store
-
     p = argparse.ArgumentParser(prog="pns reproduce seal")
     p.add_argument("--store", default=None, help="run store (default: reproductions/results/runs)")
     p.add_argument("--check", action="store_true", help="check every seal, write nothing")
     args = p.parse_args(argv)
-    store = Path(args.store) if args.store else default_store(DEFAULT_RESULTS)
+    store = Path(args.store) if args.store else DEFAULT_STORE
     sealed = checked = unsealed = 0
     for path in sorted(store.glob("*.json")):
         try:

@@ -198,7 +198,9 @@ class Report:
             return f"{value:.3f} ± {std:.3f} (n={n})"
         return fmt(value, 3)
 
-    def write(self, out: str | Path) -> tuple[Path, Path]:
+    def write(self, out: str | Path, run_store: str | Path | None = None) -> tuple[Path, Path]:
+        """``table<N>.md`` / ``.json`` in ``out``, then ``effects.json`` (its evidence files' runs checked against
+        their records in ``run_store``, default ``<out>/runs``)."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         md, js = out / f"table{self.number}.md", out / f"table{self.number}.json"
@@ -208,7 +210,7 @@ class Report:
         text = insert_baseline_block(self.to_markdown(), baseline_block(data, _load_baselines(out)))
         atomic_write_text(md, text)
         atomic_write_text(js, json.dumps(data, indent=2, default=str) + "\n")
-        write_effects(out)
+        write_effects(out, run_store=run_store)
         return md, js
 
 
@@ -301,7 +303,7 @@ def base_setup(args: argparse.Namespace, budget: Budget | None, **extra: Any) ->
 def finish(report: Report, args, t0: float) -> int:
     """Write the report's files (and ``effects.json``), print the Markdown; exit status 0."""
     report.wall_s = time.perf_counter() - t0
-    md, js = report.write(args.out)
+    md, js = report.write(args.out, getattr(args, "run_store", None))
     print(md.read_text())
     print(f"saved: {md}  {js}  {Path(args.out) / 'effects.json'}", flush=True)
     return 0

@@ -145,8 +145,7 @@ def _with_commands(record: dict[str, Any], run_dir: Path, data, spec, cfg, ks, r
     return out
 
 
-#: The run store's folder inside a results folder (``--run-store`` default: ``<out>/runs``).
-STORE_DIR = "runs"
+from pns_reproductions.records import STORE_DIR  # noqa: E402  (``--run-store`` default: ``<out>/runs``)
 
 
 def default_store(results: str | Path) -> Path:

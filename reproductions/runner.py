@@ -199,12 +199,15 @@ def effects_command(rest: list[str]) -> int:
     p.add_argument("--readme", default=None,
                    help=f"Markdown file whose effects block is regenerated (the block is in {EFFECTS_DOC})")
     p.add_argument("--check", action="store_true", help="exit 1 when the effects block differs (writes nothing)")
+    p.add_argument("--run-store", default=None,
+                   help="the run store the evidence files' runs were recorded in (default: <out>/runs): every cited "
+                        "run's record is checked (seal, and the per-seed numbers)")
     p.add_argument("--no-figure", dest="figure", action="store_false",
                    help="do not redraw effects.png / effects_stale.png")
     args = p.parse_args(rest)
     out = _out_dir(rest)
     if args.check:
-        effects = collect_effects(out)
+        effects = collect_effects(out, run_store=args.run_store)
         from pns_reproductions.provenance import REPO_ROOT
 
         doc = Path(args.readme) if args.readme else REPO_ROOT / EFFECTS_DOC
@@ -213,7 +216,7 @@ def effects_command(rest: list[str]) -> int:
         print(f"{doc}: effects block is " + ("up to date" if same else
                                            "STALE: run pns reproduce effects --readme " + str(doc)))
         return 0 if same else 1
-    path = write_effects(out)
+    path = write_effects(out, run_store=args.run_store)
     print(f"effects: {path}")
     if args.figure:
         from pns_reproductions.figure import figure_path, write_effects_figure
