@@ -316,3 +316,38 @@ def test_pns_reproduce_probes_stamps_command_and_commit(tmp_path):
     assert len(payload["provenance"]["commit"]) == 40 and "tree_clean" in payload["provenance"]
     index = (tmp_path / "README.md").read_text()
     assert "| [world_test](world_test/probe.md) |" in index and payload["verdict"] in index
+
+
+def test_the_readme_table_of_where_predecessors_exist_is_the_committed_probes():
+    """Every row of the first screen's "Where predecessors exist" table states its probes' verdict, P(real < null)
+    with its CI and the CV-Eq.8 / chance accuracies, as the committed probe.json files hold them."""
+    import json
+    import pathlib
+    import re
+
+    repo = pathlib.Path(__file__).resolve().parents[1]
+    probes = repo / "reproductions" / "results" / "probes" / "predecessor"
+    text = (repo / "README.md").read_text()
+    table = text.split("**Where predecessors exist**", 1)[1].split("\n\n", 2)[1]
+    rows = [line.split(" | ") for line in table.splitlines()[2:]]
+    folders = {"predecessor world (demo)": ["world_demo_test"], "Argoverse 1, focal, 2 Hz": ["argoverse1_focal_2hz_test"],
+               "ETH/UCY zara2": ["eth_ucy_zara2_test"], "ETH/UCY univ": ["eth_ucy_univ_test"],
+               "ETH/UCY hotel": ["eth_ucy_hotel_test"], "av2_sensor; nuScenes-mini": ["av2_sensor_test",
+                                                                                   "nuscenes_mini_test"]}
+    assert [r[0].strip("| ") for r in rows] == list(folders)
+    for row in rows:
+        names = folders[row[0].strip("| ")]
+        payloads = [json.loads((probes / n / "probe.json").read_text())["forms"]["vertices"] for n in names]
+        verdicts = [v.strip("* ") for v in row[1].split(";")]
+        assert verdicts == [p["verdict"] for p in payloads], row
+        ps = [p.strip() for p in row[2].split(";")]
+        for quoted, p in zip(ps, payloads):
+            value = f"{p['p_real_below_null']:.3f}"
+            if "[" in quoted:
+                value += f" [{p['p_ci95'][0]:.3f}, {p['p_ci95'][1]:.3f}]"
+            assert quoted == value, (row[0], quoted, value)
+        tracers = [t.strip() for t in row[3].split(";")]
+        for quoted, p in zip(tracers, payloads):
+            _, cv, chance = (x.strip() for x in quoted.split("/"))
+            assert (cv, chance) == (f"{p['tracers']['cv_eq8']:.2f}", f"{p['tracers']['chance']:.2f}"), row[0]
+        assert re.match(r"[\d.–]+", row[2].strip())
