@@ -509,8 +509,13 @@ def collect_effects(results: str | Path, head: str | None = None,
             continue
         if not stamp.get("tree_clean", False):
             dirty.append(path.name)
-        if stamp.get("tree_clean") and not stamp.get("smoke"):  # smoke and dirty-tree runs are never stored
-            check_cited_runs(path, data_of[path], Path(run_store) if run_store else results / STORE_DIR)
+        if stamp.get("tree_clean") and not (data_of[path].get("setup") or {}).get("smoke"):
+            missing = check_cited_runs(path, data_of[path], Path(run_store) if run_store else results / STORE_DIR)
+            if missing:  # evidence that cannot be checked against its records is not evidence
+                excluded.append({"file": path.name, "commit": stamp.get("commit"),
+                                 "why": f"cites {len(missing)} run(s) with no record in the run store (first: "
+                                        f"{missing[0]}): its numbers cannot be checked against their records"})
+                continue
         effects += [(e, path.name) for e in entries]
     baselines = _load_baselines(results)
     judged = [judge(e, _best_trivial(baselines, e, file)) for e, file in effects]

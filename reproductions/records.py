@@ -93,20 +93,22 @@ def _metric_values(record: dict[str, Any]) -> dict[str, float]:
     return {k: float(v) for k, v in (record.get("eval") or {}).items() if isinstance(v, (int, float))}
 
 
-def check_cited_runs(path: str | Path, results: dict[str, Any], store: str | Path) -> int:
-    """Check that every run a results file cites (``rows[].protocol_card.runs[].run_id``) has a record in
-    ``store`` whose seal matches, and that every per-seed number of the row is that seed's record's number;
-    returns how many runs were checked.
+def check_cited_runs(path: str | Path, results: dict[str, Any], store: str | Path) -> list[str]:
+    """Check every stored run a results file cites (``rows[].protocol_card.runs[]`` whose card says it was made
+    from clean training sources, the runs the store keeps): its record in ``store`` must match its seal, and every
+    per-seed number of the row must be that seed's record's number. Returns the cited runs that have no record
+    in ``store`` (the caller decides: such a file cannot be verified).
 
     Raises:
-        RecordError: naming the results file, the row and the run (a missing record, a failed seal, or a
-            per-seed value that no record of that seed holds).
+        RecordError: naming the results file, the row and the run (a failed seal, or a per-seed value that no
+            record of that seed holds).
     """
     path, store = Path(path), Path(store)
-    checked = 0
+    missing: list[str] = []
     for row in results.get("rows") or []:
         card = row.get("protocol_card") if isinstance(row, dict) else None
-        runs = [r for r in ((card or {}).get("runs") or []) if isinstance(r, dict) and r.get("run_id")]
+        runs = [r for r in ((card or {}).get("runs") or []) if isinstance(r, dict) and r.get("run_id")
+                and r.get("training_sources_clean")]
         if not runs:
             continue
         name = row.get("row", "?")
@@ -114,9 +116,9 @@ def check_cited_runs(path: str | Path, results: dict[str, Any], store: str | Pat
         for run in runs:
             where = store / f"{run['run_id']}.json"
             if not where.is_file():
-                raise RecordError(f"{path}: row {name!r} cites run {run['run_id']}, which has no record in {store}")
+                missing.append(run["run_id"])
+                continue
             by_seed.setdefault(run.get("seed"), []).append(_metric_values(read_record(where)))
-            checked += 1
         seeds = list(card.get("seeds") or [])
         for metric, cell in (row.get("metrics") or {}).items():
             values = cell.get("per_seed") if isinstance(cell, dict) else None
@@ -128,7 +130,7 @@ def check_cited_runs(path: str | Path, results: dict[str, Any], store: str | Pat
                 if held and float(value) not in held:
                     raise RecordError(f"{path}: row {name!r}, {metric} of seed {seed} reads {value!r}, but its run "
                                       f"record holds {held[0]!r}: the results file does not match its records")
-    return checked
+    return missing
 
 
 def seal_main(argv: list[str]) -> int:

@@ -67,6 +67,11 @@ def test_seal_command_seals_only_unsealed_records_and_check_reports_them(tmp_pat
         seal_main(["--store", str(tmp_path)])  # never resealed
 
 
+def test_the_committed_evidence_is_all_checked_against_its_records():
+    effects = json.loads((RESULTS / "effects.json").read_text())
+    assert not [x for x in effects.get("excluded", []) if "no record" in x["why"]]
+
+
 def test_every_committed_record_matches_its_seal():
     paths = sorted((RESULTS / "runs").glob("*.json"))
     assert len(paths) >= 160
@@ -100,9 +105,10 @@ def test_effects_refuse_a_tampered_record_and_a_table_that_disagrees_with_its_re
     write_record(path, record)  # ... and the seal recomputed: the table no longer matches its records
     with pytest.raises(RecordError, match=r"table8\.json: row 'lambda=0\.1 \[extended\]', minADE_10 of seed 0"):
         collect_effects(out)
-    path.unlink()
-    with pytest.raises(RecordError, match=f"cites run {run_id}, which has no record"):
-        collect_effects(out)
+    path.unlink()  # a record gone: the file cannot be checked, so it is not evidence
+    effects = collect_effects(out)
+    assert effects["effects"] == [] and effects["excluded"][0]["file"] == "table8.json"
+    assert f"no record in the run store (first: {run_id})" in effects["excluded"][0]["why"]
 
 
 # ------------------------------------------------------------------------------------------------ families
