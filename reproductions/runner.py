@@ -244,6 +244,7 @@ _SUBCOMMANDS = {
     "seal": "pns_reproductions.records:seal_main",
     "verify": "pns_reproductions.verify:main",
     "probes": "pns_reproductions.probes:main",
+    "dose": "pns_reproductions.dose_response:main",
 }
 
 

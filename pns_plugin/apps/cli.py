@@ -175,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="training scenes of the generated world (default 1200 (GATraj) / 600 (LAformer))")
     p.add_argument("--hidden-dim", type=int, default=None, help="backbone width D (default 32)")
     p.add_argument("--loss-weight", type=float, default=None, help="λ of the PnS loss (default 0.01, see DemoConfig)")
+    p.add_argument("--no-predecessor-prob", type=float, default=None, metavar="P",
+                   help="fraction of the world's scenes with nobody past any turn (default: the demo world's 0.1; "
+                        "1.0: no predecessors at all)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="auto")
     p.add_argument("--quick", action="store_true", help="a much shorter run (smoke test)")

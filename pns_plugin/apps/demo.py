@@ -70,6 +70,10 @@ class DemoConfig:
             0.749 / 0.664 / 0.651 against GATraj's 0.745, so the demo uses 0.01 (:class:`PnSConfig`
             keeps 0.5).
         world: ``WorldConfig`` overrides (default :data:`DEMO_WORLD`).
+        no_predecessor_prob: the world's fraction of scenes with nobody past any of its turns, set on top of
+            ``world`` (``None``, the default: the world's own value, :data:`DEMO_WORLD`'s 0.1); 1.0 gives a
+            world without predecessors (``pns demo --no-predecessor-prob``, the dose-response of
+            ``pns reproduce dose``).
         pns: further :class:`~pns_plugin.PnSConfig` settings of the PnS model.
         parallel: train the two models at the same time in two processes (the wall time halves on
             a machine with two or more cores).
@@ -90,6 +94,7 @@ class DemoConfig:
     hidden_dim: int = 32
     loss_weight: float = 0.01
     world: dict[str, Any] | None = None
+    no_predecessor_prob: float | None = None
     pns: dict[str, Any] | None = None
     parallel: bool = True
     threads: int = 1
@@ -120,6 +125,9 @@ class DemoConfig:
             integer(name, 1)
         integer("test_scenes", 1, optional=True)
         integer("seed", 0)
+        p = self.no_predecessor_prob
+        if p is not None and (isinstance(p, bool) or not isinstance(p, numbers.Real) or not 0 <= p <= 1):
+            raise ConfigError(f"DemoConfig.no_predecessor_prob must be a number in [0, 1] (or None), got {p!r}")
         for name, positive in (("lr", True), ("loss_weight", False)):
             value = getattr(self, name)
             ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
@@ -146,6 +154,8 @@ def _runs(cfg: DemoConfig):
     from pns_plugin.engine.models import ModelSpec
 
     world = {**(DEMO_WORLD if cfg.world is None else cfg.world), "num_scenes": cfg.scenes}
+    if cfg.no_predecessor_prob is not None:
+        world["no_predecessor_prob"] = float(cfg.no_predecessor_prob)
     dataset = "world" if cfg.backbone == "gatraj" else "world_targets"
     data = DataSpec(dataset, None, batch_size=cfg.batch_size, world=world, eval_scenes=cfg.test_scenes,
                     seed=cfg.seed)
@@ -433,7 +443,7 @@ def _print_summary(summary: dict[str, Any], keys: list[str], out: Path) -> None:
 def run_demo_cli(args) -> int:
     overrides = {"out": args.out, "backbone": args.backbone, "seed": args.seed, "device": args.device,
                  "progress": args.progress, "parallel": not args.sequential, "threads": args.threads}
-    for name in ("epochs", "scenes", "hidden_dim", "loss_weight"):
+    for name in ("epochs", "scenes", "hidden_dim", "loss_weight", "no_predecessor_prob"):
         if getattr(args, name, None) is not None:
             overrides[name] = getattr(args, name)
     cfg = DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
@@ -644,11 +654,14 @@ def _run_ablation(cfg: DemoConfig, seeds: Sequence[int], workers: int) -> dict[s
             rows[name].setdefault("interventions", {})[str(seed)] = res["interventions"]
     for name, reason in missing.items():
         rows[name] = {"status": reason}
+    world = {"train_scenes": cfg.scenes, "test_scenes": cfg.test_scenes, "overrides": cfg.world or "DEMO_WORLD",
+             "dataset": "world", "note": "the world, the initialisation and the batch order follow the seed"}
+    if cfg.no_predecessor_prob is not None:  # only when set: the default ablation.json keeps its keys
+        world["no_predecessor_prob"] = cfg.no_predecessor_prob
     summary = {
         "rows": {name: rows[name] for name in ABLATION_ROWS if name in rows},
         "seeds": list(seeds),
-        "world": {"train_scenes": cfg.scenes, "test_scenes": cfg.test_scenes, "overrides": cfg.world or "DEMO_WORLD",
-                  "dataset": "world", "note": "the world, the initialisation and the batch order follow the seed"},
+        "world": world,
         "budget": {"epochs": cfg.epochs, "batch_size": cfg.batch_size, "lr": cfg.lr, "hidden_dim": cfg.hidden_dim,
                    "loss_weight": cfg.loss_weight, "device": cfg.device, "threads_per_process": cfg.threads,
                    "workers": workers, "total_wall_time_s": round(time.perf_counter() - t0, 1)},
