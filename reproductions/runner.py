@@ -289,6 +289,7 @@ _SUBCOMMANDS = {
     "demo": "pns_reproductions.demo_effects:main", "index": "pns_reproductions.checkpoints_index:main",
     "fingerprint": "pns_reproductions.fingerprint:main", "verify": "pns_reproductions.verify:main",
     "probes": "pns_reproductions.probes:main", "portable": "pns_reproductions.portable:main",
+    "dose": "pns_reproductions.dose_response:main",
 }
 
 

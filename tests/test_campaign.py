@@ -3,23 +3,16 @@
 from __future__ import annotations
 
 import json
-import os
-import time
-from pathlib import Path
 
-import pytest
 from pns_reproductions import campaign
 
-DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
 SUBSETS = ("eth", "hotel", "univ", "zara1", "zara2")
 CONFIGS = 3  # published GATraj, + PnS paper form, + PnS extended form
 
 
 def test_campaign_smoke_runs_the_whole_plan_and_writes_the_results(tmp_path):
     out, work = tmp_path / "results", tmp_path / "runs"
-    t0 = time.perf_counter()
     assert campaign.main(["--smoke", "--jobs", "2", "--out", str(out), "--work-dir", str(work)]) == 0
-    elapsed = time.perf_counter() - t0
     runs = [p for p in work.iterdir() if (p / "reproduction.json").is_file()]
     assert len(runs) == len(SUBSETS) * CONFIGS * 3
     t1 = json.loads((out / "table1.json").read_text())
@@ -38,7 +31,7 @@ def test_campaign_smoke_runs_the_whole_plan_and_writes_the_results(tmp_path):
     effects = json.loads((out / "effects.json").read_text())
     assert effects["effects"] == entries and effects["commit"] == t1["provenance"]["commit"]
     assert (out / "table3.json").is_file()
-    print(f"campaign --smoke: {len(runs)} runs in {elapsed:.1f} s")  # the suite's budget is < 60 s (not asserted)
+    # (its wall time: benchmarks/pipeline_timings, case campaign_smoke)
     # again, in this process: nothing trains (every run is in the work folder), the same numbers come back
     assert campaign.main(["--smoke", "--jobs", "0", "--out", str(out), "--work-dir", str(work)]) == 0
     again = json.loads((out / "table1.json").read_text())
@@ -48,10 +41,10 @@ def test_campaign_smoke_runs_the_whole_plan_and_writes_the_results(tmp_path):
                    if r["status"] == "measured" and not r["row"].startswith("Improvement"))
 
 
-@pytest.mark.skipif(not DATA_ROOT or not Path(DATA_ROOT, "eth_ucy_srlstm").is_dir(), reason="needs ETH/UCY")
-def test_campaign_plan_defaults_to_the_published_schedule(tmp_path):
+def test_campaign_plan_defaults_to_the_published_schedule(tmp_path, dataset_dir):
     from test_recipes import _reproduction_jobs
 
+    dataset_dir("eth_ucy_srlstm")  # skip only without a data root; a missing ETH/UCY folder fails (conftest)
     argv = campaign.campaign_argv(["--out", str(tmp_path)])
     assert argv[argv.index("--seeds") + 1: argv.index("--seeds") + 4] == ["0", "1", "2"] and "--paper-budget" in argv
     jobs = _reproduction_jobs(1, argv)

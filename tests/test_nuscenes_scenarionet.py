@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from conftest import require_dataset
+from hypothesis import given
 from hypothesis import strategies as st
 
 from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, EmptySplitError
@@ -28,11 +29,9 @@ def _needs_devkit() -> None:
 
 
 def _folder() -> Path:
+    """The mini set (the devkit is an optional extra; skip only without a data root, a missing folder fails)."""
     _needs_devkit()
-    root = os.environ.get("PNS_DATA_ROOT")
-    if not root or not (Path(root) / ns.DATASET_DIR).is_dir():
-        pytest.skip(f"needs $PNS_DATA_ROOT/{ns.DATASET_DIR}")
-    return Path(root) / ns.DATASET_DIR
+    return require_dataset(ns.DATASET_DIR)
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +41,7 @@ def scenes():
 
 @pytest.fixture(scope="module")
 def val_samples():
-    _folder()  # skips with its reason when the mini set is not under $PNS_DATA_ROOT
+    _folder()  # skips only without a data root (or the devkit); a missing mini set fails
     cache = tempfile.mkdtemp(prefix="pns_ns_cache_")
     first = ns.load_nuscenes_scenarionet("val", cache_dir=cache, progress=False)
     again = ns.load_nuscenes_scenarionet("val", cache_dir=cache, progress=False)
@@ -156,17 +155,42 @@ def test_dataspec_entry_card_and_map_choice(val_samples):
         ns.DATASET.load(DataSpec("nuscenes_scenarionet", None, map="osm_navmap"), "val", False)
 
 
-def test_a_training_batch_runs_through_laformer_hd(val_samples):
+def test_a_real_training_batch_through_laformer_hd_is_scored_by_the_reference(val_samples):
+    """On six real mini-val samples: ``loss = L_NLL + L_cls + λ_lane L_lane`` with every term recomputed by hand —
+    the NLL and cls of LAformer's mixture outputs (``tests/reference_maths.py``), the lane labels by a plain loop
+    (nearest vertex of a lane with at least one valid segment) and the lane NLL from the model's log-probabilities."""
+    import sys
+
     import torch
     from pns_backbones.laformer import LAformer
 
     from pns_plugin.data.vehicle.dataset import collate_vehicle
 
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import reference_maths as ref
+
     (samples, _), _ = val_samples
     batch = collate_vehicle(samples[:6])
     torch.manual_seed(0)
-    out = LAformer(obs_len=5, pred_len=12, use_map=True, hidden_dim=32)(batch)
-    assert torch.isfinite(out["loss"]) and torch.isfinite(out["lane_loss"])
+    model = LAformer(obs_len=5, pred_len=12, use_map=True, hidden_dim=32)
+    out = model(batch)
+    mdn = ref.mdn_terms(out["loc"].detach(), out["scale"].detach(), out["pi"].detach(), batch.future,
+                        batch.future_mask.bool(), "sum", "sum")
+    assert torch.allclose(out["reg"], mdn["reg"], rtol=1e-5) and torch.allclose(out["cls"], mdn["cls"], rtol=1e-5)
+    b, m = batch.lanes.shape[:2]
+    point = batch.lane_mask.bool()
+    usable = point & (point[..., 1:] & point[..., :-1]).any(-1, keepdim=True)  # lanes the model scores
+    lanes = torch.arange(b * m)
+    labels = ref.predecessor_labels(lanes // m, lanes, batch.future, batch.lanes.reshape(b * m, -1, 2),
+                                    usable.reshape(b * m, -1), batch.future_mask.bool())
+    labels = torch.where(labels >= 0, labels % m, labels)  # lane index within the sample
+    assert torch.equal(out["lane_labels"], labels) and (labels >= 0).sum() > 0
+    log_p = out["lane_log_probs"].detach()
+    per_sample = [-sum(float(log_p[i, labels[i, t], t]) for t in range(labels.shape[1]) if labels[i, t] >= 0)
+                  for i in range(b) if (labels[i] >= 0).any()]
+    lane_loss = model.lane_loss_weight * sum(per_sample) / len(per_sample)
+    assert out["lane_loss"].item() == pytest.approx(lane_loss, rel=1e-5)
+    assert out["loss"].item() == pytest.approx(mdn["reg"].item() + mdn["cls"].item() + lane_loss, rel=1e-5)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -294,7 +318,6 @@ def test_empty_or_missing_folder_is_a_clear_error(tmp_path):
 # Fuzz: mutated scenarios give a valid scene (with finite samples) or a DataError naming the file
 # ---------------------------------------------------------------------------------------------
 
-FUZZ = settings(max_examples=40, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 _TMP = Path(tempfile.mkdtemp(prefix="pns_ns_fuzz_"))
 _VALUES = st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 300),
                     st.text(max_size=3), st.just(np.full((3,), np.nan)), st.just(np.zeros((101, 2))),
@@ -305,7 +328,6 @@ _PATHS = [("tracks", "veh0", "state", "position"), ("tracks", "veh0", "state", "
           ("map_features", "lane0"), ("map_features",), ("id",), ("tracks",)]
 
 
-@FUZZ
 @given(st.lists(st.tuples(st.sampled_from(_PATHS), _VALUES, st.booleans()), min_size=1, max_size=3),
        st.integers(0, 100), st.floats(-1e12, 1e12))
 def test_fuzzed_scenarios(mutations, step, value):

@@ -7,7 +7,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -15,8 +14,7 @@ from pns_reproductions.tables import experiment, paper
 
 REPO = Path(__file__).resolve().parents[1]
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
-needs_data = pytest.mark.skipif(not DATA_ROOT or not Path(DATA_ROOT).is_dir(),
-                                reason="PNS_DATA_ROOT is not set to the data folder")
+needs_data = pytest.mark.usefixtures("data_root")  # skip only without a data root; see tests/conftest.py
 
 
 # ------------------------------------------------------------------------------------------- paper numbers
@@ -59,6 +57,25 @@ def test_every_table_is_a_spec_and_reproductions_stays_small():
     assert lines <= 2500, f"reproductions/ holds {lines} lines of Python"
 
 
+def test_git_commit_is_this_checkout_s_head_and_unknown_only_outside_git(monkeypatch):
+    """In a git checkout the stamp is ``git rev-parse HEAD`` (+ ``"+dirty"`` when ``git status`` lists anything);
+    ``"unknown"`` only where git cannot answer (no checkout, no git)."""
+    from pns_plugin.experiments import provenance
+    from pns_plugin.experiments.provenance import git_commit
+
+    if (REPO / ".git").exists():
+        git = ["git", "-C", str(REPO)]
+        head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+        status = subprocess.run([*git, "status", "--porcelain", "--untracked-files=all"], capture_output=True,
+                                text=True, check=True).stdout
+        assert len(head) == 40 and all(c in "0123456789abcdef" for c in head)
+        assert git_commit() == head + ("+dirty" if status.strip() else "")
+    else:  # an unpacked archive: git has no answer, and the stamp says so
+        assert git_commit() == "unknown"
+    monkeypatch.setattr(provenance, "_git", lambda *args, **kwargs: None)  # git missing or failing
+    assert git_commit() == "unknown"
+
+
 # ------------------------------------------------------------------------------------------- smoke runs
 @needs_data
 def test_every_script_runs_in_smoke_mode(tmp_path):
@@ -66,9 +83,7 @@ def test_every_script_runs_in_smoke_mode(tmp_path):
     from pns_reproductions.runner import main
 
     out = tmp_path / "results"
-    t0 = time.perf_counter()
     rc = main(["all", "--smoke", "--out", str(out), "--work-dir", str(tmp_path / "runs")])
-    elapsed = time.perf_counter() - t0
     assert rc == 0
     for n in range(1, 11):
         data = json.loads((out / f"table{n}.json").read_text())
@@ -107,7 +122,7 @@ def test_every_script_runs_in_smoke_mode(tmp_path):
     assert stand and all("measured" not in c and c["standin"] is not None for c in stand[0]["metrics"].values())
     assert all(r["status"].startswith("not run: nuScenes") for r in t4["rows"] if r["row"].startswith("LAformer")
                and not r["standin"])
-    print(f"smoke: all ten tables in {elapsed:.1f} s")  # reported, never asserted (speed is for benchmarks/)
+    # (its wall time: benchmarks/pipeline_timings, case reproduce_all_smoke)
 
 
 @needs_data

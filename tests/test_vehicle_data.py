@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, InvalidChoiceError
@@ -39,7 +39,7 @@ from pns_plugin.data.vehicle.resample import downsample_sample, filter_neighbour
 from pns_plugin.data.vehicle.sample import Extent, UnusableSampleError, VehicleSample
 
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT")
-needs_data = pytest.mark.skipif(not DATA_ROOT, reason="PNS_DATA_ROOT is not set (folder with the datasets)")
+needs_data = pytest.mark.usefixtures("data_root")  # skip only without a data root; see tests/conftest.py
 AV2_SCENARIO = "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 HEADER = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME"
 
@@ -93,7 +93,6 @@ def test_heading_from_displacements_skips_tiny_steps_and_falls_back():
     assert target_heading(masked, np.array([True, False, True])) == pytest.approx(math.pi / 2)
 
 
-@settings(max_examples=60, deadline=None)
 @given(
     heading=st.floats(-math.pi, math.pi, allow_nan=False),
     speed=st.floats(0.5, 30.0),
