@@ -59,15 +59,19 @@ def test_a_committed_table_rebuilt_from_its_records_equals_the_committed_file(na
     (out / "runs").mkdir(parents=True)
     for f in ("baselines.json",):
         shutil.copy(RESULTS / f, out / f)
-    cited = [run["run_id"] for row in committed["rows"] for run in (row.get("protocol_card") or {}).get("runs", [])]
+    runs = [run for row in committed["rows"] for run in (row.get("protocol_card") or {}).get("runs", [])]
     versions = set()
-    for run_id in cited:
-        shutil.copy(RESULTS / "runs" / f"{run_id}.json", out / "runs")
-        versions.add(json.loads(json.loads((RESULTS / "runs" / f"{run_id}.json").read_text())["key_src"])[
-            "code_version"])
+    for run in runs:
+        shutil.copy(RESULTS / "runs" / f"{run['run_id']}.json", out / "runs")
+        # the code version the file was made at: the records' own, or the one the ledger carried them over to
+        versions.add((run.get("carried_over") or {}).get("to_code_version") or json.loads(json.loads(
+            (RESULTS / "runs" / f"{run['run_id']}.json").read_text())["key_src"])["code_version"])
     (version,) = versions
+    from pns_reproductions.fingerprint import ledger
+
+    book = ledger()  # the committed fingerprint ledger: which code versions compute the records' numbers
     store = RunStore(tmp_path / "work", out / "runs", command_dir=tables.COMMAND_DIR, code_version=version,
-                     clean=True)
+                     clean=True, numerics=book.numerics, carry_over=book.carry_over)
     assert tables.run_table(committed["table"], _argv(committed, name) + ["--out", str(out), "--allow-dirty"],
                             store=store) == 0
     rebuilt = json.loads((out / f"{name}.json").read_text())
@@ -106,7 +110,17 @@ def test_every_current_results_file_cites_exactly_the_runs_its_spec_plans(tmp_pa
             version = json.loads(json.loads((RESULTS / "runs" / f"{next(iter(cited))}.json").read_text())["key_src"])
             store = RunStore(Path("unused"), code_version=version["code_version"], clean=True)
             planned.add(run_folder_name(job.spec, store.key(job)))
-        left_out = sum(len((row.get("protocol_card") or {}).get("seeds_not_run", [])) for row in data["rows"])
+        words = _argv(data, path.stem)
+        seeds = []
+        for w in words[words.index("--seeds") + 1:] if "--seeds" in words else ["0"]:
+            if not w.isdigit():
+                break
+            seeds.append(int(w))
+        # a row that an earlier runner read from another results file (``reused_from``: Table 3's paper rows from
+        # table1.json, at 85a949c) kept that file's seeds but not its seeds_not_run: the command's other seeds
+        left_out = sum(len(set(seeds) - set(card["seeds"])) if "reused_from" in card else
+                       len(card.get("seeds_not_run", [])) for card in (row.get("protocol_card") or {}
+                                                                        for row in data["rows"]))
         assert cited <= planned and len(planned - cited) == left_out, path.name
 
 
@@ -153,6 +167,16 @@ def test_no_committed_record_or_results_file_names_a_machine_path():
     from pns_reproductions.portable import main
 
     assert main(["--check"]) == 0
+
+
+def test_no_tracked_file_outside_tests_names_a_machine_path():
+    """Code, docs, specs, results, records, benchmarks: no tracked file outside ``tests/`` holds an absolute path of
+    this machine (``git grep``, which reads every tracked file, binary ones included)."""
+    if not (REPO / ".git").exists():
+        pytest.skip("not a git checkout: no list of tracked files")
+    grep = subprocess.run(["git", "grep", "-nE", _MACHINE.pattern, "--", ":!tests"], cwd=REPO, capture_output=True,
+                          text=True)
+    assert grep.returncode == 1, grep.stdout[:2000] or grep.stderr  # 1: nothing found; 0: found; > 1: git failed
 
 
 def test_the_migration_changed_only_the_path_fields_of_every_record():
