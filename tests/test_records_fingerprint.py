@@ -265,3 +265,20 @@ def test_run_training_pins_threads_before_it_builds_the_model_and_the_data(tmp_p
     finally:
         torch.set_num_threads(before)
     assert seen == {"model": 1, "data": 1}
+
+
+def test_the_tiny_runs_shim_tolerates_a_link_another_thread_made_first(tmp_path, monkeypatch):
+    """The tiny runs of one tree go in threads that share its import shim: a link made by another run between the
+    check and the making is taken as it is (``pns reproduce fingerprint --jobs 2`` raised FileExistsError), and a
+    link to another tree still fails."""
+    tree, other = tmp_path / "tree", tmp_path / "other"
+    for folder in fingerprint.PACKAGES.values():
+        (tree / folder).mkdir(parents=True)
+        (other / folder).mkdir(parents=True)
+    dest = fingerprint._shim(tree, tmp_path / "shim")
+    assert {p.name: p.resolve() for p in dest.iterdir()} == {
+        name: (tree / folder).resolve() for name, folder in fingerprint.PACKAGES.items()}
+    monkeypatch.setattr(Path, "exists", lambda self: False)  # every link appears after its check
+    assert fingerprint._shim(tree, dest) == dest
+    with pytest.raises(FileExistsError):
+        fingerprint._shim(other, dest)

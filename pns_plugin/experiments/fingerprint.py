@@ -208,9 +208,13 @@ def _shim(tree: Path, dest: Path) -> Path:
     """A folder that makes ``import pns_plugin`` (and the two other packages) load ``tree``'s sources."""
     dest.mkdir(parents=True, exist_ok=True)
     for name, folder in PACKAGES.items():
-        link = dest / name
+        link, target = dest / name, (tree / folder).resolve()
         if not link.exists() and (tree / folder).is_dir():
-            link.symlink_to((tree / folder).resolve(), target_is_directory=True)
+            try:
+                link.symlink_to(target, target_is_directory=True)
+            except FileExistsError:  # the tiny runs go in threads: another one made the same link first
+                if link.resolve() != target:
+                    raise
     return dest
 
 
