@@ -80,6 +80,19 @@ def test_a_new_field_is_a_flag_in_help_in_specs_and_in_written_commands():
     assert "--label-smoothing" not in FLAGS.option_strings()  # the package's own flags are unchanged
 
 
+def test_an_absent_switch_keeps_the_field_default_and_the_switch_flips_it():
+    """Each on/off flag, by hand: ``--no-progress`` turns TrainConfig's default True off, ``--compile`` turns its
+    default False on; absent, both keep the dataclass's value (a bar is drawn unless asked not to, as before)."""
+    assert TrainConfig().progress is True and TrainConfig().compile is False
+    _, _, cfg = FLAGS.parse(["--dataset", "world"])
+    assert (cfg.progress, cfg.compile) == (True, False)
+    _, _, cfg = FLAGS.parse(["--dataset", "world", "--no-progress", "--compile"])
+    assert (cfg.progress, cfg.compile) == (False, True)
+    _, spec, _ = FLAGS.parse(["--dataset", "world"])
+    assert not spec.kwargs.get("published_attention", False) and not spec.kwargs.get("refinement", False)
+    assert "--no-progress" not in FLAGS.argv(*FLAGS.parse(["--dataset", "world"]))
+
+
 def test_flags_of_pns_train_are_the_generated_ones():
     """``pns train --help`` lists every generated flag (no hand-written copy beside them)."""
     from pns_plugin.apps.cli import build_parser

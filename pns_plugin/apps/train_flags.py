@@ -59,7 +59,7 @@ class Option:
         """What the parser holds when the flag is absent: ``None`` where absence means something else than the
         field's default (a preset's value, a form's value, a dict key, an ``off`` token, a tuple)."""
         if self.base is bool:
-            return (not self.default) if self.entry["negate"] else self.default
+            return self.default  # absent: the field's default (a --no-x flag stores False over a True default)
         if (self.entry["preset"] or self.entry["off"] is not None or self.entry["key"] or self.many
                 or self.entry["backbone_default"] or self.owner is PnSConfig or issubclass(self.owner, PnSConfig)):
             return None
