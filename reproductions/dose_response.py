@@ -3,7 +3,7 @@
 For each p (the fraction of scenes with nobody past any turn; 1.0: no predecessors) and seed, the demo's ablation
 arms (:func:`pns_plugin.apps.demo.ablation_specs`: the demo's world and budget, only p changed) are trained and
 :func:`pns_plugin.engine.probe.probe` measures the same world's test split (vertex form); the effects, paired over
-seeds (:func:`pns_reproductions.effects.effect_entry`: 95 % t CI, verdict against "decrease"), go beside the
+seeds (:func:`pns_plugin.experiments.stats.effect_entry`: 95 % t CI, verdict against "decrease"), go beside the
 probe's P(real < null) in ``dose_response.json`` / ``.md`` / ``.png``. A run whose ``dose_run.json`` holds the same
 configuration (specs, K, training-code version, the fair control's source) is never trained again; ``--resume``
 also continues an interrupted run from its ``last.pt`` (the trainer resumes bit for bit). Probes are cached alike.
@@ -11,6 +11,7 @@ also continues an interrupted run from its ``last.pt`` (the trainer resumes bit 
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import inspect
 import json
@@ -21,8 +22,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from pns_reproductions.effects import MIN_SEEDS, effect_entry, relative_changes
-from pns_reproductions.flags import DEFAULT_WORK, make_parser, parse_args, provenance_stamp
+from pns_reproductions.tables import DEFAULT_WORK, check_tree, portable_argv
+
+from pns_plugin.experiments.stats import MIN_SEEDS, effect_entry, relative_changes
 
 __all__ = ["ROWS", "DEFAULT_ROWS", "DEFAULT_PROBS", "METRICS", "OUT", "plan", "train_job", "probe_world",
            "comparisons", "effects", "sweep", "markdown", "figure", "main"]
@@ -57,9 +59,8 @@ def _write(path: Path, payload: dict[str, Any] | str) -> None:
 
 def _identity(data, spec=None, train=None) -> dict[str, Any]:
     """What a run (or a probe, without ``spec`` / ``train``) computes from, as JSON reads it back."""
-    from pns_reproductions.provenance import code_version
-
     from pns_plugin.apps.demo import FairControl, fair_control_gatraj
+    from pns_plugin.experiments.provenance import code_version
 
     control = inspect.getsource(FairControl) + inspect.getsource(fair_control_gatraj)
     key = {"data": {k: v for k, v in data.to_dict().items() if k not in ("num_workers", "data_root")},
@@ -135,7 +136,7 @@ def comparisons(rows) -> list[tuple[str, str, str]]:
 
 def effects(runs: dict, probs, seeds, rows) -> list[dict[str, Any]]:
     """Per p, comparison and metric: the effect paired over ``seeds`` (``runs[(p, seed, row)]["eval"]``, >= 3 seeds:
-    :class:`~pns_reproductions.effects.InsufficientSeeds` otherwise), as an ``effects.json`` entry plus p and n."""
+    :class:`~pns_plugin.experiments.stats.InsufficientSeeds` otherwise), as an ``effects.json`` entry plus p and n."""
     out = []
     for p in probs:
         for name, treat, base in comparisons(rows):
@@ -255,15 +256,21 @@ def figure(payload: dict[str, Any], path: Path) -> str:
     return save_figure(fig, path)
 
 
-def build_parser():
-    p = make_parser("dose", __doc__.splitlines()[0], trains=False)
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pns reproduce dose", description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="seeds (>= 3: the paired CIs)")
+    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda, cuda:1 ...")
+    p.add_argument("--out", default="", help="results folder (default: reproductions/results/dose_response, or "
+                                             "runs/reproductions/smoke/dose_response with --smoke)")
+    p.add_argument("--smoke", action="store_true", help="every code path in seconds on a tiny world (CI)")
+    p.add_argument("--allow-dirty", action="store_true", help="write results from a dirty tree (stamped in them)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads per process (0: torch's default)")
     p.add_argument("--probs", type=float, nargs="+", default=list(DEFAULT_PROBS),
                    help="no_predecessor_prob values (default 1.0 0.7 0.4 0.1, the demo world's)")
     p.add_argument("--rows", nargs="+", default=list(DEFAULT_ROWS), choices=list(ROWS), help="arms to run")
     p.add_argument("--jobs", type=int, default=2, help="training processes (0: one after the other, here)")
     p.add_argument("--resume", action="store_true", help="continue interrupted runs from their last.pt")
-    p.add_argument("--work-dir", default=None, help=f"run folders (default {DEFAULT_WORK / 'dose_response'})")
-    p.set_defaults(seeds=[0, 1, 2], out="")
+    p.add_argument("--work-dir", default=None, help="run folders (default runs/reproductions/dose_response)")
     return p
 
 
@@ -271,9 +278,15 @@ def main(argv: list[str] | None = None) -> int:
     from pns_plugin.apps.demo import ABLATION_SMOKE, DemoConfig
     from pns_plugin.core.errors import ConfigError
     from pns_plugin.engine.environment import run_environment
+    from pns_plugin.experiments.provenance import stamp
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = parse_args(build_parser(), argv)
+    args = build_parser().parse_args(argv)
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    state = check_tree(args)
     probs, rows, seeds = (list(dict.fromkeys(v)) for v in (args.probs, args.rows, args.seeds))
     if not all(0.0 <= p <= 1.0 for p in probs) or args.jobs < 0 or min(seeds) < 0 or len(seeds) < MIN_SEEDS:
         raise ConfigError(f"pns reproduce dose: --probs must lie in [0, 1] (got {probs}), --jobs >= 0, and "
@@ -288,7 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     payload = sweep(cfg, probs, seeds, rows, work, args.jobs, args.resume)
     machine = {k: v for k, v in run_environment().items() if k in ("cpu", "cpu_count", "platform", "torch_version")}
     payload = {"what": "does the probe predict the gain? (issue 36, item 7)", "command": "pns reproduce dose "
-               + " ".join(argv), "provenance": provenance_stamp(args), "machine": machine, **payload}
+               + " ".join(portable_argv(argv)), "provenance": stamp(state, args.allow_dirty, args.smoke),
+               "machine": machine, **payload}
     _write(out / "dose_response.json", payload)
     _write(out / "dose_response.md", markdown(payload))
     figure(payload, out / "dose_response.png")

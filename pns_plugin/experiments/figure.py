@@ -1,4 +1,4 @@
-"""``pns reproduce figure``: ``effects.png``, every effect of ``effects.json`` as one row with its 95 % CI.
+"""The effects figure: ``effects.png``, every effect of an ``effects.json`` as one row with its 95 % CI.
 
 ``effects.png`` draws the current effects (``effects.json["effects"]``): the evidence, readable at a glance. The
 stale effects (``effects.json["stale"]``: results of earlier code, kept but never read as evidence) go to their
@@ -12,20 +12,17 @@ range, so a ±130 % row does not flatten a ±3 % one. Written with matplotlib's 
 display), atomically, without a timestamp in the PNG: the same ``effects.json`` gives the same bytes on the same
 matplotlib.
 
-    pns reproduce figure                          # reproductions/results/effects.json -> effects.png beside it
-    pns reproduce figure --stale                  # its stale effects -> effects_stale.png beside it
-    pns reproduce figure --effects FILE --png OUT.png
+``pns reproduce figure`` and ``pns experiment`` draw it with :func:`write_effects_figure`.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 from pathlib import Path
 from typing import Any
 
-__all__ = ["VERDICT_COLOURS", "STALE_PNG", "effect_groups", "figure_path", "row_label", "write_effects_figure", "main"]
+__all__ = ["VERDICT_COLOURS", "STALE_PNG", "effect_groups", "figure_path", "row_label", "write_effects_figure"]
 
 #: Verdict -> colour of its CI bar and dot (``not competent`` is grey: no conclusion is drawn from it).
 VERDICT_COLOURS = {
@@ -240,19 +237,3 @@ def write_effects_figure(effects_path: str | Path, png: str | Path | None = None
     with atomic_open(png) as fh:
         fig.savefig(fh, format="png", metadata={"Software": None}, bbox_inches="tight", pad_inches=0.12)
     return drawn
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``pns reproduce figure [--effects FILE] [--png OUT] [--stale]``."""
-    from pns_reproductions.common import DEFAULT_RESULTS
-
-    p = argparse.ArgumentParser(prog="pns reproduce figure", description=__doc__.splitlines()[0])
-    p.add_argument("--effects", type=Path, default=DEFAULT_RESULTS / "effects.json", help="effects.json to draw")
-    p.add_argument("--png", type=Path, default=None,
-                   help=f"output PNG (default: effects.png, with --stale {STALE_PNG}, beside --effects)")
-    p.add_argument("--stale", action="store_true", help="draw the stale effects (results of earlier code) instead")
-    args = p.parse_args(argv)
-    rows = write_effects_figure(args.effects, args.png, stale=args.stale)
-    kind = "stale effects" if args.stale else "effects"
-    print(f"figure: {args.png or figure_path(args.effects, args.stale)} ({len(rows)} {kind})")
-    return 0

@@ -5,30 +5,33 @@ finished run that the results are rebuilt from, so an edited number in one must 
 record carries ``record_sha256``: the sha256 of its canonical JSON (:func:`canonical_bytes`: every field but
 ``record_sha256`` itself, keys sorted, no whitespace, floats as Python writes them, which round-trips exactly).
 :func:`read_record` refuses a record whose seal is missing or does not match, naming the file;
-``pns reproduce seal`` seals the records that have none (once, for records written before seals existed).
+:func:`seal_store` (``pns reproduce seal``) seals the records that have none (once, for records written before
+seals existed).
+
+Records written before their commands were portable held the machine's paths; :func:`portable_store` rewrites
+exactly their path-bearing fields (:data:`PATH_FIELDS`) to portable forms and reseals them, once, transparently
+(``pns reproduce portable``); no other field, and never a number, changes.
 
 A seal proves that a record was not edited after it was sealed; it does not prove that its numbers came from
-its command. A record edited *and* resealed is caught by rerunning it: ``pns reproduce verify``
-(:mod:`pns_reproductions.verify`).
+its command. A record edited *and* resealed is caught by rerunning it (``pns reproduce verify``).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import shlex
 from pathlib import Path
 from typing import Any
 
 from pns_plugin.core.errors import PnSError
 
 __all__ = ["SEAL", "RecordError", "canonical_bytes", "record_sha256", "seal", "check_seal", "read_record",
-           "write_record", "check_cited_runs", "seal_main", "STORE_DIR", "DEFAULT_STORE"]
+           "write_record", "check_cited_runs", "seal_store", "PATH_FIELDS", "portable_run_command", "portable_record",
+           "portable_store"]
 
 #: The field that holds a record's seal.
 SEAL = "record_sha256"
-#: The run store's folder inside a results folder, and the package's own store (the committed records).
-STORE_DIR = "runs"
-DEFAULT_STORE = Path(__file__).resolve().parent / "results" / STORE_DIR
 
 
 class RecordError(PnSError, ValueError):
@@ -93,11 +96,13 @@ def _metric_values(record: dict[str, Any]) -> dict[str, float]:
     return {k: float(v) for k, v in (record.get("eval") or {}).items() if isinstance(v, (int, float))}
 
 
-def check_cited_runs(path: str | Path, results: dict[str, Any], store: str | Path) -> list[str]:
-    """Check every stored run a results file cites (``rows[].protocol_card.runs[]`` whose card says it was made
-    from clean training sources, the runs the store keeps): its record in ``store`` must match its seal, and every
-    per-seed number of the row must be that seed's record's number. Returns the cited runs that have no record
-    in ``store`` (the caller decides: such a file cannot be verified).
+def check_cited_runs(path: str | Path, results: dict[str, Any], store: str | Path,
+                     work_dir: str | Path | None = None) -> list[str]:
+    """Check every stored run a results file cites (``rows[].protocol_card.runs[]`` whose card says it was made from
+    clean training sources: the runs the store keeps): its record in ``store`` must match its seal, and every
+    per-seed number of the row must be that seed's record's number. A run of a dirty tree (never stored) is checked
+    against its own ``<work_dir>/<run>/reproduction.json`` when that is there. Returns the cited stored runs that
+    have no record in ``store`` (the caller decides: such a file cannot be verified).
 
     Raises:
         RecordError: naming the results file, the row and the run (a failed seal, or a per-seed value that no
@@ -107,15 +112,18 @@ def check_cited_runs(path: str | Path, results: dict[str, Any], store: str | Pat
     missing: list[str] = []
     for row in results.get("rows") or []:
         card = row.get("protocol_card") if isinstance(row, dict) else None
-        runs = [r for r in ((card or {}).get("runs") or []) if isinstance(r, dict) and r.get("run_id")
-                and r.get("training_sources_clean")]
+        runs = [r for r in ((card or {}).get("runs") or []) if isinstance(r, dict) and r.get("run_id")]
         if not runs:
             continue
         name = row.get("row", "?")
         by_seed: dict[Any, list[dict[str, float]]] = {}
         for run in runs:
             where = store / f"{run['run_id']}.json"
-            if not where.is_file():
+            if not run.get("training_sources_clean"):
+                where = Path(work_dir) / run["run_id"] / "reproduction.json" if work_dir is not None else None
+                if where is None or not where.is_file():
+                    continue  # never stored: nothing to check it against
+            elif not where.is_file():
                 missing.append(run["run_id"])
                 continue
             by_seed.setdefault(run.get("seed"), []).append(_metric_values(read_record(where)))
@@ -133,18 +141,15 @@ def check_cited_runs(path: str | Path, results: dict[str, Any], store: str | Pat
     return missing
 
 
-def seal_main(argv: list[str]) -> int:
-    """``pns reproduce seal [--store DIR] [--check]``: seal every record of the store that has no seal (records
-    with a seal are checked, never resealed); ``--check`` only checks and exits 1 on any unsealed record."""
-    import argparse
+def seal_store(store: str | Path, check: bool = False) -> tuple[int, int, list[Path]]:
+    """Seal every record of ``store`` that has no seal (records with a seal are checked, never resealed);
+    ``check``: only check. Returns ``(checked, sealed now, unsealed)``.
 
-    p = argparse.ArgumentParser(prog="pns reproduce seal")
-    p.add_argument("--store", default=None, help="run store (default: reproductions/results/runs)")
-    p.add_argument("--check", action="store_true", help="check every seal, write nothing")
-    args = p.parse_args(argv)
-    store = Path(args.store) if args.store else DEFAULT_STORE
-    sealed = checked = unsealed = 0
-    for path in sorted(store.glob("*.json")):
+    Raises:
+        RecordError: a record that is unreadable or does not match its seal.
+    """
+    sealed, checked, unsealed = 0, 0, []
+    for path in sorted(Path(store).glob("*.json")):
         try:
             record = json.loads(path.read_text())
         except (OSError, ValueError) as exc:
@@ -152,12 +157,61 @@ def seal_main(argv: list[str]) -> int:
         if SEAL in record:
             check_seal(record, path)
             checked += 1
-        elif args.check:
-            unsealed += 1
-            print(f"unsealed: {path}")
+        elif check:
+            unsealed.append(path)
         else:
             write_record(path, record)
             sealed += 1
-    print(f"{store}: {checked} record(s) match their seal, {sealed} sealed now"
-          + (f", {unsealed} unsealed" if args.check else ""))
-    return 1 if unsealed else 0
+    return checked, sealed, unsealed
+
+
+# ------------------------------------------------------------------------------------------------ portable paths
+#: The fields of a run record that :func:`portable_record` may change (and the seal over them).
+PATH_FIELDS = ("run_dir", "data_spec.data_root", "pns_train.pns_train_command", "pns_eval_command", SEAL)
+
+
+def portable_run_command(command: str, command_dir: str) -> str:
+    """A record's ``pns train`` command without ``--data-root`` and writing to ``--out <command_dir>/<run>``, or its
+    ``pns eval`` command reading that folder's checkpoint; any other command as it is."""
+    if command.startswith("pns train "):
+        words, out, i = shlex.split(command)[2:], [], 0
+        while i < len(words):
+            if words[i] in ("--data-root", "--out"):
+                out += [] if words[i] == "--data-root" else ["--out", f"{command_dir}/{Path(words[i + 1]).name}"]
+                i += 2
+                continue
+            out.append(words[i])
+            i += 1
+        return "pns train " + shlex.join(out)
+    if command.startswith("pns eval "):
+        words = shlex.split(command)
+        checkpoint = Path(words[2])
+        words[2] = f"{command_dir}/{checkpoint.parent.name}/{checkpoint.name}"
+        return shlex.join(words)
+    return command
+
+
+def portable_record(record: dict[str, Any], command_dir: str) -> dict[str, Any]:
+    """A sealed record with its path-bearing fields (:data:`PATH_FIELDS`) portable, resealed: ``run_dir``
+    ``<command_dir>/<run>``, ``data_spec.data_root`` ``None`` (the data comes from ``$PNS_DATA_ROOT``), the
+    commands by :func:`portable_run_command`."""
+    out = json.loads(json.dumps(record))
+    out["run_dir"] = f"{command_dir}/{Path(record['run_dir']).name}"
+    out["data_spec"]["data_root"] = None
+    out["pns_train"]["pns_train_command"] = portable_run_command(record["pns_train"]["pns_train_command"], command_dir)
+    out["pns_eval_command"] = portable_run_command(record["pns_eval_command"], command_dir)
+    return seal(out)
+
+
+def portable_store(store: str | Path, command_dir: str, check: bool = False) -> list[Path]:
+    """Make every record of ``store`` portable (:func:`portable_record`; a record whose seal fails is refused, never
+    resealed); ``check``: only say which are not. Returns the records that were (or would be) rewritten."""
+    changed = []
+    for path in sorted(Path(store).glob("*.json")):
+        record = read_record(path)
+        new = portable_record(record, command_dir)
+        if new != record:
+            changed.append(path)
+            if not check:
+                write_record(path, new)
+    return changed

@@ -1,4 +1,4 @@
-"""Training curves of a results file's runs: ``pns reproduce curves RESULTS.json [--work-dir D] [--run-store D]``.
+"""Training curves of a results file's runs (``pns reproduce curves RESULTS.json [--work-dir D] [--run-store D]``).
 
 Every measured row of a ``table<N>.json`` names its runs (``protocol_card.runs[*].run_id``); each run's
 per-epoch history is in its ``reproduction.json`` in ``<work-dir>/runs/<run_id>/`` or, when that folder is
@@ -21,13 +21,14 @@ reproductions so far evaluate once, at the end) have training panels only.
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["collect_curves", "write_curves", "main"]
+from pns_plugin.core.errors import InputError
+from pns_plugin.experiments.runner import Status
+
+__all__ = ["collect_curves", "write_curves", "validation_key"]
 
 DEFAULT_KEYS = ("loss", "reg")
 
@@ -43,21 +44,21 @@ def _runs_of(results: dict[str, Any], path: Path) -> list[tuple[str, int, str]]:
     """``(row, seed, run_id)`` of the runs of every measured row that has a protocol card."""
     out = []
     for i, row in enumerate(results.get("rows", [])):
-        if row.get("status") != "measured" or row.get("protocol_card") is None:
+        if Status.parse(row.get("status", "")) is not Status.MEASURED or row.get("protocol_card") is None:
             continue  # not run, or derived from other rows (e.g. Table 1's Improvement rows): nothing trained
         runs = row["protocol_card"].get("runs") or []
         if not runs:
-            raise ValueError(f"{path}: rows[{i}] ({row.get('row')!r}) is measured but its protocol_card has no runs")
+            raise InputError(f"{path}: rows[{i}] ({row.get('row')!r}) is measured but its protocol_card has no runs")
         for j, run in enumerate(runs):
             if "run_id" not in run or "seed" not in run:
-                raise ValueError(f"{path}: rows[{i}].protocol_card.runs[{j}]: expected 'run_id' and 'seed'")
+                raise InputError(f"{path}: rows[{i}].protocol_card.runs[{j}]: expected 'run_id' and 'seed'")
             out.append((row["row"], int(run["seed"]), run["run_id"]))
     return out
 
 
 def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_KEYS,
                    run_store: str | Path | None = None) -> dict[str, Any]:
-    """The curve data of :mod:`pns_reproductions.curves` (see the module docstring).
+    """The curve data of a results file (see the module docstring).
 
     Args:
         results_path: a ``table<N>.json``.
@@ -66,28 +67,26 @@ def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_
         run_store: the folder of run records read when a run folder is missing (default
             ``<results folder>/runs``).
     """
-    from pns_reproductions.run_cache import default_store, store_path
-
     results_path = Path(results_path)
-    store = Path(run_store) if run_store is not None else default_store(results_path.parent)
+    store = Path(run_store) if run_store is not None else results_path.parent / "runs"
     try:
         results = json.loads(results_path.read_text())
     except (OSError, ValueError) as exc:
-        raise ValueError(f"{results_path}: not a readable results file ({exc})") from exc
+        raise InputError(f"{results_path}: not a readable results file ({exc})") from exc
     rows: dict[str, dict[str, dict[str, list]]] = {}
     val_keys: list[str] = []
     for row, seed, run_id in _runs_of(results, results_path):
         summary = Path(work_dir) / "runs" / run_id / "reproduction.json"
-        stored = store_path(store, run_id)  # the committed run store, or --run-store
+        stored = store / f"{run_id}.json"  # the committed run store, or --run-store
         if not summary.is_file() and stored.is_file():
             summary = stored
         if not summary.is_file():
-            raise FileNotFoundError(f"{results_path}: row {row!r} seed {seed}: run {run_id} has no {summary} "
+            raise InputError(f"{results_path}: row {row!r} seed {seed}: run {run_id} has no {summary} "
                                     f"and no stored record {stored} (pass the --work-dir the runs were made in, "
                                     f"or the --run-store their records are in)")
         history = json.loads(summary.read_text()).get("history") or []
         if not history:
-            raise ValueError(f"{summary}: field 'history' is empty (expected one entry per epoch)")
+            raise InputError(f"{summary}: field 'history' is empty (expected one entry per epoch)")
         val_key = validation_key(history)
         if val_key is not None and val_key not in val_keys:
             val_keys.append(val_key)
@@ -101,7 +100,7 @@ def collect_curves(results_path: str | Path, work_dir: str | Path, keys=DEFAULT_
             changes = [(v[-1][1] - v[-4][1]) / abs(v[-4][1]) for v in (s[key] for s in seeds.values())
                        if len(v) >= 4 and v[-4][1] != 0]
             tail[row][key] = round(sum(changes) / len(changes), 4) if changes else None
-    from pns_reproductions.provenance import results_stamp
+    from pns_plugin.experiments.provenance import results_stamp
 
     commit = results_stamp(results).get("commit")
     return {"source": results_path.name, "commit": commit, "keys": list(keys), "val_keys": val_keys, "rows": rows,
@@ -144,25 +143,3 @@ def write_curves(results_path: str | Path, work_dir: str | Path, out: str | Path
     js = png.with_suffix(".json")
     atomic_write_text(js, json.dumps(data, indent=2) + "\n")
     return png, js
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="pns reproduce curves", description=__doc__.splitlines()[0])
-    p.add_argument("results", help="a table<N>.json written by pns reproduce")
-    p.add_argument("--work-dir", default="runs/reproductions", help="where its runs are cached (default %(default)s)")
-    p.add_argument("--run-store", default=None,
-                   help="folder of run records read when a run folder is missing (default <results folder>/runs)")
-    p.add_argument("--out", default=None, help="PNG to write (default <results stem>_curves.png beside it)")
-    p.add_argument("--keys", nargs="+", default=list(DEFAULT_KEYS), help="history keys, one panel each")
-    args = p.parse_args(sys.argv[1:] if argv is None else argv)
-    try:
-        png, js = write_curves(args.results, args.work_dir, args.out, tuple(args.keys), args.run_store)
-    except (OSError, ValueError, KeyError) as exc:
-        print(f"pns reproduce curves: {exc}", file=sys.stderr)
-        return 1
-    print(f"curves: {png}  {js}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
