@@ -1,0 +1,177 @@
+"""How much of a PnS effect X^K carries: per-seed interventions against the baseline arm, with paired t CIs.
+
+``python -m pns_plugin.apps.xk_share --baseline B0.json B1.json B2.json --interventions I0.json I1.json I2.json
+[--metric minADE_10 minFDE_10] [--label TEXT] [--out FILE.json]``
+
+pairs, seed by seed (by position), the baseline arm's test metrics (a run record, a ``pns eval`` file or any JSON
+with the metrics under ``eval``, ``metrics`` or at the top) with the PnS arm's ``pns interventions`` file of the
+same seed, whose ``as trained`` row is the PnS arm and whose ``X^K replaced by its batch mean`` row is the same
+model with what reaches its decoder from the predecessors replaced by its mean. Per seed ``i`` and metric, with
+``b`` the baseline, ``t`` the PnS arm as trained and ``m`` its mean row (all errors, lower is better):
+
+    effect_i   = 100 · (t_i − b_i) / b_i      the PnS effect (negative: PnS lowers the error)
+    x_i        = 100 · (m_i − t_i) / b_i      what replacing X^K by its mean costs, in % of the baseline
+    residual_i = 100 · (m_i − b_i) / b_i      the effect left without X^K (effect_i + x_i)
+
+each with a 95 % paired t interval over the seeds (:func:`pns_plugin.experiments.stats.paired_t_ci`, n ≥ 3), and
+
+    share = −mean(x) / mean(effect)
+
+the fraction of the effect that vanishes when X^K is replaced by its mean (1: all of it; 0: none; reported only
+when the effect's CI excludes 0, else ``None`` with why). The shuffle row (X^K of another successor) is
+reported the same way as ``x_shuffle``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from pns_plugin.core.errors import InputError
+
+__all__ = ["read_metrics", "read_interventions", "xk_share", "format_xk_share", "main"]
+
+TRAINED, MEAN, SHUFFLE = None, "mean", "shuffle"
+
+
+def _load(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    except ValueError as exc:
+        raise InputError(f"{path}: not a JSON file ({exc})") from exc
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def read_metrics(path: str | Path) -> dict[str, float]:
+    """The test metrics of a baseline arm's file: ``eval`` (a run record), ``metrics`` (``pns eval``) or the top."""
+    data = _load(path)
+    metrics = data.get("eval", data.get("metrics", data))
+    if not isinstance(metrics, dict):
+        raise InputError(f"{path}: field 'eval' / 'metrics' must be an object of metrics")
+    return metrics
+
+
+def read_interventions(path: str | Path) -> dict[str | None, dict[str, float]]:
+    """``{intervention: metrics}`` of a ``pns interventions`` file (``None``: as trained)."""
+    data = _load(path)
+    rows = data.get("rows")
+    if not isinstance(rows, list) or not rows:
+        raise InputError(f"{path}: field 'rows' must be the non-empty list a pns interventions file holds")
+    out: dict[str | None, dict[str, float]] = {}
+    for i, row in enumerate(rows):
+        if not isinstance(row, dict) or "intervention" not in row or not isinstance(row.get("metrics"), dict):
+            raise InputError(f"{path}: rows[{i}] must hold 'intervention' and 'metrics'")
+        out[row["intervention"]] = row["metrics"]
+    for needed in (TRAINED, MEAN):
+        if needed not in out:
+            raise InputError(f"{path}: no row with intervention {needed!r} (expected the 'as trained' and "
+                             f"'X^K replaced by its batch mean' rows of pns interventions)")
+    return out
+
+
+def _value(metrics: dict[str, float], metric: str, path: str | Path, row: str) -> float:
+    if metric not in metrics:
+        raise InputError(f"{path}: {row} has no metric {metric!r} (has {sorted(metrics)})")
+    value = float(metrics[metric])
+    if not math.isfinite(value) or value <= 0:
+        raise InputError(f"{path}: {row} {metric} = {value} (expected a finite error > 0)")
+    return value
+
+
+def xk_share(baselines: list[str | Path], interventions: list[str | Path], metrics: list[str],
+             label: str = "") -> dict[str, Any]:
+    """The per-seed effects, X^K costs, residuals and shares (see the module docstring) for each metric.
+
+    Args:
+        baselines: ``[n]`` baseline-arm files, one per seed.
+        interventions: ``[n]`` ``pns interventions`` files of the PnS arm, the same seeds in the same order.
+        metrics: metric names present in both (``minADE_10``, ...).
+
+    Raises:
+        InputError: unequal counts, a missing row or metric, a non-positive or non-finite error.
+        InsufficientSeeds: fewer than 3 seeds.
+    """
+    from pns_plugin.experiments.stats import paired_t_ci
+
+    if len(baselines) != len(interventions):
+        raise InputError(f"--baseline has {len(baselines)} files and --interventions {len(interventions)}: "
+                         f"expected one of each per seed, in the same order")
+    ivs = [read_interventions(p) for p in interventions]
+    bases = [read_metrics(p) for p in baselines]
+    out: dict[str, Any] = {"label": label, "seeds": len(baselines), "baselines": [str(p) for p in baselines],
+                           "interventions": [str(p) for p in interventions], "metrics": {}}
+    for metric in metrics:
+        per_seed = []
+        for bp, ip, base, iv in zip(baselines, interventions, bases, ivs):
+            b = _value(base, metric, bp, "the baseline")
+            t = _value(iv[TRAINED], metric, ip, "the 'as trained' row")
+            m = _value(iv[MEAN], metric, ip, "the mean row")
+            seed = {"baseline": b, "trained": t, "mean_row": m, "effect": 100.0 * (t - b) / b,
+                    "x": 100.0 * (m - t) / b, "residual": 100.0 * (m - b) / b}
+            if SHUFFLE in iv:
+                seed["x_shuffle"] = 100.0 * (_value(iv[SHUFFLE], metric, ip, "the shuffle row") - t) / b
+            per_seed.append(seed)
+        entry: dict[str, Any] = {"per_seed": per_seed}
+        for key in ("effect", "x", "residual", "x_shuffle"):
+            values = [s[key] for s in per_seed if key in s]
+            if len(values) == len(per_seed):
+                mean, lo, hi = paired_t_ci(values)
+                entry[key] = {"mean": mean, "ci95": [lo, hi]}
+        lo, hi = entry["effect"]["ci95"]
+        if lo <= 0.0 <= hi:
+            entry["share"], entry["share_why"] = None, "the effect's CI covers 0: there is no effect to share"
+        else:
+            entry["share"], entry["share_why"] = -entry["x"]["mean"] / entry["effect"]["mean"], None
+        out["metrics"][metric] = entry
+    return out
+
+
+def _ci(d: dict[str, Any]) -> str:
+    return f"{d['mean']:+.1f} % [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]"
+
+
+def format_xk_share(result: dict[str, Any]) -> str:
+    """A Markdown table: one row per metric (effect, X^K mean cost, residual, share, shuffle cost)."""
+    lines = [f"{result['label'] or 'PnS arm'} (n = {result['seeds']} seeds)", "",
+             "| metric | PnS effect | X^K → mean costs | effect left without X^K | share carried by X^K | "
+             "X^K shuffled costs |", "|---|---|---|---|---|---|"]
+    for metric, e in result["metrics"].items():
+        share = f"{e['share']:.2f}" if e["share"] is not None else "– (effect CI covers 0)"
+        shuffle = _ci(e["x_shuffle"]) if "x_shuffle" in e else "–"
+        lines.append(f"| {metric} | {_ci(e['effect'])} | {_ci(e['x'])} | {_ci(e['residual'])} | {share} | "
+                     f"{shuffle} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m pns_plugin.apps.xk_share", description=__doc__.splitlines()[0])
+    parser.add_argument("--baseline", nargs="+", required=True, help="the baseline arm's files, one per seed")
+    parser.add_argument("--interventions", nargs="+", required=True,
+                        help="the PnS arm's pns interventions files, the same seeds in the same order")
+    parser.add_argument("--metric", nargs="+", default=["minADE_10", "minFDE_10"], help="metrics to report")
+    parser.add_argument("--label", default="", help="what the arm is (printed above the table)")
+    parser.add_argument("--out", help="write the result as JSON here")
+    args = parser.parse_args(argv)
+    try:
+        result = xk_share(args.baseline, args.interventions, args.metric, args.label)
+    except InputError as exc:
+        print(f"xk_share: error: {exc}", file=sys.stderr)
+        return 2
+    print(format_xk_share(result))
+    if args.out:
+        Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+        print(f"saved: {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
