@@ -352,3 +352,31 @@ def test_the_readme_table_of_where_predecessors_exist_is_the_committed_probes():
             _, cv, chance = (x.strip() for x in quoted.split("/"))
             assert (cv, chance) == (f"{p['tracers']['cv_eq8']:.2f}", f"{p['tracers']['chance']:.2f}"), row[0]
         assert re.match(r"[\d.–]+", row[2].strip())
+
+
+def test_the_readme_world_row_quotes_the_dose_response_and_the_xk_shares():
+    """The world row's effect cell: the paper form's minFDE_20 change vs GATraj at the demo's p = 0.1 and with no
+    predecessors (p = 1), as dose_response.json holds them, and X^K's share of each from the committed share files."""
+    import json
+    import pathlib
+
+    repo = pathlib.Path(__file__).resolve().parents[1]
+    results = repo / "reproductions" / "results"
+    row = next(line for line in (repo / "README.md").read_text().splitlines()
+               if line.startswith("| predecessor world (demo) |"))
+    effects = json.loads((results / "dose_response" / "dose_response.json").read_text())["effects"]
+
+    def quoted(p: float) -> tuple[str, str]:
+        entry = next(e for e in effects if e["p"] == p and e["comparison"] == "paper form vs GATraj"
+                     and e["metric"] == "minFDE_20")
+        lo, hi = entry["ci95"]
+        change = f"{entry['relative_change_mean']:+.1f} % [{lo:+.1f}, {hi:+.1f}]".replace("-", "−")
+        name = "p1" if p == 1.0 else f"p{p:g}"
+        share = json.loads((results / "interventions" / "dose" / f"share_{name}_paper_vs_gatraj.json").read_text())
+        metrics = share["metrics"]["minFDE_20"]
+        assert abs(metrics["effect"]["mean"] - entry["relative_change_mean"]) < 1e-9  # the same runs
+        return change.lstrip("+"), f"{metrics['share']:.2f}"
+
+    for p in (0.1, 1.0):
+        change, share = quoted(p)
+        assert change in row and f"share{' through X^K' if p == 0.1 else ''} {share}" in row, (p, change, share)
