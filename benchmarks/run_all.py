@@ -24,7 +24,8 @@ from typing import Any
 from benchmarks import common
 from benchmarks.readme import performance_section, write_readme
 
-BENCHMARKS = ("latency", "scaling", "training_throughput", "label_building", "pipeline_timings")
+BENCHMARKS = ("latency", "scaling", "training_throughput", "label_building", "pipeline_timings", "training_profile",
+              "training_steps")  # training_profile before training_steps: its reading explains the misses
 
 
 def run(name: str, args: argparse.Namespace, extra: list[str]) -> dict[str, Any]:
@@ -88,7 +89,8 @@ def summary(out: Path, runs: dict[str, Any]) -> dict[str, Any]:
         lines += [f"- {t['benchmark']}: {t['target']} ({t.get('threads')}): {t['value']} vs {t['threshold']}"
                   + (f"; {t['note']}" if t.get("note") else "") for t in missed]
         lines += ["", "Profiles: `latency.md` (where PnS's time goes, top operators), `training_throughput.md` "
-                  "(top operators of the step before and after issue 12), `label_building.md`."]
+                  "(top operators of the step before and after issue 12), `label_building.md`, "
+                  "`training_profile.md` (where a training step of each PnS form goes), `training_steps.md`."]
     common.write_results("summary", payload, "\n".join(lines), out)
     (out / "README_performance.md").write_text(performance_section(json.loads((out / "summary.json").read_text())))
     return payload

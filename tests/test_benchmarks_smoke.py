@@ -23,6 +23,9 @@ CASES = {
     "training_throughput": ([], {"headline_threads", "graph_breaks"}),
     "label_building": ([], {"headline_threads"}),
     "pipeline_timings": ([], {"headline_threads"}),
+    "training_profile": ([], {"headline_threads", "reading"}),
+    "training_steps": ([], {"headline_threads", "ratios", "flops", "matmul", "roofline", "compiled",
+                            "runs_per_hour"}),
 }
 
 
@@ -73,6 +76,29 @@ def test_benchmark_smoke_writes_results(name, tmp_path):
         names = {t["target"] for t in payload["targets"]}
         assert {"graph breaks of the attached model under torch.compile",
                 "LAformer+PnS training step speed-up over 33b4850"} <= names
+    elif name == "training_profile":
+        assert [r["arm"] for r in res] == ["laformer_av1/paper", "laformer_av1/backbone"]
+        for r in res:
+            assert {"wall_ms_per_step", "aten_calls_per_step", "top_ops", "modules_forward", "backward_nodes",
+                    "host_syncs_per_step"} <= set(r)
+            assert r["top_ops"] and r["backward_nodes"]
+        assert {m["module"] for m in res[0]["modules_forward"]} >= {"pns", "pns.encoder", "pns.encoder.gru",
+                                                                    "pns.encoder.attend", "decoder"}
+        assert payload["reading"] and payload["reading"][0].startswith("laformer_av1:")
+    elif name == "training_steps":
+        group = res["groups"]["laformer_av1+laformer_av1_roadmap"]
+        arms = {f"{c}/{f}" for c in ("laformer_av1", "laformer_av1_roadmap") for f in ("backbone", "paper", "extended")}
+        assert set(group["models"]) == arms and set(group["per_round_s"]) == arms
+        ratios = payload["ratios"]["threads=1"]
+        assert {"laformer_av1/paper / laformer_av1/backbone", "laformer_av1/extended / laformer_av1/backbone",
+                "laformer_av1_roadmap/backbone / laformer_av1/backbone"} <= set(ratios)
+        assert set(payload["flops"]) == arms and all(f["flops"] > 0 for f in payload["flops"].values())
+        assert payload["matmul"]["threads=1"]["peak_gflops"] > 0
+        assert {r["arm"] for r in payload["roofline"]} == arms
+        assert payload["compiled"] is None and payload["runs_per_hour"] is None  # smoke: neither
+        names = {t["target"] for t in payload["targets"]}
+        assert {"laformer_av1: paper form / backbone training step",
+                "laformer_av1_roadmap: lane module / map-free training step"} <= names
     elif name == "pipeline_timings":
         assert set(res) == {"eth_ucy_univ_test_windows", "laformer_pns_av1_3_samples", "world_2000_scenes"}
         assert all({"median_ms", "min_ms", "n", "seconds"} <= set(r) and r["n"] == 1 for r in res.values())
