@@ -132,31 +132,31 @@ class SuccessorFrameEncoder(nn.Module):
         e_mask = c_mask[cand]
         states = self._sequences(torch.cat([own, seen]), torch.cat([s_mask, e_mask]))  # [S + E, T_h, D]
         h_succ, h_edge = states[:s], states[s:]
-        # Eq. 5, per step, over {successor} ∪ candidates: a dense [S, 1 + W] view of the pairs
+        # Eq. 5, per step, over {successor} ∪ candidates: a dense [S, T_h, 1 + W] view of the pairs, laid out
+        # step-major from the start, so the attention's [S·T_h, 1 + W, D] groups are a view (no permuted copy)
         layout = layout if layout is not None else SegmentLayout(succ, s)
         width = int(layout.width)
         rows = torch.arange(s, device=device)
-        cells = h_succ.new_zeros(s, 1 + width, t_h, self.dim)
-        valid = torch.zeros(s, 1 + width, t_h, dtype=torch.bool, device=device)
-        cells[rows, 0] = h_succ
-        valid[rows, 0] = True  # the successor is always a key: no row is empty
+        last_s = _last_index(s_mask)
+        last_e = _last_index(e_mask)
+        cells = h_succ.new_zeros(s, t_h, 1 + width, self.dim)
+        valid = torch.zeros(s, t_h, 1 + width, dtype=torch.bool, device=device)
+        cells[:, :, 0] = h_succ
+        valid[:, :, 0] = True  # the successor is always a key: no row is empty
         slot = None
         if edges.num_edges:
             slot = layout.slot
-            cells[succ, 1 + slot] = h_edge
-            valid[succ, 1 + slot] = e_mask
-        group = cells.permute(0, 2, 1, 3).reshape(s * t_h, 1 + width, self.dim)
-        keep = valid.permute(0, 2, 1).reshape(s * t_h, 1 + width)
+            cells[succ, :, 1 + slot] = h_edge  # [E, T_h, D] into (successor, all steps, its slot)
+            valid[succ, :, 1 + slot] = e_mask
+        group = cells.view(s * t_h, 1 + width, self.dim)
+        keep = valid.view(s * t_h, 1 + width)
         att, _ = self.attend(group, group, group, key_padding_mask=~keep, need_weights=False)
         group = self.norm(group + att)  # h + SelfAtt(h), normalised so the tracer sees unit-scale inputs
         group = group.view(s, t_h, 1 + width, self.dim)
         tokens = group[:, :, 0]  # [S, T_h, D]
-        per_edge = group[succ, :, 1 + slot] if slot is not None else h_edge.new_zeros(0, t_h, self.dim)
-        last_s = _last_index(s_mask)
-        last_e = _last_index(e_mask)
         successor = tokens[rows, last_s]
-        candidates = per_edge[torch.arange(edges.num_edges, device=device), last_e] if edges.num_edges else \
-            h_edge.new_zeros(0, self.dim)
+        # each pair's state at its candidate's last observed step, read directly (no [E, T_h, D] gather)
+        candidates = group[succ, last_e, 1 + slot] if slot is not None else h_edge.new_zeros(0, self.dim)
         return SuccessorFrameEncoding(successor, candidates, tokens, s_mask)
 
     def extra_repr(self) -> str:
