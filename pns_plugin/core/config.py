@@ -46,7 +46,7 @@ PAPER_FLAT_VALUES: dict[str, Any] = {**PAPER_VALUES, "encoder": "backbone", "dec
 
 
 #: Fields added after run records were made, left out of :meth:`PnSConfig.to_dict` at their default value.
-OMITTED_AT_DEFAULT: dict[str, Any] = {"label_trace": "vertices"}
+OMITTED_AT_DEFAULT: dict[str, Any] = {"label_trace": "vertices", "packed_encoder_attention": False}
 
 
 @dataclass(frozen=True)
@@ -139,6 +139,12 @@ class PnSConfig:
         encoder: ``"own"`` (paper, Eq. 4–5 in the successor's frame) or ``"backbone"``.
         decoder_input: ``"per_step"`` (paper, ``X^K_t`` at step ``t``; needs ``aggregation="concat"``
             and ``fusion="concat"``) or ``"initial_state"``.
+        packed_encoder_attention: with ``encoder="own"``, compute Eq. 5's self-attention only where its
+            output is read (:class:`~pns_plugin.core.encoder.SuccessorFrameEncoder`, ``packed``): the same
+            maths and parameters with less work, but other GEMM shapes, so the numbers agree with the
+            default to float rounding, not bit for bit. Off by default (the run records were made without
+            it); neither an extension nor a reading, so it changes no :attr:`form`. Left out of
+            :meth:`to_dict` while off, so no record's key changes.
     """
 
     top_k: int = 2
@@ -160,6 +166,7 @@ class PnSConfig:
     extra_injection: bool = True
     encoder: Literal["own", "backbone"] = "backbone"
     decoder_input: Literal["per_step", "initial_state"] = "initial_state"
+    packed_encoder_attention: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.top_k, bool) or not isinstance(self.top_k, int) or not 1 <= self.top_k <= MAX_TOP_K:
@@ -207,6 +214,9 @@ class PnSConfig:
                 "attention aggregation and the residual fusion make one context for all steps: use "
                 "decoder_input='initial_state' with them"
             )
+        if not isinstance(self.packed_encoder_attention, bool):
+            raise ConfigError(f"PnSConfig.packed_encoder_attention must be true or false, got "
+                              f"{self.packed_encoder_attention!r}")
         if self.step_embedding and self.aggregation != "attention":
             raise ConfigError(
                 "PnSConfig.step_embedding=True needs aggregation='attention': in the paper's concatenation "

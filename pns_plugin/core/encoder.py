@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from pns_plugin.core.edges import CandidateEdges
@@ -64,18 +65,27 @@ class SuccessorFrameEncoder(nn.Module):
     Cost: ``S + E`` GRU sequences of ``T_h`` steps and one attention over ``[S, T_h, 1 + W]`` tokens
     (``W`` = the most candidates of any successor).
 
+    ``packed=True`` (opt-in, :attr:`PnSConfig.packed_encoder_attention`; off by default) computes the same
+    maths with less work: Eq. 5's output is read only at the successor's cells (every step: the tokens) and
+    at each pair's last observed step, so only those ``S·T_h + E`` queries are formed, the keys and values
+    are projected once per state (``(S + E)·T_h`` rows, not the padded ``S·T_h·(1 + W)``), and the output
+    projection and the LayerNorm run on the read cells only. Other GEMM shapes and reduction orders: the
+    results agree to float rounding, not bit for bit, so the run records are not carried over to it.
+
     Args:
         dim: output width ``D`` (the backbone's, so the tracer and the decoder widths match).
         num_heads: heads of the self-attention (the paper: one).
         scale: metres per input unit (10).
         dropout: dropout in the input MLP.
+        packed: the packed attention above.
     """
 
-    def __init__(self, dim: int, num_heads: int = 1, scale: float = 10.0, dropout: float = 0.0) -> None:
+    def __init__(self, dim: int, num_heads: int = 1, scale: float = 10.0, dropout: float = 0.0,
+                 packed: bool = False) -> None:
         super().__init__()
         if dim % num_heads:
             raise InputError(f"SuccessorFrameEncoder: dim {dim} must be divisible by num_heads {num_heads}")
-        self.dim, self.scale = dim, scale
+        self.dim, self.scale, self.num_heads, self.packed = dim, scale, num_heads, packed
         self.embed = mlp(3, dim, dim, dropout)
         self.gru = nn.GRU(dim, dim, batch_first=True)
         self.attend = nn.MultiheadAttention(dim, num_heads, batch_first=True)
@@ -139,6 +149,9 @@ class SuccessorFrameEncoder(nn.Module):
         rows = torch.arange(s, device=device)
         last_s = _last_index(s_mask)
         last_e = _last_index(e_mask)
+        if self.packed:
+            tokens, candidates = self._packed_attention(h_succ, h_edge, e_mask, succ, layout, width, last_e)
+            return SuccessorFrameEncoding(tokens[rows, last_s], candidates, tokens, s_mask)
         cells = h_succ.new_zeros(s, t_h, 1 + width, self.dim)
         valid = torch.zeros(s, t_h, 1 + width, dtype=torch.bool, device=device)
         cells[:, :, 0] = h_succ
@@ -159,8 +172,56 @@ class SuccessorFrameEncoder(nn.Module):
         candidates = group[succ, last_e, 1 + slot] if slot is not None else h_edge.new_zeros(0, self.dim)
         return SuccessorFrameEncoding(successor, candidates, tokens, s_mask)
 
+    def _packed_attention(self, h_succ: Tensor, h_edge: Tensor, e_mask: Tensor, succ: Tensor,
+                          layout: SegmentLayout, width: int, last_e: Tensor) -> tuple[Tensor, Tensor]:
+        """Eq. 5 at the read cells only (``packed=True``): ``h_succ [S, T_h, D]``, ``h_edge [E, T_h, D]`` →
+        ``(tokens [S, T_h, D], candidates [E, D])``, the same maths as the dense form (same parameters)."""
+        s, t_h, d = h_succ.shape
+        heads, hd = self.num_heads, d // self.num_heads
+        w_q, w_kv = self.attend.in_proj_weight[:d], self.attend.in_proj_weight[d:]
+        b_q, b_kv = self.attend.in_proj_bias[:d], self.attend.in_proj_bias[d:]
+        kv = h_succ.new_zeros(s, t_h, 1 + width, 2 * d)  # keys and values of every state, padded per group
+        keep = torch.zeros(s, t_h, 1 + width, dtype=torch.bool, device=h_succ.device)
+        kv[:, :, 0] = F.linear(h_succ, w_kv, b_kv)
+        keep[:, :, 0] = True
+        if h_edge.shape[0]:
+            slot = layout.slot
+            kv[succ, :, 1 + slot] = F.linear(h_edge, w_kv, b_kv)
+            keep[succ, :, 1 + slot] = e_mask
+
+        def attend(q: Tensor, cells: Tensor, mask: Tensor) -> Tensor:
+            """``q [G, L, D]`` over the keys / values ``cells [G, 1 + W, 2D]`` with ``mask [G, 1 + W]``."""
+            g, n = q.shape[0], cells.shape[1]
+            k, v = cells.view(g, n, 2, heads, hd).permute(2, 0, 3, 1, 4)  # [G, H, 1 + W, hd] each
+            out = F.scaled_dot_product_attention(q.view(g, -1, heads, hd).transpose(1, 2), k, v,
+                                                 attn_mask=mask[:, None, None, :])
+            return out.transpose(1, 2).reshape(g, -1, d)
+
+        # the successor's query at every step, over its own group
+        q_succ = F.linear(h_succ, w_q, b_q).reshape(s * t_h, 1, d)
+        att = attend(q_succ, kv.view(s * t_h, 1 + width, 2 * d), keep.view(s * t_h, 1 + width))
+        tokens = self.norm(h_succ + self.attend.out_proj(att.view(s, t_h, d)))
+        e = h_edge.shape[0]
+        if not e:
+            return tokens, h_edge.new_zeros(0, d)
+        idx = torch.arange(e, device=h_edge.device)
+        h_last = h_edge[idx, last_e]  # [E, D] each pair's state at its last observed step
+        q_edge = F.linear(h_last, w_q, b_q)
+        now = last_e == t_h - 1  # most pairs: observed at the current step, one dense query layout per successor
+        out = h_last.new_zeros(e, d)
+        if bool(now.any()):
+            dense_q = h_last.new_zeros(s, width, d)
+            dense_q[succ[now], layout.slot[now]] = q_edge[now]
+            att_now = attend(dense_q, kv[:, t_h - 1], keep[:, t_h - 1])  # [S, W, D]
+            out = out.index_put((idx[now],), att_now[succ[now], layout.slot[now]])
+        early = ~now
+        if bool(early.any()):  # the few pairs last seen earlier: their group's keys gathered per pair
+            cells, mask = kv[succ[early], last_e[early]], keep[succ[early], last_e[early]]
+            out = out.index_put((idx[early],), attend(q_edge[early][:, None], cells, mask)[:, 0])
+        return tokens, self.norm(h_last + self.attend.out_proj(out))
+
     def extra_repr(self) -> str:
-        return f"dim={self.dim}, scale={self.scale}"
+        return f"dim={self.dim}, scale={self.scale}" + (", packed=True" if self.packed else "")
 
 
 def _left_pad(trace: Tensor, mask: Tensor, steps: int) -> tuple[Tensor, Tensor]:

@@ -202,7 +202,8 @@ class PnSModule(nn.Module):
         self.config = config or PnSConfig()
         self.dim, self.num_steps = dim, num_steps
         cfg = self.config
-        self.encoder = SuccessorFrameEncoder(dim, cfg.num_heads, dropout=cfg.dropout) if cfg.encoder == "own" else None
+        self.encoder = SuccessorFrameEncoder(dim, cfg.num_heads, dropout=cfg.dropout,
+                                             packed=cfg.packed_encoder_attention) if cfg.encoder == "own" else None
         self.tracer = PredecessorTracer(dim, num_steps, cfg.num_heads, cfg.hidden_dim, cfg.dropout)
         if cfg.aggregation == "attention":
             self.aggregator = PredecessorAggregator(
