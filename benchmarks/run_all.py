@@ -63,13 +63,56 @@ def _load(out: Path, name: str) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+#: Old targets retired by issue 38, with the reason: ``(benchmark, start of the target's name) → reason``. They stay
+#: in their benchmark's files; the summary lists them apart and judges nothing on them.
+RETIRED: dict[tuple[str, str], str] = {
+    ("latency", "LAformer+HD / LAformer+PnS speed-up"): (
+        "rewards being slower: a slower PnS would meet it better (the paper's ratio describes its own code; "
+        "what we want is PnS cheap next to its backbone, the per-form targets of training_steps)"),
+    ("training_throughput", "GATraj+PnS / GATraj training step time"): (
+        "superseded by training_steps: measured at batch 32 with the extended form only; the records train at "
+        "batch 16 in both forms, judged there against the issue's 1.3x (paper) and 1.15x (extended)"),
+    ("training_throughput", "GATraj+PnS compiled / eager training step"): (
+        "superseded by training_steps' compiled / eager <= 0.9 for GATraj+PnS and LAformer+PnS at 1 and 2 "
+        "threads, with graph breaks and recompiles named"),
+}
+
+
+def _retired(benchmark: str, target: str) -> str | None:
+    return next((why for (b, start), why in RETIRED.items() if b == benchmark and target.startswith(start)), None)
+
+
+def _training_steps_extract(res: dict[str, Any] | None) -> dict[str, Any] | None:
+    """What the Performance section shows of ``training_steps.json``: step medians, ratios, roofline, runs/h."""
+    if not res:
+        return None
+    steps = {threads: {arm: m["median_ms"] for g in r["groups"].values() for arm, m in g["models"].items()}
+             for threads, r in (res.get("steps") or {}).items()}
+    ratios = {threads: {k: v["paired_median_ratio"] for k, v in r.items()} for threads, r in res["ratios"].items()}
+    peak = {threads: m["peak_gflops"] for threads, m in (res.get("matmul") or {}).items()}
+    return {"steps_median_ms": steps, "ratios": ratios, "matmul_peak_gflops": peak, "roofline": res.get("roofline"),
+            "runs_per_hour": res.get("runs_per_hour"), "packed_numerics": res.get("packed_numerics"),
+            "commit": (res.get("environment") or [{}])[0].get("git_commit"),
+            "load": [res.get("load_start"), res.get("load_end")]}
+
+
 def summary(out: Path, runs: dict[str, Any]) -> dict[str, Any]:
     results = {name: _load(out, name) for name in BENCHMARKS}
-    targets = []
+    targets, retired = [], []
     for name, res in results.items():
         for t in (res or {}).get("targets", []):
-            targets.append({"benchmark": name, **t})
-    payload = {"runs": runs, "targets": targets,
+            why = _retired(name, t["target"])
+            if why:
+                retired.append({"benchmark": name, **t, "retired": why})
+            else:
+                targets.append({"benchmark": name, **t})
+    commits = {name: {"commit": (res["environment"][0] if isinstance(res["environment"], list) else
+                                 res["environment"]).get("git_commit"),
+                      "dirty": bool((res["environment"][0] if isinstance(res["environment"], list) else
+                                     res["environment"]).get("git_dirty_files"))}
+               for name, res in results.items() if res and res.get("environment")}
+    payload = {"runs": runs, "targets": targets, "retired_targets": retired, "commits": commits,
+               "training_steps": _training_steps_extract(results.get("training_steps")),
                "environment": next((r["environment"] for r in results.values() if r), None)}
     lines = ["# Benchmark summary", ""]
     if payload["environment"]:
@@ -83,6 +126,10 @@ def summary(out: Path, runs: dict[str, Any]) -> dict[str, Any]:
         ["benchmark", "target", "threads", "threshold", "value", "met"],
         [[t["benchmark"], t["target"], str(t.get("threads")), t["threshold"],
           t["value"] if t["value"] is not None else "–", "yes" if t["met"] else "**no**"] for t in targets], digits=3))
+    if retired:
+        lines += ["", "## Retired targets (not judged; the reason)", ""]
+        lines += [f"- {t['benchmark']}: {t['target']} ({t.get('threads')}): {t['value']} vs {t['threshold']} — "
+                  f"{t['retired']}" for t in retired]
     missed = [t for t in targets if not t["met"]]
     if missed:
         lines += ["", "## Missed targets, with what was measured", ""]

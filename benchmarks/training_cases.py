@@ -30,7 +30,7 @@ from typing import Any
 
 from benchmarks import common
 
-__all__ = ["CASES", "FORMS", "Case", "Runner", "prefetch", "pns_dict"]
+__all__ = ["CASES", "FORMS", "PACKED", "Case", "Runner", "prefetch", "pns_dict", "data_spec", "interleaved_steps"]
 
 GATRAJ_KWARGS = {"hidden_dim": 64, "loss_reduction": "official", "num_modes": 20, "obs_len": 8, "pred_len": 12,
                  "published_attention": True}
@@ -43,6 +43,9 @@ LAFORMER_TRAIN = {"lr": 1e-3, "scheduler": "cosine", "clip": None, "weight_decay
 
 #: The arms of every case: the backbone alone and the two PnS forms.
 FORMS = ("backbone", "paper", "extended")
+#: The opt-in, not bit-identical speed-up of the paper form (``PnSConfig.packed_encoder_attention``), measured as
+#: an extra arm where the paper form's overhead has a target.
+PACKED = "paper_packed"
 
 
 @dataclass(frozen=True)
@@ -84,6 +87,8 @@ def pns_dict(form: str) -> dict[str, Any] | None:
 
     if form == "backbone":
         return None
+    if form == PACKED:
+        return PnSConfig.paper(packed_encoder_attention=True).to_dict()
     return PnSConfig.from_form(form).to_dict()
 
 

@@ -43,7 +43,7 @@ from typing import Any
 import torch
 
 from benchmarks import common
-from benchmarks.training_cases import CASES, FORMS, Runner, data_spec, interleaved_steps, pns_dict, prefetch
+from benchmarks.training_cases import CASES, FORMS, PACKED, Runner, data_spec, interleaved_steps, pns_dict, prefetch
 
 HEADLINE_THREADS = 1
 TARGET_PAPER, TARGET_EXTENDED, TARGET_LANE, TARGET_COMPILED = 1.3, 1.15, 3.0, 0.9
@@ -110,10 +110,13 @@ def step_ratios(results: dict[str, Any]) -> dict[str, Any]:
             base = f"{name}/backbone"
             if base not in per_round:
                 continue
-            for form in ("paper", "extended"):
+            for form in ("paper", "extended", PACKED):
                 arm = f"{name}/{form}"
                 if arm in per_round:
                     ratios[f"{arm} / {base}"] = common.ratio(per_round[arm], per_round[base])
+            if f"{name}/{PACKED}" in per_round and f"{name}/paper" in per_round:
+                ratios[f"{name}/{PACKED} / {name}/paper"] = common.ratio(per_round[f"{name}/{PACKED}"],
+                                                                          per_round[f"{name}/paper"])
             if case.map_free and f"{case.map_free}/backbone" in per_round:
                 for form in FORMS:
                     a, b = f"{name}/{form}", f"{case.map_free}/{form}"
@@ -153,11 +156,21 @@ class DynamoCounters:
             torch._logging.set_logs()
         except Exception:  # noqa: BLE001
             pass
-        self.graph_breaks = {k: v - self._before.get("graph_break", {}).get(k, 0)
-                             for k, v in counters.get("graph_break", {}).items()
-                             if v - self._before.get("graph_break", {}).get(k, 0) > 0}
+        breaks: dict[str, int] = {}
+        for k, v in counters.get("graph_break", {}).items():
+            n = v - self._before.get("graph_break", {}).get(k, 0)
+            if n > 0:
+                breaks[_short_reason(k)] = breaks.get(_short_reason(k), 0) + n
+        self.graph_breaks = breaks
         stats = {k: v - self._before.get("stats", {}).get(k, 0) for k, v in counters.get("stats", {}).items()}
         self.stats = {k: v for k, v in stats.items() if v}
+
+
+def _short_reason(reason: str) -> str:
+    """A graph-break reason's first line and, when present, its developer context (what broke, where)."""
+    lines = [x.strip() for x in str(reason).splitlines() if x.strip()]
+    context = next((x for x in lines if x.startswith("Developer debug context")), None)
+    return " — ".join([lines[0] if lines else str(reason)] + ([context] if context else []))[:300]
 
 
 class _Collect:
@@ -203,7 +216,7 @@ def run_compiled(case_names, forms, root, batch_size: int, seed: int, device, ba
             for threads in threads_list:
                 common.set_threads(threads)
                 with DynamoCounters() as during:
-                    per_round = interleaved_steps([eager, comp], b, rounds, steps, 1)
+                    per_round = interleaved_steps([eager, comp], b, rounds, steps, 1)  # warm: 1 step each
                 out[key][f"threads={threads}"] = {
                     "eager": common.summarize([t / steps for t in per_round[eager.name]]),
                     "compiled": common.summarize([t / steps for t in per_round[comp.name]]),
@@ -258,6 +271,45 @@ def step_flops(runner: Runner, batch) -> dict[str, Any]:
             "by_op": {str(k).split("'")[1] if "'" in str(k) else str(k): int(v) for k, v in counts.items()}}
 
 
+# ------------------------------------------------------------------------------------------ packed numerics
+def packed_numerics(case_name: str, root, batch_size: int, seed: int, device, batches: list,
+                    steps: int) -> dict[str, Any]:
+    """The opt-in packed paper form against the default paper form, from the same seed and batches: the first
+    training forward's outputs and loss, the loss of every step of a short training, and the test metrics after
+    it (``evaluate`` on the case's test split)."""
+    from pns_plugin.data.registry import build_loader
+    from pns_plugin.engine.evaluation import default_ks, evaluate
+
+    case = CASES[case_name]
+    spec = data_spec(case, root, batch_size, seed, False) if batches else None
+    arms = {form: Runner(case, form, spec, seed, device) for form in ("paper", PACKED)}
+    first = {}
+    for form, r in arms.items():
+        r.trainer.net.train()
+        torch.manual_seed(seed)
+        with torch.no_grad():
+            out = r.trainer.net(batches[0].to(device))
+        first[form] = {k: v.detach() for k, v in out.items() if isinstance(v, torch.Tensor) and v.is_floating_point()}
+    diffs = {k: float((first["paper"][k] - first[PACKED][k]).abs().max()) for k in first["paper"]
+             if first["paper"][k].shape == first[PACKED][k].shape and first["paper"][k].numel()}
+    losses = {form: [] for form in arms}
+    for i in range(steps):
+        for form, r in arms.items():
+            row = r.trainer.train_step(batches[i % len(batches)].to(device))
+            r.trainer.step += 1
+            losses[form].append(row["loss"])
+    test = build_loader(spec, "test", train=False, progress=False)
+    ks = default_ks(arms["paper"].model_spec)
+    metrics = {form: evaluate(r.model, test, ks, "per_agent", device) for form, r in arms.items()}
+    scalar = {k: v for k, v in metrics["paper"].items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    return {"first_forward_max_abs_diff": diffs, "steps": steps,
+            "loss_max_abs_diff": max(abs(a - b) for a, b in zip(losses["paper"], losses[PACKED])),
+            "final_loss": {f: v[-1] for f, v in losses.items()},
+            "test_metrics": {f: {k: m[k] for k in scalar if k in m} for f, m in metrics.items()},
+            "test_metric_max_rel_diff": max((abs(metrics[PACKED][k] - v) / abs(v) for k, v in scalar.items()
+                                             if v and k in metrics[PACKED]), default=0.0)}
+
+
 # ------------------------------------------------------------------------------------------ runs per hour
 def _short_run(case_name: str, form: str, threads: int, steps: int, root: str | None, seed: int) -> dict:
     """One short real training (``Trainer.fit``, data loading included) in this process; prints a JSON line."""
@@ -288,20 +340,24 @@ def runs_per_hour(case_name: str, form: str, steps: int, root: str | None, seed:
         return [sys.executable, "-m", "benchmarks.training_steps", "--short-run",
                 f"{case_name},{form},{threads},{steps}", "--seed", str(seed)] + (["--data-root", root] if root else [])
 
-    env = {**os.environ, "OMP_NUM_THREADS": "2"}
-    t0 = time.perf_counter()
-    one = subprocess.run(cmd(2), cwd=common.REPO_ROOT, capture_output=True, text=True, env=env)
-    wall_two_threads = time.perf_counter() - t0
+    # the pair first, so that the file cache is warmed by the pair, never against it
     t0 = time.perf_counter()
     procs = [subprocess.Popen(cmd(1), cwd=common.REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                               env={**os.environ, "OMP_NUM_THREADS": "1"}) for _ in range(2)]
     outs = [p.communicate() for p in procs]
     wall_pair = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    one = subprocess.run(cmd(2), cwd=common.REPO_ROOT, capture_output=True, text=True,
+                         env={**os.environ, "OMP_NUM_THREADS": "2"})
+    wall_two_threads = time.perf_counter() - t0
     if one.returncode or any(p.returncode for p in procs):
         raise RuntimeError("short run failed: " + (one.stderr + "".join(e for _, e in outs))[-2000:])
     parse = [json.loads(one.stdout.strip().splitlines()[-1])] + [json.loads(o.strip().splitlines()[-1])
                                                                    for o, _ in outs]
-    return {"case": case_name, "form": form, "steps": steps,
+    train_pair = max(p["train_s"] for p in parse[1:])
+    return {"case": case_name, "form": form, "steps": steps, "order": "the pair first, then the two-thread run",
+            "training_only_steps_per_hour": {"one_run_two_threads": 3600 * steps / parse[0]["train_s"],
+                                             "two_runs_one_thread": 2 * 3600 * steps / train_pair},
             "one_run_two_threads": {"wall_s": wall_two_threads, **parse[0],
                                     "runs_per_hour": 3600 / wall_two_threads},
             "two_runs_one_thread": {"wall_s": wall_pair, "runs": parse[1:], "runs_per_hour": 2 * 3600 / wall_pair},
@@ -322,8 +378,8 @@ def check_targets(payload: dict) -> list[dict]:
                 v = ratios[key]["paired_median_ratio"]
                 t = {"target": f"{case}: {form} form / backbone training step", "threads": threads,
                      "threshold": f"<= {limit}", "value": v, "met": v <= limit}
-                if not t["met"] and profile.get(case):
-                    t["note"] = profile[case]
+                if not t["met"]:
+                    t["note"] = "; ".join(x for x in (_flops_note(payload, case, form), profile.get(case)) if x)
                 targets.append(t)
         for name, case in CASES.items():
             if case.map_free:
@@ -350,6 +406,15 @@ def check_targets(payload: dict) -> list[dict]:
                              f"{'; '.join(w['recompile_reasons'][:3]) or 'none'}")
             targets.append(t)
     return targets
+
+
+def _flops_note(payload: dict, case: str, form: str) -> str:
+    flops = payload.get("flops") or {}
+    a, b = flops.get(f"{case}/{form}"), flops.get(f"{case}/backbone")
+    if not (a and b):
+        return ""
+    return (f"the {form} form's step has {a['flops'] / max(b['flops'], 1):.2f}x the backbone's FLOPs "
+            f"({b['flops'] / 1e9:.2f} -> {a['flops'] / 1e9:.2f} GFLOP, FlopCounterMode)")
 
 
 def _lane_note(payload: dict, name: str, threads: str) -> str:
@@ -432,6 +497,23 @@ def markdown(payload: dict) -> str:
                                        r["achieved_gflops"], r["fraction_of_peak"]] for r in payload["roofline"]],
                                      digits=3))
         lines.append("")
+    if payload.get("packed_numerics"):
+        lines += ["## The opt-in packed paper form (`PnSConfig.packed_encoder_attention`): ratio and numbers", "",
+                  "Not bit-identical (other GEMM shapes), so **not adopted**: available for the next evidence "
+                  "reruns (issue 39). Same seed, same batches, against the default paper form:", ""]
+        for c, n in payload["packed_numerics"].items():
+            ratio = {t: r.get(f"{c}/{PACKED} / {c}/paper", {}).get("paired_median_ratio")
+                     for t, r in payload["ratios"].items()}
+            lines.append(f"- {c}: step time packed / default "
+                         + ", ".join(f"{t} {v:.3f}" for t, v in ratio.items() if v is not None)
+                         + "; first forward max |diff| "
+                         + ", ".join(f"{k} {v:.2e}" for k, v in n["first_forward_max_abs_diff"].items())
+                         + f"; loss max |diff| over {n['steps']} steps {n['loss_max_abs_diff']:.2e}; test metrics "
+                         + "; ".join(f"{k} {n['test_metrics']['paper'][k]:.4f} vs {n['test_metrics'][PACKED][k]:.4f}"
+                                     for k in sorted(n["test_metrics"]["paper"],
+                                                     key=lambda k: ("ADE" not in k and "FDE" not in k, k))[:4])
+                         + f" (max relative diff {n['test_metric_max_rel_diff']:.2e})")
+        lines.append("")
     if payload.get("runs_per_hour"):
         r = payload["runs_per_hour"]
         lines += ["## Runs per hour (a short real training, data loading included, fresh processes)", "",
@@ -441,7 +523,10 @@ def markdown(payload: dict) -> str:
                                     r["one_run_two_threads"]["runs_per_hour"]],
                                    ["two runs side by side, 1 thread each", r["two_runs_one_thread"]["wall_s"],
                                     r["two_runs_one_thread"]["runs_per_hour"]]]),
-                  "", f"Faster: **{r['faster']}** (load at end {r['load_end']}).", ""]
+                  "", f"Faster: **{r['faster']}** (load at end {r['load_end']}; {r['order']}). Training steps per "
+                  "hour without process start and data setup: one run on 2 threads "
+                  f"{r['training_only_steps_per_hour']['one_run_two_threads']:,.0f}, two one-thread runs "
+                  f"{r['training_only_steps_per_hour']['two_runs_one_thread']:,.0f}.", ""]
     lines += ["## Targets", ""]
     lines.append(common.md_table(["target", "threads", "threshold", "value", "met", "note"],
                                  [[t["target"], str(t["threads"]), t["threshold"], t["value"],
@@ -463,10 +548,15 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--steps", type=int, default=2, help="steps per arm per round")
     p.add_argument("--warmup", type=int, default=2, help="untimed steps per eager arm")
-    p.add_argument("--compile-warmup", type=int, default=6, help="untimed steps of a compiled arm (it compiles)")
+    p.add_argument("--compile-warmup", type=int, default=3, help="untimed steps of a compiled arm (it compiles)")
     p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of the cases")
     p.add_argument("--no-compile", action="store_true")
+    p.add_argument("--compile-rounds", type=int, default=4, help="interleaved rounds of compiled vs eager")
+    p.add_argument("--compile-forms", default="paper", help="PnS forms timed compiled (comma-separated)")
+    p.add_argument("--no-packed", action="store_true", help="leave out the opt-in packed paper-form arm")
+    p.add_argument("--numerics-steps", type=int, default=40,
+                   help="training steps of the packed-vs-default numerical comparison (0: none)")
     p.add_argument("--run-steps", type=int, default=60, help="steps of each short run (0: no runs-per-hour part)")
     p.add_argument("--short-run", default=None, help=argparse.SUPPRESS)
     p.add_argument("--name", default="training_steps")
@@ -479,6 +569,7 @@ def main(argv: list[str] | None = None) -> dict:
     cases = [c for c in args.cases.split(",") if c]
     if args.smoke:
         args.rounds, args.steps, args.warmup, args.batch_size, args.run_steps = 1, 1, 1, 4, 0
+        args.numerics_steps = 2
         args.no_compile = True
         cases = ["laformer_av1", "laformer_av1_roadmap"]
     device = torch.device(args.device)
@@ -494,7 +585,7 @@ def main(argv: list[str] | None = None) -> dict:
     runners = {}
     for c in cases:
         spec = data_spec(CASES[c], root, args.batch_size, args.seed, args.smoke)
-        for form in FORMS:
+        for form in FORMS + ((PACKED,) if c in PNS_TARGET_CASES and not args.no_packed else ()):
             r = Runner(CASES[c], form, spec, args.seed, device)
             runners[r.name] = r
     print(f"[steps] {len(runners)} arms built", flush=True)
@@ -506,9 +597,14 @@ def main(argv: list[str] | None = None) -> dict:
                          0.05 if args.smoke else 1.0)
     compiled = None
     if not args.no_compile:
-        compiled = run_compiled([c for c in COMPILED_CASES if c in cases], ("paper", "extended"), root,
-                                args.batch_size, args.seed, device, batches, threads_list, args.rounds, args.steps,
-                                args.compile_warmup)
+        compiled = run_compiled([c for c in COMPILED_CASES if c in cases], tuple(args.compile_forms.split(",")), root,
+                                args.batch_size, args.seed, device, batches, threads_list, args.compile_rounds,
+                                args.steps, args.compile_warmup)
+    numerics = None
+    if args.numerics_steps and not args.no_packed:
+        common.set_threads(HEADLINE_THREADS)
+        numerics = {c: packed_numerics(c, root, args.batch_size, args.seed, device, batches[c], args.numerics_steps)
+                    for c in cases if c in PNS_TARGET_CASES}
     rph = None
     if args.run_steps and "gatraj_zara2" in cases:
         rph = runs_per_hour("gatraj_zara2", "paper", args.run_steps, root, args.seed)
@@ -522,7 +618,7 @@ def main(argv: list[str] | None = None) -> dict:
                    "pns": {f: pns_dict(f) for f in FORMS},
                    "run_steps": args.run_steps},
         "results": steps, "steps": steps, "ratios": step_ratios(steps), "flops": flops, "matmul": matmul,
-        "compiled": compiled, "runs_per_hour": rph, "wall_time_s": None,
+        "compiled": compiled, "runs_per_hour": rph, "packed_numerics": numerics, "wall_time_s": None,
         "profile_reading": _profile_reading(Path(args.out)),
     }
     payload["roofline"] = roofline_rows(payload)

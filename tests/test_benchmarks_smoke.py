@@ -25,7 +25,7 @@ CASES = {
     "pipeline_timings": ([], {"headline_threads"}),
     "training_profile": ([], {"headline_threads", "reading"}),
     "training_steps": ([], {"headline_threads", "ratios", "flops", "matmul", "roofline", "compiled",
-                            "runs_per_hour"}),
+                            "runs_per_hour", "packed_numerics"}),
 }
 
 
@@ -88,6 +88,7 @@ def test_benchmark_smoke_writes_results(name, tmp_path):
     elif name == "training_steps":
         group = res["groups"]["laformer_av1+laformer_av1_roadmap"]
         arms = {f"{c}/{f}" for c in ("laformer_av1", "laformer_av1_roadmap") for f in ("backbone", "paper", "extended")}
+        arms.add("laformer_av1/paper_packed")  # the opt-in form, where the paper form's overhead has a target
         assert set(group["models"]) == arms and set(group["per_round_s"]) == arms
         ratios = payload["ratios"]["threads=1"]
         assert {"laformer_av1/paper / laformer_av1/backbone", "laformer_av1/extended / laformer_av1/backbone",
@@ -96,6 +97,10 @@ def test_benchmark_smoke_writes_results(name, tmp_path):
         assert payload["matmul"]["threads=1"]["peak_gflops"] > 0
         assert {r["arm"] for r in payload["roofline"]} == arms
         assert payload["compiled"] is None and payload["runs_per_hour"] is None  # smoke: neither
+        packed = payload["packed_numerics"]["laformer_av1"]
+        assert {"first_forward_max_abs_diff", "loss_max_abs_diff", "test_metrics", "test_metric_max_rel_diff"} <= set(
+            packed)
+        assert "laformer_av1/paper_packed / laformer_av1/paper" in ratios
         names = {t["target"] for t in payload["targets"]}
         assert {"laformer_av1: paper form / backbone training step",
                 "laformer_av1_roadmap: lane module / map-free training step"} <= names
