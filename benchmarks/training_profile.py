@@ -1,10 +1,12 @@
 """Where a training step's time goes: ``torch.profiler`` over real steps of GATraj+PnS and LAformer+PnS (issue 38).
 
-    python -m benchmarks.training_profile            # ~2 min: paper form and backbone, zara2 and Argoverse 1
+    python -m benchmarks.training_profile            # ~1-4 min: paper form / backbone, zara2, Argoverse 1; lane modules
     python -m benchmarks.training_profile --smoke    # seconds (one step, tiny Argoverse 1 split)
 
-Each profiled arm (:mod:`benchmarks.training_cases`: GATraj on zara2 and LAformer map-free on Argoverse 1,
-batch 16, one intra-op thread) runs a few warm-up steps, then ``--steps`` full training steps
+Each profiled arm (:mod:`benchmarks.training_cases`: GATraj on zara2 and LAformer map-free on Argoverse 1, the
+backbone and the paper form; the LAformer backbone with the lane module on the OSM road map and on the Argoverse 2
+sensor logs' HD lanes, and map-free on the latter; batch 16, one intra-op thread) runs a few warm-up steps, then
+``--steps`` full training steps
 (``Trainer.train_step``: forward, loss, backward, clipping, Adam) under ``torch.profiler``. Reported per step:
 
 - wall time, the number of ATen operator calls and the sum of their self CPU time (the rest of the wall time is
@@ -32,6 +34,7 @@ from benchmarks.training_cases import CASES, Runner, data_spec, prefetch
 #: Submodules whose forward gets its own profiler range (those that exist in a model).
 MODULES = (
     "encoder", "interaction", "global_graph", "lane_aware", "decoder",
+    "encoder.agent_subgraph", "encoder.lane_subgraph", "encoder.map_interaction",
     "pns", "pns.encoder", "pns.encoder.embed", "pns.encoder.gru", "pns.encoder.attend", "pns.encoder.norm",
     "pns.tracer", "pns.aggregator", "pns.fusion", "pns.trace_encoder",
 )
@@ -46,7 +49,10 @@ METHODS = (
 HOST_SYNC_OPS = ("aten::item", "aten::_local_scalar_dense", "aten::nonzero", "aten::unique_dim",
                  "aten::_unique2", "aten::masked_select", "aten::nonzero_static")
 ARMS = (("gatraj_zara2", "paper"), ("gatraj_zara2", "backbone"), ("laformer_av1", "paper"),
-        ("laformer_av1", "backbone"))
+        ("laformer_av1", "backbone"), ("laformer_av1_roadmap", "backbone"), ("laformer_av2s", "backbone"),
+        ("laformer_av2s_hd", "backbone"))
+#: (lane-module case, its map-free case): the lane module's reading compares their backbone arms.
+LANE_PAIRS = (("laformer_av1_roadmap", "laformer_av1"), ("laformer_av2s_hd", "laformer_av2s"))
 BACKWARD_PREFIX = "autograd::engine::evaluate_function: "
 
 
@@ -201,6 +207,20 @@ def reading(results: list[dict]) -> list[str]:
                    + "; ".join(parts) + "; largest backward nodes: "
                    + ", ".join(f"{n['node']} {n['cpu_ms']:.1f} ms" for n in bnodes)
                    + f"; ATen calls {b['aten_calls_per_step']:,.0f} -> {p['aten_calls_per_step']:,.0f} per step")
+    for lane, free in LANE_PAIRS:
+        m, f = by.get(f"{lane}/backbone"), by.get(f"{free}/backbone")
+        if not (m and f):
+            continue
+        mods = {x["module"]: x["cpu_ms"] for x in m["modules_forward"]}
+        parts = [f"{name} forward {mods[name]:.1f} ms" for name in
+                 ("encoder.lane_subgraph", "encoder.map_interaction", "encoder.agent_subgraph", "global_graph",
+                  "lane_aware", "decoder") if name in mods]
+        ops = ", ".join(f"{o['op']} {o['self_cpu_ms']:.1f} ms" for o in m["top_ops"][:4])
+        bnodes = ", ".join(f"{n['node']} {n['cpu_ms']:.1f} ms" for n in m["backward_nodes"][:3])
+        out.append(f"{lane}: lane module {m['wall_ms_per_step']:.0f} ms vs map-free {f['wall_ms_per_step']:.0f} ms "
+                   f"per step ({m['wall_ms_per_step'] / f['wall_ms_per_step']:.1f}x); " + "; ".join(parts)
+                   + f"; top operators {ops}; largest backward nodes {bnodes}; ATen calls "
+                   f"{f['aten_calls_per_step']:,.0f} -> {m['aten_calls_per_step']:,.0f} per step")
     return out
 
 

@@ -386,9 +386,10 @@ def check_targets(payload: dict) -> list[dict]:
                 key = f"{name}/backbone / {case.map_free}/backbone"
                 if key in ratios:
                     v = ratios[key]["paired_median_ratio"]
+                    note = "; ".join(x for x in (_lane_note(payload, name, threads), profile.get(name)) if x)
                     targets.append({"target": f"{name}: lane module / map-free training step", "threads": threads,
                                     "threshold": f"<= {TARGET_LANE}", "value": v, "met": v <= TARGET_LANE,
-                                    **({} if v <= TARGET_LANE else {"note": _lane_note(payload, name, threads)})})
+                                    **({} if v <= TARGET_LANE else {"note": note})})
     for key, res in (payload.get("compiled") or {}).items():
         for threads, r in res.items():
             if not threads.startswith("threads="):
@@ -422,8 +423,14 @@ def _lane_note(payload: dict, name: str, threads: str) -> str:
     fm = (payload.get("flops") or {}).get(f"{CASES[name].map_free}/backbone")
     if not (fl and fm):
         return ""
-    return (f"the lane module multiplies the step's FLOPs by {fl['flops'] / max(fm['flops'], 1):.1f} "
-            f"({fm['flops'] / 1e9:.2f} -> {fl['flops'] / 1e9:.2f} GFLOP per step): arithmetic, not overhead")
+    text = (f"the lane module multiplies the step's FLOPs by {fl['flops'] / max(fm['flops'], 1):.1f} "
+            f"({fm['flops'] / 1e9:.2f} -> {fl['flops'] / 1e9:.2f} GFLOP per step)")
+    rows = {r["arm"]: r for r in roofline_rows(payload) if r["threads"] == threads}
+    a, b = rows.get(f"{name}/backbone"), rows.get(f"{CASES[name].map_free}/backbone")
+    if a and b and a.get("fraction_of_peak") and b.get("fraction_of_peak"):
+        text += (f" and runs them at {a['fraction_of_peak']:.2f} of the matmul peak against the map-free step's "
+                 f"{b['fraction_of_peak']:.2f} (the rest of the ratio: smaller, less efficient kernels)")
+    return text
 
 
 def roofline_rows(payload: dict) -> list[dict]:
