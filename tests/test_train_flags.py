@@ -124,3 +124,14 @@ def test_nothing_reads_argparse_internals():
             text = path.read_text()
             for internal in ("_group_actions", "._actions", "._subparsers", "_option_string_actions"):
                 assert internal not in text, f"{path.relative_to(REPO)} reads argparse's {internal}"
+
+
+def test_packed_encoder_attention_is_one_field_plus_its_use():
+    """Issue 38's opt-in field got its flag by one field edit: parsed into the PnS spec, written back only when on,
+    and kept out of the spec's dict (so out of every run key) while off."""
+    data, spec, cfg = FLAGS.parse(["--dataset", "world", "--pns-form", "paper", "--packed-encoder-attention"])
+    assert spec.pns["packed_encoder_attention"] is True and spec.pns["encoder"] == "own"
+    assert "--packed-encoder-attention" in FLAGS.argv(data, spec, cfg)
+    data, spec, cfg = FLAGS.parse(["--dataset", "world", "--pns-form", "paper"])
+    assert "packed_encoder_attention" not in spec.pns  # the spec (and so the run key) as before the field existed
+    assert "--packed-encoder-attention" not in FLAGS.argv(data, spec, cfg)

@@ -173,7 +173,9 @@ class PnSConfig:
     extra_injection: bool = True
     encoder: Literal["own", "backbone"] = "backbone"
     decoder_input: Literal["per_step", "initial_state"] = "initial_state"
-    packed_encoder_attention: bool = False
+    packed_encoder_attention: bool = field(default=False, metadata=flag(
+        "--packed-encoder-attention", "paper form: Eq. 5 only at the cells that are read (faster; same maths to "
+        "float rounding, not bit-identical: docs/performance.md)"))
 
     def __post_init__(self) -> None:
         if isinstance(self.top_k, bool) or not isinstance(self.top_k, int) or not 1 <= self.top_k <= MAX_TOP_K:
