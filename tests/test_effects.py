@@ -45,10 +45,13 @@ def _quoted_effects(section: str) -> list[tuple[tuple[float, float, float], str]
 
 
 def _known_effects(stale: bool = False) -> dict[tuple[float, float, float], list[dict]]:
-    """effects.json's effects (with ``stale``: the stale ones too) by ``(mean, lo, hi)`` to one decimal, also read
-    with the sign turned ("lowers by 18.2 % [13.0, 23.3]" is the effect −18.2 % [−23.3, −13.0])."""
-    payload = json.loads((REPO / "reproductions" / "results" / "effects.json").read_text())
+    """effects.json's effects (with ``stale``: the stale ones too) and the dose-response's (``dose_response.json``,
+    which the first screen's world row quotes) by ``(mean, lo, hi)`` to one decimal, also read with the sign turned
+    ("lowers by 18.2 % [13.0, 23.3]" is the effect −18.2 % [−23.3, −13.0])."""
+    results = REPO / "reproductions" / "results"
+    payload = json.loads((results / "effects.json").read_text())
     effects = list(payload["effects"])
+    effects += json.loads((results / "dose_response" / "dose_response.json").read_text())["effects"]
     if stale:
         effects += [e for group in payload.get("stale", []) for e in group["effects"]]
     known: dict[tuple[float, float, float], list[dict]] = {}
@@ -61,8 +64,9 @@ def _known_effects(stale: bool = False) -> dict[tuple[float, float, float], list
 
 def test_the_first_screen_quotes_only_effects_json():
     """Every ``x % [lo, hi]`` the README's first screen ("What the evidence says so far") quotes is an effect
-    of ``effects.json`` (mean and 95 % CI to one decimal), and beside each one stand the seeds its CI rests on
-    and its ``seeds_needed`` as ``(n = N, needs M)`` (``–`` where effects.json has none)."""
+    of ``effects.json`` or, in the world row, of ``dose_response.json`` (mean and 95 % CI to one decimal), and
+    beside each one stand the seeds its CI rests on and its ``seeds_needed`` as ``(n = N, needs M)`` (``–`` where
+    the file has none)."""
     import re
 
     text = (REPO / "README.md").read_text()

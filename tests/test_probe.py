@@ -379,4 +379,4 @@ def test_the_readme_world_row_quotes_the_dose_response_and_the_xk_shares():
 
     for p in (0.1, 1.0):
         change, share = quoted(p)
-        assert change in row and f"share{' through X^K' if p == 0.1 else ''} {share}" in row, (p, change, share)
+        assert f"{change} (n = 3, needs –)" in row and f"share {share}" in row, (p, change, share)
