@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import pickle
 import re
 import shutil
@@ -29,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_dataset
 
 from pns_plugin.apps.cli import main
 from pns_plugin.data.errors import DataFormatError
@@ -44,10 +44,11 @@ AV1_SMALL = ("1554.csv", "1923.csv", "440.csv")  # three of the shortest real se
 
 
 def _root(*parts: str) -> Path:
-    root = os.environ.get("PNS_DATA_ROOT")
-    if not root or not Path(root, *parts).exists():
-        pytest.skip(f"needs $PNS_DATA_ROOT/{'/'.join(parts)}")
-    return Path(root)
+    """The data root holding ``parts`` (conftest's policy: skip without a data root, fail when it lacks them)."""
+    root = require_dataset(parts[0]).parent
+    if not Path(root, *parts).exists():
+        pytest.fail(f"$PNS_DATA_ROOT={root} has no {'/'.join(parts)}", pytrace=False)
+    return root
 
 
 @pytest.fixture(autouse=True)
@@ -91,7 +92,8 @@ def test_reordered_argoverse1_csv_is_an_error_naming_file_and_line(tmp_path):
 def test_reordered_csv_in_a_split_is_counted_and_the_cli_names_it(tmp_path, capsys):
     """In a split the file is skipped and counted under its reason; with nothing else left, `pns train`
     stops with one line naming the file and the line (exit 2, no traceback)."""
-    names = [n for n in AV1_SMALL if av1.split_of(n) == "train"] or pytest.skip("no small train file")
+    names = [n for n in AV1_SMALL if av1.split_of(n) == "train"]
+    assert names, f"none of {AV1_SMALL} is in the train split"
     name = names[0]
     lines, k = _last_timestamp_first(_av1_lines(name))
     folder = tmp_path / "root" / av1.DATASET_DIR / "data"
@@ -173,7 +175,7 @@ def test_every_card_has_the_skipped_fields(tmp_path):
 def _scenarionet_scene() -> dict:
     path = _root(ns.DATASET_DIR) / ns.DATASET_DIR / "nuscenes_2" / "0.pkl"
     if not path.is_file():
-        pytest.skip(f"needs {path}")
+        pytest.fail(f"the data root has no {path}", pytrace=False)
     with open(path, "rb") as fh:
         return pickle.load(fh)  # the shipped data: trusted here, read with the plain unpickler
 

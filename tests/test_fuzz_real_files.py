@@ -28,13 +28,13 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import re
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require_dataset
 from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
@@ -54,23 +54,19 @@ SGAN_FILES = (("zara1/test/crowds_zara01.txt", 300), ("eth/test/biwi_eth.txt", 3
 SRLSTM_FILES = (("eth/hotel/true_pos_.csv", 10, 160), ("eth/univ/true_pos_.csv", 6, 160))  # (file, skip, columns)
 
 
-def _data_root() -> Path | None:
-    root = os.environ.get("PNS_DATA_ROOT")
-    return Path(root) if root else None
+_SEED_DIRS = {"av1": "argoverse1_forecasting_subset", "sgan": "eth_ucy_sgan", "srlstm": "eth_ucy_srlstm"}
 
 
 def _seed_text(kind: str, index: int) -> str:
-    root = _data_root()
-    if root is None:
-        pytest.skip("needs $PNS_DATA_ROOT (real seed files)")
+    folder = require_dataset(_SEED_DIRS[kind])  # skip without a data root, fail when it lacks the dataset
     if kind == "av1":
-        path = root / "argoverse1_forecasting_subset" / "data" / AV1_FILES[index]
+        path = folder / "data" / AV1_FILES[index]
     elif kind == "sgan":
-        path = root / "eth_ucy_sgan" / SGAN_FILES[index][0]
+        path = folder / SGAN_FILES[index][0]
     else:
-        path = root / "eth_ucy_srlstm" / SRLSTM_FILES[index][0]
+        path = folder / SRLSTM_FILES[index][0]
     if not path.is_file():
-        pytest.skip(f"needs {path}")
+        pytest.fail(f"the data root has no {path}", pytrace=False)
     text = path.read_text()
     if kind == "sgan":
         return "\n".join(text.split("\n")[: SGAN_FILES[index][1]]) + "\n"
