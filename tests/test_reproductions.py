@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 from pns_reproductions.tables import experiment, paper
+from test_experiment_report import _fake_results  # the curve tests' fake results file
 
 REPO = Path(__file__).resolve().parents[1]
 DATA_ROOT = os.environ.get("PNS_DATA_ROOT", "")
@@ -366,20 +367,6 @@ def test_the_shipped_checkpoints_reproduce_their_index():
         assert metrics == e["metrics"], e["name"]
 
 
-def _fake_results(tmp_path, histories):
-    """A ``table<N>.json`` with one measured row per key of ``histories`` and its runs' reproduction.json."""
-    rows = []
-    for r, (label, seeds) in enumerate(histories.items()):
-        runs = []
-        for seed, hist in seeds.items():
-            run_id = f"run-{r}-{seed}"
-            (tmp_path / "work" / "runs" / run_id).mkdir(parents=True)
-            (tmp_path / "work" / "runs" / run_id / "reproduction.json").write_text(json.dumps({"history": hist}))
-            runs.append({"run_id": run_id, "seed": seed})
-        rows.append({"row": label, "status": "measured", "protocol_card": {"runs": runs}})
-    path = tmp_path / "table5.json"
-    path.write_text(json.dumps({"rows": rows, "provenance": {"commit": "a" * 40}}))
-    return path
 
 
 def test_curves_read_run_records_from_the_run_store_the_table_was_made_with(tmp_path, capsys):
