@@ -6,7 +6,8 @@ not know is ignored and listed in its JSON) and writes ``summary.md`` / ``summar
 summary from the results files already written. The other commands: ``effects`` (``effects.json``, its figures and,
 with ``--readme``, the effects block of ``docs/reproducing.md``), ``figure``, ``render`` (the trivial-baseline
 block of every ``table*.md``), ``baselines`` (``baselines.json``), ``curves``, ``campaign``, ``demo``, ``index``,
-``probes``, ``seal``, ``fingerprint``, ``verify`` and ``portable`` (the path migration).
+``probes``, ``seal``, ``fingerprint``, ``verify``, ``portable`` (the path migration), ``dose`` and ``budget`` (the
+learning curves that find Table 1's competence budget).
 """
 
 from __future__ import annotations
@@ -289,7 +290,7 @@ _SUBCOMMANDS = {
     "demo": "pns_reproductions.demo_effects:main", "index": "pns_reproductions.checkpoints_index:main",
     "fingerprint": "pns_reproductions.fingerprint:main", "verify": "pns_reproductions.verify:main",
     "probes": "pns_reproductions.probes:main", "portable": "pns_reproductions.portable:main",
-    "dose": "pns_reproductions.dose_response:main",
+    "dose": "pns_reproductions.dose_response:main", "budget": "pns_reproductions.budget:main",
 }
 
 

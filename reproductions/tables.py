@@ -141,8 +141,9 @@ def parser(number: int | str) -> argparse.ArgumentParser:
                        help="train nothing: rebuild the table from finished runs; a seed without one is left out and "
                             "named, a row without any reads 'not run'")
         p.add_argument("--progress", action="store_true", help="tqdm progress bars")
-        p.add_argument("--jobs", type=int, default=0,
-                       help="training processes sharing the device (0: one after the other, in this process)")
+        p.add_argument("--jobs", type=int, default=None,
+                       help="training processes of --threads threads each (default: one per usable core on a CPU, "
+                            "one after the other on a GPU or with --smoke; 0: one after the other, in this process)")
     if "vehicle" in families:
         p.add_argument("--mode-models", choices=["shared", "separate"], default=None,
                        help="one 10-mode model for K=5 and K=10 (shared, default) or separate 5- and 10-mode models "
@@ -234,7 +235,7 @@ def params_of(number: int, args: argparse.Namespace) -> Params:
                     forms=forms if e.texts.get("cli", {}).get("forms", True) else None, blocks=_blocks(number, args),
                     reuse_only=getattr(args, "reuse_only", False), device=args.device, threads=threads,
                     progress=getattr(args, "progress", False), data_root=_data_root(args),
-                    jobs=getattr(args, "jobs", 0))
+                    jobs=_jobs(args))
     if "vehicle" in families:
         if args.min_target_displacement is not None:
             params.options["min_target_displacement"] = args.min_target_displacement
@@ -263,6 +264,14 @@ def params_of(number: int, args: argparse.Namespace) -> Params:
             params.skip_tags["map"] = "not run: --skip-map-rows (map-free rows only in this run)"
         params.block_epochs = dict(args.dataset_epochs or ())
     return params
+
+
+def _jobs(args: argparse.Namespace) -> int:
+    """``--jobs``, or when unset :func:`~pns_plugin.experiments.store.auto_workers`' default for the device."""
+    from pns_plugin.experiments.store import auto_workers
+
+    jobs = getattr(args, "jobs", None)
+    return auto_workers(args.device, smoke=args.smoke) if jobs is None else jobs
 
 
 def _data_root(args: argparse.Namespace) -> str | None:

@@ -28,7 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data-root", default=None, help="data folder (default: $PNS_DATA_ROOT)")
     p.add_argument("--device", default="auto")
     p.add_argument("--threads", type=int, default=1, help="torch threads per run (default 1)")
-    p.add_argument("--jobs", type=int, default=0, help="training processes (0: one after the other, here)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="training processes (default: one one-thread process per usable core on a CPU, one after the "
+                        "other on a GPU; 0: one after the other, here)")
     p.add_argument("--reuse-only", action="store_true", help="train nothing: report the finished runs only")
     p.add_argument("--no-reuse", dest="reuse", action="store_false", help="retrain every run")
     p.add_argument("--no-baselines", dest="baselines", action="store_false",
@@ -48,7 +50,7 @@ def run_experiment(spec_path: str | Path, argv_namespace: argparse.Namespace) ->
     from pns_plugin.experiments.provenance import tree_state
     from pns_plugin.experiments.report import EffectsConfig, Group, Report, setup_block, write_effects
     from pns_plugin.experiments.runner import Params, Runner
-    from pns_plugin.experiments.store import RunStore
+    from pns_plugin.experiments.store import RunStore, auto_workers
 
     args = argv_namespace
     t0 = time.perf_counter()
@@ -61,7 +63,7 @@ def run_experiment(spec_path: str | Path, argv_namespace: argparse.Namespace) ->
     data_root = args.data_root or os.environ.get("PNS_DATA_ROOT")
     params = Params(seeds=tuple(args.seeds or e.seeds), recipe=args.recipe, overrides={"epochs": args.epochs},
                     reuse_only=args.reuse_only, device=args.device, threads=args.threads or None,
-                    data_root=data_root, jobs=args.jobs)
+                    data_root=data_root, jobs=auto_workers(args.device) if args.jobs is None else args.jobs)
     runner = Runner(e, params, store)
     rows = runner.run()
     state = tree_state(Path(spec_path).resolve().parent)

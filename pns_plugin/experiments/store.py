@@ -32,7 +32,30 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["BUDGET_DATA", "BUDGET_TRAIN", "key_fields", "family_of", "family_id", "run_folder_name", "eval_command",
-           "history_rows", "evaluated_checkpoint", "RunStore", "Job"]
+           "history_rows", "evaluated_checkpoint", "RunStore", "Job", "auto_workers", "AUTO_WORKERS_MEASURED"]
+
+#: Why :func:`auto_workers` runs one-thread processes side by side (``benchmarks/training_steps.py``'s runs per hour).
+AUTO_WORKERS_MEASURED = ("on this project's 2-core CPU machines two one-thread runs side by side made 223 runs/h against "
+                         "176 for one run on two threads (GATraj+PnS paper form on zara2, "
+                         "benchmarks/results/summary.json runs_per_hour), and a record made at one thread keeps its "
+                         "numbers whatever the machine's core count")
+
+
+def auto_workers(device: str | None = "cpu", smoke: bool = False, cores: int | None = None) -> int:
+    """The default number of one-thread training processes (``--jobs`` unset): one per usable core on a CPU
+    (:data:`AUTO_WORKERS_MEASURED`), 0 (one after the other, in this process) with one core, on a GPU (the
+    processes would share one device) and for ``smoke`` runs (a tiny run costs less than spawning a process)."""
+    if smoke:
+        return 0
+    if device not in (None, "cpu"):
+        import torch
+
+        if device != "auto" or torch.cuda.is_available():
+            return 0
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cores if cores >= 2 else 0
+
 
 #: Fields of a run's key that set only its size, its draw or where it runs (not what its code computes).
 BUDGET_DATA = ("seed", "limit", "data_root", "num_workers", "subset", "eval_scenes")

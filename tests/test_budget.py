@@ -1,0 +1,85 @@
+"""``pns reproduce budget``: the learning-curve projection (hand-worked), the plan (Table 1's own jobs, scaled
+schedules) and the command end to end on the tiny world stand-ins."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from pns_reproductions import budget
+
+from pns_plugin.core.errors import ConfigError
+from pns_plugin.experiments.store import auto_workers
+
+
+def test_projection_hand_worked():
+    """Ratios 1.2, 1.1, 1.0 at 100, 200, 400 steps fall 0.1 a doubling, so 0.9 is reached at 800 steps."""
+    p = budget.projection([100, 200, 400], [1.2, 1.1, 1.0])
+    assert p["slope_per_doubling"] == pytest.approx(-0.1)
+    assert p["projected_steps"] == pytest.approx(800.0)
+    assert p["r"] == pytest.approx(-1.0)
+
+
+def test_projection_refuses_a_rising_or_short_curve():
+    assert budget.projection([100, 200, 400], [1.0, 1.0, 1.1])["projected_steps"] is None
+    assert "at least 3" in budget.projection([100, 200], [1.2, 1.1])["reason"]
+
+
+def test_curve_gate_and_cpu_hours():
+    """The first budget whose seed mean passes is named; the projection's CPU hours use seconds per step."""
+    base = {"best": {"minADE_20": {"name": "cv", "value": 1.0}, "minFDE_20": {"name": "cv", "value": 2.0}}}
+
+    def point(m, steps, ade, fde, seed=0):
+        return {"multiplier": m, "steps": steps, "seed": seed, "wall_s": steps * 0.5,
+                "val": {"minADE_20": ade, "minFDE_20": fde}, "test": {"minADE_20": ade, "minFDE_20": fde}}
+
+    pts = [point(1, 100, 1.2, 2.4), point(2, 200, 1.1, 2.2), point(4, 400, 0.9, 2.0), point(4, 400, 0.8, 2.0, 1)]
+    c = budget.curve(pts, base, recipe_steps=100)
+    assert c["budgets"][2]["minADE_20"]["ratio"] == pytest.approx(0.85)
+    assert c["gate"]["minADE_20"]["passed_at_steps"] == 400
+    fde = c["gate"]["minFDE_20"]
+    assert fde["passed_at_steps"] is None
+    proj = fde["projection"]  # ratios 1.2, 1.1, 1.0: 800 steps = 8 recipes, 400 s at 0.5 s a step
+    assert proj["projected_steps"] == pytest.approx(800.0)
+    assert proj["multiplier"] == pytest.approx(8.0) and proj["cpu_hours_one_thread"] == pytest.approx(400 / 3600)
+
+
+def test_plan_scales_the_schedule_and_reuses_table1_jobs():
+    """Every budget is its own run (epochs = multiplier × 20, cosine over the run); the 1 × job is Table 1's
+    --recipe --baseline-only job, so its committed record is reused."""
+    items = budget.plan(["hotel"], [0.5, 1.0, 2.0], [0, 1])
+    assert [(i["multiplier"], i["seed"], i["job"].cfg.epochs) for i in items] == \
+        [(0.5, 0, 10), (0.5, 1, 10), (1.0, 0, 20), (1.0, 1, 20), (2.0, 0, 40), (2.0, 1, 40)]
+    assert {(i["job"].cfg.max_steps_per_epoch, i["job"].cfg.val_every, i["job"].cfg.scheduler) for i in items} == \
+        {(150, 1, "cosine")}
+    assert {i["job"].data.val_fraction for i in items} == {0.1}
+    from test_recipes import _reproduction_jobs
+
+    table1 = _reproduction_jobs(1, ["--recipe", "--baseline-only", "--subsets", "hotel", "--seeds", "0"])
+    assert table1 == [items[2]["job"]]
+    with pytest.raises(ConfigError, match="multiple of 1/20"):
+        budget.plan(["hotel"], [0.33], [0])
+
+
+def test_auto_workers():
+    """One one-thread process per core on a CPU; in this process with one core, for smoke runs and on a GPU."""
+    assert auto_workers("cpu", cores=2) == 2 and auto_workers("cpu", cores=1) == 0
+    assert auto_workers("cpu", smoke=True, cores=2) == 0 and auto_workers("cuda", cores=16) == 0
+
+
+def test_budget_smoke_end_to_end(tmp_path, monkeypatch):
+    """On the tiny world stand-ins: the results file, its Markdown and figure, every budget's point and ratio."""
+    monkeypatch.chdir(tmp_path)
+    assert budget.main(["--smoke", "--subsets", "hotel", "--multipliers", "1", "2", "3", "--out", "out",
+                        "--work-dir", "runs"]) == 0
+    payload = json.loads((tmp_path / "out" / "budget.json").read_text())
+    c = payload["subsets"]["hotel"]
+    assert [b["steps"] for b in c["budgets"]] == [2, 4, 6]
+    for b in c["budgets"]:
+        for metric in budget.METRICS:
+            assert b[metric]["ratio"] == pytest.approx(b[metric]["val"] / c["baselines"][metric]["value"])
+            assert math.isfinite(b[metric]["val"])
+    assert payload["smoke"] is True and payload["missing_runs"] == []
+    assert (tmp_path / "out" / "budget.png").stat().st_size > 0
+    assert "## hotel" in (tmp_path / "out" / "budget.md").read_text()
