@@ -162,7 +162,8 @@ def markdown(payload: dict[str, Any]) -> str:
     for subset, c in payload["subsets"].items():
         base = ", ".join(f"{m} {c['baselines'][m]['value']:.3f} ({c['baselines'][m]['name']})" for m in METRICS)
         lines += [f"## {subset}", "", f"Best trivial baseline on validation: {base}.", "",
-                  "| budget | steps | seeds | val minADE_20 (ratio) | val minFDE_20 (ratio) | test minADE_20 | s a run |",
+                  "| budget | steps | seeds | val minADE_20 (ratio) | val minFDE_20 (ratio) | test minADE_20 "
+                  "| s a run |",
                   "|---|---|---|---|---|---|---|"]
         for r in c["budgets"]:
             lines.append(f"| {r['multiplier']:g} × | {r['steps']:,} | {len(r['seeds'])} | "
@@ -227,7 +228,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--multipliers", nargs="+", type=float, default=list(MULTIPLIERS),
                    help="budgets as multiples of the recipe's 20 epochs × 150 batches (default %(default)s)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0])
-    p.add_argument("--jobs", type=int, default=None, help="training processes of one thread (default: auto = one per usable core on a CPU, 0 with --smoke)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="training processes of one thread (default: one per usable core on a CPU, 0 with --smoke)")
     p.add_argument("--out", default=None, help=f"results folder (default {OUT.relative_to(DEFAULT_RESULTS.parent)})")
     p.add_argument("--run-store", default=None, help="run records (default reproductions/results/runs)")
     p.add_argument("--work-dir", default=None, help="run folders (default runs/reproductions/runs)")
@@ -304,7 +306,8 @@ def main(argv: list[str] | None = None) -> int:
                            "extrapolation beyond the measured budgets, not a measurement; its CPU hours use the runs' "
                            "mean seconds per step at one thread (validation included)."),
         },
-        "smoke": args.smoke, "threads": 1, "processes": jobs, "wall_s": time.perf_counter() - t0, "missing_runs": missing,
+        "smoke": args.smoke, "threads": 1, "processes": jobs, "wall_s": time.perf_counter() - t0,
+        "missing_runs": missing,
         "subsets": subsets,
     }
     from pns_plugin.utils.atomic import atomic_write_text

@@ -34,9 +34,9 @@ from typing import Any
 __all__ = ["BUDGET_DATA", "BUDGET_TRAIN", "key_fields", "family_of", "family_id", "run_folder_name", "eval_command",
            "history_rows", "evaluated_checkpoint", "RunStore", "Job", "auto_workers", "AUTO_WORKERS_MEASURED"]
 
-#: Why :func:`auto_workers` runs one-thread processes side by side (``benchmarks/training_steps.py``'s runs per hour).
-AUTO_WORKERS_MEASURED = ("on this project's 2-core CPU machines two one-thread runs side by side made 223 runs/h against "
-                         "176 for one run on two threads (GATraj+PnS paper form on zara2, "
+#: Why :func:`auto_workers` runs one-thread processes side by side (``benchmarks/training_steps.py``'s runs/h).
+AUTO_WORKERS_MEASURED = ("on this project's 2-core CPU machines two one-thread runs side by side made 223 runs/h "
+                         "against 176 for one run on two threads (GATraj+PnS paper form on zara2, "
                          "benchmarks/results/summary.json runs_per_hour), and a record made at one thread keeps its "
                          "numbers whatever the machine's core count")
 
