@@ -118,11 +118,13 @@ def _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, ru
     # Built now so that a val split that overlaps it fails before training; with validation it is
     # evaluated once, at the end, with the selected model.
     eval_loader = build_loader(data, eval_split, train=False, rank=rank, world_size=world, progress=False)
+    recorder = _Recorders(model_spec) if world == 1 else None
     if validating:
         _check_disjoint(val_loader, eval_loader, data, eval_split)
     else:
         def eval_fn(net):
-            return evaluate(net, eval_loader, ks, rule, device, moving_threshold=moving)
+            return evaluate(net, eval_loader, ks, rule, device, moving_threshold=moving,
+                            per_target=None if recorder is None else recorder.fresh())
 
     trainer = Trainer(model, train_cfg, out, transform=train_transform(data), eval_fn=eval_fn, val_fn=val_fn,
                       extra_state={"model_spec": model_spec.to_dict(), "data_spec": data.to_dict()})
@@ -130,7 +132,8 @@ def _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, ru
     selection = None
     if validating:
         selection = _load_selected(trainer, Path(out))
-        metrics = evaluate(trainer.model, eval_loader, ks, rule, device, moving_threshold=moving)
+        metrics = evaluate(trainer.model, eval_loader, ks, rule, device, moving_threshold=moving,
+                           per_target=None if recorder is None else recorder.fresh())
     else:
         metrics = {k[len("eval_"):]: v for k, v in history[-1].items() if k.startswith("eval_")} if history else {}
     card = protocol_card(data, eval_loader, eval_split, rule, ks)
@@ -145,12 +148,32 @@ def _train_and_evaluate(data, model_spec, train_cfg, out, resume, eval_split, ru
     card.update(pns_card(model))
     checkpoint = Path(out) / ("best.pt" if selection is not None else "last.pt")
     result = {"history": history, "eval": metrics, "card": card, "checkpoint": str(checkpoint), "rank": rank}
+    if recorder is not None and recorder.current is not None and recorder.current.rows:
+        from pns_plugin.engine.strata import compact_rows
+
+        result["per_target"] = compact_rows(recorder.current.rows)
     if rank == 0:
         from pns_plugin.utils.atomic import atomic_write_bytes
 
         atomic_write_bytes(Path(out) / f"eval_{eval_split}.json", json.dumps(
             {"metrics": metrics, "protocol_card": card}, indent=2, default=str).encode())
     return result
+
+
+class _Recorders:
+    """The per-target rows of the run's last evaluation of its evaluated split (a new
+    :class:`~pns_plugin.engine.strata.PerTargetRecorder` for every evaluation; one process only: under DDP a rank
+    sees its shard alone, so no rows are kept). They never enter the metrics, so a run's numbers are unchanged."""
+
+    def __init__(self, model_spec) -> None:
+        self.threshold = float(model_spec.kwargs.get("neighbor_threshold", 10.0))
+        self.current = None
+
+    def fresh(self):
+        from pns_plugin.engine.strata import PerTargetRecorder
+
+        self.current = PerTargetRecorder(neighbor_threshold=self.threshold)
+        return self.current
 
 
 def describe_schedule(cfg) -> str:

@@ -14,7 +14,8 @@ import torch
 from pns_plugin.core.errors import InputError
 from pns_plugin.engine.probe import PREDECESSOR_THRESHOLD, geometry_of, predecessor_fraction
 
-__all__ = ["PerTargetRecorder", "STRATA", "strata_metrics", "write_per_target", "format_strata"]
+__all__ = ["PerTargetRecorder", "STRATA", "strata_metrics", "write_per_target", "format_strata", "compact_rows",
+           "expand_rows", "PER_TARGET_ENCODING"]
 
 #: ``pns eval --strata`` choices.
 STRATA = ("predecessor",)
@@ -108,3 +109,71 @@ def write_per_target(rows: list[dict[str, Any]], path: str | Path) -> Path:
     else:
         raise InputError(f"--per-target {path}: the file must end in .jsonl or .csv")
     return atomic_write_text(path, text)
+
+
+#: How a run record stores its per-target rows (:func:`compact_rows`).
+PER_TARGET_ENCODING = ("zlib + base64 of a JSON object of columns: sample_id, agent_id, has_predecessor "
+                       "(1 / 0 / null), has_predecessor_fraction (4 decimals) and, per K, minADE_K / minFDE_K in "
+                       "whole millimetres and MR_K as 0 / 1")
+_MM = ("minADE_", "minFDE_")
+
+
+def compact_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """A run record's ``per_target`` entry: ``rows`` (:class:`PerTargetRecorder`'s) as compressed columns.
+
+    Errors are kept in whole millimetres (the stratum means they give differ from the exact ones by < 0.5 mm), so
+    a record of a 25,000-target split stays a few hundred kB. :func:`expand_rows` is the inverse (up to that
+    rounding). Returns ``{"encoding", "num_targets", "columns", "data"}``.
+    """
+    import base64
+    import zlib
+
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    columns: dict[str, list[Any]] = {}
+    for key in keys:
+        values = [r.get(key) for r in rows]
+        if key.startswith(_MM):
+            values = [None if v is None or not math.isfinite(v) else round(v * 1000) for v in values]
+        elif key.startswith("MR_"):
+            values = [None if v is None else int(v) for v in values]
+        elif key == "has_predecessor":
+            values = [None if v is None else int(bool(v)) for v in values]
+        elif key == "has_predecessor_fraction":
+            values = [None if v is None or not math.isfinite(v) else round(v, 4) for v in values]
+        columns[key] = values
+    raw = json.dumps(columns, separators=(",", ":")).encode()
+    return {"encoding": PER_TARGET_ENCODING, "num_targets": len(rows), "columns": keys,
+            "data": base64.b64encode(zlib.compress(raw, 9)).decode("ascii")}
+
+
+def expand_rows(entry: dict[str, Any], where: str = "per_target") -> list[dict[str, Any]]:
+    """The rows of a :func:`compact_rows` entry (errors in metres again, ``has_predecessor`` a bool or ``None``).
+
+    Raises:
+        InputError: naming ``where`` when the entry is not such an object or its columns disagree in length.
+    """
+    import base64
+    import binascii
+    import zlib
+
+    if not isinstance(entry, dict) or entry.get("encoding") != PER_TARGET_ENCODING or "data" not in entry:
+        raise InputError(f"{where}: expected a per-target entry written by compact_rows (encoding "
+                         f"{PER_TARGET_ENCODING!r})")
+    try:
+        columns = json.loads(zlib.decompress(base64.b64decode(entry["data"])))
+    except (binascii.Error, zlib.error, ValueError) as exc:
+        raise InputError(f"{where}: its data does not decode ({exc})") from exc
+    n = entry.get("num_targets")
+    if any(len(v) != n for v in columns.values()):
+        raise InputError(f"{where}: columns of {sorted({len(v) for v in columns.values()})} rows, expected {n}")
+    rows: list[dict[str, Any]] = [{} for _ in range(n)]
+    for key, values in columns.items():
+        for row, v in zip(rows, values):
+            if key.startswith(_MM):
+                v = float("nan") if v is None else v / 1000
+            elif key == "has_predecessor":
+                v = None if v is None else bool(v)
+            elif key == "has_predecessor_fraction" and v is None:
+                v = float("nan")
+            row[key] = v
+    return rows

@@ -591,8 +591,10 @@ class EffectsConfig:
 
 def collect_effects(results: str | Path, head: str | None = None, config: EffectsConfig | None = None
                     ) -> dict[str, Any]:
-    """``{"commit", "rules", "effects"[, "stale", "baselines", "allow_dirty", "excluded"]}`` from the
-    ``effect_entries`` of every results file in ``results``.
+    """``{"commit", "rules", "effects", "strata"[, "stale", "baselines", "allow_dirty", "excluded"]}`` from the
+    ``effect_entries`` of every results file in ``results``; ``strata``: each PnS effect whose cited records keep
+    per-target errors split into targets with and without a predecessor
+    (:func:`~pns_plugin.experiments.strata_effects.strata_section`).
 
     Only files of one commit are its evidence: those stamped with ``head`` (default: the current HEAD) when any are,
     else those of the newest commit the files name. Clean files of other commits go under ``"stale"``; files of
@@ -655,6 +657,11 @@ def collect_effects(results: str | Path, head: str | None = None, config: Effect
 
     payload: dict[str, Any] = {"commit": chosen, "rules": stats.rules(config.check_only),
                                "effects": [judged(e, f) for e, f in effects]}
+    from pns_plugin.experiments.strata_effects import strata_section
+
+    by_name = {path.name: data for path, data in data_of.items()}
+    payload["strata"] = strata_section([(j, by_name[f]) for j, (_, f) in zip(payload["effects"], effects)],
+                                       Path(config.store) if config.store else results / "runs")
     if stale:
         payload["stale"] = [{**group, "why": stats.STALE_WHY, "effects": [judged(e, f) for e, f in group["effects"]]}
                             for _, group in sorted(stale.items())]
@@ -708,6 +715,7 @@ def render_readme_snippet(effects: dict[str, Any], source: str = "effects.json")
               "trivial\" is that ratio; \"seeds needed\": paired seeds to detect the paper's change at the measured "
               "spread (80 % power, two-sided α = 0.05, t-based).", ""]
     lines += _effects_table(entries) if entries else ["No effect has been measured with ≥ 3 seeds at this commit yet."]
+    lines += _strata_lines(effects.get("strata"))
     for group in effects.get("stale", []):
         stale = group["effects"]
         counts = {v: sum(e["verdict"] == v for e in stale) for v in _VERDICTS}
@@ -716,6 +724,26 @@ def render_readme_snippet(effects: dict[str, Any], source: str = "effects.json")
                   + ", ".join(f"{n} {v}" for v, n in counts.items()) + f" of {len(stale)}.", ""]
         lines += _effects_table(stale)
     return "\n".join(lines) + "\n"
+
+
+def _strata_lines(strata: dict[str, Any] | None) -> list[str]:
+    """The effects block's strata part: each split effect's two strata and their difference, or why there are none."""
+    if not strata:
+        return []
+    lines = ["", f"**Where predecessors exist** ({strata['rule']}): {len(strata['entries'])} PnS effect(s) split; "
+             f"{strata['without_per_target']} not split (their run records keep no per-target errors: made before "
+             "records kept them)."]
+    if strata["entries"]:
+        lines += ["", "| table | comparison | metric | PnS form | seeds | with a predecessor (n) | without (n) | "
+                  "with − without, 95 % CI |", "|---|---|---|---|---|---|---|---|"]
+        for s in strata["entries"]:
+            w, wo, d = s["strata"]["with a predecessor"], s["strata"]["without a predecessor"], s["difference"]
+            lines.append(f"| {s['table']} | {s['comparison']} | {s['metric']} | {s['pns_form']} | {len(s['seeds'])} "
+                         f"| {_pct(w['relative_change_mean'])} [{w['ci95'][0]:+.1f}, {w['ci95'][1]:+.1f}] "
+                         f"({w['num_targets']}) | {_pct(wo['relative_change_mean'])} [{wo['ci95'][0]:+.1f}, "
+                         f"{wo['ci95'][1]:+.1f}] ({wo['num_targets']}) | {d['mean']:+.1f} [{d['ci95'][0]:+.1f}, "
+                         f"{d['ci95'][1]:+.1f}] pp: {d['verdict']} |")
+    return lines
 
 
 def _effects_table(entries: list[dict[str, Any]]) -> list[str]:

@@ -284,7 +284,9 @@ class RunStore:
         Returns the run record: ``eval``, ``card``, ``wall_s``, ``reused``, ``run_dir``, ``history``, ``key_src``,
         ``git_commit``, ``code_version``, ``training_sources_clean``, ``family``, ``numerics_version``, the three
         specs, ``pns_form``, ``pns_extensions``, ``pns_train`` (the equivalent ``pns train`` command and whether it
-        rebuilds identical specs) and ``pns_eval_command``.
+        rebuilds identical specs) and ``pns_eval_command``; ``per_target`` (the evaluated split's errors per target
+        with sample ids and predecessor flags, :func:`~pns_plugin.engine.strata.compact_rows`) where the run kept
+        them (one process: not under DDP).
         """
         from pns_plugin.engine.environment import run_environment
         from pns_plugin.engine.run import run_training
@@ -322,6 +324,8 @@ class RunStore:
             "train_config": job.cfg.to_dict(), "pns_form": _form(job.spec.pns),
             "pns_extensions": _extensions(job.spec.pns), **self.commands(job, run_dir.name),
         }
+        if result.get("per_target") is not None:  # the evaluated split's errors per target, with sample ids
+            record["per_target"] = result["per_target"]
         if result.get("rank", 0) != 0:  # under torchrun rank 0 alone writes
             return seal(record)
         record = write_record(summary, record)

@@ -109,9 +109,11 @@ def _seed_spread(record: dict[str, Any], store: Path, metric: str) -> tuple[floa
 
 
 def verify_record(path: Path, data_root: str, work: Path, store: Path,
-                  numerics: Callable[[str, str], str] | None = None) -> dict[str, Any]:
+                  numerics: Callable[[str, str], str] | None = None, keep_per_target: bool = False) -> dict[str, Any]:
     """Rerun the record at ``path`` and judge it (see the module); returns the report entry. ``numerics``:
-    ``(family id, code version) -> numerics version`` (default: the code version itself)."""
+    ``(family id, code version) -> numerics version`` (default: the code version itself). ``keep_per_target``:
+    when the rerun is bit-identical and the record keeps no per-target errors (made before records kept them), the
+    rerun's are added to it and it is sealed again (``per_target_added``: the commit whose rerun gave them)."""
     from pns_plugin.data.spec import DataSpec
     from pns_plugin.engine.config import TrainConfig
     from pns_plugin.engine.environment import run_environment
@@ -152,6 +154,16 @@ def verify_record(path: Path, data_root: str, work: Path, store: Path,
                  same_machine_class=same_class)
     if same_class:
         entry["verdict"] = "bit-identical" if diff["identical"] else "differs"
+        if keep_per_target and diff["identical"] and "per_target" not in record and result.get("per_target"):
+            from pns_plugin.experiments.provenance import git_commit
+            from pns_plugin.experiments.records import SEAL, write_record
+
+            record = {k: v for k, v in record.items() if k != SEAL}
+            record["per_target"] = result["per_target"]
+            record["per_target_added"] = {"commit": git_commit(), "by": "a bit-identical rerun (pns reproduce verify "
+                                                                        "--keep-per-target)"}
+            write_record(path, record)
+            entry["per_target_added"] = True
         return entry
     metric = _headline(record)
     sd, n = _seed_spread(record, store, metric) if metric else (None, 0)
@@ -218,6 +230,8 @@ def main(argv: list[str] | None, store: Path, out: Path, numerics: Callable[[str
     p.add_argument("--data-root", default=None, help="data folder (default: $PNS_DATA_ROOT)")
     p.add_argument("--work", default=None, help="folder for the reruns (default: a temporary one)")
     p.add_argument("--out", default=None, help=f"report JSON (default: {out.name} of the results)")
+    p.add_argument("--keep-per-target", action="store_true",
+                   help="add a bit-identical rerun's per-target errors to a record that keeps none (sealed again)")
     args = p.parse_args(argv)
     if args.sample is not None and args.sample < 1:
         raise RecordError(f"--sample must be >= 1, got {args.sample}")
@@ -231,7 +245,7 @@ def main(argv: list[str] | None, store: Path, out: Path, numerics: Callable[[str
         work = Path(args.work) if args.work else Path(tmp)
         for i, path in enumerate(paths, 1):
             print(f"[{i}/{len(paths)}] rerunning {path.name} ...", flush=True)
-            entry = verify_record(path, data_root, work, store, numerics)
+            entry = verify_record(path, data_root, work, store, numerics, args.keep_per_target)
             entries.append(entry)
             largest = (entry.get("compared") or {}).get("largest")
             detail = f"largest difference {largest['field']}: {largest['recorded']!r} -> {largest['rerun']!r}" \
