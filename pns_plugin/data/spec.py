@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pns_plugin.core.flags import flag
 
-__all__ = ["DataSpec", "TARGETS", "MAPS", "DEFAULT_MAP"]
+__all__ = ["DataSpec", "TARGETS", "MAPS", "DEFAULT_MAP", "VAL_SCENES", "OMITTED_AT_DEFAULT"]
 
 #: ``DataSpec.targets``: ``"focal"`` (the dataset's own focal/AGENT track) or ``"all"`` (every fully
 #: observed vehicle is a training target in its own frame).
@@ -17,6 +17,12 @@ MAPS = ("hd", "osm_navmap", None)
 #: ``DataSpec.map`` when none is named: replaced by the dataset's ``DatasetEntry.default_map``
 #: (``"hd"`` where the data has lanes; ``None`` for Argoverse 1, which has no HD map here).
 DEFAULT_MAP = "default"
+#: ``DataSpec.val_scenes``: ``"official"`` (the dataset's own split) or ``"carved"`` (nuscenes_scenarionet: a
+#: validation split of whole mini_train scenes, ``nuscenes_scenarionet.CARVED_VAL_SCENES``).
+VAL_SCENES = ("official", "carved")
+#: Fields that :meth:`DataSpec.to_dict` leaves out while they hold this default, so that a spec stored before the
+#: field existed keeps the same dict and every run its key (:meth:`DataSpec.from_dict` restores the default).
+OMITTED_AT_DEFAULT: dict[str, Any] = {"val_scenes": "official"}
 
 
 @dataclass(frozen=True)
@@ -58,6 +64,11 @@ class DataSpec:
             unchanged). ``None``: the published protocol, which has no validation split.
         num_workers: DataLoader workers.
         seed: shuffling seed.
+        val_scenes: nuscenes_scenarionet: ``"official"`` (the published mini split: val = test =
+            mini_val) or ``"carved"`` (a deviation: val = the whole mini_train scene(s)
+            :data:`~pns_plugin.data.vehicle.nuscenes_scenarionet.CARVED_VAL_SCENES`, train = the other
+            mini_train scenes, test = mini_val), so that a run can select on validation without its test
+            split. Left out of :meth:`to_dict` while ``"official"`` (run keys stay as they were).
     """
 
     # No ``choices`` on --dataset: an unknown name is a one-line ``pns: error:`` (InvalidChoiceError from DataSpec).
@@ -105,6 +116,10 @@ class DataSpec:
     num_workers: int = field(default=0, metadata=flag("--num-workers", "DataLoader workers", minimum=0))
     seed: int = field(default=0, metadata=flag("--seed", "shuffling seed (pns train: the run's --seed)", shared=True,
                                                minimum=0))
+    val_scenes: Literal["official", "carved"] = field(default="official", metadata=flag(
+        "--val-scenes", "nuscenes_scenarionet: official (val = test = mini_val, the published mini split) or carved "
+        "(ours: val = one whole mini_train scene held out, nuscenes_scenarionet.CARVED_VAL_SCENES; train = the other "
+        "mini_train scenes; test = mini_val)", choices=VAL_SCENES))
 
     def __post_init__(self) -> None:
         from pns_plugin.data.catalog import dataset_names
@@ -131,13 +146,23 @@ class DataSpec:
                                 f"{self.dataset} (protocol {self.protocol!r}) has its own splits")
             if not 0.0 < float(self.val_fraction) < 1.0:
                 raise DataError(f"val_fraction must lie in (0, 1), got {self.val_fraction}")
+        if self.val_scenes not in VAL_SCENES:
+            raise InvalidChoiceError("val_scenes", self.val_scenes, VAL_SCENES)
+        if self.val_scenes != "official" and self.dataset != "nuscenes_scenarionet":
+            raise DataError(f"val_scenes={self.val_scenes!r} carves a validation split from nuscenes_scenarionet's "
+                            f"mini_train scenes only; {self.dataset} has its own splits")
         if self.target_displacement_span not in ("future", "window"):
             raise InvalidChoiceError("target_displacement_span", self.target_displacement_span, ("future", "window"))
         if self.map not in MAPS:
             raise InvalidChoiceError("map", self.map, [m for m in MAPS if m is not None] + ["None"])
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """Every field, except those of :data:`OMITTED_AT_DEFAULT` while they hold their default."""
+        values = asdict(self)
+        for name, default in OMITTED_AT_DEFAULT.items():
+            if values.get(name) == default:
+                del values[name]
+        return values
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> DataSpec:

@@ -50,15 +50,32 @@ lines, and are left out. Attributes: ``turn`` from the centre line's geometry; `
 and ``has_traffic_control`` are 0 (unknown: this older converter output keeps no road segments, stop
 lines or lane connectivity). ``map="osm_navmap"`` is an error (Argoverse 1 only).
 
-**Split** (official): scene names in ``nuscenes.utils.splits.mini_train`` (8 scenes) → ``train``,
-``mini_val`` (``scene-0103``, ``scene-0916``) → ``val``; nuScenes-mini has no test scenes, so
-``test`` is ``mini_val`` as well (LAformer also reports on val); ``all`` is every scene. A scene of
-the split's official list that is missing from the folder is counted (``"missing_scene"``); a scene
-in neither list is used by ``all`` only. The devkit is imported inside :func:`official_split` only.
+**Split** (official, ``DataSpec.val_scenes = "official"``, the default): scene names in
+``nuscenes.utils.splits.mini_train`` (8 scenes) → ``train``, ``mini_val`` (``scene-0103``, ``scene-0916``) →
+``val``; nuScenes-mini has no test scenes, so ``test`` is ``mini_val`` as well (LAformer also reports on val);
+``all`` is every scene. A scene of the split's official list that is missing from the folder is counted
+(``"missing_scene"``); a scene in neither list is used by ``all`` only. The devkit is imported inside
+:func:`official_split` only.
+
+*Deviation: the carved validation split* (``DataSpec.val_scenes = "carved"``, ``pns train --val-scenes carved``,
+:func:`split_scenes`). The official split's val is its test, so a run that selects a checkpoint on val would
+select on test. The carve holds out whole mini_train scenes, :data:`CARVED_VAL_SCENES` (one scene,
+``scene-1094``): ``train`` = mini_train without them (7 scenes), ``val`` = them, ``test`` = mini_val (unchanged),
+``all`` = every scene. Whole scenes, never windows of one scene: consecutive samples of a track overlap by 16 of
+their 17 keyframes, so a scene split in time would put near-copies of a sample on both sides. The rule that
+chose the scene (checked on the files by ``tests/test_nuscenes_scenarionet.py``): the mini_train scene whose
+number of moving targets (samples whose future reaches 2 m, the evaluation stratum) is closest to the median
+over the 8 scenes (82: scene-1094 has 72, scene-1077 92), a tie broken by the sample count closest to its
+median (230: scene-1094 has 263, scene-1077 103); every map of mini_train keeps a training scene
+(singapore-hollandvillage keeps scene-1077 and scene-1100). Asking for ``val`` with a carved scene missing from
+the folder is a :class:`~pns_plugin.data.errors.DataError` naming the scene and the folder (never an empty or
+silently smaller split); carved ``train`` counts its own missing scenes like the official one.
 
 **Sizes** on the ten shipped scenes (:data:`MINI_SAMPLE_COUNTS`): ``train`` 2,147 samples (675 of
-them moving > 2 m over the 8 s window), ``val``/``test`` 1,113 (69 moving). These sets are tiny
-and correlated; never compare their metrics with the paper's trainval numbers.
+them moving > 2 m over the 8 s window), ``val``/``test`` 1,113 (69 moving). Carved
+(:data:`CARVED_SAMPLE_COUNTS`): ``train`` 1,884, ``val`` 263 (72 of them moving ≥ 2 m over the future),
+``test`` 1,113. These sets are tiny and correlated; never compare their metrics with the paper's trainval
+numbers.
 
 **Bad input** (:func:`read_scenarionet_scene`, :class:`~pns_plugin.data.errors.DataFormatError`
 naming the file and the field): not a dict, a missing key (``tracks``, ``metadata.sample_rate``,
@@ -89,6 +106,7 @@ from pns_plugin.data.catalog import DatasetEntry
 from pns_plugin.data.errors import DataError, DataFormatError, DataRootError, EmptySplitError, InvalidChoiceError
 from pns_plugin.data.roots import resolve_data_root
 from pns_plugin.data.safe_pickle import UnsafePickleError, safe_load
+from pns_plugin.data.spec import VAL_SCENES
 from pns_plugin.data.types import AGENT_TYPES
 from pns_plugin.data.vehicle.build import build_sample
 from pns_plugin.data.vehicle.cache import (
@@ -119,6 +137,9 @@ __all__ = [
     "read_scenarionet_scene",
     "keyframe_steps",
     "official_split",
+    "CARVED_VAL_SCENES",
+    "CARVED_SAMPLE_COUNTS",
+    "split_scenes",
     "scene_files",
     "scene_samples",
     "load_nuscenes_scenarionet",
@@ -130,6 +151,11 @@ SPLITS = ("train", "val", "test", "all")
 SPLIT_LISTS = {"train": "mini_train", "val": "mini_val", "test": "mini_val"}
 #: Samples per split on the ten shipped scenes with the defaults (counted by the tests).
 MINI_SAMPLE_COUNTS = {"train": 2147, "val": 1113, "test": 1113, "all": 3260}
+#: The mini_train scenes held out as the validation split of ``DataSpec.val_scenes = "carved"`` (whole scenes;
+#: the rule that chose them is in the module docstring). Declared here only.
+CARVED_VAL_SCENES = ("scene-1094",)
+#: Samples per split with ``val_scenes="carved"`` and otherwise the defaults (counted by the tests).
+CARVED_SAMPLE_COUNTS = {"train": 1884, "val": 263, "test": 1113, "all": 3260}
 #: ScenarioNet index files that share the folder but are not scenarios.
 INDEX_FILES = ("dataset_summary.pkl", "dataset_mapping.pkl")
 KEYFRAME_PERIOD_S = 0.5
@@ -408,6 +434,29 @@ def official_split(split: str) -> list[str] | None:
     return list(getattr(splits, SPLIT_LISTS[split]))
 
 
+def split_scenes(split: str, val_scenes: str = "official") -> list[str] | None:
+    """Scene names of ``split`` (``None`` for ``all``): :func:`official_split`, or with ``val_scenes="carved"``
+    ``train`` = mini_train without :data:`CARVED_VAL_SCENES`, ``val`` = :data:`CARVED_VAL_SCENES`, ``test`` =
+    mini_val (the module docstring's deviation)."""
+    if val_scenes not in VAL_SCENES:
+        raise InvalidChoiceError("val_scenes", val_scenes, VAL_SCENES)
+    wanted = official_split(split)
+    if val_scenes == "official" or split in ("test", "all"):
+        return wanted
+    if split == "val":
+        return list(CARVED_VAL_SCENES)
+    return [s for s in wanted if s not in CARVED_VAL_SCENES]
+
+
+def _split_source(split: str, val_scenes: str) -> str:
+    """Where a split's scene list comes from, for messages (``"mini_train"``, ``"carved from mini_train"``)."""
+    if val_scenes == "carved" and split == "val":
+        return "the carved validation scenes of mini_train, CARVED_VAL_SCENES"
+    if val_scenes == "carved" and split == "train":
+        return "mini_train without the carved validation scenes"
+    return SPLIT_LISTS[split]
+
+
 def scenarionet_dir(data_root: str | os.PathLike | None = None) -> Path:
     """``<data_root>/nuscenes_mini_scenarionet`` (or ``data_root`` itself when it holds the pickles)."""
     root = resolve_data_root(data_root)
@@ -440,11 +489,14 @@ def load_nuscenes_scenarionet(
     lane_radius: float = 100.0,
     points_per_segment: int = 5,
     ego_neighbour: bool = True,
+    val_scenes: str = "official",
 ) -> tuple[list[VehicleSample], LoadReport]:
     """Load one split of the ScenarioNet nuScenes-mini scenes as target-centric samples.
 
     Args:
-        split: ``"train"`` (mini_train), ``"val"`` / ``"test"`` (mini_val) or ``"all"``.
+        split: ``"train"`` (mini_train), ``"val"`` / ``"test"`` (mini_val) or ``"all"``; with
+            ``val_scenes="carved"`` ``train`` / ``val`` are mini_train without / with only
+            :data:`CARVED_VAL_SCENES` (:func:`split_scenes`).
         data_root: data root (else ``$PNS_DATA_ROOT``) holding ``nuscenes_mini_scenarionet/``.
         cache_dir: cache folder (else ``$PNS_CACHE_DIR`` / ``~/.cache/pns_plugin``).
         progress: tqdm progress bars.
@@ -454,6 +506,10 @@ def load_nuscenes_scenarionet(
         strict: raise on the first unusable file instead of skipping and counting it.
         extent: neighbour extent / lane clip box; ``lane_radius``: lane preselection radius (m);
         points_per_segment: lane chunk length ``P`` (LAformer: 5); ego_neighbour: keep the ego car.
+        val_scenes: ``"official"`` (the published mini split) or ``"carved"`` (the module docstring's deviation).
+
+    Raises:
+        DataError: ``val_scenes="carved"``, ``split="val"`` and a carved scene is not under the folder.
 
     Returns:
         ``(samples, report)``; samples ordered by scene name, then track (file order), then time.
@@ -461,12 +517,14 @@ def load_nuscenes_scenarionet(
     from tqdm.auto import tqdm
 
     start = time.perf_counter()
-    wanted = official_split(split)
+    wanted = split_scenes(split, val_scenes)
     folder = scenarionet_dir(data_root)
     files = scene_files(folder)
     settings = {"dataset": "nuscenes_scenarionet", "split": split, "with_map": bool(with_map), "extent": repr(extent),
                 "lane_radius": float(lane_radius), "points_per_segment": int(points_per_segment),
                 "ego_neighbour": bool(ego_neighbour), "limit": limit, "scenes": wanted}
+    if val_scenes != "official":  # the official split's cache keys stay as they were
+        settings["val_scenes"] = val_scenes
     cache_path = None
     if use_cache:
         digests = file_digests([(p.relative_to(folder).as_posix(), p) for p in files],
@@ -496,9 +554,14 @@ def load_nuscenes_scenarionet(
     if wanted is None:
         names = sorted(scenes)
     else:
+        absent = sorted(set(wanted) - set(scenes))
+        if val_scenes == "carved" and split == "val" and absent:
+            raise DataError(f"the carved validation split (val_scenes='carved') is mini_train's "
+                            f"{', '.join(CARVED_VAL_SCENES)}; {', '.join(absent)} is not under {folder}")
         names = [s for s in sorted(wanted) if s in scenes]
-        for missing in sorted(set(wanted) - set(scenes)):
-            report.skip("missing_scene", f"{missing} ({SPLIT_LISTS[split]}) is not under {folder}", missing)
+        for missing in absent:
+            report.skip("missing_scene", f"{missing} ({_split_source(split, val_scenes)}) is not under {folder}",
+                        missing)
     if limit is not None:
         names = names[: max(int(limit), 0)]
     report.num_inputs = len(names) + n_bad
@@ -528,7 +591,7 @@ def _check_map(spec) -> bool:
 
 def _load_split(spec, split: str, progress: bool):
     return load_nuscenes_scenarionet(split, spec.data_root, progress=progress, limit=spec.limit,
-                                     with_map=_check_map(spec))
+                                     with_map=_check_map(spec), val_scenes=spec.val_scenes)
 
 
 def _horizon(spec) -> tuple[int, int]:
@@ -536,7 +599,7 @@ def _horizon(spec) -> tuple[int, int]:
 
 
 def _card(spec) -> dict:
-    return {
+    card = {
         "data": "nuScenes v1.0-mini, 10 scenes (ScenarioNet pickles); a tiny set: never compare with trainval numbers",
         "rate_hz": 2,
         "keyframes": "steps k % 5 == 0 of the 10 Hz ScenarioNet tracks (0.5 s / sample_rate 0.1 s)",
@@ -549,6 +612,12 @@ def _card(spec) -> dict:
         "map": "nuScenes map-expansion lane centre lines, 5-point chunks" if spec.map == "hd" else None,
         "full_mini_sample_counts": dict(MINI_SAMPLE_COUNTS),
     }
+    if spec.val_scenes == "carved":  # the official split's card stays as it was
+        card.update(split_rule=f"carved (a deviation from the official split): val = {', '.join(CARVED_VAL_SCENES)} "
+                    "(whole mini_train scenes, held out: the one whose moving-target count is closest to the median), "
+                    "train = the other mini_train scenes, test = mini_val (scene-0103, scene-0916)",
+                    full_mini_sample_counts=dict(CARVED_SAMPLE_COUNTS))
+    return card
 
 
 #: The catalog entry (``DataSpec(dataset="nuscenes_scenarionet")``).
