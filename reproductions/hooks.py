@@ -443,12 +443,22 @@ class Table4(Vehicle):
             return BlockData(data.missing, f"nuscenes_scenarionet: {_datasets()['mini_label']}", True)
         return BlockData(data.missing, data.description, data.standin and block.name == "argoverse1")
 
+    def carved_split(self, block) -> str | None:
+        """The carved validation split's line when the block's recipe uses it (``val_scenes = "carved"``)."""
+        if self.runner.options_of(block).get("val_scenes") != "carved":
+            return None
+        from pns_plugin.data.vehicle.nuscenes_scenarionet import CARVED_VAL_SCENES
+
+        return (f"split (a deviation from the official one): val = {', '.join(CARVED_VAL_SCENES)}, held out whole "
+                "from mini_train for validation selection; train = the other mini_train scenes; test = mini_val")
+
     def block_card(self, block) -> dict[str, Any]:
         if block.name != "nuscenes_scenarionet":
             return {}
         d, mini = _datasets()["nuscenes_scenarionet"], _datasets()["mini_label"]
+        carved = self.carved_split(block)
         return {"budget": self.runner.recipe(block)[1].describe(), "dataset_size": d["size"],
-                "small_data": _datasets()["small_data"],
+                **({"carved_split": carved} if carved else {}), "small_data": _datasets()["small_data"],
                 "not_the_papers_data": f"{mini}: NOT the paper's nuScenes trainval / test numbers"}
 
     def finish_rows(self, rows: list[Row]) -> list[Row]:
@@ -465,6 +475,10 @@ class Table4(Vehicle):
                 d = _datasets()[block.name]
                 lines = [f"data: {d['size']} — {_datasets()['small_data']}", f"protocol: {d['protocol']}"] + lines
                 info = {"size": d["size"], **info, "small_data": _datasets()["small_data"]}
+                carved = self.carved_split(block)
+                if carved:
+                    lines.insert(2, carved)
+                    info["carved_split"] = carved
             if block.name == "argoverse1":
                 lines.append("another dataset with a 3 s instead of a 6 s horizon: shows that the pipeline runs, "
                              "nothing more")
