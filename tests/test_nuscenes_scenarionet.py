@@ -194,6 +194,100 @@ def test_a_real_training_batch_through_laformer_hd_is_scored_by_the_reference(va
 
 
 # ---------------------------------------------------------------------------------------------
+# The carved validation split (DataSpec.val_scenes = "carved", a named deviation)
+# ---------------------------------------------------------------------------------------------
+
+
+def test_carved_split_scene_lists_are_disjoint_whole_scenes_that_cover_mini_train():
+    _needs_devkit()
+    train, val = ns.split_scenes("train", "carved"), ns.split_scenes("val", "carved")
+    assert val == list(ns.CARVED_VAL_SCENES) and len(val) >= 1
+    assert not set(train) & set(val) and sorted(train + val) == sorted(MINI_TRAIN)
+    assert ns.split_scenes("test", "carved") == MINI_VAL and ns.split_scenes("all", "carved") is None
+    assert not set(train + val) & set(ns.split_scenes("test", "carved"))
+    for split in ns.SPLITS:  # the default is the official split, unchanged
+        assert ns.split_scenes(split) == ns.official_split(split)
+    with pytest.raises(DataError, match="val_scenes"):
+        ns.split_scenes("val", "by_window")
+    with pytest.raises(DataError, match="split"):
+        ns.split_scenes("holdout", "carved")
+
+
+def test_carved_split_sizes_on_the_real_files_and_the_rule_that_chose_the_scene():
+    """Carved train + val are exactly the official train's samples, split by whole scene; the counts and the
+    load reports are right; the held-out scene is the one the module docstring's rule picks."""
+    from pns_plugin.data.vehicle.moving import MOVING_THRESHOLD, target_displacement
+
+    _folder()
+    official, rep = ns.load_nuscenes_scenarionet("train", use_cache=False, progress=False, with_map=False)
+    assert len(official) == rep.num_samples == ns.MINI_SAMPLE_COUNTS["train"] and rep.num_inputs == 8
+    got = {}
+    for split in ns.SPLITS:
+        samples, report = ns.load_nuscenes_scenarionet(split, use_cache=False, progress=False, with_map=False,
+                                                       val_scenes="carved")
+        got[split] = samples
+        assert report.num_skipped == 0 and report.num_samples == len(samples)
+        assert report.num_inputs == {"train": 7, "val": 1, "test": 2, "all": 10}[split]
+    assert {k: len(v) for k, v in got.items()} == ns.CARVED_SAMPLE_COUNTS
+    scene_of = {split: {s.sample_id.split("_")[0] for s in v} for split, v in got.items()}
+    assert scene_of["val"] == set(ns.CARVED_VAL_SCENES) and scene_of["test"] == set(MINI_VAL)
+    assert scene_of["train"] == set(MINI_TRAIN) - set(ns.CARVED_VAL_SCENES)
+    ids = {split: [s.sample_id for s in v] for split, v in got.items()}
+    assert sorted(ids["train"] + ids["val"]) == sorted(s.sample_id for s in official)
+    # the rule: the mini_train scene whose moving-target count is closest to the median, ties broken by the
+    # sample count closest to its median
+    count, moving = {}, {}
+    for s in official:
+        scene = s.sample_id.split("_")[0]
+        count[scene] = count.get(scene, 0) + 1
+        moving[scene] = moving.get(scene, 0) + (target_displacement(s) >= MOVING_THRESHOLD)
+    med_m, med_c = np.median(list(moving.values())), np.median(list(count.values()))
+    chosen = min(MINI_TRAIN, key=lambda sc: (abs(moving[sc] - med_m), abs(count[sc] - med_c), sc))
+    assert (chosen,) == ns.CARVED_VAL_SCENES
+    val_moving = sum(target_displacement(s) >= MOVING_THRESHOLD for s in got["val"])
+    assert val_moving == moving[chosen] > 0
+
+
+def test_dataspec_val_scenes_is_left_out_of_the_key_while_official(tmp_path):
+    """The default keeps every DataSpec dict (and so every run key) as it was; "carved" is part of the key, a flag,
+    the loader's split and the card; other datasets refuse it."""
+    import json
+
+    from pns_plugin.apps.train_flags import FLAGS
+    from pns_plugin.data.spec import DataSpec
+    from pns_plugin.engine.config import TrainConfig
+    from pns_plugin.engine.models import ModelSpec
+    from pns_plugin.experiments import provenance
+    from pns_plugin.experiments.store import Job, RunStore
+
+    default = DataSpec("nuscenes_scenarionet", None)
+    assert "val_scenes" not in default.to_dict() and DataSpec.from_dict(default.to_dict()) == default
+    carved = DataSpec("nuscenes_scenarionet", None, val_scenes="carved")
+    assert carved.to_dict()["val_scenes"] == "carved" and DataSpec.from_dict(carved.to_dict()) == carved
+    # a committed run record (made before the field existed): its specs rebuild its key byte for byte
+    path = sorted((provenance.REPO_ROOT / "reproductions" / "results" / "runs").glob("*.json"))[0]
+    record = json.loads(path.read_text())
+    stored = json.loads(record["key_src"])
+    data = DataSpec.from_dict(record["data_spec"])
+    assert data.val_scenes == "official" and data.to_dict() == record["data_spec"]
+    job = Job(data, ModelSpec.from_dict(record["model_spec"]), TrainConfig.from_dict(record["train_config"]),
+              tuple(stored["ks"]), stored["rule"], stored["split"])
+    store = RunStore(Path("unused"), code_version=stored["code_version"], clean=True)
+    assert store.key(job) == record["key_src"] and store.run_dir(job).name == path.stem
+    data_spec, _, _ = FLAGS.parse(["--backbone", "laformer", "--dataset", "nuscenes_scenarionet", "--val-scenes",
+                                   "carved"])
+    assert data_spec.val_scenes == "carved"
+    assert FLAGS.parse(["--backbone", "laformer", "--dataset", "nuscenes_scenarionet"])[0].val_scenes == "official"
+    assert "carved" in ns.DATASET.card(carved)["split_rule"] and ns.DATASET.card(default) == ns.DATASET.card(
+        DataSpec("nuscenes_scenarionet", None))
+    assert ns.DATASET.card(carved)["full_mini_sample_counts"] == ns.CARVED_SAMPLE_COUNTS
+    with pytest.raises(DataError, match="nuscenes_scenarionet's mini_train scenes only"):
+        DataSpec("argoverse1", None, val_scenes="carved")
+    with pytest.raises(DataError, match="val_scenes"):
+        DataSpec("nuscenes_scenarionet", None, val_scenes="windows")
+
+
+# ---------------------------------------------------------------------------------------------
 # Bad input (synthetic scenarios, written by us)
 # ---------------------------------------------------------------------------------------------
 
@@ -302,6 +396,29 @@ def test_loader_counts_bad_and_missing_scenes_and_refuses_a_code_running_pickle(
     with pytest.raises(UnsafePickleError, match=r"evil\.pkl.*refused global"):
         ns.load_nuscenes_scenarionet("all", root, progress=False, use_cache=False)
     assert not marker.exists()
+
+
+def test_carved_val_without_its_scene_is_a_one_line_error_and_carved_train_counts_its_missing(tmp_path):
+    _needs_devkit()
+    root = tmp_path / "root"
+    folder = root / ns.DATASET_DIR
+    _write(folder, "a.pkl", _scenario("scene-0061"))
+    _write(folder, "b.pkl", _scenario("scene-0103"))
+    with pytest.raises(DataError) as info:
+        ns.load_nuscenes_scenarionet("val", root, progress=False, use_cache=False, val_scenes="carved")
+    message = str(info.value)
+    assert "\n" not in message and ns.CARVED_VAL_SCENES[0] in message and str(folder) in message
+    samples, report = ns.load_nuscenes_scenarionet("train", root, progress=False, use_cache=False,
+                                                   val_scenes="carved")
+    assert len(samples) == report.num_samples == 10 and report.num_inputs == 1
+    # 7 carved-train scenes, one here; the carved scene is val's, never counted as train's
+    assert report.skipped["missing_scene"] == 6
+    assert not any(ns.CARVED_VAL_SCENES[0] in e for e in report.examples["missing_scene"])
+    test, rep = ns.load_nuscenes_scenarionet("test", root, progress=False, use_cache=False, val_scenes="carved")
+    assert len(test) == 10 and rep.skipped["missing_scene"] == 1  # scene-0916
+    _write(folder, "c.pkl", _scenario(ns.CARVED_VAL_SCENES[0]))
+    val, rep = ns.load_nuscenes_scenarionet("val", root, progress=False, use_cache=False, val_scenes="carved")
+    assert {s.sample_id.split("_")[0] for s in val} == set(ns.CARVED_VAL_SCENES) and rep.num_skipped == 0
 
 
 def test_empty_or_missing_folder_is_a_clear_error(tmp_path):

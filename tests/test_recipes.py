@@ -408,6 +408,45 @@ def test_reproduction_recipe_is_the_measured_competence_recipe(tmp_path):
     assert tuple(published.milestones) == (16, 32, 48)
 
 
+def test_table4_recipe_on_nuscenes_mini_selects_on_the_carved_validation_split(tmp_path):
+    """Table 4 ``--recipe`` on nuScenes-mini: validation every epoch on the carved split (one whole mini_train scene
+    held out, ``val_scenes = "carved"``), the test split still mini_val, each run exactly its ``pns train`` command;
+    without ``--recipe`` the official split (no selection) as before."""
+    from pns_plugin.apps.train_flags import FLAGS
+
+    (tmp_path / "nuscenes_mini_scenarionet").mkdir()
+    argv = ["--dataset", "nuscenes_scenarionet", "--data-root", str(tmp_path)]
+    jobs = _reproduction_jobs(4, ["--recipe", *argv])
+    assert len(jobs) == 4 and {job.spec.kwargs.get("use_map", False) for job in jobs} == {False, True}
+    for job in jobs:
+        assert job.data.dataset == "nuscenes_scenarionet" and job.data.val_scenes == "carved"
+        assert job.cfg.val_every == 1 and job.split == "test"
+        info = FLAGS.equivalence(job.data, job.spec, job.cfg, out="runs/x", portable=True)
+        assert info["pns_train_equivalent"], info["differences"]
+        assert "--val-scenes carved" in info["pns_train_command"] and "--val-every 1" in info["pns_train_command"]
+    for flags in ([], ["--smoke"]):
+        for job in _reproduction_jobs(4, [*flags, *argv]):
+            assert job.data.val_scenes == "official" and job.cfg.val_every == 0
+            assert "val_scenes" not in job.data.to_dict()
+    from pns_reproductions import tables
+
+    from pns_plugin.data.vehicle.nuscenes_scenarionet import CARVED_VAL_SCENES
+    from pns_plugin.experiments.runner import Runner
+    from pns_plugin.experiments.store import RunStore
+
+    assert any("val_scenes = 'carved'" in note for note in tables.experiment(4).texts["notes"])
+    for flags, carved in ((["--recipe"], True), ([], False)):
+        args = tables.parser(4).parse_args([*flags, *argv])
+        args.smoke, args.allow_dirty = False, True
+        runner = Runner(tables.experiment(4), tables.params_of(4, args), RunStore("unused", code_version="v",
+                                                                                   clean=True), tables.paper(4))
+        (group,) = runner.hooks.groups([])
+        block = runner.selected_blocks()[0]
+        assert ("carved" in runner.recipe(block)[1].describe()) is carved
+        assert any(CARVED_VAL_SCENES[0] in line for line in group["lines"]) is carved
+        assert ("carved_split" in runner.hooks.block_card(block)) is carved
+
+
 def test_every_recipe_run_is_exactly_its_pns_train_command(tmp_path):
     """Each run a recipe plans rebuilds its specs from its own command (the cosine run without milestones, the
     carved ETH/UCY validation split, the road map's map rows)."""
