@@ -33,7 +33,8 @@ from pns_reproductions.tables import DEFAULT_RESULTS, portable_argv
 from pns_plugin.core.errors import ConfigError
 from pns_plugin.experiments.stats import COMPETENCE_FACTOR
 
-__all__ = ["SUBSETS", "MULTIPLIERS", "METRICS", "OUT", "plan", "projection", "curve", "markdown", "figure", "main"]
+__all__ = ["SUBSETS", "MULTIPLIERS", "METRICS", "OUT", "plan", "projection", "curve", "markdown", "figure", "needed",
+           "readme_line", "main"]
 
 #: The subsets whose Table 1 baseline is not competent at the recipe (zara2 passes; it may be added).
 SUBSETS = ("hotel", "zara1", "eth", "univ")
@@ -117,10 +118,13 @@ def projection(steps: list[float], ratios: list[float], gate: float = COMPETENCE
     return out
 
 
-def curve(points: list[dict[str, Any]], baselines: dict[str, Any], recipe_steps: int) -> dict[str, Any]:
+def curve(points: list[dict[str, Any]], baselines: dict[str, Any], recipe_steps: int,
+          test_baselines: dict[str, Any] | None = None) -> dict[str, Any]:
     """One subset's learning curve: ``points`` (``{"multiplier", "steps", "seed", "val", "wall_s", ...}``) grouped
     by budget, the ratio to ``baselines["best"]`` per metric, the first budget whose seed mean passes the gate and,
-    per metric, the projection (:func:`projection`) in steps, recipe multiples and CPU hours (one thread)."""
+    per metric, the projection (:func:`projection`) in steps, recipe multiples and CPU hours (one thread).
+    ``test_baselines`` (the effects' own, ``baselines.json``): each budget's test error over the best trivial
+    baseline on the test targets too, the ratio Table 1's competence gate reads (reported, never selected on)."""
     budgets: dict[float, list[dict[str, Any]]] = {}
     for p in points:
         budgets.setdefault(p["multiplier"], []).append(p)
@@ -134,6 +138,8 @@ def curve(points: list[dict[str, Any]], baselines: dict[str, Any], recipe_steps:
             vals = [p["val"][metric] for p in ps]
             row[metric] = {"val": statistics.fmean(vals), "ratio": statistics.fmean(v / best for v in vals),
                            "ratios": [v / best for v in vals], "test": statistics.fmean(p["test"][metric] for p in ps)}
+            if test_baselines is not None:
+                row[metric]["test_ratio"] = row[metric]["test"] / test_baselines["best"][metric]["value"]
         rows.append(row)
     s_per_step = statistics.fmean(r["wall_s"] / r["steps"] for r in rows)
     gate = {}
@@ -144,9 +150,59 @@ def curve(points: list[dict[str, Any]], baselines: dict[str, Any], recipe_steps:
         if s is not None:
             proj.update(multiplier=s / recipe_steps, cpu_hours_one_thread=s * s_per_step / 3600)
         gate[metric] = {"passed_at_steps": passed, "projection": proj}
-    return {"baselines": {k: baselines["best"][k] for k in METRICS},
+    out_test = {} if test_baselines is None else {"test_baselines": {k: test_baselines["best"][k] for k in METRICS}}
+    return {"baselines": {k: baselines["best"][k] for k in METRICS}, **out_test,
             "num_val_targets": baselines.get("protocol_card", {}).get("num_agents"),
             "seconds_per_step": s_per_step, "budgets": rows, "gate": gate}
+
+
+def needed(c: dict[str, Any], recipe_steps: int) -> dict[str, Any]:
+    """What one subset's curve says of both metrics together (every Table 1 effect of the subset needs its own
+    metric's gate): ``{"status": "met" | "projected" | "not projected", "steps", "multiplier"[, "cpu_hours"]}``;
+    ``steps``: the budget where both pass, or the larger of the projections of those that do not."""
+    gates = [c["gate"][m] for m in METRICS]
+    if all(g["passed_at_steps"] is not None for g in gates):
+        steps = max(g["passed_at_steps"] for g in gates)
+        return {"status": "met", "steps": steps, "multiplier": steps / recipe_steps}
+    open_ = [g["projection"] for g in gates if g["passed_at_steps"] is None]
+    if any(p.get("projected_steps") is None for p in open_):
+        return {"status": "not projected", "steps": None, "multiplier": None}
+    worst = max(open_, key=lambda p: p["projected_steps"])
+    return {"status": "projected", "steps": worst["projected_steps"], "multiplier": worst["multiplier"],
+            "cpu_hours": worst["cpu_hours_one_thread"]}
+
+
+def readme_line(payload: dict[str, Any]) -> str:
+    """The README first screen's bullet on the competence budget, generated from ``budget.json`` (a test checks
+    that the README holds exactly this line)."""
+    parts, budgets = [], None
+    for subset, c in payload["subsets"].items():
+        top = c["budgets"][-1]
+        budgets = budgets or [b["multiplier"] for b in c["budgets"]]
+        recipe_steps = round(c["budgets"][0]["steps"] / c["budgets"][0]["multiplier"])
+        n = needed(c, recipe_steps)
+        ratio = " / ".join(f"{top[m]['ratio']:.2f}" for m in METRICS)
+        if n["status"] == "met":
+            tail = f"gate met at {n['multiplier']:g} ×"
+        elif n["status"] == "projected":
+            tail = f"projected at {n['multiplier']:.0f} × (≈ {n['cpu_hours']:.0f} CPU h a run)"
+        else:
+            tail = "no projection (the ratio stops falling)"
+        test = ""
+        if all("test_ratio" in top[m] for m in METRICS):
+            test = " (test " + " / ".join(f"{top[m]['test_ratio']:.2f}" for m in METRICS) + ")"
+        parts.append(f"{subset} {ratio}{test} at {top['multiplier']:g} ×, {tail}")
+    seeds = sorted({s for c in payload["subsets"].values() for b in c["budgets"] for s in b["seeds"]})
+    return (f"- **The budget that would make Table 1 competent** (validation learning curves of the published "
+            f"GATraj, {len(budgets or [])} budgets {min(budgets or [0]):g}–{max(budgets or [0]):g} × the recipe, "
+            f"{len(seeds)} seed(s), commit `{payload['provenance']['commit'][:7]}`, validation minADE_20 / minFDE_20 "
+            f"over the best trivial baseline on the validation targets, gate 0.9; in brackets the same budget's test "
+            f"ratios, which Table 1's gate reads: [budget.md](reproductions/results/budget/budget.md)): "
+            + "; ".join(parts) + ".")
+
+
+def _test_cell(cell: dict[str, Any]) -> str:
+    return f"{cell['test']:.3f}" + (f" ({cell['test_ratio']:.2f})" if "test_ratio" in cell else "")
 
 
 def _fmt_steps(s: float | None) -> str:
@@ -162,14 +218,14 @@ def markdown(payload: dict[str, Any]) -> str:
     for subset, c in payload["subsets"].items():
         base = ", ".join(f"{m} {c['baselines'][m]['value']:.3f} ({c['baselines'][m]['name']})" for m in METRICS)
         lines += [f"## {subset}", "", f"Best trivial baseline on validation: {base}.", "",
-                  "| budget | steps | seeds | val minADE_20 (ratio) | val minFDE_20 (ratio) | test minADE_20 "
-                  "| s a run |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| budget | steps | seeds | val minADE_20 (ratio) | val minFDE_20 (ratio) | test minADE_20 (ratio) "
+                  "| test minFDE_20 (ratio) | s a run |",
+                  "|---|---|---|---|---|---|---|---|"]
         for r in c["budgets"]:
             lines.append(f"| {r['multiplier']:g} × | {r['steps']:,} | {len(r['seeds'])} | "
                          f"{r['minADE_20']['val']:.3f} ({r['minADE_20']['ratio']:.2f}) | "
                          f"{r['minFDE_20']['val']:.3f} ({r['minFDE_20']['ratio']:.2f}) | "
-                         f"{r['minADE_20']['test']:.3f} | {r['wall_s']:.0f} |")
+                         f"{_test_cell(r['minADE_20'])} | {_test_cell(r['minFDE_20'])} | {r['wall_s']:.0f} |")
         lines.append("")
         for metric in METRICS:
             g = c["gate"][metric]
@@ -274,6 +330,10 @@ def main(argv: list[str] | None = None) -> int:
     for i, rec in zip(order, got):
         records[i] = rec
     missing = [f"{it['subset']} {it['multiplier']:g}× seed {it['seed']}" for it, r in zip(items, records) if r is None]
+    from pns_plugin.experiments.report import evaluation_id
+
+    book_path = DEFAULT_RESULTS / "baselines.json"
+    book = json.loads(book_path.read_text()).get("evaluations", {}) if book_path.is_file() else {}
     subsets: dict[str, Any] = {}
     for subset in args.subsets:
         mine = [(it, r) for it, r in zip(items, records) if it["subset"] == subset and r is not None]
@@ -282,6 +342,10 @@ def main(argv: list[str] | None = None) -> int:
         job = mine[0][0]["job"]
         print(f"  {subset}: trivial baselines on the validation split ...", flush=True)
         baselines = evaluate_baselines(job.data, split="val", ks=job.ks, rule=job.rule)
+        test_baselines = book.get(evaluation_id(job.data, job.split, job.rule))
+        if test_baselines is None and not args.smoke:
+            print(f"  {subset}: trivial baselines on the {job.split} split (not in baselines.json) ...", flush=True)
+            test_baselines = evaluate_baselines(job.data, split=job.split, ks=job.ks, rule=job.rule)
         points = []
         for it, r in mine:
             sel = _selected(r)
@@ -290,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
                            "val": {m: sel[f"val_{m}"] for m in METRICS}, "test": {m: r["eval"][m] for m in METRICS},
                            "wall_s": r["wall_s"], "run": Path(r["run_dir"]).name})
         recipe_steps = (1 if args.smoke else RECIPE_EPOCHS) * (job.cfg.max_steps_per_epoch or 1)
-        subsets[subset] = curve(points, baselines, recipe_steps)
+        subsets[subset] = curve(points, baselines, recipe_steps, test_baselines)
         subsets[subset]["points"] = points
     payload = {
         "command": "pns reproduce budget " + " ".join(portable_argv(argv)),
@@ -300,7 +364,9 @@ def main(argv: list[str] | None = None) -> int:
                      f"batch 16, 150 batches an epoch, cosine over the run, validation every epoch on the last 10 % of "
                      f"each training file's frames); its point is the validation-selected epoch's validation error "
                      f"over the best trivial baseline's on the same validation targets. The gate is "
-                     f"ratio ≤ {COMPETENCE_FACTOR} (the effects' competence rule), read on the seed mean."),
+                     f"ratio ≤ {COMPETENCE_FACTOR} (the effects' competence rule), read on the seed mean. Beside it, "
+                     f"never used to choose: the same runs' test error over the best trivial baseline on the test "
+                     f"targets (baselines.json), the ratio Table 1's effects are gated on."),
             "projection": ("Where no budget passes: ratio = a + b·log2(steps) fitted by least squares "
                            "(scipy.stats.linregress) to the budgets' seed means, solved for the gate. An "
                            "extrapolation beyond the measured budgets, not a measurement; its CPU hours use the runs' "
