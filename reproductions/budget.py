@@ -173,32 +173,29 @@ def needed(c: dict[str, Any], recipe_steps: int) -> dict[str, Any]:
 
 
 def readme_line(payload: dict[str, Any]) -> str:
-    """The README first screen's bullet on the competence budget, generated from ``budget.json`` (a test checks
-    that the README holds exactly this line)."""
-    parts, budgets = [], None
+    """The README first screen's sentence on the competence budget, generated from ``budget.json`` (a test checks
+    that the README holds exactly this text, whitespace aside)."""
+    parts, val_met, test_met, top_m = [], [], [], None
     for subset, c in payload["subsets"].items():
         top = c["budgets"][-1]
-        budgets = budgets or [b["multiplier"] for b in c["budgets"]]
+        top_m = top["multiplier"]
         recipe_steps = round(c["budgets"][0]["steps"] / c["budgets"][0]["multiplier"])
         n = needed(c, recipe_steps)
-        ratio = " / ".join(f"{top[m]['ratio']:.2f}" for m in METRICS)
         if n["status"] == "met":
-            tail = f"gate met at {n['multiplier']:g} ×"
-        elif n["status"] == "projected":
-            tail = f"projected at {n['multiplier']:.0f} × (≈ {n['cpu_hours']:.0f} CPU h a run)"
-        else:
-            tail = "no projection (the ratio stops falling)"
-        test = ""
-        if all("test_ratio" in top[m] for m in METRICS):
-            test = " (test " + " / ".join(f"{top[m]['test_ratio']:.2f}" for m in METRICS) + ")"
-        parts.append(f"{subset} {ratio}{test} at {top['multiplier']:g} ×, {tail}")
+            val_met.append(f"{subset} at {n['multiplier']:g} ×")
+        test = [top[m].get("test_ratio") for m in METRICS]
+        if all(t is not None and t <= COMPETENCE_FACTOR for t in test):
+            test_met.append(subset)
+        parts.append(f"{subset} " + " / ".join(f"{top[m]['ratio']:.2f}" for m in METRICS)
+                     + (", test " + " / ".join(f"{t:.2f}" for t in test) if None not in test else ""))
+    budgets = [b["multiplier"] for b in next(iter(payload["subsets"].values()))["budgets"]]
     seeds = sorted({s for c in payload["subsets"].values() for b in c["budgets"] for s in b["seeds"]})
-    return (f"- **The budget that would make Table 1 competent** (validation learning curves of the published "
-            f"GATraj, {len(budgets or [])} budgets {min(budgets or [0]):g}–{max(budgets or [0]):g} × the recipe, "
-            f"{len(seeds)} seed(s), commit `{payload['provenance']['commit'][:7]}`, validation minADE_20 / minFDE_20 "
-            f"over the best trivial baseline on the validation targets, gate 0.9; in brackets the same budget's test "
-            f"ratios, which Table 1's gate reads: [budget.md](reproductions/results/budget/budget.md)): "
-            + "; ".join(parts) + ".")
+    return (f"Learning curves ({len(budgets)} budgets, {min(budgets):g}–{max(budgets):g} × the recipe, {len(seeds)} "
+            f"seed{'s' if len(seeds) > 1 else ''}, `{payload['provenance']['commit'][:7]}`, "
+            f"[budget.md](reproductions/results/budget/budget.md)), validation minADE_20 / minFDE_20 over the best "
+            f"trivial baseline at {top_m:g} ×: " + "; ".join(parts) + ". The validation gate is met by "
+            + (", ".join(val_met) or "none") + "; the test gate at " + f"{top_m:g} × by "
+            + (", ".join(test_met) or "none") + ".")
 
 
 def _test_cell(cell: dict[str, Any]) -> str:

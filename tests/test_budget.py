@@ -83,3 +83,36 @@ def test_budget_smoke_end_to_end(tmp_path, monkeypatch):
     assert payload["smoke"] is True and payload["missing_runs"] == []
     assert (tmp_path / "out" / "budget.png").stat().st_size > 0
     assert "## hotel" in (tmp_path / "out" / "budget.md").read_text()
+
+
+def test_needed_reads_both_metrics_together():
+    """A subset is competent at the budget where both metrics pass; else at the larger projection; a metric whose
+    ratio stops falling leaves no projection."""
+    base = {"best": {"minADE_20": {"name": "cv", "value": 1.0}, "minFDE_20": {"name": "cv", "value": 1.0}}}
+
+    def point(m, steps, ade, fde):
+        return {"multiplier": m, "steps": steps, "seed": 0, "wall_s": steps * 1.0,
+                "val": {"minADE_20": ade, "minFDE_20": fde}, "test": {"minADE_20": ade, "minFDE_20": fde}}
+
+    met = budget.curve([point(1, 100, 0.95, 1.0), point(2, 200, 0.85, 0.95), point(4, 400, 0.8, 0.88)], base, 100)
+    assert budget.needed(met, 100) == {"status": "met", "steps": 400, "multiplier": 4.0}
+    # minADE_20 passes at 2 x; minFDE_20 falls 0.05 a doubling from 1.0 at 400 steps: 0.9 at 1,600 steps
+    proj = budget.curve([point(1, 100, 0.95, 1.1), point(2, 200, 0.85, 1.05), point(4, 400, 0.8, 1.0)], base, 100)
+    n = budget.needed(proj, 100)
+    assert n["status"] == "projected" and n["steps"] == pytest.approx(1600.0) and n["multiplier"] == pytest.approx(16)
+    assert n["cpu_hours"] == pytest.approx(1600 / 3600)
+    flat = budget.curve([point(1, 100, 0.95, 1.0), point(2, 200, 0.96, 1.0), point(4, 400, 0.97, 1.0)], base, 100)
+    assert budget.needed(flat, 100)["status"] == "not projected"
+
+
+def test_the_first_screen_quotes_budget_json():
+    """The README's competence-budget bullet is exactly what :func:`budget.readme_line` makes of the committed
+    ``budget.json`` (whitespace aside: the README wraps it)."""
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    path = repo / "reproductions" / "results" / "budget" / "budget.json"
+    payload = json.loads(path.read_text())
+    readme = " ".join((repo / "README.md").read_text().split())
+    assert " ".join(budget.readme_line(payload).split()) in readme
+    assert payload["provenance"]["tree_clean"] and not payload["smoke"] and not payload["missing_runs"]
