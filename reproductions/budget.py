@@ -241,8 +241,8 @@ def markdown(payload: dict[str, Any]) -> str:
 
 
 def figure(payload: dict[str, Any], path: Path) -> Path:
-    """``budget.png``: ratio to the best trivial baseline against steps (log scale), one line per subset, one
-    panel per metric, the gate dashed."""
+    """``budget.png``: ratio to the best trivial baseline against steps (log scale), one line per subset (validation
+    solid, test dotted), one panel per metric, the gate dotted black."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -252,7 +252,10 @@ def figure(payload: dict[str, Any], path: Path) -> Path:
     for ax, metric in zip(axes[0], METRICS):
         for subset, c in payload["subsets"].items():
             xs = [r["steps"] for r in c["budgets"]]
-            line, = ax.plot(xs, [r[metric]["ratio"] for r in c["budgets"]], "o-", label=subset)
+            line, = ax.plot(xs, [r[metric]["ratio"] for r in c["budgets"]], "o-", label=f"{subset} (validation)")
+            if all("test_ratio" in r[metric] for r in c["budgets"]):
+                ax.plot(xs, [r[metric]["test_ratio"] for r in c["budgets"]], "x:", color=line.get_color(),
+                        label=f"{subset} (test, not selected on)")
             for r in c["budgets"]:
                 ax.plot([r["steps"]] * len(r[metric]["ratios"]), r[metric]["ratios"], ".", color=line.get_color(),
                         alpha=0.4)
@@ -264,10 +267,11 @@ def figure(payload: dict[str, Any], path: Path) -> Path:
         ax.axhline(COMPETENCE_FACTOR, color="k", lw=0.8, ls=":", label=f"gate ({COMPETENCE_FACTOR})")
         ax.set_xscale("log", base=2)
         ax.set_xlabel("optimiser steps (batch 16)")
-        ax.set_ylabel(f"validation {metric} / best trivial")
+        ax.set_ylabel(f"{metric} / best trivial on the same targets")
         ax.set_title(metric)
-        ax.legend(fontsize=8)
-    fig.suptitle("Published GATraj on ETH/UCY: validation ratio to the best trivial baseline against budget")
+        ax.legend(fontsize=7, ncol=2)
+    fig.suptitle("Published GATraj on ETH/UCY: ratio to the best trivial baseline against budget (validation: "
+                 "solid; the held-out scene's test: dotted)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
