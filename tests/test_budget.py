@@ -7,9 +7,10 @@ import json
 import math
 
 import pytest
-from pns_reproductions import budget
+from pns_reproductions import tables
 
 from pns_plugin.core.errors import ConfigError
+from pns_plugin.experiments import budget
 from pns_plugin.experiments.store import auto_workers
 
 
@@ -48,7 +49,7 @@ def test_curve_gate_and_cpu_hours():
 def test_plan_scales_the_schedule_and_reuses_table1_jobs():
     """Every budget is its own run (epochs = multiplier × 20, cosine over the run); the 1 × job is Table 1's
     --recipe --baseline-only job, so its committed record is reused."""
-    items = budget.plan(["hotel"], [0.5, 1.0, 2.0], [0, 1])
+    items = budget.plan(["hotel"], [0.5, 1.0, 2.0], [0, 1], tables=tables)
     assert [(i["multiplier"], i["seed"], i["job"].cfg.epochs) for i in items] == \
         [(0.5, 0, 10), (0.5, 1, 10), (1.0, 0, 20), (1.0, 1, 20), (2.0, 0, 40), (2.0, 1, 40)]
     assert {(i["job"].cfg.max_steps_per_epoch, i["job"].cfg.val_every, i["job"].cfg.scheduler) for i in items} == \
@@ -59,7 +60,7 @@ def test_plan_scales_the_schedule_and_reuses_table1_jobs():
     table1 = _reproduction_jobs(1, ["--recipe", "--baseline-only", "--subsets", "hotel", "--seeds", "0"])
     assert table1 == [items[2]["job"]]
     with pytest.raises(ConfigError, match="multiple of 1/20"):
-        budget.plan(["hotel"], [0.33], [0])
+        budget.plan(["hotel"], [0.33], [0], tables=tables)
 
 
 def test_auto_workers():
@@ -72,7 +73,7 @@ def test_budget_smoke_end_to_end(tmp_path, monkeypatch):
     """On the tiny world stand-ins: the results file, its Markdown and figure, every budget's point and ratio."""
     monkeypatch.chdir(tmp_path)
     assert budget.main(["--smoke", "--subsets", "hotel", "--multipliers", "1", "2", "3", "--out", "out",
-                        "--work-dir", "runs"]) == 0
+                        "--work-dir", "runs"], tables) == 0
     payload = json.loads((tmp_path / "out" / "budget.json").read_text())
     c = payload["subsets"]["hotel"]
     assert [b["steps"] for b in c["budgets"]] == [2, 4, 6]

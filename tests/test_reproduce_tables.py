@@ -191,9 +191,13 @@ def test_the_migration_changed_only_the_path_fields_of_every_record():
     assert len(records) >= 160
     for path in records:
         rel = path.relative_to(REPO).as_posix()
+        new = json.loads(path.read_text())
+        if subprocess.run(["git", "cat-file", "-e", f"{BEFORE_MIGRATION}:{rel}"], cwd=REPO,
+                          capture_output=True).returncode != 0:  # made after the migration: born portable
+            assert new == portable_record(new), path.name
+            continue
         old = json.loads(subprocess.run(["git", "show", f"{BEFORE_MIGRATION}:{rel}"], cwd=REPO, capture_output=True,
                                         check=True, text=True).stdout)
-        new = json.loads(path.read_text())
         flat_old, flat_new = _flat(old), _flat(new)
         changed = {k for k in set(flat_old) | set(flat_new) if flat_old.get(k) != flat_new.get(k)}
         assert changed <= set(RECORD_FIELDS), (path.name, sorted(changed - set(RECORD_FIELDS)))

@@ -260,8 +260,9 @@ def test_results_refuse_a_dirty_tree(tmp_path, monkeypatch):
     monkeypatch.setattr(RunStore, "run", fake_runs(calls, tmp_path, _value))
     root = tmp_path / "data"
     (root / FOLDERS["argoverse2"][0]).mkdir(parents=True)
+    # --jobs 0: the fake runs are patched into this process (a spawned worker would train for real)
     argv = ["--dataset", "argoverse2", "--data-root", str(root), "--out", str(tmp_path / "out"), "--work-dir",
-            str(tmp_path / "runs")]
+            str(tmp_path / "runs"), "--jobs", "0"]
     with pytest.raises(DirtyTreeError):
         table2.main(argv)
     assert calls == [] and not (tmp_path / "out").exists()

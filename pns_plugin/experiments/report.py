@@ -592,8 +592,8 @@ class EffectsConfig:
 def collect_effects(results: str | Path, head: str | None = None, config: EffectsConfig | None = None
                     ) -> dict[str, Any]:
     """``{"commit", "rules", "effects", "strata"[, "stale", "baselines", "allow_dirty", "excluded"]}`` from the
-    ``effect_entries`` of every results file in ``results``; ``strata``: each PnS effect whose cited records keep
-    per-target errors split into targets with and without a predecessor
+    ``effect_entries`` of every results file in ``results``; ``strata`` (once any effect can be split): each PnS
+    effect whose cited records keep per-target errors split into targets with and without a predecessor
     (:func:`~pns_plugin.experiments.strata_effects.strata_section`).
 
     Only files of one commit are its evidence: those stamped with ``head`` (default: the current HEAD) when any are,
@@ -660,8 +660,10 @@ def collect_effects(results: str | Path, head: str | None = None, config: Effect
     from pns_plugin.experiments.strata_effects import strata_section
 
     by_name = {path.name: data for path, data in data_of.items()}
-    payload["strata"] = strata_section([(j, by_name[f]) for j, (_, f) in zip(payload["effects"], effects)],
-                                       Path(config.store) if config.store else results / "runs")
+    strata = strata_section([(j, by_name[f]) for j, (_, f) in zip(payload["effects"], effects)],
+                            Path(config.store) if config.store else results / "runs")
+    if strata["entries"]:  # only once some effect's records keep per-target errors
+        payload["strata"] = strata
     if stale:
         payload["stale"] = [{**group, "why": stats.STALE_WHY, "effects": [judged(e, f) for e, f in group["effects"]]}
                             for _, group in sorted(stale.items())]
