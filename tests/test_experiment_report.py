@@ -256,17 +256,20 @@ def test_committed_tables_show_the_best_trivial_baseline_from_baselines_json():
 # ------------------------------------------------------------------------------------------------ the figure
 def test_figure_command_draws_one_row_per_effect_of_effects_json(tmp_path):
     """``effects.png`` draws every current effect once; ``effects_stale.png`` every stale one once."""
-    from pns_plugin.experiments.figure import effect_groups, row_label, write_effects_figure
+    from pns_plugin.experiments.figure import effect_groups, row_label, split_groups, write_effects_figure
 
     payload = _effects()
+    split = [f"{title} | {row_label(e)}" for title, group in split_groups(payload) for e in group]
+    assert len(split) == 2 * len((payload.get("strata") or {}).get("entries", [])) + len(
+        (payload.get("xk_share") or {}).get("entries", []))  # two strata a split effect, one row a share
     for stale, effects in ((False, payload["effects"]),
                            (True, [e for group in payload.get("stale", []) for e in group["effects"]])):
         png = tmp_path / f"effects_{stale}.png"
         rows = write_effects_figure(RESULTS / "effects.json", png, stale=stale)
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-        assert len(rows) == len(effects) == len(set(rows))  # every effect once, none twice
         expected = [f"{title} | {row_label(e)}" for title, group in effect_groups(payload, stale=stale) for e in group]
-        assert rows == expected
+        assert len(expected) == len(effects) == len(set(expected))  # every effect once, none twice
+        assert rows == expected + ([] if stale else split)
         assert all(r.startswith("STALE (") for r in rows) == stale or not rows
         for e in effects:  # each effect's table, comparison, metric and form are readable in its row
             panel = "Demo" if e["table"] == "demo" else f"Table {e['table']} "

@@ -81,3 +81,14 @@ def test_the_effects_block_shows_the_strata(tmp_path):
     assert "1 PnS effect(s) split; 0 not split" in text
     assert "| 1 | GATraj+PnS vs GATraj [zara2] | minFDE_20 | paper | 3 | -15.0 % [" in text
     assert "-15.0 [" in text and "no difference shown |" in text
+
+
+def test_table1_entries_name_their_metric_with_the_subset(tmp_path):
+    # Table 1's effects say "zara2:minFDE_20"; its results rows too, and a run's per-target rows say "minFDE_20"
+    entry, results, store = _setup(tmp_path)
+    entry = {**entry, "metric": "zara2:minFDE_20"}
+    assert arm_runs(results, "zara2:minFDE_20", SEEDS, entry["treatment"]) == {0: "pns-0", 1: "pns-1", 2: "pns-2"}
+    assert arm_runs(results, "eth:minFDE_20", SEEDS, entry["treatment"]) is None
+    got = strata_of(entry, results, store)
+    assert got["strata"]["with a predecessor"]["relative_change_mean"] == pytest.approx(-15.0)
+    assert got["metric"] == "zara2:minFDE_20"

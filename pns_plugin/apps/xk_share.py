@@ -26,65 +26,33 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Any
 
 from pns_plugin.core.errors import InputError
+from pns_plugin.experiments.xk_effects import (
+    MEAN,
+    ROW_NAMES,
+    SHUFFLE,
+    TRAINED,
+    error_value,
+    load_object,
+    read_interventions,
+    share_metric,
+)
 
 __all__ = ["read_metrics", "read_interventions", "xk_share", "format_xk_share", "main"]
 
-TRAINED, MEAN, SHUFFLE = None, "mean", "shuffle"
-
-
-def _load(path: str | Path) -> dict[str, Any]:
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from exc
-    except ValueError as exc:
-        raise InputError(f"{path}: not a JSON file ({exc})") from exc
-    if not isinstance(data, dict):
-        raise InputError(f"{path}: expected a JSON object, got {type(data).__name__}")
-    return data
 
 
 def read_metrics(path: str | Path) -> dict[str, float]:
     """The test metrics of a baseline arm's file: ``eval`` (a run record), ``metrics`` (``pns eval``) or the top."""
-    data = _load(path)
+    data = load_object(path)
     metrics = data.get("eval", data.get("metrics", data))
     if not isinstance(metrics, dict):
         raise InputError(f"{path}: field 'eval' / 'metrics' must be an object of metrics")
     return metrics
-
-
-def read_interventions(path: str | Path) -> dict[str | None, dict[str, float]]:
-    """``{intervention: metrics}`` of a ``pns interventions`` file (``None``: as trained)."""
-    data = _load(path)
-    rows = data.get("rows")
-    if not isinstance(rows, list) or not rows:
-        raise InputError(f"{path}: field 'rows' must be the non-empty list a pns interventions file holds")
-    out: dict[str | None, dict[str, float]] = {}
-    for i, row in enumerate(rows):
-        if not isinstance(row, dict) or "intervention" not in row or not isinstance(row.get("metrics"), dict):
-            raise InputError(f"{path}: rows[{i}] must hold 'intervention' and 'metrics'")
-        out[row["intervention"]] = row["metrics"]
-    for needed in (TRAINED, MEAN):
-        if needed not in out:
-            raise InputError(f"{path}: no row with intervention {needed!r} (expected the 'as trained' and "
-                             f"'X^K replaced by its batch mean' rows of pns interventions)")
-    return out
-
-
-def _value(metrics: dict[str, float], metric: str, path: str | Path, row: str) -> float:
-    if metric not in metrics:
-        raise InputError(f"{path}: {row} has no metric {metric!r} (has {sorted(metrics)})")
-    value = float(metrics[metric])
-    if not math.isfinite(value) or value <= 0:
-        raise InputError(f"{path}: {row} {metric} = {value} (expected a finite error > 0)")
-    return value
 
 
 def xk_share(baselines: list[str | Path], interventions: list[str | Path], metrics: list[str],
@@ -100,8 +68,6 @@ def xk_share(baselines: list[str | Path], interventions: list[str | Path], metri
         InputError: unequal counts, a missing row or metric, a non-positive or non-finite error.
         InsufficientSeeds: fewer than 3 seeds.
     """
-    from pns_plugin.experiments.stats import paired_t_ci
-
     if len(baselines) != len(interventions):
         raise InputError(f"--baseline has {len(baselines)} files and --interventions {len(interventions)}: "
                          f"expected one of each per seed, in the same order")
@@ -110,28 +76,13 @@ def xk_share(baselines: list[str | Path], interventions: list[str | Path], metri
     out: dict[str, Any] = {"label": label, "seeds": len(baselines), "baselines": [str(p) for p in baselines],
                            "interventions": [str(p) for p in interventions], "metrics": {}}
     for metric in metrics:
-        per_seed = []
-        for bp, ip, base, iv in zip(baselines, interventions, bases, ivs):
-            b = _value(base, metric, bp, "the baseline")
-            t = _value(iv[TRAINED], metric, ip, "the 'as trained' row")
-            m = _value(iv[MEAN], metric, ip, "the mean row")
-            seed = {"baseline": b, "trained": t, "mean_row": m, "effect": 100.0 * (t - b) / b,
-                    "x": 100.0 * (m - t) / b, "residual": 100.0 * (m - b) / b}
-            if SHUFFLE in iv:
-                seed["x_shuffle"] = 100.0 * (_value(iv[SHUFFLE], metric, ip, "the shuffle row") - t) / b
-            per_seed.append(seed)
-        entry: dict[str, Any] = {"per_seed": per_seed}
-        for key in ("effect", "x", "residual", "x_shuffle"):
-            values = [s[key] for s in per_seed if key in s]
-            if len(values) == len(per_seed):
-                mean, lo, hi = paired_t_ci(values)
-                entry[key] = {"mean": mean, "ci95": [lo, hi]}
-        lo, hi = entry["effect"]["ci95"]
-        if lo <= 0.0 <= hi:
-            entry["share"], entry["share_why"] = None, "the effect's CI covers 0: there is no effect to share"
-        else:
-            entry["share"], entry["share_why"] = -entry["x"]["mean"] / entry["effect"]["mean"], None
-        out["metrics"][metric] = entry
+        b = [error_value(base, metric, bp, "the baseline") for bp, base in zip(baselines, bases)]
+
+        def rows(which, metric=metric):
+            return [error_value(iv[which], metric, ip, ROW_NAMES[which]) for ip, iv in zip(interventions, ivs)]
+
+        shuffle = rows(SHUFFLE) if all(SHUFFLE in iv for iv in ivs) else None
+        out["metrics"][metric] = share_metric(b, rows(TRAINED), rows(MEAN), shuffle)
     return out
 
 
@@ -168,7 +119,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(format_xk_share(result))
     if args.out:
-        Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+        from pns_plugin.utils.atomic import atomic_write_text
+
+        atomic_write_text(Path(args.out), json.dumps(result, indent=2) + "\n")
         print(f"saved: {args.out}")
     return 0
 

@@ -3,7 +3,10 @@
 ``effects.png`` draws the current effects (``effects.json["effects"]``): the evidence, readable at a glance. The
 stale effects (``effects.json["stale"]``: results of earlier code, kept but never read as evidence) go to their
 own figure, ``effects_stale.png`` (``--stale``), greyed; ``effects.png`` names their count and that file in its
-heading. One panel per (table, evaluated split), panels stacked top to bottom in the order of ``effects.json``.
+heading. One panel per (table, evaluated split), panels stacked top to bottom in the order of ``effects.json``;
+below them, where ``effects.json`` has them, the effects split by where predecessors exist (``strata``) and what
+is left of each effect with X^K replaced by its mean (``xk_share``), as rows of the same kind
+(:func:`split_groups`).
 A row is one effect: the 95 % CI of the per-seed relative change as a bar, the mean as a dot, the paper's change
 as a black diamond where the paper has one, the ±``equivalence_margin`` band (shaded) where the paper reports no
 change, the verdict as colour (``not competent`` greyed, its CI verdict kept in the text), and on the right the
@@ -22,7 +25,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-__all__ = ["VERDICT_COLOURS", "STALE_PNG", "effect_groups", "figure_path", "row_label", "write_effects_figure"]
+__all__ = ["VERDICT_COLOURS", "STALE_PNG", "XK_VERDICT", "effect_groups", "split_groups", "figure_path", "row_label",
+           "write_effects_figure"]
 
 #: Verdict -> colour of its CI bar and dot (``not competent`` is grey: no conclusion is drawn from it).
 VERDICT_COLOURS = {
@@ -36,6 +40,8 @@ VERDICT_COLOURS = {
 STALE_COLOUR = "#cfcfcf"
 #: File name of the stale effects' figure (beside ``effects.json``).
 STALE_PNG = "effects_stale.png"
+#: The verdict slot and colour of a row of what is left of an effect with X^K replaced by its mean.
+XK_VERDICT, XK_COLOUR = "left without X^K", "#6a51a3"
 _MUTED = ("not competent", "check only")
 _BAND = "#9ecae1"
 _BAND_HALF = 0.4  # half the height of a row's equivalence band (rows are 1 apart)
@@ -83,6 +89,24 @@ def effect_groups(effects: dict[str, Any], stale: bool = False) -> list[tuple[st
     return sorted(groups.items(), key=lambda item: _table_number(item[1][0]))
 
 
+def split_groups(effects: dict[str, Any]) -> list[tuple[str, list[dict[str, Any]]]]:
+    """The panels under the effects: each split PnS effect of ``effects["strata"]`` as its two stratum rows
+    (targets with and without a predecessor; their own CI verdicts), and each PnS effect of
+    ``effects["xk_share"]`` as the effect left when X^K is replaced by its mean (coloured :data:`XK_COLOUR`, the
+    share in its text). Panels by table, then in the order of the sections."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for s in (effects.get("strata") or {}).get("entries", []):
+        for row in s["strata"].values():
+            groups.setdefault(f"Where predecessors exist · Table {s['table']} · {s['split']}", []).append(row)
+    for x in (effects.get("xk_share") or {}).get("entries", []):
+        row = {"table": x["table"], "comparison": f"{x['comparison']} [X^K replaced by its mean]",
+               "split": x["split"], "metric": x["metric"], "pns_form": x["pns_form"], "seeds": x["seeds"],
+               "ci_seeds": len(x["seeds"]), "relative_change_mean": x["residual"]["mean"],
+               "ci95": x["residual"]["ci95"], "verdict": XK_VERDICT, "_share": x["share"]}
+        groups.setdefault(f"What X^K carries · Table {x['table']} · {x['split']}", []).append(row)
+    return sorted(groups.items(), key=lambda item: (not item[0].startswith("Where"), _table_number(item[1][0])))
+
+
 def figure_path(effects_path: str | Path, stale: bool = False) -> Path:
     """Where the figure of ``effects_path`` goes by default: ``effects.png`` beside it, with ``stale``
     ``effects_stale.png``."""
@@ -98,6 +122,9 @@ def _numbers(effect: dict[str, Any]) -> str:
                                    if effect["verdict"] in _MUTED and effect.get("ci_verdict") else "")
     if effect.get("_stale"):
         verdict = "stale: " + verdict
+    if effect["verdict"] == XK_VERDICT:
+        share = effect.get("_share")
+        verdict += " · share " + ("- (effect CI covers 0)" if share is None else f"{share:.2f}")
     return f"{m:+.1f} % [{lo:+.1f}, {hi:+.1f}] · {power} · {verdict}"
 
 
@@ -121,7 +148,8 @@ def _draw_panel(ax, title: str, rows: list[dict[str, Any]]) -> list[str]:
     n = len(rows)
     for i, effect in enumerate(rows):
         y = n - 1 - i
-        colour = STALE_COLOUR if effect.get("_stale") else VERDICT_COLOURS.get(effect["verdict"], "#000000")
+        colour = STALE_COLOUR if effect.get("_stale") else {**VERDICT_COLOURS, XK_VERDICT: XK_COLOUR}.get(
+            effect["verdict"], "#000000")
         margin = effect.get("equivalence_margin")
         if margin is not None:
             ax.fill_betweenx([y - _BAND_HALF, y + _BAND_HALF], -margin, margin, color=_BAND, alpha=0.55, lw=0, zorder=1)
@@ -164,7 +192,7 @@ def write_effects_figure(effects_path: str | Path, png: str | Path | None = None
     beside it), or with ``stale`` its stale effects (default ``effects_stale.png``), atomically.
 
     Returns the rows drawn, top to bottom, as ``"<panel title> | <row label>"`` (one per effect, in the
-    order of :func:`effect_groups`).
+    order of :func:`effect_groups`, then, for the current effects, one per row of :func:`split_groups`).
 
     Raises:
         InputError: ``effects_path`` is missing, not JSON, or holds an effect without its mean and CI.
@@ -185,7 +213,7 @@ def write_effects_figure(effects_path: str | Path, png: str | Path | None = None
         if missing:
             raise InputError(f"{effects_path}: effect {i} lacks {', '.join(missing)}")
     png = Path(png) if png else figure_path(effects_path, stale)
-    groups = effect_groups(effects, stale=stale)
+    groups = effect_groups(effects, stale=stale) + ([] if stale else split_groups(effects))
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -224,6 +252,8 @@ def write_effects_figure(effects_path: str | Path, png: str | Path | None = None
     handles = [Line2D([], [], color=c, lw=2.6, label=v) for v, c in VERDICT_COLOURS.items()]
     if stale:
         handles.append(Line2D([], [], color=STALE_COLOUR, lw=2.6, label="stale (earlier code)"))
+    elif effects.get("xk_share"):
+        handles.append(Line2D([], [], color=XK_COLOUR, lw=2.6, label="effect left with X^K replaced by its mean"))
     handles += [Line2D([], [], ls="", marker="D", color="black", ms=4, label="paper's change"),
                 Patch(color=_BAND, alpha=0.55, label="± equivalence margin (paper: no change)")]
     fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.01, 1.0 - 0.48 / total), ncol=len(handles),

@@ -28,6 +28,8 @@ __all__ = ["Report", "Group", "card_line", "baseline_block", "baseline_rows", "i
            "BASELINES_BEGIN", "BASELINES_END", "BASELINES_FILE"]
 
 BASELINES_FILE = "baselines.json"
+#: Where a results folder keeps the PnS arms' ``pns interventions`` files, ``<run id>.json``.
+XK_FOLDER = "interventions/headline"
 BASELINES_BEGIN = ("<!-- trivial-baselines:begin (generated from this table's .json and baselines.json by "
                    "`pns reproduce render`; do not edit) -->")
 BASELINES_END = "<!-- trivial-baselines:end -->"
@@ -579,22 +581,27 @@ def _default_files(results: Path) -> list[Path]:
 class EffectsConfig:
     """How a results folder's ``effects.json`` is made: which files are results (``files``), which splits read
     ``check only`` (split prefix -> why), the hypothesis of an entry written before entries stated it
-    (``legacy_expected``), and the record store that every cited run must be in (``store``; default
-    ``<results>/runs``; ``work_dir``: the run folders, whose own records stand for dirty-tree runs)."""
+    (``legacy_expected``), the record store that every cited run must be in (``store``; default
+    ``<results>/runs``; ``work_dir``: the run folders, whose own records stand for dirty-tree runs), and the folder
+    of the PnS arms' ``pns interventions`` files, one per run, ``<run id>.json`` (``interventions``; default
+    ``<results>/interventions/headline``)."""
 
     files: Callable[[Path], list[Path]] = _default_files
     check_only: dict[str, str] = field(default_factory=dict)
     legacy_expected: Callable[[dict[str, Any]], str | None] | None = None
     store: str | None = None
     work_dir: str | None = None
+    interventions: str | None = None
 
 
 def collect_effects(results: str | Path, head: str | None = None, config: EffectsConfig | None = None
                     ) -> dict[str, Any]:
-    """``{"commit", "rules", "effects", "strata"[, "stale", "baselines", "allow_dirty", "excluded"]}`` from the
-    ``effect_entries`` of every results file in ``results``; ``strata`` (once any effect can be split): each PnS
-    effect whose cited records keep per-target errors split into targets with and without a predecessor
-    (:func:`~pns_plugin.experiments.strata_effects.strata_section`).
+    """``{"commit", "rules", "effects"[, "strata", "xk_share", "stale", "baselines", "allow_dirty", "excluded"]}``
+    from the ``effect_entries`` of every results file in ``results``; ``strata`` (once any effect can be split): each
+    PnS effect whose cited records keep per-target errors split into targets with and without a predecessor
+    (:func:`~pns_plugin.experiments.strata_effects.strata_section`); ``xk_share`` (once any PnS arm has them): the
+    share of each PnS effect that vanishes when X^K is replaced by its mean, from the interventions file of every
+    seed's PnS run (:func:`~pns_plugin.experiments.xk_effects.xk_section`).
 
     Only files of one commit are its evidence: those stamped with ``head`` (default: the current HEAD) when any are,
     else those of the newest commit the files name. Clean files of other commits go under ``"stale"``; files of
@@ -664,6 +671,13 @@ def collect_effects(results: str | Path, head: str | None = None, config: Effect
                             Path(config.store) if config.store else results / "runs")
     if strata["entries"]:  # only once some effect's records keep per-target errors
         payload["strata"] = strata
+    from pns_plugin.experiments.xk_effects import xk_section
+
+    folder = Path(config.interventions) if config.interventions else results / XK_FOLDER
+    xk = xk_section([(j, by_name[f]) for j, (_, f) in zip(payload["effects"], effects)], folder,
+                    XK_FOLDER if not config.interventions else None)
+    if xk["entries"]:  # only once some effect's PnS runs have interventions files
+        payload["xk_share"] = xk
     if stale:
         payload["stale"] = [{**group, "why": stats.STALE_WHY, "effects": [judged(e, f) for e, f in group["effects"]]}
                             for _, group in sorted(stale.items())]
@@ -718,6 +732,7 @@ def render_readme_snippet(effects: dict[str, Any], source: str = "effects.json")
               "spread (80 % power, two-sided α = 0.05, t-based).", ""]
     lines += _effects_table(entries) if entries else ["No effect has been measured with ≥ 3 seeds at this commit yet."]
     lines += _strata_lines(effects.get("strata"))
+    lines += _xk_lines(effects.get("xk_share"))
     for group in effects.get("stale", []):
         stale = group["effects"]
         counts = {v: sum(e["verdict"] == v for e in stale) for v in _VERDICTS}
@@ -745,6 +760,25 @@ def _strata_lines(strata: dict[str, Any] | None) -> list[str]:
                          f"({w['num_targets']}) | {_pct(wo['relative_change_mean'])} [{wo['ci95'][0]:+.1f}, "
                          f"{wo['ci95'][1]:+.1f}] ({wo['num_targets']}) | {d['mean']:+.1f} [{d['ci95'][0]:+.1f}, "
                          f"{d['ci95'][1]:+.1f}] pp: {d['verdict']} |")
+    return lines
+
+
+def _xk_lines(xk: dict[str, Any] | None) -> list[str]:
+    """The effects block's X^K part: each PnS effect's mean-row cost, what is left without X^K and the share."""
+    if not xk:
+        return []
+
+    def ci(d: dict[str, Any]) -> str:
+        return f"{_pct(d['mean'])} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]"
+
+    lines = ["", f"**What X^K carries** ({xk['rule']}; files: `{xk['folder']}`): {len(xk['entries'])} PnS effect(s); "
+             f"{xk['without_interventions']} without an interventions file for every seed.", "",
+             "| table | comparison | metric | PnS form | seeds | PnS effect | X^K → mean costs | left without X^K | "
+             "share |", "|---|---|---|---|---|---|---|---|---|"]
+    for x in xk["entries"]:
+        share = "-" if x["share"] is None else f"{x['share']:.2f}"
+        lines.append(f"| {x['table']} | {x['comparison']} | {x['metric']} | {x['pns_form']} | {len(x['seeds'])} | "
+                     f"{ci(x['effect'])} | {ci(x['x'])} | {ci(x['residual'])} | {share} |")
     return lines
 
 

@@ -20,12 +20,13 @@ lack per-target rows (made before records kept them) gets none, and is counted a
 from __future__ import annotations
 
 import statistics
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from pns_plugin.experiments import stats
 
-__all__ = ["STRATA", "stratum_means", "arm_runs", "strata_of", "strata_section"]
+__all__ = ["STRATA", "stratum_means", "arm_runs", "strata_of", "per_pns_effect", "strata_section"]
 
 #: Stratum name → the per-target row's ``has_predecessor`` value.
 STRATA = {"with a predecessor": True, "without a predecessor": False}
@@ -47,11 +48,12 @@ def stratum_means(record: dict[str, Any], metric: str, where: str = "record") ->
 
 def arm_runs(results: dict[str, Any], metric: str, seeds: list[int], values: list[float]) -> dict[int, str] | None:
     """``{seed: run id}`` of the results file's row whose per-seed ``metric`` values are ``values`` on ``seeds``
-    (an effect entry names its arms by their numbers); ``None`` when no row matches."""
+    (an effect entry names its arms by their numbers); ``None`` when no row matches. ``metric`` is the entry's:
+    bare (``minADE_10``) or, as Table 1 names them, with its subset (``zara2:minADE_20``)."""
     for row in results.get("rows") or []:
         card = row.get("protocol_card") or {}
         for name, cell in (row.get("metrics") or {}).items():
-            if name.rsplit(":", 1)[-1] != metric or not isinstance(cell, dict) or not cell.get("per_seed"):
+            if metric not in (name, name.rsplit(":", 1)[-1]) or not isinstance(cell, dict) or not cell.get("per_seed"):
                 continue
             by_seed = dict(zip(card.get("seeds") or [], cell["per_seed"]))
             if all(s in by_seed and float(by_seed[s]) == float(v) for s, v in zip(seeds, values)):
@@ -79,7 +81,7 @@ def strata_of(entry: dict[str, Any], results: dict[str, Any], store: str | Path)
             path = Path(store) / f"{runs[seed]}.json"
             if not path.is_file():
                 return None
-            got = stratum_means(read_record(path), metric, str(path))
+            got = stratum_means(read_record(path), metric.rsplit(":", 1)[-1], str(path))  # a run's are bare
             if got is None:
                 return None
             for name, (mean, n) in got.items():
@@ -114,23 +116,32 @@ def _hypothesis(entry: dict[str, Any]) -> str:
     return "decrease" if paper < 0 else "increase"
 
 
-def strata_section(effects: list[tuple[dict[str, Any], dict[str, Any]]], store: str | Path) -> dict[str, Any]:
-    """``effects.json``'s ``strata``: ``{"rule", "entries", "without_per_target"}`` over ``(entry, its results
-    file's payload)`` pairs of PnS effects (``pns_form`` set)."""
-    from pns_plugin.engine.probe import PREDECESSOR_THRESHOLD
-
+def per_pns_effect(effects: list[tuple[dict[str, Any], dict[str, Any]]],
+                   of: Callable[[dict[str, Any], dict[str, Any]], dict[str, Any] | None]
+                   ) -> tuple[list[dict[str, Any]], int]:
+    """``(entries, lacking)``: ``of(entry, results)`` of every PnS effect (``pns_form`` set) of ``(entry, its
+    results file's payload)`` pairs; ``None`` or fewer than three seeds counts as lacking."""
     entries, lacking = [], 0
     for entry, results in effects:
         if not entry.get("pns_form"):
             continue
         try:
-            got = strata_of(entry, results, store)
+            got = of(entry, results)
         except stats.InsufficientSeeds:
             got = None
         if got is None:
             lacking += 1
         else:
             entries.append(got)
+    return entries, lacking
+
+
+def strata_section(effects: list[tuple[dict[str, Any], dict[str, Any]]], store: str | Path) -> dict[str, Any]:
+    """``effects.json``'s ``strata``: ``{"rule", "entries", "without_per_target"}`` over ``(entry, its results
+    file's payload)`` pairs of PnS effects (``pns_form`` set)."""
+    from pns_plugin.engine.probe import PREDECESSOR_THRESHOLD
+
+    entries, lacking = per_pns_effect(effects, lambda entry, results: strata_of(entry, results, store))
     return {"rule": (f"targets with a predecessor: d* <= {PREDECESSOR_THRESHOLD:g} m (nearest candidate trace, the "
                      "data's candidates) at no fewer than half the target's future steps; each stratum's change "
                      "paired over seeds (95 % t CI), and the difference with - without per seed (95 % t CI); the "
