@@ -45,12 +45,13 @@ def _quoted_effects(section: str) -> list[tuple[tuple[float, float, float], str]
 
 
 def _known_effects(stale: bool = False) -> dict[tuple[float, float, float], list[dict]]:
-    """effects.json's effects (with ``stale``: the stale ones too) and the dose-response's (``dose_response.json``,
-    which the first screen's world row quotes) by ``(mean, lo, hi)`` to one decimal, also read with the sign turned
-    ("lowers by 18.2 % [13.0, 23.3]" is the effect −18.2 % [−23.3, −13.0])."""
+    """effects.json's effects and stratum rows (with ``stale``: the stale effects too) and the dose-response's
+    (``dose_response.json``, which the first screen's world row quotes) by ``(mean, lo, hi)`` to one decimal, also
+    read with the sign turned ("lowers by 18.2 % [13.0, 23.3]" is the effect −18.2 % [−23.3, −13.0])."""
     results = REPO / "reproductions" / "results"
     payload = json.loads((results / "effects.json").read_text())
     effects = list(payload["effects"])
+    effects += [row for s in (payload.get("strata") or {}).get("entries", []) for row in s["strata"].values()]
     effects += json.loads((results / "dose_response" / "dose_response.json").read_text())["effects"]
     if stale:
         effects += [e for group in payload.get("stale", []) for e in group["effects"]]
@@ -140,3 +141,23 @@ def test_the_docs_quote_only_effects_json():
         assert value in known, f"docs/reproducing.md quotes {value}, which no effect in effects.json has"
 
 
+
+
+def test_the_first_screen_shares_are_measured():
+    """Every "share x" the README's first screen quotes is the X^K share of an effect in ``effects.json``'s
+    ``xk_share`` or, in the world row, of a dose-response share file (``results/interventions/dose/share_*.json``),
+    to the digits quoted."""
+    import re
+
+    text = (REPO / "README.md").read_text()
+    section = " ".join(text.split("## What the evidence says so far", 1)[1].split("\n## ", 1)[0].split())
+    quoted = re.findall(r"share ([−+-]?\d+\.\d\d)", section)
+    assert quoted, "the first screen quotes no X^K share"
+    results = REPO / "reproductions" / "results"
+    payload = json.loads((results / "effects.json").read_text())
+    shares = [x["share"] for x in (payload.get("xk_share") or {}).get("entries", [])]
+    for path in (results / "interventions" / "dose").glob("share_*.json"):
+        shares += [m["share"] for m in json.loads(path.read_text())["metrics"].values()]
+    known = {f"{s:.2f}" for s in shares if s is not None}
+    for value in quoted:
+        assert value.replace("−", "-") in known, f"README quotes share {value}, which no measured share has"
