@@ -120,8 +120,18 @@ class Vehicle(Paper):
                 "baseline": "LAformer defaults (already the official loss and optimiser); differences from the "
                             "official code: " + "; ".join(LAFORMER_DIFFERENCES)}
 
+    def carved_split(self, block) -> str | None:
+        """The carved validation split's line when the block's recipe uses it (``val_scenes = "carved"``)."""
+        if self.runner.options_of(block).get("val_scenes") != "carved":
+            return None
+        from pns_plugin.data.vehicle.nuscenes_scenarionet import CARVED_VAL_SCENES
+
+        return (f"split (a deviation from the official one): val = {', '.join(CARVED_VAL_SCENES)}, held out whole "
+                "from mini_train for validation selection; train = the other mini_train scenes; test = mini_val")
+
     def block_card(self, block) -> dict[str, Any]:
-        return {}
+        carved = self.carved_split(block)
+        return {"carved_split": carved} if carved else {}
 
     def row_reason(self, block, arm, form, error) -> str:
         if "--use-map needs a map" in str(error):
@@ -442,15 +452,6 @@ class Table4(Vehicle):
         if block.name == "nuscenes_scenarionet":
             return BlockData(data.missing, f"nuscenes_scenarionet: {_datasets()['mini_label']}", True)
         return BlockData(data.missing, data.description, data.standin and block.name == "argoverse1")
-
-    def carved_split(self, block) -> str | None:
-        """The carved validation split's line when the block's recipe uses it (``val_scenes = "carved"``)."""
-        if self.runner.options_of(block).get("val_scenes") != "carved":
-            return None
-        from pns_plugin.data.vehicle.nuscenes_scenarionet import CARVED_VAL_SCENES
-
-        return (f"split (a deviation from the official one): val = {', '.join(CARVED_VAL_SCENES)}, held out whole "
-                "from mini_train for validation selection; train = the other mini_train scenes; test = mini_val")
 
     def block_card(self, block) -> dict[str, Any]:
         if block.name != "nuscenes_scenarionet":

@@ -470,3 +470,28 @@ def test_fuzzed_scenarios(mutations, step, value):
         return
     for s in samples:
         assert np.isfinite(s.agents).all() and np.isfinite(s.future).all() and np.isfinite(s.lanes).all()
+
+
+@pytest.mark.parametrize("number", [5, 6, 7, 8, 10])
+def test_the_vehicle_tables_recipe_selects_on_the_carved_split(number):
+    """Tables 5-8 and 10 on nuScenes-mini: ``--recipe`` validates every epoch, so it trains on the carved split (as
+    Table 4 does) and its card says so; without ``--recipe`` nothing is selected and the split stays official."""
+    from pns_reproductions import tables
+
+    from pns_plugin.experiments.runner import Runner
+    from pns_plugin.experiments.store import RunStore
+
+    for extra, expected in ((["--recipe"], {"carved"}), ([], {"official"})):
+        args = tables.parser(number).parse_args(["--dataset", "nuscenes_scenarionet", "--seeds", "0", *extra])
+        args.allow_dirty = True
+        runner = Runner(tables.experiment(number), tables.params_of(number, args),
+                        RunStore("unused", code_version="v", clean=True), tables.paper(number))
+        runner.args = args
+        jobs = [job for item in runner.plan() for _, _, job in item["jobs"]]
+        assert jobs and {job.data.val_scenes for job in jobs} == expected
+        if extra:
+            assert all(job.cfg.val_every == 1 for job in jobs)
+        card = runner.hooks.block_card(runner.selected_blocks()[0])
+        assert ("carved_split" in card) == bool(extra)
+        if extra:
+            assert ns.CARVED_VAL_SCENES[0] in card["carved_split"]
