@@ -32,6 +32,9 @@ def test_every_committed_results_file_is_in_effects_json():
     assert "excluded" not in effects and "allow_dirty" not in effects, effects.get("excluded")
     for group in effects.get("stale", []):
         assert len(group["commit"]) == 40 and group["commit"] != effects["commit"] and group["files"]
+    for section in ("strata", "xk_share"):  # read from records and files as they were at a clean commit
+        if section in effects:
+            assert effects[section]["built_at"]["tree_clean"] and len(effects[section]["built_at"]["commit"]) == 40
 
 
 def _quoted_effects(section: str) -> list[tuple[tuple[float, float, float], str]]:

@@ -669,15 +669,17 @@ def collect_effects(results: str | Path, head: str | None = None, config: Effect
     by_name = {path.name: data for path, data in data_of.items()}
     strata = strata_section([(j, by_name[f]) for j, (_, f) in zip(payload["effects"], effects)],
                             Path(config.store) if config.store else results / "runs")
+    state = tree_state()  # the sections below read records and files as they are now, not at the results' commit
+    built_at = {"commit": state.commit, "tree_clean": not state.dirty}
     if strata["entries"]:  # only once some effect's records keep per-target errors
-        payload["strata"] = strata
+        payload["strata"] = {**strata, "built_at": built_at}
     from pns_plugin.experiments.xk_effects import xk_section
 
     folder = Path(config.interventions) if config.interventions else results / XK_FOLDER
     xk = xk_section([(j, by_name[f]) for j, (_, f) in zip(payload["effects"], effects)], folder,
                     XK_FOLDER if not config.interventions else None)
     if xk["entries"]:  # only once some effect's PnS runs have interventions files
-        payload["xk_share"] = xk
+        payload["xk_share"] = {**xk, "built_at": built_at}
     if stale:
         payload["stale"] = [{**group, "why": stats.STALE_WHY, "effects": [judged(e, f) for e, f in group["effects"]]}
                             for _, group in sorted(stale.items())]
@@ -747,7 +749,8 @@ def _strata_lines(strata: dict[str, Any] | None) -> list[str]:
     """The effects block's strata part: each split effect's two strata and their difference, or why there are none."""
     if not strata:
         return []
-    lines = ["", f"**Where predecessors exist** ({strata['rule']}): {len(strata['entries'])} PnS effect(s) split; "
+    lines = ["", f"**Where predecessors exist** ({strata['rule']}{_built(strata)}): {len(strata['entries'])} PnS "
+             "effect(s) split; "
              f"{strata['without_per_target']} not split (their run records keep no per-target errors: made before "
              "records kept them)."]
     if strata["entries"]:
@@ -763,6 +766,12 @@ def _strata_lines(strata: dict[str, Any] | None) -> list[str]:
     return lines
 
 
+def _built(section: dict[str, Any]) -> str:
+    """``"; built at clean `abc1234`"`` from a section's ``built_at`` (empty without one)."""
+    b = section.get("built_at")
+    return f"; built at {'clean' if b['tree_clean'] else 'DIRTY'} `{b['commit'][:7]}`" if b else ""
+
+
 def _xk_lines(xk: dict[str, Any] | None) -> list[str]:
     """The effects block's X^K part: each PnS effect's mean-row cost, what is left without X^K and the share."""
     if not xk:
@@ -771,7 +780,8 @@ def _xk_lines(xk: dict[str, Any] | None) -> list[str]:
     def ci(d: dict[str, Any]) -> str:
         return f"{_pct(d['mean'])} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]"
 
-    lines = ["", f"**What X^K carries** ({xk['rule']}; files: `{xk['folder']}`): {len(xk['entries'])} PnS effect(s); "
+    lines = ["", f"**What X^K carries** ({xk['rule']}; files: `{xk['folder']}`{_built(xk)}): {len(xk['entries'])} PnS "
+             "effect(s); "
              f"{xk['without_interventions']} without an interventions file for every seed.", "",
              "| table | comparison | metric | PnS form | seeds | PnS effect | X^K → mean costs | left without X^K | "
              "share |", "|---|---|---|---|---|---|---|---|---|"]
