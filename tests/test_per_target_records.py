@@ -77,3 +77,22 @@ def test_verify_adds_a_bit_identical_reruns_per_target_errors(tmp_path):
     assert "per_target_added" in now
     again = verify_record(path, "", tmp_path / "rerun2", store, keep_per_target=True)
     assert again["verdict"] == "bit-identical" and "per_target_added" not in again
+
+
+@pytest.mark.parametrize("kwargs, box", [({"neighbor_threshold": 4.0}, 4.0), ({}, 10.0)])
+def test_every_recorder_takes_the_models_neighbour_box(kwargs, box):
+    """Training's recorder (engine/run.py), ``pns eval --per-target`` and the trivial tracers read the candidates'
+    box from one place: a GATraj built with a 4 m box is stratified over the same 4 m candidates everywhere."""
+    import argparse
+
+    from pns_plugin.apps.cli import _per_target_recorder
+    from pns_plugin.engine.models import ModelSpec
+    from pns_plugin.engine.probe import DEFAULT_BOX, neighbor_box
+    from pns_plugin.engine.run import _Recorders
+
+    spec = ModelSpec("gatraj", dict(kwargs))
+    assert neighbor_box(spec) == box and DEFAULT_BOX == 10.0
+    assert _Recorders(spec).fresh().neighbor_threshold == box
+    args = argparse.Namespace(per_target="rows.jsonl", strata=None)
+    assert _per_target_recorder(args, spec).neighbor_threshold == box
+    assert _per_target_recorder(argparse.Namespace(per_target=None, strata=None), spec) is None

@@ -261,10 +261,10 @@ def _print_trivial_tracers(data, model_spec, metrics: dict) -> None:
     (from the data alone: the candidates and labels that model is scored on)."""
     if "pns_top1_acc" not in metrics or model_spec.pns is None:
         return
-    from pns_plugin.engine.probe import format_tracing, trivial_tracers
+    from pns_plugin.engine.probe import format_tracing, neighbor_box, trivial_tracers
 
     split = "test"
-    tracers = trivial_tracers(data, split, model_spec.pns, float(model_spec.kwargs.get("neighbor_threshold", 10.0)))
+    tracers = trivial_tracers(data, split, model_spec.pns, neighbor_box(model_spec))
     print(format_tracing({**metrics, **tracers}))
 
 
@@ -353,7 +353,7 @@ def _per_target_recorder(args: argparse.Namespace, spec):
 
         raise InputError(f"--per-target {args.per_target}: the file must end in .jsonl or .csv")
 
-    return PerTargetRecorder(neighbor_threshold=float(spec.kwargs.get("neighbor_threshold", 10.0)))
+    return PerTargetRecorder.for_spec(spec)
 
 
 def _write_per_target(args: argparse.Namespace, recorder, ks) -> dict:

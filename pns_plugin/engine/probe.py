@@ -49,7 +49,7 @@ from pns_plugin.data.types import AGENT_TYPES, SceneBatch, VehicleBatch
 __all__ = [
     "THRESHOLDS", "PREDECESSOR_THRESHOLD", "VERDICT_RULES", "TRACERS", "ProbeGeometry", "ProbeReport",
     "geometry_of", "probe", "verdict_of", "tracer_counts", "add_tracer_counts", "format_tracing", "split_tracers",
-    "predecessor_fraction", "exchanged", "trivial_tracers", "TRACER_KEYS", "DEFAULT_BOX",
+    "predecessor_fraction", "exchanged", "trivial_tracers", "TRACER_KEYS", "DEFAULT_BOX", "neighbor_box",
 ]
 
 #: d* thresholds (metres) at which the probe reports the fraction of steps (real, null, excess).
@@ -79,6 +79,13 @@ TRACER_KEYS = {"tracer_cv_eq8_acc": "CV-Eq.8", "tracer_nearest_now_acc": "neares
                "tracer_nearest_ahead_acc": "nearest ahead", "tracer_chance_acc": "chance"}
 #: GATraj's neighbour box (half-width, metres): the candidates of a pedestrian successor.
 DEFAULT_BOX = 10.0
+
+
+def neighbor_box(model_spec: Any) -> float:
+    """The neighbour box (metres) of a model's candidate rule: its ``neighbor_threshold`` argument, else
+    :data:`DEFAULT_BOX` (a backbone without one, LAformer, never reads it). The one place every per-target
+    recorder and trivial tracer of a model (``pns train``, ``pns eval``) takes it from."""
+    return float(getattr(model_spec, "kwargs", {}).get("neighbor_threshold", DEFAULT_BOX))
 _QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 _TYPE_NAMES = {v: k for k, v in AGENT_TYPES.items()}
 

@@ -166,13 +166,13 @@ class _Recorders:
     sees its shard alone, so no rows are kept). They never enter the metrics, so a run's numbers are unchanged."""
 
     def __init__(self, model_spec) -> None:
-        self.threshold = float(model_spec.kwargs.get("neighbor_threshold", 10.0))
+        self.model_spec = model_spec
         self.current = None
 
     def fresh(self):
         from pns_plugin.engine.strata import PerTargetRecorder
 
-        self.current = PerTargetRecorder(neighbor_threshold=self.threshold)
+        self.current = PerTargetRecorder.for_spec(self.model_spec)
         return self.current
 
 

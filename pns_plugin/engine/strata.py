@@ -12,7 +12,7 @@ from typing import Any
 import torch
 
 from pns_plugin.core.errors import InputError
-from pns_plugin.engine.probe import PREDECESSOR_THRESHOLD, geometry_of, predecessor_fraction
+from pns_plugin.engine.probe import DEFAULT_BOX, PREDECESSOR_THRESHOLD, geometry_of, neighbor_box, predecessor_fraction
 
 __all__ = ["PerTargetRecorder", "STRATA", "strata_metrics", "write_per_target", "format_strata", "compact_rows",
            "expand_rows", "PER_TARGET_ENCODING"]
@@ -32,11 +32,17 @@ class PerTargetRecorder:
     :func:`~pns_plugin.engine.metrics.displacement_errors` (``[N]`` tensors).
     """
 
-    def __init__(self, neighbor_threshold: float = 10.0, distance: str = "l2") -> None:
+    def __init__(self, neighbor_threshold: float = DEFAULT_BOX, distance: str = "l2") -> None:
         self.neighbor_threshold, self.distance = neighbor_threshold, distance
         self.rows: list[dict[str, Any]] = []
         self._ks: set[int] = set()
         self._start = 0
+
+    @classmethod
+    def for_spec(cls, model_spec: Any) -> PerTargetRecorder:
+        """A recorder whose candidates are those of the model ``model_spec`` describes
+        (:func:`~pns_plugin.engine.probe.neighbor_box`)."""
+        return cls(neighbor_threshold=neighbor_box(model_spec))
 
     def __call__(self, batch: Any, k: int, err: dict[str, torch.Tensor]) -> None:
         n = int(err["ade"].shape[0])
