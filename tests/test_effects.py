@@ -48,13 +48,16 @@ def _quoted_effects(section: str) -> list[tuple[tuple[float, float, float], str]
 
 
 def _known_effects(stale: bool = False) -> dict[tuple[float, float, float], list[dict]]:
-    """effects.json's effects and stratum rows (with ``stale``: the stale effects too) and the dose-response's
+    """effects.json's effects, stratum rows and X^K rows (what replacing X^K by its mean or shuffling it costs, the
+    effect left without it: ``xk_share``; with ``stale``: the stale effects too) and the dose-response's
     (``dose_response.json``, which the first screen's world row quotes) by ``(mean, lo, hi)`` to one decimal, also
     read with the sign turned ("lowers by 18.2 % [13.0, 23.3]" is the effect −18.2 % [−23.3, −13.0])."""
     results = REPO / "reproductions" / "results"
     payload = json.loads((results / "effects.json").read_text())
     effects = list(payload["effects"])
     effects += [row for s in (payload.get("strata") or {}).get("entries", []) for row in s["strata"].values()]
+    effects += [{"relative_change_mean": x[row]["mean"], "ci95": x[row]["ci95"], "seeds": x["seeds"]}
+                for x in (payload.get("xk_share") or {}).get("entries", []) for row in ("x", "residual", "x_shuffle")]
     effects += json.loads((results / "dose_response" / "dose_response.json").read_text())["effects"]
     if stale:
         effects += [e for group in payload.get("stale", []) for e in group["effects"]]
