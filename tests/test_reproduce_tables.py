@@ -181,8 +181,14 @@ def test_no_tracked_file_outside_tests_names_a_machine_path():
 
 def test_the_migration_changed_only_the_path_fields_of_every_record():
     """Every committed record against its content before the migration: only ``run_dir``, ``data_spec.data_root``,
-    the ``pns train`` / ``pns eval`` commands and the seal differ, and each is the portable form of the old one."""
+    the ``pns train`` / ``pns eval`` commands and the seal differ, and each is the portable form of the old one;
+    a record that a bit-identical rerun gave its per-target errors later (``pns reproduce verify
+    --keep-per-target``: ``per_target`` with ``per_target_added``, sealed again) differs by those two fields too."""
     from pns_reproductions.portable import RECORD_FIELDS, portable_record
+
+    from pns_plugin.experiments.records import SEAL, seal
+
+    added = ("per_target", "per_target_added")
 
     git = subprocess.run(["git", "cat-file", "-e", f"{BEFORE_MIGRATION}^{{commit}}"], cwd=REPO, capture_output=True)
     if git.returncode != 0:
@@ -198,6 +204,10 @@ def test_the_migration_changed_only_the_path_fields_of_every_record():
             continue
         old = json.loads(subprocess.run(["git", "show", f"{BEFORE_MIGRATION}:{rel}"], cwd=REPO, capture_output=True,
                                         check=True, text=True).stdout)
+        if "per_target_added" in new:  # only a record that kept none can gain them, and only with both fields
+            assert not any(k in old for k in added) and all(k in new for k in added), path.name
+            assert new == seal(new), path.name
+            new = seal({k: v for k, v in new.items() if k not in added and k != SEAL})
         flat_old, flat_new = _flat(old), _flat(new)
         changed = {k for k in set(flat_old) | set(flat_new) if flat_old.get(k) != flat_new.get(k)}
         assert changed <= set(RECORD_FIELDS), (path.name, sorted(changed - set(RECORD_FIELDS)))
