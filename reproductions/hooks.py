@@ -457,9 +457,8 @@ class Table4(Vehicle):
         if block.name != "nuscenes_scenarionet":
             return {}
         d, mini = _datasets()["nuscenes_scenarionet"], _datasets()["mini_label"]
-        carved = self.carved_split(block)
         return {"budget": self.runner.recipe(block)[1].describe(), "dataset_size": d["size"],
-                **({"carved_split": carved} if carved else {}), "small_data": _datasets()["small_data"],
+                **super().block_card(block), "small_data": _datasets()["small_data"],
                 "not_the_papers_data": f"{mini}: NOT the paper's nuScenes trainval / test numbers"}
 
     def finish_rows(self, rows: list[Row]) -> list[Row]:

@@ -667,8 +667,8 @@ def collect_effects(results: str | Path, head: str | None = None, config: Effect
     from pns_plugin.experiments.strata_effects import strata_section
 
     by_name = {path.name: data for path, data in data_of.items()}
-    strata = strata_section([(j, by_name[f]) for j, (_, f) in zip(payload["effects"], effects)],
-                            Path(config.store) if config.store else results / "runs")
+    judged_pairs = [(j, by_name[f]) for j, (_, f) in zip(payload["effects"], effects)]  # (entry, its file's data)
+    strata = strata_section(judged_pairs, Path(config.store) if config.store else results / "runs")
     state = tree_state()  # the sections below read records and files as they are now, not at the results' commit
     built_at = {"commit": state.commit, "tree_clean": not state.dirty}
     if strata["entries"]:  # only once some effect's records keep per-target errors
@@ -676,8 +676,7 @@ def collect_effects(results: str | Path, head: str | None = None, config: Effect
     from pns_plugin.experiments.xk_effects import xk_section
 
     folder = Path(config.interventions) if config.interventions else results / XK_FOLDER
-    xk = xk_section([(j, by_name[f]) for j, (_, f) in zip(payload["effects"], effects)], folder,
-                    XK_FOLDER if not config.interventions else None)
+    xk = xk_section(judged_pairs, folder, XK_FOLDER if not config.interventions else None)
     if xk["entries"]:  # only once some effect's PnS runs have interventions files
         payload["xk_share"] = {**xk, "built_at": built_at}
     if stale:

@@ -126,10 +126,6 @@ def error_value(metrics: dict[str, float], metric: str, path: str | Path, row: s
 ROW_NAMES = {TRAINED: "the 'as trained' row", MEAN: "the mean row", SHUFFLE: "the shuffle row"}
 
 
-def _row_value(rows: dict[str | None, dict[str, float]], which: str | None, metric: str, path: Path) -> float:
-    return error_value(rows[which], metric, path, ROW_NAMES[which])
-
-
 def xk_of(entry: dict[str, Any], results: dict[str, Any], folder: str | Path) -> dict[str, Any] | None:
     """The X^K share of one PnS effect entry of ``effects.json`` from its treatment runs' interventions files in
     ``folder`` (``<run id>.json``), or ``None`` when its runs cannot be found or a seed has no file.
@@ -148,18 +144,18 @@ def xk_of(entry: dict[str, Any], results: dict[str, Any], folder: str | Path) ->
     paths = [Path(folder) / f"{treat[s]}.json" for s in seeds]
     if not all(p.is_file() for p in paths):
         return None
-    trained, mean_row, shuffle = [], [], []
-    for path, recorded in zip(paths, entry["treatment"]):
-        rows = read_interventions(path)
-        t = _row_value(rows, TRAINED, bare, path)
+    files = [read_interventions(path) for path in paths]
+
+    def values(which: str | None) -> list[float]:
+        return [error_value(rows[which], bare, path, ROW_NAMES[which]) for path, rows in zip(paths, files)]
+
+    trained = values(TRAINED)
+    for path, t, recorded in zip(paths, trained, entry["treatment"]):
         if t != float(recorded):
             raise InputError(f"{path}: the 'as trained' row's {bare} is {t!r}, but run {path.stem}'s test {bare} is "
                              f"{float(recorded)!r}: the file is not of that run's model")
-        trained.append(t)
-        mean_row.append(_row_value(rows, MEAN, bare, path))
-        shuffle.append(_row_value(rows, SHUFFLE, bare, path) if SHUFFLE in rows else math.nan)
-    got = share_metric([float(b) for b in entry["baseline"]], trained, mean_row,
-                       None if any(math.isnan(v) for v in shuffle) else shuffle)
+    got = share_metric([float(b) for b in entry["baseline"]], trained, values(MEAN),
+                       values(SHUFFLE) if all(SHUFFLE in rows for rows in files) else None)
     return {"comparison": entry["comparison"], "table": entry["table"], "split": entry["split"], "metric": metric,
             "pns_form": entry["pns_form"], "seeds": seeds, "parent_verdict": entry.get("verdict"),
             "runs": [treat[s] for s in seeds], **got}
