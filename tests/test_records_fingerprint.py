@@ -155,6 +155,30 @@ def test_verify_compares_every_number_but_the_times_and_names_the_largest_differ
         "eval.minFDE_10"]
 
 
+def test_verify_names_the_largest_evaluated_difference_and_the_selected_epochs_apart_from_the_history():
+    """On another machine class the largest difference is a mid-training validation number: the report also names
+    the largest among the evaluated metrics and whether validation selected the same epoch."""
+    from pns_plugin.experiments.verify import _detail, compare_numbers
+
+    def record(val, test, best):
+        return {"eval": {"minADE_10": test, "minFDE_10": 2.0},
+                "history": [{"epoch": 1, "val_minADE_10": val, "val_best_epoch": 1},
+                            {"epoch": 2, "val_minADE_10": 1.5, "val_best_epoch": best}]}
+
+    diff = compare_numbers(record(4.0, 1.00, 2), record(6.0, 1.01, 1))
+    assert diff["largest"]["field"] == "history[0].val_minADE_10"
+    assert diff["largest_eval"]["field"] == "eval.minADE_10" and diff["largest_eval"]["rerun"] == 1.01
+    assert diff["selected_epoch"] == {"recorded": 2, "rerun": 1}
+    line = _detail(diff)
+    assert "history[0].val_minADE_10: 4.0 -> 6.0" in line and "eval.minADE_10: 1.0 -> 1.01" in line
+    assert "selected epoch 2 -> 1" in line
+    same = compare_numbers(record(4.0, 1.0, 2), record(4.0, 1.0, 2))
+    assert same["largest_eval"] is None and same["selected_epoch"] == {"recorded": 2, "rerun": 2}
+    assert _detail(same) == "8 numbers compared"
+    assert compare_numbers({"eval": {}, "history": []}, {"eval": {}, "history": []})["selected_epoch"] == {
+        "recorded": None, "rerun": None}
+
+
 def test_verify_chooses_named_sampled_or_the_cheapest_record_of_each_family(tmp_path):
     from pns_plugin.experiments.verify import choose_records
 

@@ -52,26 +52,45 @@ def _numbers(prefix: str, value: Any, out: dict[str, float]) -> None:
             _numbers(f"{prefix}[{i}]", v, out)
 
 
+def _largest(a: dict[str, float], b: dict[str, float], fields: list[str]) -> dict[str, Any] | None:
+    """The field of ``fields`` whose values differ most (relative, then absolute) between ``a`` and ``b``."""
+    largest = None
+    for field in fields:
+        x, y = a[field], b[field]
+        if x == y or (math.isnan(x) and math.isnan(y)):
+            continue
+        diff = abs(x - y)
+        rel = diff / abs(x) if x else math.inf
+        if largest is None or (rel, diff) > (largest["rel"], largest["abs"]):
+            largest = {"field": field, "recorded": x, "rerun": y, "abs": diff, "rel": rel}
+    return largest
+
+
+def _selected_epoch(history: list[dict[str, Any]] | None) -> int | None:
+    """The epoch validation selected, as the last history row states it (``val_best_epoch``)."""
+    for row in reversed(history or []):
+        if row.get("val_best_epoch") is not None:
+            return int(row["val_best_epoch"])
+    return None
+
+
 def compare_numbers(recorded: dict[str, Any], rerun: dict[str, Any]) -> dict[str, Any]:
-    """``{"identical", "compared", "largest": {"field", "recorded", "rerun", "abs", "rel"} | None, "missing"}``
-    over the numbers of ``{"eval", "history"}`` of a record and of its rerun."""
+    """``{"identical", "compared", "largest", "largest_eval", "selected_epoch", "missing"}`` over the numbers of
+    ``{"eval", "history"}`` of a record and of its rerun. ``largest`` (``{"field", "recorded", "rerun", "abs",
+    "rel"}`` or ``None``) is over every number; on another machine class it is usually a mid-training validation
+    number, the most volatile there is, so ``largest_eval`` is the same over the evaluated metrics alone, and
+    ``selected_epoch`` (``{"recorded", "rerun"}``) says whether validation picked the same checkpoint."""
     a: dict[str, float] = {}
     b: dict[str, float] = {}
     _numbers("", {"eval": recorded.get("eval"), "history": recorded.get("history")}, a)
     _numbers("", {"eval": rerun.get("eval"), "history": rerun.get("history")}, b)
     shared = sorted(set(a) & set(b))
     missing = sorted(set(a) ^ set(b))
-    largest = None
-    for field in shared:
-        x, y = a[field], b[field]
-        same = x == y or (math.isnan(x) and math.isnan(y))
-        if same:
-            continue
-        diff = abs(x - y)
-        rel = diff / abs(x) if x else math.inf
-        if largest is None or (rel, diff) > (largest["rel"], largest["abs"]):
-            largest = {"field": field, "recorded": x, "rerun": y, "abs": diff, "rel": rel}
+    largest = _largest(a, b, shared)
     return {"identical": largest is None and not missing, "compared": len(shared), "largest": largest,
+            "largest_eval": _largest(a, b, [f for f in shared if f.startswith("eval.")]),
+            "selected_epoch": {"recorded": _selected_epoch(recorded.get("history")),
+                               "rerun": _selected_epoch(rerun.get("history"))},
             "missing": missing[:10]}
 
 
@@ -209,6 +228,23 @@ def choose_records(store: Path, names: list[str], sample: int | None, seed: int,
     return sorted(random.Random(seed).sample(sorted(records), n))
 
 
+def _detail(compared: dict[str, Any]) -> str:
+    """One line of a comparison: the largest difference, over the evaluated metrics too when that is elsewhere,
+    and the selected epochs when they differ."""
+    largest = compared.get("largest")
+    if not largest:
+        return f"{compared.get('compared', 0)} numbers compared"
+    parts = [f"largest difference {largest['field']}: {largest['recorded']!r} -> {largest['rerun']!r}"]
+    evaluated = compared.get("largest_eval")
+    if evaluated and evaluated["field"] != largest["field"]:
+        parts.append(f"of the evaluated metrics {evaluated['field']}: {evaluated['recorded']!r} -> "
+                     f"{evaluated['rerun']!r}")
+    epochs = compared.get("selected_epoch") or {}
+    if epochs.get("recorded") != epochs.get("rerun"):
+        parts.append(f"selected epoch {epochs.get('recorded')} -> {epochs.get('rerun')}")
+    return "; ".join(parts)
+
+
 def main(argv: list[str] | None, store: Path, out: Path, numerics: Callable[[str, str], str] | None = None,
          prog: str = "pns reproduce verify", command: Callable[[list[str]], str] | None = None) -> int:
     """``PROG [RECORD ...] [--sample N [--seed S] [--max-wall S] | --per-family]``: verify records of ``store``
@@ -247,9 +283,7 @@ def main(argv: list[str] | None, store: Path, out: Path, numerics: Callable[[str
             print(f"[{i}/{len(paths)}] rerunning {path.name} ...", flush=True)
             entry = verify_record(path, data_root, work, store, numerics, args.keep_per_target)
             entries.append(entry)
-            largest = (entry.get("compared") or {}).get("largest")
-            detail = f"largest difference {largest['field']}: {largest['recorded']!r} -> {largest['rerun']!r}" \
-                if largest else f"{(entry.get('compared') or {}).get('compared', 0)} numbers compared"
+            detail = _detail(entry.get("compared") or {})
             print(f"  {entry['verdict']} ({entry.get('record_machine')} -> {entry.get('machine', '-')}; {detail})",
                   flush=True)
     state = tree_state()
