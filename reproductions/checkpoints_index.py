@@ -194,8 +194,11 @@ def main(argv: list[str] | None = None) -> int:
     from pns_reproductions.tables import check_tree
 
     p = argparse.ArgumentParser(prog="pns reproduce index", description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", action="append", required=True, metavar="NAME=PATH",
+    p.add_argument("--checkpoint", action="append", default=[], metavar="NAME=PATH",
                    help="a run's last.pt to ship as <out>/NAME.pt (repeatable)")
+    p.add_argument("--check", action="append", default=[], metavar="NAME=PATH", help="a rerun's checkpoint: is it "
+                   "<out>/NAME.pt bit for bit (settings, tensors, epoch, history)? Writes --report (repeatable)")
+    p.add_argument("--report", default=None, help="report of --check (default: <out>/../results/checkpoints.json)")
     p.add_argument("--command", default=None, help="its pns train command (default: from the run's reproduction.json)")
     p.add_argument("--split", default="test")
     p.add_argument("--threads", type=int, default=None,
@@ -207,6 +210,12 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     args.smoke = False
     check_tree(args)
+    if bool(args.check) == bool(args.checkpoint):
+        p.error("give --checkpoint (to ship a run) or --check (to compare a rerun), not both or neither")
+    if args.check:
+        from pns_plugin.experiments.verify import check_shipped
+
+        return check_shipped(args.check, args.out, args.report)
     for item in args.checkpoint:
         name, _, src = item.partition("=")
         run = _reproduction(Path(src))

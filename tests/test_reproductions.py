@@ -369,6 +369,46 @@ def test_the_shipped_checkpoints_reproduce_their_index():
 
 
 
+def test_index_check_says_whether_a_rerun_is_the_shipped_checkpoint_bit_for_bit(tmp_path, capsys):
+    """``pns reproduce index --check NAME=RERUN``: bit-identical only with the same settings (the data root and
+    the progress bar aside), every tensor equal, the same epoch and history; one ulp in one tensor, another
+    setting or another selected epoch is named, the exit status 1, and the report states commit and machine."""
+    import torch
+    from pns_reproductions.checkpoints_index import main
+
+    from pns_plugin.engine.checkpoint import save_checkpoint
+
+    def ckpt(path, *, root="/a", w=1.0, lr=1e-3, epoch=3, loss=2.0):
+        return save_checkpoint(path, {
+            "model": {"enc.weight": torch.full((2, 2), w), "enc.bias": torch.zeros(2)},
+            "model_spec": {"backbone": "gatraj", "kwargs": {"hidden_dim": 8}}, "epoch": epoch,
+            "data_spec": {"dataset": "eth_ucy", "data_root": root}, "train_config": {"lr": lr, "progress": root == "/a"},
+            "history": [{"epoch": 1, "loss": loss, "epoch_time_s": 9.0 if root == "/a" else 1.0}]})
+
+    ship = tmp_path / "ship"
+    ckpt(ship / "m.pt", root=None)
+    same = ckpt(tmp_path / "same.pt")
+    ulp = ckpt(tmp_path / "ulp.pt", w=float(torch.nextafter(torch.tensor(1.0), torch.tensor(2.0))))
+    other = ckpt(tmp_path / "other.pt", lr=2e-3, epoch=4, loss=2.5)
+    report = tmp_path / "checks.json"
+    assert main(["--check", f"m={same}", "--out", str(ship), "--report", str(report), "--allow-dirty"]) == 0
+    got = json.loads(report.read_text())
+    assert set(got) == {"commit", "tree_clean", "machine", "checks"} and got["checks"][0]["identical"]
+    assert got["checks"][0]["tensors"] == 2 and got["checks"][0]["history"]["compared"] == 2
+    assert main(["--check", f"m={ulp}", "--check", f"m={other}", "--out", str(ship), "--report", str(report),
+                 "--allow-dirty"]) == 1
+    a, b = json.loads(report.read_text())["checks"]
+    assert not a["identical"] and a["tensors_differ"] == ["enc.weight"] and 0 < a["max_abs"] < 1e-6
+    assert a["settings_differ"] == [] and a["epoch"] == {"shipped": 3, "rerun": 3}
+    assert not b["identical"] and b["tensors_differ"] == [] and b["epoch"] == {"shipped": 3, "rerun": 4}
+    assert b["settings_differ"] == ["train_config.lr: 0.001 vs 0.002"] and not b["history"]["identical"]
+    assert "m: DIFFERS" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["--out", str(ship), "--allow-dirty"])  # neither --checkpoint nor --check
+    with pytest.raises(ValueError, match="expected NAME=PATH"):
+        main(["--check", str(same), "--out", str(ship), "--report", str(report), "--allow-dirty"])
+
+
 def test_curves_read_run_records_from_the_run_store_the_table_was_made_with(tmp_path, capsys):
     """Runs trained with ``pns reproduce N --run-store DIR`` have their records in DIR, not beside the results."""
     from pns_reproductions.runner import curves_command as main

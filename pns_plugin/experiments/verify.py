@@ -32,7 +32,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["compare_numbers", "verify_record", "choose_records", "main"]
+__all__ = ["compare_numbers", "compare_checkpoints", "check_shipped", "verify_record", "choose_records", "main"]
 
 #: History fields compared (timing fields are measurements of the machine, not results).
 _TIMING = ("_time_s", "_per_s")
@@ -92,6 +92,77 @@ def compare_numbers(recorded: dict[str, Any], rerun: dict[str, Any]) -> dict[str
             "selected_epoch": {"recorded": _selected_epoch(recorded.get("history")),
                                "rerun": _selected_epoch(rerun.get("history"))},
             "missing": missing[:10]}
+
+
+#: Settings of a checkpoint that say where it ran, not what it computes.
+_NOT_SETTINGS = {"data_spec": ("data_root",), "train_config": ("progress",)}
+
+
+def compare_checkpoints(shipped: str | Path, rerun: str | Path) -> dict[str, Any]:
+    """Whether the checkpoint ``rerun`` (a rerun of the run ``shipped`` came from) is ``shipped`` again:
+    ``{"identical", "settings_differ", "tensors", "tensors_differ", "max_abs", "epoch", "history"}``.
+
+    ``identical`` needs the same settings (``model_spec``, ``data_spec`` but its data root, ``train_config`` but
+    its progress bar), every model tensor bit-equal (same names, shapes, dtypes), the same selected ``epoch`` and
+    every per-epoch number of ``history`` equal (:func:`compare_numbers`; times excluded). ``tensors_differ``
+    names at most ten tensors; ``max_abs`` is the largest absolute difference over the tensors that differ."""
+    import torch
+
+    from pns_plugin.engine.checkpoint import load_checkpoint_file
+    from pns_plugin.experiments.store import history_rows
+
+    a, b = load_checkpoint_file(shipped), load_checkpoint_file(rerun)
+    settings = []
+    for key in ("model_spec", "data_spec", "train_config"):
+        x, y = ({k: v for k, v in (c.get(key) or {}).items() if k not in _NOT_SETTINGS.get(key, ())} for c in (a, b))
+        settings += [f"{key}.{k}: {x.get(k)!r} vs {y.get(k)!r}" for k in sorted(set(x) | set(y))
+                     if x.get(k) != y.get(k)]
+    ma, mb = a["model"], b["model"]
+    differ, max_abs = sorted(set(ma) ^ set(mb)), 0.0
+    for name in sorted(set(ma) & set(mb)):
+        u, v = ma[name], mb[name]
+        if u.shape != v.shape or u.dtype != v.dtype:
+            differ.append(name)
+        elif not torch.equal(u, v):
+            differ.append(name)
+            max_abs = max(max_abs, float((u.double() - v.double()).abs().max()))
+    history = compare_numbers({"history": history_rows(a.get("history") or [])},
+                              {"history": history_rows(b.get("history") or [])})
+    same = not settings and not differ and a.get("epoch") == b.get("epoch") and history["identical"]
+    return {"identical": same, "settings_differ": settings, "tensors": len(set(ma) | set(mb)),
+            "tensors_differ": differ[:10], "max_abs": max_abs, "epoch": {"shipped": a.get("epoch"),
+                                                                          "rerun": b.get("epoch")},
+            "history": {"identical": history["identical"], "compared": history["compared"],
+                        "largest": history["largest"]}}
+
+
+def check_shipped(checks: list[str], folder: str | Path, report: str | Path | None = None) -> int:
+    """``pns reproduce index --check NAME=PATH ...``: :func:`compare_checkpoints` of each rerun ``PATH`` with the
+    shipped ``<folder>/NAME.pt``, printed and written to ``report`` (default ``<folder>/../results/checkpoints.json``)
+    with the commit and this machine's class; exit status 1 when any differs."""
+    from pns_plugin.engine.environment import run_environment
+    from pns_plugin.experiments.provenance import tree_state
+    from pns_plugin.experiments.store import machine_class
+    from pns_plugin.utils.atomic import atomic_write_text
+
+    entries = []
+    for item in checks:
+        name, eq, src = item.partition("=")
+        if not eq or not name or not src:
+            from pns_plugin.core.errors import ConfigError
+
+            raise ConfigError(f"--check {item!r}: expected NAME=PATH (a shipped name, a rerun's checkpoint)")
+        entries.append({"name": name, "rerun": Path(src).name, **compare_checkpoints(Path(folder) / f"{name}.pt", src)})
+        e = entries[-1]
+        print(f"{name}: {'bit-identical' if e['identical'] else 'DIFFERS'} ({e['tensors']} tensors, epoch "
+              f"{e['epoch']['rerun']}; {'; '.join(e['settings_differ'] + e['tensors_differ'][:3]) or 'same'})")
+    state = tree_state()
+    out = Path(report) if report else Path(folder).parent / "results" / "checkpoints.json"
+    payload = {"commit": state.commit, "tree_clean": not state.dirty, "machine": machine_class(run_environment()),
+               "checks": entries}
+    atomic_write_text(out, json.dumps(payload, indent=1) + "\n")
+    print(f"report: {out}")
+    return 0 if all(e["identical"] for e in entries) else 1
 
 
 def _headline(record: dict[str, Any]) -> str | None:
