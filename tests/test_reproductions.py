@@ -382,7 +382,8 @@ def test_index_check_says_whether_a_rerun_is_the_shipped_checkpoint_bit_for_bit(
         return save_checkpoint(path, {
             "model": {"enc.weight": torch.full((2, 2), w), "enc.bias": torch.zeros(2)},
             "model_spec": {"backbone": "gatraj", "kwargs": {"hidden_dim": 8}}, "epoch": epoch,
-            "data_spec": {"dataset": "eth_ucy", "data_root": root}, "train_config": {"lr": lr, "progress": root == "/a"},
+            "data_spec": {"dataset": "eth_ucy", "data_root": root},
+            "train_config": {"lr": lr, "progress": root == "/a"},
             "history": [{"epoch": 1, "loss": loss, "epoch_time_s": 9.0 if root == "/a" else 1.0}]})
 
     ship = tmp_path / "ship"
