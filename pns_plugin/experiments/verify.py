@@ -152,7 +152,8 @@ def check_shipped(checks: list[str], folder: str | Path, report: str | Path | No
             from pns_plugin.core.errors import ConfigError
 
             raise ConfigError(f"--check {item!r}: expected NAME=PATH (a shipped name, a rerun's checkpoint)")
-        entries.append({"name": name, "rerun": Path(src).name, **compare_checkpoints(Path(folder) / f"{name}.pt", src)})
+        rerun = f"{Path(src).parent.name}/{Path(src).name}"  # the run's folder and file, not this machine's path
+        entries.append({"name": name, "rerun": rerun, **compare_checkpoints(Path(folder) / f"{name}.pt", src)})
         e = entries[-1]
         print(f"{name}: {'bit-identical' if e['identical'] else 'DIFFERS'} ({e['tensors']} tensors, epoch "
               f"{e['epoch']['rerun']}; {'; '.join(e['settings_differ'] + e['tensors_differ'][:3]) or 'same'})")
