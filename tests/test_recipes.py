@@ -463,3 +463,26 @@ def test_every_recipe_run_is_exactly_its_pns_train_command(tmp_path):
             info = FLAGS.equivalence(job.data, job.spec, job.cfg, out="runs/x", portable=True)
             assert info["pns_train_equivalent"], (number, info["differences"])
             assert "--val-every 1" in info["pns_train_command"]
+
+
+def test_an_effect_off_the_recipes_budget_names_what_changed_in_its_comparison(tmp_path):
+    """``pns reproduce 1 --recipe --epochs 40``: its effects read "GATraj+PnS vs GATraj [zara1] (40 epochs)", so
+    effects.json never holds two same-named effects of different budgets; the recipe's own budget adds nothing."""
+    from pns_reproductions import tables
+
+    from pns_plugin.experiments.runner import Runner
+    from pns_plugin.experiments.store import RunStore
+
+    def comparisons(argv):
+        args = tables.parser(1).parse_args([*argv, "--subsets", "zara1", "--data-root", str(tmp_path)])
+        args.smoke, args.allow_dirty = False, True
+        runner = Runner(tables.experiment(1), tables.params_of(1, args), RunStore("unused", code_version="v",
+                                                                                  clean=True), tables.paper(1))
+        runner.args = args
+        return {e.label for e in runner.effects() if "[zara1]" in e.label}
+
+    assert comparisons(["--recipe"]) == {"GATraj+PnS vs GATraj [zara1]"}
+    assert comparisons(["--recipe", "--epochs", "40"]) == {"GATraj+PnS vs GATraj [zara1] (40 epochs)"}
+    assert comparisons(["--recipe", "--epochs", "20"]) == {"GATraj+PnS vs GATraj [zara1]"}  # the recipe's own
+    assert comparisons(["--recipe", "--epochs", "40", "--batch-size", "32"]) == {
+        "GATraj+PnS vs GATraj [zara1] (40 epochs, 32 a batch)"}

@@ -114,16 +114,18 @@ class PaperTable:
 
 @dataclass
 class Budget:
-    """How long each configuration trains (and on how much data)."""
+    """How long each configuration trains (and on how much data); ``changed``: what the overrides changed from
+    the recipe (``("40 epochs",)``), named in the effects' comparisons."""
 
     name: str
     epochs: int
     max_steps_per_epoch: int | None
     batch_size: int
     limit: int | None = None
+    changed: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return {k: v for k, v in asdict(self).items() if k != "changed"}
 
     def describe(self) -> str:
         steps = f", at most {self.max_steps_per_epoch} steps/epoch" if self.max_steps_per_epoch else ""
@@ -172,6 +174,10 @@ class Params:
     jobs: int = 0
     reasons: dict[str, str] = field(default_factory=dict)
 
+
+#: Budget fields an override can change, as a comparison names them ("40 epochs").
+_OVERRIDE_UNITS = {"epochs": "epochs", "max_steps_per_epoch": "steps/epoch", "batch_size": "a batch",
+                   "limit": "sequences per split"}
 
 _REASONS = {
     "form": "not run: the {form} form was not selected ({flag} {chosen})",
@@ -536,6 +542,8 @@ class Runner:
                 changed = True
         if changed:
             budget.name += "+overrides"
+            budget.changed = tuple(f"{getattr(budget, k) or 'all'} {unit}" for k, unit in _OVERRIDE_UNITS.items()
+                                   if getattr(budget, k) != getattr(recipe, k))
         self.budgets[block.name] = budget
         return recipe, budget
 
@@ -771,9 +779,11 @@ class Runner:
                         continue
                     expected = block.text(spec.expected) if spec.expected else None
                     split = block.text(spec.split, description=data.description) if spec.split else None
+                    changed = self.recipe(block)[1].changed  # an effect off the recipe's budget says so
+                    comparison = block.text(spec.comparison) + (f" ({', '.join(changed)})" if changed else "")
                     for metric in spec.metrics:
                         prefix = block.text(block.metric_prefix) or ""
-                        out.append(EffectValue(block.text(spec.comparison), prefix + metric,
+                        out.append(EffectValue(comparison, prefix + metric,
                                                self.label(block, base, form if base.pns is not None else None),
                                                self.label(block, treatment, form if treatment.pns is not None
                                                           else None),
