@@ -410,6 +410,24 @@ def test_index_check_says_whether_a_rerun_is_the_shipped_checkpoint_bit_for_bit(
         main(["--check", str(same), "--out", str(ship), "--report", str(report), "--allow-dirty"])
 
 
+def test_the_committed_checkpoint_checks_are_of_shipped_files_and_the_docs_count_them():
+    """``results/checkpoints.json`` (``pns reproduce index --check``) names only shipped checkpoints, was written
+    from a clean tree on a stated machine class, and holds as many bit-identical reruns as the docs say."""
+    import re
+
+    from pns_reproductions.checkpoints_index import CHECKPOINTS
+
+    report = json.loads((CHECKPOINTS.parent / "results" / "checkpoints.json").read_text())
+    index = {e["name"] for e in json.loads((CHECKPOINTS / "INDEX.json").read_text())}
+    assert report["tree_clean"] and len(report["commit"]) == 40 and "AVX" in report["machine"]
+    names = [c["name"] for c in report["checks"]]
+    assert set(names) <= index and len(names) == len(set(names)), names
+    same = sum(c["identical"] for c in report["checks"])
+    docs = (CHECKPOINTS.parents[1] / "docs" / "reproducing.md").read_text()
+    claim = re.search(r"(\d+) of the (\d+) are the current code's", docs)
+    assert claim and (int(claim.group(1)), int(claim.group(2))) == (same, len(index)), claim
+
+
 def test_curves_read_run_records_from_the_run_store_the_table_was_made_with(tmp_path, capsys):
     """Runs trained with ``pns reproduce N --run-store DIR`` have their records in DIR, not beside the results."""
     from pns_reproductions.runner import curves_command as main
