@@ -333,7 +333,7 @@ def test_the_readme_table_of_where_predecessors_exist_is_the_committed_probes():
     folders = {"predecessor world (demo)": ["world_demo_test"],
                "Argoverse 1, focal, 2 Hz": ["argoverse1_focal_2hz_test"],
                "ETH/UCY zara2": ["eth_ucy_zara2_test"], "ETH/UCY univ": ["eth_ucy_univ_test"],
-               "ETH/UCY hotel": ["eth_ucy_hotel_test"],
+               "ETH/UCY zara1": ["eth_ucy_zara1_test"], "ETH/UCY hotel": ["eth_ucy_hotel_test"],
                "av2_sensor; nuScenes-mini": ["av2_sensor_test", "nuscenes_mini_test"]}
     assert [r[0].strip("| ") for r in rows] == list(folders)
     for row in rows:
