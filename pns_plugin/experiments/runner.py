@@ -767,6 +767,7 @@ class Runner:
             if block.name not in selected and not report_all:
                 continue
             data = self.hooks.block_data(block)
+            changed = self.recipe(block)[1].changed  # an effect off the recipe's budget says so
             for form in forms or (None,):
                 for spec in self.experiment.effects:
                     base, treatment = self.experiment.arm(spec.baseline), self.experiment.arm(spec.treatment)
@@ -779,7 +780,6 @@ class Runner:
                         continue
                     expected = block.text(spec.expected) if spec.expected else None
                     split = block.text(spec.split, description=data.description) if spec.split else None
-                    changed = self.recipe(block)[1].changed  # an effect off the recipe's budget says so
                     comparison = block.text(spec.comparison) + (f" ({', '.join(changed)})" if changed else "")
                     for metric in spec.metrics:
                         prefix = block.text(block.metric_prefix) or ""
