@@ -117,3 +117,52 @@ def test_the_first_screen_quotes_budget_json():
     readme = " ".join((repo / "README.md").read_text().split())
     assert " ".join(budget.readme_line(payload).split()) in readme
     assert payload["provenance"]["tree_clean"] and not payload["smoke"] and not payload["missing_runs"]
+
+
+def _curves(gates: dict[str, tuple[float, float]]) -> dict:
+    """A ``budget.json`` whose subsets have validation ratios ``(at 1 ×, at 2 ×)`` for both metrics (recipe 3,000
+    steps); test ratios are the validation ones."""
+    base = {"best": {m: {"name": "cv", "value": 1.0} for m in budget.METRICS}}
+    subsets = {}
+    for subset, (r1, r2) in gates.items():
+        points = [{"multiplier": m, "steps": s, "seed": 0, "wall_s": 1.0, "val": {k: r for k in budget.METRICS},
+                   "test": {k: r for k in budget.METRICS}} for m, s, r in ((0.5, 1500, r1 + 0.1), (1.0, 3000, r1),
+                                                                           (2.0, 6000, r2))]
+        subsets[subset] = budget.curve(points, base, 3000, base)
+    return {"provenance": {"commit": "c" * 40}, "subsets": subsets}
+
+
+def _effect(subset: str, form: str | None, seeds: int, epochs: int, metric: str = "minADE_20") -> tuple[dict, dict]:
+    """A judged Table 1 effect of ``subset`` and its results file's data at ``epochs`` × 150 steps."""
+    return ({"table": 1, "split": f"eth_ucy/{subset} (gatraj protocol)", "pns_form": form, "metric":
+             f"{subset}:{metric}", "seeds": list(range(seeds)), "verdict": "inconclusive"},
+            {"setup": {"budget_fields": {"epochs": epochs, "max_steps_per_epoch": 150, "batch_size": 16,
+                                         "limit": None}}})
+
+
+def test_coverage_says_which_subsets_table1_judged_at_their_competence_budget():
+    """hotel passes the validation gate at 2 × (6,000 steps) and has both forms there at 5 seeds: judged; zara1 has
+    the extended form at 3 of 5 seeds at 2 × and the paper form only at the recipe: partly judged; univ passes at
+    1 × but only has effects at 2 ×: not run; eth's ratio never reaches 0.9: not reached, with the projection;
+    zara2 has no curve and is read at the recipe."""
+    curves = _curves({"hotel": (0.95, 0.85), "zara1": (0.95, 0.85), "univ": (0.88, 0.85), "eth": (1.2, 1.1)})
+    pairs = [_effect("hotel", "paper", 5, 40), _effect("hotel", "extended", 5, 40),
+             _effect("hotel", "extended", 5, 40, "minFDE_20"), _effect("zara1", "extended", 3, 40),
+             _effect("zara1", "paper", 5, 20), _effect("univ", "paper", 3, 40), _effect("zara2", "paper", 5, 20),
+             _effect("zara2", "extended", 2, 20), _effect("hotel", None, 5, 40)]
+    got = {e["subset"]: e for e in budget.coverage(curves, pairs)["entries"]}
+    assert list(got) == ["hotel", "zara1", "univ", "eth", "zara2"]
+    assert got["hotel"]["status"] == "judged" and got["hotel"]["budget_steps"] == 6000 and not got["hotel"]["missing"]
+    assert got["hotel"]["forms"]["extended"]["verdicts"] == {"hotel:minADE_20": "inconclusive",
+                                                             "hotel:minFDE_20": "inconclusive"}
+    assert got["hotel"]["test_ratio_at_budget"] == {m: pytest.approx(0.85) for m in budget.METRICS}
+    assert got["zara1"]["status"] == "partly judged"
+    assert got["zara1"]["missing"] == ["paper: not run", "extended: 3 of 5 seeds"]
+    assert got["univ"]["budget_steps"] == 3000 and got["univ"]["status"] == "not run"
+    assert got["eth"]["status"] == "not reached" and got["eth"]["projection"]["steps"] > 6000
+    assert got["eth"]["curve"]["minADE_20"][-1] == [6000, pytest.approx(1.1)]
+    assert got["zara2"]["gate"] == "recipe" and got["zara2"]["missing"] == ["extended: 2 of 3 seeds"]
+    line = budget.coverage_line(budget.coverage(curves, pairs))
+    assert "hotel (2 ×) judged; zara1 (2 ×) paper: not run, extended: 3 of 5 seeds; univ (1 ×) not run; eth not " \
+           "reached (projected at 8.0 ×); zara2 (1 ×) extended: 2 of 3 seeds." in line
+

@@ -152,6 +152,26 @@ def test_collect_effects_takes_one_commit(tmp_path):
     assert {e["verdict"] for e in check["effects"]} == {"check only"} and "check_only" in check["rules"]
 
 
+def test_collect_effects_reads_the_learning_curves_or_names_a_broken_file(tmp_path):
+    """Beside ``budget/budget.json`` effects.json gains ``competence_budget`` (rendered in the effects block); a
+    curves file that is not JSON is a one-line error naming the file and line, never silently left out."""
+    from test_budget import _curves
+
+    from pns_plugin.core.errors import ConfigError
+
+    _results_file(tmp_path / "table5.json", "a" * 40, True, [])
+    assert "competence_budget" not in collect_effects(tmp_path, head="a" * 40)
+    (tmp_path / "budget").mkdir()
+    (tmp_path / "budget" / "budget.json").write_text(json.dumps(_curves({"hotel": (0.95, 0.85)})))
+    got = collect_effects(tmp_path, head="a" * 40)
+    assert [(e["subset"], e["status"]) for e in got["competence_budget"]["entries"]] == [("hotel", "not run")]
+    assert "| hotel | met | 6,000 | 0.85 / 0.85 | - | not run: paper: not run; extended: not run |" in \
+        render_readme_snippet(got)
+    (tmp_path / "budget" / "budget.json").write_text('{"subsets":\n  {')
+    with pytest.raises(ConfigError, match=r"budget\.json: line 2: not JSON"):
+        collect_effects(tmp_path, head="a" * 40)
+
+
 def test_readme_snippet_round_trip(tmp_path):
     entry = effect_entry("demo", "GATraj+PnS vs GATraj", "world/test", "minFDE_20", "extended", [0, 1, 2],
                          [0.53, 0.55, 0.52], [0.34, 0.36, 0.33], None, expected="decrease")

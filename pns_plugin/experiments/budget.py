@@ -34,8 +34,8 @@ from typing import Any
 from pns_plugin.core.errors import ConfigError
 from pns_plugin.experiments.stats import COMPETENCE_FACTOR
 
-__all__ = ["SUBSETS", "MULTIPLIERS", "METRICS", "OUT", "plan", "projection", "curve", "markdown", "figure", "needed",
-           "readme_line", "main"]
+__all__ = ["SUBSETS", "MULTIPLIERS", "METRICS", "OUT", "SEEDS_NEEDED", "FORMS", "plan", "projection", "curve",
+           "markdown", "figure", "needed", "readme_line", "coverage", "coverage_line", "main"]
 
 #: The subsets whose Table 1 baseline is not competent at the recipe (zara2 passes; it may be added).
 SUBSETS = ("hotel", "zara1", "eth", "univ")
@@ -46,6 +46,12 @@ METRICS = ("minADE_20", "minFDE_20")
 OUT = "budget"
 #: The recipe's epochs (``specs/eth_ucy.toml`` ``[recipes.recipe]``); budgets are multiples of it.
 RECIPE_EPOCHS = 20
+#: Seeds Table 1 needs per arm at a subset's competence budget before the subset counts as judged there.
+SEEDS_NEEDED = {"hotel": 5, "zara1": 5, "eth": 3, "univ": 3}
+#: The PnS forms whose Table 1 rows a subset needs at its competence budget.
+FORMS = ("paper", "extended")
+#: Batches an epoch in the recipe (``[recipes.recipe]``): a results file's budget is ``epochs × this`` steps.
+RECIPE_STEPS_PER_EPOCH = 150
 
 
 def _table1_argv(subsets, seeds, epochs: int, smoke: bool) -> list[str]:
@@ -197,6 +203,88 @@ def readme_line(payload: dict[str, Any]) -> str:
             f"trivial baseline at {top_m:g} ×: " + "; ".join(parts) + ". The validation gate is met by "
             + (", ".join(val_met) or "none") + "; the test gate at " + f"{top_m:g} × by "
             + (", ".join(test_met) or "none") + ".")
+
+
+def _file_steps(data: dict[str, Any]) -> int | None:
+    """Optimiser steps of a results file's budget (``setup.budget_fields``): ``epochs × max_steps_per_epoch`` at the
+    recipe's batch 16 and no sequence limit, else ``None`` (not a budget the curves measure)."""
+    b = (data.get("setup") or {}).get("budget_fields") or {}
+    if b.get("batch_size") != 16 or b.get("limit") or not b.get("epochs") or not b.get("max_steps_per_epoch"):
+        return None
+    return int(b["epochs"]) * int(b["max_steps_per_epoch"])
+
+
+def coverage(payload: dict[str, Any], judged_pairs: list[tuple[dict[str, Any], dict[str, Any]]]) -> dict[str, Any]:
+    """``effects.json``'s ``competence_budget``: for every subset of the learning curves, the budget where the
+    validation gate passes (:func:`needed`) and which of Table 1's effects were measured at that budget.
+
+    Args:
+        payload: ``budget.json``.
+        judged_pairs: ``[(judged effect, its results file's data)]``, every effect of ``effects.json``; those of
+            Table 1 whose ``split`` names the subset and whose file's budget (:func:`_file_steps`) is the gate's
+            count.
+
+    Returns:
+        ``{"rule", "entries": [{"subset", "gate", "budget_steps", "multiplier", "test_ratio_at_budget",
+        "seeds_needed", "forms": {form: {"seeds", "verdicts"}}, "status", "missing"}]}``; ``status``:
+        ``judged`` (every form of :data:`FORMS` at :data:`SEEDS_NEEDED` seeds or more), ``partly judged``, ``not
+        run`` (no effect at that budget) or ``not reached`` (no measured budget passes; ``projection`` instead).
+        A Table 1 subset without a curve (zara2: competent at the recipe) is read at the recipe (``gate``:
+        ``"recipe"``), where its effects' own competence gate judges it.
+    """
+    entries = []
+    recipe_steps = RECIPE_EPOCHS * RECIPE_STEPS_PER_EPOCH
+    table1 = sorted({str(e["split"]).split("/")[1].split(" ")[0] for e, _ in judged_pairs
+                     if e.get("table") == 1 and str(e.get("split", "")).startswith("eth_ucy/")})
+    for subset in list(payload["subsets"]) + [s for s in table1 if s not in payload["subsets"]]:
+        c = payload["subsets"].get(subset)
+        # a subset without a curve is judged at the recipe, where its own effects' competence gate reads it
+        n = needed(c, recipe_steps) if c else {"status": "recipe", "steps": recipe_steps, "multiplier": 1.0}
+        entry: dict[str, Any] = {"subset": subset, "gate": n["status"], "budget_steps": n["steps"],
+                                 "multiplier": n["multiplier"], "seeds_needed": SEEDS_NEEDED.get(subset, 3)}
+        if n["status"] not in ("met", "recipe"):
+            entry.update(status="not reached", projection={k: v for k, v in n.items() if k != "status"},
+                         curve={m: [[b["steps"], b[m]["ratio"]] for b in c["budgets"]] for m in METRICS},
+                         missing=[f"no measured budget passes the validation gate ({n['status']})"])
+            entries.append(entry)
+            continue
+        if c:
+            at = next(b for b in c["budgets"] if b["steps"] == n["steps"])
+            entry["test_ratio_at_budget"] = {m: at[m].get("test_ratio") for m in METRICS}
+        forms: dict[str, dict[str, Any]] = {}
+        for e, data in judged_pairs:
+            if (e.get("table") != 1 or not str(e.get("split", "")).startswith(f"eth_ucy/{subset} ")
+                    or e.get("pns_form") not in FORMS or _file_steps(data) != n["steps"]):
+                continue
+            f = forms.setdefault(e["pns_form"], {"seeds": None, "verdicts": {}})
+            f["seeds"] = len(e["seeds"]) if f["seeds"] is None else min(f["seeds"], len(e["seeds"]))
+            f["verdicts"][e["metric"]] = e["verdict"]
+        missing = [f"{form}: not run" if form not in forms else
+                   f"{form}: {forms[form]['seeds']} of {entry['seeds_needed']} seeds"
+                   for form in FORMS if form not in forms or forms[form]["seeds"] < entry["seeds_needed"]]
+        entry.update(forms=dict(sorted(forms.items())),
+                     status="judged" if not missing else ("partly judged" if forms else "not run"), missing=missing)
+        entries.append(entry)
+    return {"rule": "Table 1 counts as judged on a subset at the budget where its published GATraj passes the "
+                    "validation gate (budget.json's learning curves), once every PnS form has its effects there at "
+                    "the seeds needed (" + ", ".join(f"{k} {v}" for k, v in SEEDS_NEEDED.items()) + "); the effects' "
+                    "own competence gate (the test ratio) still decides each verdict",
+            "curves_commit": payload["provenance"]["commit"], "entries": entries}
+
+
+def coverage_line(section: dict[str, Any]) -> str:
+    """The README first screen's sentence on where Table 1 stands at the competence budget (a test checks that the
+    README holds exactly this text, whitespace aside)."""
+    parts = []
+    for e in section["entries"]:
+        if e["status"] == "not reached":
+            m = e["projection"].get("multiplier")
+            parts.append(f"{e['subset']} not reached" + (f" (projected at {m:.1f} ×)" if m else " (no projection)"))
+            continue
+        state = {"judged": "judged", "not run": "not run"}.get(e["status"], ", ".join(e["missing"]))
+        parts.append(f"{e['subset']} ({e['multiplier']:g} ×) {state}")
+    return ("Table 1 at each subset's competence budget (`competence_budget` in `effects.json`): "
+            + "; ".join(parts) + ".")
 
 
 def _test_cell(cell: dict[str, Any]) -> str:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pns_plugin.core.errors import ConfigError
 from pns_plugin.experiments import stats
 from pns_plugin.experiments.provenance import newest_commit, results_stamp, tree_state
 from pns_plugin.experiments.runner import EffectValue, PaperTable, Row, Status, fmt
@@ -584,7 +585,8 @@ class EffectsConfig:
     (``legacy_expected``), the record store that every cited run must be in (``store``; default
     ``<results>/runs``; ``work_dir``: the run folders, whose own records stand for dirty-tree runs), and the folder
     of the PnS arms' ``pns interventions`` files, one per run, ``<run id>.json`` (``interventions``; default
-    ``<results>/interventions/headline``)."""
+    ``<results>/interventions/headline``), and the learning curves that name each subset's competence budget
+    (``budget``; default ``<results>/budget/budget.json`` where it exists)."""
 
     files: Callable[[Path], list[Path]] = _default_files
     check_only: dict[str, str] = field(default_factory=dict)
@@ -592,16 +594,20 @@ class EffectsConfig:
     store: str | None = None
     work_dir: str | None = None
     interventions: str | None = None
+    budget: str | None = None
 
 
 def collect_effects(results: str | Path, head: str | None = None, config: EffectsConfig | None = None
                     ) -> dict[str, Any]:
-    """``{"commit", "rules", "effects"[, "strata", "xk_share", "stale", "baselines", "allow_dirty", "excluded"]}``
+    """``{"commit", "rules", "effects"[, "strata", "xk_share", "competence_budget", "stale", "baselines",
+    "allow_dirty", "excluded"]}``
     from the ``effect_entries`` of every results file in ``results``; ``strata`` (once any effect can be split): each
     PnS effect whose cited records keep per-target errors split into targets with and without a predecessor
     (:func:`~pns_plugin.experiments.strata_effects.strata_section`); ``xk_share`` (once any PnS arm has them): the
     share of each PnS effect that vanishes when X^K is replaced by its mean, from the interventions file of every
-    seed's PnS run (:func:`~pns_plugin.experiments.xk_effects.xk_section`).
+    seed's PnS run (:func:`~pns_plugin.experiments.xk_effects.xk_section`); ``competence_budget`` (once learning
+    curves exist): per subset, the budget where its baseline passes the validation gate and which Table 1 effects
+    were measured there (:func:`~pns_plugin.experiments.budget.coverage`).
 
     Only files of one commit are its evidence: those stamped with ``head`` (default: the current HEAD) when any are,
     else those of the newest commit the files name. Clean files of other commits go under ``"stale"``; files of
@@ -679,6 +685,18 @@ def collect_effects(results: str | Path, head: str | None = None, config: Effect
     xk = xk_section(judged_pairs, folder, XK_FOLDER if not config.interventions else None)
     if xk["entries"]:  # only once some effect's PnS runs have interventions files
         payload["xk_share"] = {**xk, "built_at": built_at}
+    from pns_plugin.experiments import budget as budget_curves
+
+    curves_path = Path(config.budget) if config.budget else results / budget_curves.OUT / "budget.json"
+    curves = None
+    if curves_path.is_file():
+        try:
+            curves = json.loads(curves_path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{curves_path}: line {exc.lineno}: not JSON ({exc.msg}); expected the learning "
+                              "curves `pns reproduce budget` writes") from None
+    if curves and curves.get("subsets"):  # once learning curves name a competence budget
+        payload["competence_budget"] = budget_curves.coverage(curves, judged_pairs)
     if stale:
         payload["stale"] = [{**group, "why": stats.STALE_WHY, "effects": [judged(e, f) for e, f in group["effects"]]}
                             for _, group in sorted(stale.items())]
@@ -734,6 +752,7 @@ def render_readme_snippet(effects: dict[str, Any], source: str = "effects.json")
     lines += _effects_table(entries) if entries else ["No effect has been measured with ≥ 3 seeds at this commit yet."]
     lines += _strata_lines(effects.get("strata"))
     lines += _xk_lines(effects.get("xk_share"))
+    lines += _coverage_lines(effects.get("competence_budget"))
     for group in effects.get("stale", []):
         stale = group["effects"]
         counts = {v: sum(e["verdict"] == v for e in stale) for v in _VERDICTS}
@@ -788,6 +807,25 @@ def _xk_lines(xk: dict[str, Any] | None) -> list[str]:
         share = "-" if x["share"] is None else f"{x['share']:.2f}"
         lines.append(f"| {x['table']} | {x['comparison']} | {x['metric']} | {x['pns_form']} | {len(x['seeds'])} | "
                      f"{ci(x['effect'])} | {ci(x['x'])} | {ci(x['residual'])} | {share} |")
+    return lines
+
+
+def _coverage_lines(section: dict[str, Any] | None) -> list[str]:
+    """The effects block's competence-budget part: per subset, the budget and what Table 1 has measured there."""
+    if not section:
+        return []
+    lines = ["", f"**Table 1 at the competence budget** ({section['rule']}; curves at "
+             f"`{section['curves_commit'][:7]}`):", "",
+             "| subset | gate | budget (steps) | test ratio there | PnS forms measured (seeds) | status |",
+             "|---|---|---|---|---|---|"]
+    for e in section["entries"]:
+        test = e.get("test_ratio_at_budget")
+        forms = ", ".join(f"{k} ({v['seeds']})" for k, v in e.get("forms", {}).items()) or "-"
+        steps = "-" if e["budget_steps"] is None else f"{e['budget_steps']:,.0f}"
+        lines.append(f"| {e['subset']} | {e['gate']} | {steps} | "
+                     + (" / ".join(f"{t:.2f}" for t in test.values()) if test and None not in test.values() else "-")
+                     + f" | {forms} | {e['status']}" + (f": {'; '.join(e['missing'])}" if e["missing"] else "")
+                     + " |")
     return lines
 
 
