@@ -163,6 +163,6 @@ def test_coverage_says_which_subsets_table1_judged_at_their_competence_budget():
     assert got["eth"]["curve"]["minADE_20"][-1] == [6000, pytest.approx(1.1)]
     assert got["zara2"]["gate"] == "recipe" and got["zara2"]["missing"] == ["extended: 2 of 3 seeds"]
     line = budget.coverage_line(budget.coverage(curves, pairs))
-    assert "hotel (2 ×) judged; zara1 (2 ×) paper: not run, extended: 3 of 5 seeds; univ (1 ×) not run; eth not " \
-           "reached (projected at 8.0 ×); zara2 (1 ×) extended: 2 of 3 seeds." in line
+    assert ("hotel (2 ×) judged (3 inconclusive); zara1 (2 ×) paper: not run, extended: 3 of 5 seeds; univ (1 ×) "
+            "not run; eth not reached (projected at 8.0 ×); zara2 (1 ×) extended: 2 of 3 seeds.") in line
 

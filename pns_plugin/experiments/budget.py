@@ -281,7 +281,9 @@ def coverage_line(section: dict[str, Any]) -> str:
             m = e["projection"].get("multiplier")
             parts.append(f"{e['subset']} not reached" + (f" (projected at {m:.1f} ×)" if m else " (no projection)"))
             continue
-        state = {"judged": "judged", "not run": "not run"}.get(e["status"], ", ".join(e["missing"]))
+        verdicts = [v for f in e.get("forms", {}).values() for v in f["verdicts"].values()]
+        counts = ", ".join(f"{verdicts.count(v)} {v}" for v in sorted(set(verdicts)))
+        state = {"judged": f"judged ({counts})", "not run": "not run"}.get(e["status"], ", ".join(e["missing"]))
         parts.append(f"{e['subset']} ({e['multiplier']:g} ×) {state}")
     return ("Table 1 at each subset's competence budget (`competence_budget` in `effects.json`): "
             + "; ".join(parts) + ".")
