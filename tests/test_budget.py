@@ -143,13 +143,15 @@ def _effect(subset: str, form: str | None, seeds: int, epochs: int, metric: str 
 def test_coverage_says_which_subsets_table1_judged_at_their_competence_budget():
     """hotel passes the validation gate at 2 × (6,000 steps) and has both forms there at 5 seeds: judged; zara1 has
     the extended form at 3 of 5 seeds at 2 × and the paper form only at the recipe: partly judged; univ passes at
-    1 × but only has effects at 2 ×: not run; eth's ratio never reaches 0.9: not reached, with the projection;
-    zara2 has no curve and is read at the recipe."""
+    1 × but only has effects at 2 × (and of another protocol at 1 ×): not run; eth's ratio never reaches 0.9: not
+    reached, with the projection; zara2 has no curve and is read at the recipe."""
     curves = _curves({"hotel": (0.95, 0.85), "zara1": (0.95, 0.85), "univ": (0.88, 0.85), "eth": (1.2, 1.1)})
     pairs = [_effect("hotel", "paper", 5, 40), _effect("hotel", "extended", 5, 40),
              _effect("hotel", "extended", 5, 40, "minFDE_20"), _effect("zara1", "extended", 3, 40),
              _effect("zara1", "paper", 5, 20), _effect("univ", "paper", 3, 40), _effect("zara2", "paper", 5, 20),
-             _effect("zara2", "extended", 2, 20), _effect("hotel", None, 5, 40)]
+             _effect("zara2", "extended", 2, 20), _effect("hotel", None, 5, 40),
+             ({**_effect("univ", "paper", 5, 20)[0], "split": "eth_ucy/univ (sgan protocol)"},  # not the curves'
+              _effect("univ", "paper", 5, 20)[1])]
     got = {e["subset"]: e for e in budget.coverage(curves, pairs)["entries"]}
     assert list(got) == ["hotel", "zara1", "univ", "eth", "zara2"]
     assert got["hotel"]["status"] == "judged" and got["hotel"]["budget_steps"] == 6000 and not got["hotel"]["missing"]

@@ -50,6 +50,8 @@ RECIPE_EPOCHS = 20
 SEEDS_NEEDED = {"hotel": 5, "zara1": 5, "eth": 3, "univ": 3}
 #: The PnS forms whose Table 1 rows a subset needs at its competence budget.
 FORMS = ("paper", "extended")
+#: The split name of a Table 1 effect the curves speak for: the curves are of Table 1's default protocol.
+SPLIT = "eth_ucy/{subset} (gatraj protocol)"
 #: Batches an epoch in the recipe (``[recipes.recipe]``): a results file's budget is ``epochs × this`` steps.
 RECIPE_STEPS_PER_EPOCH = 150
 
@@ -234,8 +236,9 @@ def coverage(payload: dict[str, Any], judged_pairs: list[tuple[dict[str, Any], d
     """
     entries = []
     recipe_steps = RECIPE_EPOCHS * RECIPE_STEPS_PER_EPOCH
-    table1 = sorted({str(e["split"]).split("/")[1].split(" ")[0] for e, _ in judged_pairs
-                     if e.get("table") == 1 and str(e.get("split", "")).startswith("eth_ucy/")})
+    head, tail = SPLIT.split("{subset}")
+    table1 = sorted({e["split"][len(head):-len(tail)] for e, _ in judged_pairs if e.get("table") == 1
+                     and str(e.get("split", "")).startswith(head) and str(e["split"]).endswith(tail)})
     for subset in list(payload["subsets"]) + [s for s in table1 if s not in payload["subsets"]]:
         c = payload["subsets"].get(subset)
         # a subset without a curve is judged at the recipe, where its own effects' competence gate reads it
@@ -253,7 +256,7 @@ def coverage(payload: dict[str, Any], judged_pairs: list[tuple[dict[str, Any], d
             entry["test_ratio_at_budget"] = {m: at[m].get("test_ratio") for m in METRICS}
         forms: dict[str, dict[str, Any]] = {}
         for e, data in judged_pairs:
-            if (e.get("table") != 1 or not str(e.get("split", "")).startswith(f"eth_ucy/{subset} ")
+            if (e.get("table") != 1 or e.get("split") != SPLIT.format(subset=subset)
                     or e.get("pns_form") not in FORMS or _file_steps(data) != n["steps"]):
                 continue
             f = forms.setdefault(e["pns_form"], {"seeds": None, "verdicts": {}})
