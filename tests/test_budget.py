@@ -165,6 +165,21 @@ def test_coverage_says_which_subsets_table1_judged_at_their_competence_budget():
     assert got["eth"]["curve"]["minADE_20"][-1] == [6000, pytest.approx(1.1)]
     assert got["zara2"]["gate"] == "recipe" and got["zara2"]["missing"] == ["extended: 2 of 3 seeds"]
     line = budget.coverage_line(budget.coverage(curves, pairs))
-    assert ("hotel (2 ×) judged (3 inconclusive); zara1 (2 ×) paper: not run, extended: 3 of 5 seeds; univ (1 ×) "
-            "not run; eth not reached (projected at 8.0 ×); zara2 (1 ×) extended: 2 of 3 seeds.") in line
+    assert ("hotel (2 ×) judged (3 inconclusive); zara1 (2 ×) partly judged (1 inconclusive; paper: "
+            "not run, extended: 3 of 5 seeds); univ (1 ×) not run; eth not reached (projected at 8.0 ×); zara2 (1 ×) "
+            "partly judged (2 inconclusive; extended: 2 of 3 seeds).") in line
 
+
+
+def test_the_first_screen_quotes_where_table1_stands_at_the_competence_budget():
+    """The README says of every subset what ``effects.json``'s ``competence_budget`` says, in
+    :func:`budget.coverage_line`'s words (whitespace aside), and the section covers every curve of ``budget.json``."""
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    results = repo / "reproductions" / "results"
+    section = json.loads((results / "effects.json").read_text())["competence_budget"]
+    curves = json.loads((results / "budget" / "budget.json").read_text())
+    assert [e["subset"] for e in section["entries"]][:len(curves["subsets"])] == list(curves["subsets"])
+    readme = " ".join((repo / "README.md").read_text().split())
+    assert " ".join(budget.coverage_line(section).split()) in readme

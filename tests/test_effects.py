@@ -91,9 +91,9 @@ def test_the_first_screen_quotes_only_effects_json():
 
 
 def test_the_first_screen_counts_ratios_and_commit_are_effects_json_s():
-    """The other numbers of the README's evidence section: the commit, the effect counts, the competence
-    ratios (the competent range, the not-competent arms, hotel's ratio) and the hotel budget probe's ratio are
-    those of ``effects.json`` and ``results/probes``, to the digits quoted."""
+    """The other numbers of the README's evidence section: the commit, the effect counts and the competence
+    ratios (the competent range, the not-competent arms per subset) are those of ``effects.json``, to the digits
+    quoted (the competence budget's sentences: ``tests/test_budget.py``)."""
     import re
 
     text = (REPO / "README.md").read_text()
@@ -108,7 +108,6 @@ def test_the_first_screen_counts_ratios_and_commit_are_effects_json_s():
     assert (float(counts.group(3)), float(counts.group(4))) == (min(ratios), max(ratios))
     muted = [e for e in effects if e["verdict"] == "not competent"]
     assert int(re.search(r"(\d+) read \*not competent\*", section).group(1)) == len(muted)
-    hotel = [e for e in muted if "[hotel]" in e["comparison"]]
     # Table 1's muted effects are counted together, with their GATraj arm's ratios per subset ("9 of Table 1
     # (GATraj at 1.14–1.15 × on hotel, ...)"); every other muted effect is a minFDE effect of Tables 5-8 and 10
     table1 = [e for e in muted if e["table"] == 1]
@@ -124,15 +123,6 @@ def test_the_first_screen_counts_ratios_and_commit_are_effects_json_s():
     lo, hi = re.search(r"LAformer\+PnS, is at ([\d.]+)–([\d.]+) ×", section).groups()
     assert (float(lo), float(hi)) == (min(round(e["competence_ratio"], 2) for e in others),
                                       max(round(e["competence_ratio"], 2) for e in others))
-    quoted = re.search(r"\*not competent\* \(([\d.]+) / ([\d.]+) × the best trivial baseline; at 3 × the epochs, "
-                       r"one seed, still ([\d.]+) / ([\d.]+)\)", section).groups()
-    ratio = {m: {round(e["competence_ratio"], 2) for e in hotel if e["metric"] == f"hotel:{m}"}
-             for m in ("minADE_20", "minFDE_20")}
-    assert ratio == {"minADE_20": {float(quoted[0])}, "minFDE_20": {float(quoted[1])}}
-    probe = json.loads((REPO / "reproductions" / "results" / "probes" / "hotel_gatraj_60epochs_seed0.json").read_text())
-    assert probe["epochs"] == 60 and not probe["competent"]
-    assert (round(probe["ratio"]["minADE_20"], 2), round(probe["ratio"]["minFDE_20"], 2)) == \
-        (float(quoted[2]), float(quoted[3]))
 
 
 def test_the_docs_quote_only_effects_json():
@@ -145,8 +135,6 @@ def test_the_docs_quote_only_effects_json():
     known = _known_effects(stale=True)
     for value, _ in quoted:
         assert value in known, f"docs/reproducing.md quotes {value}, which no effect in effects.json has"
-
-
 
 
 def test_the_first_screen_shares_are_measured():

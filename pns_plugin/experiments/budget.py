@@ -286,9 +286,10 @@ def coverage_line(section: dict[str, Any]) -> str:
             continue
         verdicts = [v for f in e.get("forms", {}).values() for v in f["verdicts"].values()]
         counts = ", ".join(f"{verdicts.count(v)} {v}" for v in sorted(set(verdicts)))
-        state = {"judged": f"judged ({counts})", "not run": "not run"}.get(e["status"], ", ".join(e["missing"]))
+        state = {"judged": f"judged ({counts})", "not run": "not run"}.get(
+            e["status"], f"{e['status']} ({counts}; {', '.join(e['missing'])})")
         parts.append(f"{e['subset']} ({e['multiplier']:g} ×) {state}")
-    return ("Table 1 at each subset's competence budget (`competence_budget` in `effects.json`): "
+    return ("Table 1 at the competence budget (`effects.json`'s `competence_budget`): "
             + "; ".join(parts) + ".")
 
 
