@@ -52,8 +52,6 @@ SEEDS_NEEDED = {"hotel": 5, "zara1": 5, "eth": 3, "univ": 3}
 FORMS = ("paper", "extended")
 #: The split name of a Table 1 effect the curves speak for: the curves are of Table 1's default protocol.
 SPLIT = "eth_ucy/{subset} (gatraj protocol)"
-#: Batches an epoch in the recipe (``[recipes.recipe]``): a results file's budget is ``epochs × this`` steps.
-RECIPE_STEPS_PER_EPOCH = 150
 
 
 def _table1_argv(subsets, seeds, epochs: int, smoke: bool) -> list[str]:
@@ -235,7 +233,8 @@ def coverage(payload: dict[str, Any], judged_pairs: list[tuple[dict[str, Any], d
         ``"recipe"``), where its effects' own competence gate judges it.
     """
     entries = []
-    recipe_steps = RECIPE_EPOCHS * RECIPE_STEPS_PER_EPOCH
+    first = next(iter(payload["subsets"].values()))["budgets"][0]
+    recipe_steps = round(first["steps"] / first["multiplier"])  # the 1 × budget's steps, as readme_line reads them
     head, tail = SPLIT.split("{subset}")
     table1 = sorted({e["split"][len(head):-len(tail)] for e, _ in judged_pairs if e.get("table") == 1
                      and str(e.get("split", "")).startswith(head) and str(e["split"]).endswith(tail)})
