@@ -425,7 +425,7 @@ def main(argv: list[str] | None, tables) -> int:
     for i, rec in zip(order, got):
         records[i] = rec
     missing = [f"{it['subset']} {it['multiplier']:g}× seed {it['seed']}" for it, r in zip(items, records) if r is None]
-    from pns_plugin.experiments.report import evaluation_id
+    from pns_plugin.experiments.evaluation_ids import evaluation_id
 
     book_path = DEFAULT_RESULTS / "baselines.json"
     book = json.loads(book_path.read_text()).get("evaluations", {}) if book_path.is_file() else {}
