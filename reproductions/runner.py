@@ -171,8 +171,11 @@ def effects_command(rest: list[str]) -> int:
     config = effects_config(store=args.run_store)
     if args.check:
         doc = Path(args.readme) if args.readme else REPO_ROOT / EFFECTS_DOC
-        same = readme_block(doc.read_text(), EFFECTS_SOURCE) == render_readme_snippet(
-            collect_effects(out, config=config), EFFECTS_SOURCE)
+        fresh, path = collect_effects(out, config=config), out / "effects.json"
+        stamped = json.loads(path.read_text()) if path.is_file() else {}
+        for section in (s for s in ("strata", "xk_share") if "built_at" in (stamped.get(s) or {}) and fresh.get(s)):
+            fresh[section]["built_at"] = stamped[section]["built_at"]  # the building tree's stamp: a commit moves it
+        same = readme_block(doc.read_text(), EFFECTS_SOURCE) == render_readme_snippet(fresh, EFFECTS_SOURCE)
         print(f"{doc}: effects block is " + ("up to date" if same else "STALE: run pns reproduce effects --readme "
                                            + str(doc)))
         return 0 if same else 1

@@ -24,6 +24,22 @@ def test_readme_block_equals_the_generated_text():
         f"stale: run `pns reproduce effects --readme {EFFECTS_DOC}`"
 
 
+def test_effects_check_passes_on_the_committed_evidence_and_fails_on_an_edited_block(tmp_path, capsys):
+    """``pns reproduce effects --check`` recomputes effects.json from the results files: on the committed evidence it
+    says "up to date" although the strata / X^K sections it rebuilds stamp this tree (a later commit than the one
+    that built them), and an edited effect row reads STALE."""
+    from pns_reproductions.runner import EFFECTS_DOC, effects_command
+
+    doc = tmp_path / "reproducing.md"
+    doc.write_text((REPO / EFFECTS_DOC).read_text())
+    assert effects_command(["--check", "--readme", str(doc)]) == 0, capsys.readouterr().out
+    edited = doc.read_text().replace("| contradicted |", "| confirmed |", 1)
+    assert edited != doc.read_text()
+    doc.write_text(edited)
+    assert effects_command(["--check", "--readme", str(doc)]) == 1
+    assert "STALE" in capsys.readouterr().out
+
+
 def test_every_committed_results_file_is_in_effects_json():
     """Every committed results file is in ``effects.json``, of its commit (current) or of an earlier one (stale,
     listed with its commit); none is left out and none was written from a dirty tree."""
