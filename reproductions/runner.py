@@ -155,6 +155,7 @@ def effects_command(rest: list[str]) -> int:
     ``--check`` only compares that block (exit 1 when it differs)."""
     from pns_plugin.experiments.figure import figure_path, write_effects_figure
     from pns_plugin.experiments.provenance import REPO_ROOT
+    from pns_plugin.experiments.report import carry_build_stamps as restamp
     from pns_plugin.experiments.report import collect_effects, readme_block, render_readme_snippet, update_readme
     from pns_plugin.experiments.report import write_effects as write
 
@@ -171,10 +172,7 @@ def effects_command(rest: list[str]) -> int:
     config = effects_config(store=args.run_store)
     if args.check:
         doc = Path(args.readme) if args.readme else REPO_ROOT / EFFECTS_DOC
-        fresh, path = collect_effects(out, config=config), out / "effects.json"
-        stamped = json.loads(path.read_text()) if path.is_file() else {}
-        for section in (s for s in ("strata", "xk_share") if "built_at" in (stamped.get(s) or {}) and fresh.get(s)):
-            fresh[section]["built_at"] = stamped[section]["built_at"]  # the building tree's stamp: a commit moves it
+        fresh = restamp(collect_effects(out, config=config), out / "effects.json")
         same = readme_block(doc.read_text(), EFFECTS_SOURCE) == render_readme_snippet(fresh, EFFECTS_SOURCE)
         print(f"{doc}: effects block is " + ("up to date" if same else "STALE: run pns reproduce effects --readme "
                                            + str(doc)))

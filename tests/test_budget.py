@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 from pns_reproductions import tables
@@ -12,6 +13,8 @@ from pns_reproductions import tables
 from pns_plugin.core.errors import ConfigError
 from pns_plugin.experiments import budget
 from pns_plugin.experiments.store import auto_workers
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_projection_hand_worked():
@@ -109,12 +112,9 @@ def test_needed_reads_both_metrics_together():
 def test_the_first_screen_quotes_budget_json():
     """The README's competence-budget bullet is exactly what :func:`budget.readme_line` makes of the committed
     ``budget.json`` (whitespace aside: the README wraps it)."""
-    from pathlib import Path
-
-    repo = Path(__file__).resolve().parents[1]
-    path = repo / "reproductions" / "results" / "budget" / "budget.json"
+    path = REPO / "reproductions" / "results" / "budget" / "budget.json"
     payload = json.loads(path.read_text())
-    readme = " ".join((repo / "README.md").read_text().split())
+    readme = " ".join((REPO / "README.md").read_text().split())
     assert " ".join(budget.readme_line(payload).split()) in readme
     assert payload["provenance"]["tree_clean"] and not payload["smoke"] and not payload["missing_runs"]
 
@@ -170,16 +170,12 @@ def test_coverage_says_which_subsets_table1_judged_at_their_competence_budget():
             "partly judged (2 inconclusive; extended: 2 of 3 seeds).") in line
 
 
-
 def test_the_first_screen_quotes_where_table1_stands_at_the_competence_budget():
     """The README says of every subset what ``effects.json``'s ``competence_budget`` says, in
     :func:`budget.coverage_line`'s words (whitespace aside), and the section covers every curve of ``budget.json``."""
-    from pathlib import Path
-
-    repo = Path(__file__).resolve().parents[1]
-    results = repo / "reproductions" / "results"
+    results = REPO / "reproductions" / "results"
     section = json.loads((results / "effects.json").read_text())["competence_budget"]
     curves = json.loads((results / "budget" / "budget.json").read_text())
     assert [e["subset"] for e in section["entries"]][:len(curves["subsets"])] == list(curves["subsets"])
-    readme = " ".join((repo / "README.md").read_text().split())
+    readme = " ".join((REPO / "README.md").read_text().split())
     assert " ".join(budget.coverage_line(section).split()) in readme

@@ -163,6 +163,12 @@ def curve(points: list[dict[str, Any]], baselines: dict[str, Any], recipe_steps:
             "seconds_per_step": s_per_step, "budgets": rows, "gate": gate}
 
 
+def recipe_steps_of(c: dict[str, Any]) -> int:
+    """The recipe's (1 ×) optimiser steps, read off one subset's curve: its first budget's steps over its multiplier."""
+    first = c["budgets"][0]
+    return round(first["steps"] / first["multiplier"])
+
+
 def needed(c: dict[str, Any], recipe_steps: int) -> dict[str, Any]:
     """What one subset's curve says of both metrics together (every Table 1 effect of the subset needs its own
     metric's gate): ``{"status": "met" | "projected" | "not projected", "steps", "multiplier"[, "cpu_hours"]}``;
@@ -186,8 +192,7 @@ def readme_line(payload: dict[str, Any]) -> str:
     for subset, c in payload["subsets"].items():
         top = c["budgets"][-1]
         top_m = top["multiplier"]
-        recipe_steps = round(c["budgets"][0]["steps"] / c["budgets"][0]["multiplier"])
-        n = needed(c, recipe_steps)
+        n = needed(c, recipe_steps_of(c))
         if n["status"] == "met":
             val_met.append(f"{subset} at {n['multiplier']:g} ×")
         test = [top[m].get("test_ratio") for m in METRICS]
@@ -233,8 +238,7 @@ def coverage(payload: dict[str, Any], judged_pairs: list[tuple[dict[str, Any], d
         ``"recipe"``), where its effects' own competence gate judges it.
     """
     entries = []
-    first = next(iter(payload["subsets"].values()))["budgets"][0]
-    recipe_steps = round(first["steps"] / first["multiplier"])  # the 1 × budget's steps, as readme_line reads them
+    recipe_steps = recipe_steps_of(next(iter(payload["subsets"].values())))
     head, tail = SPLIT.split("{subset}")
     table1 = sorted({e["split"][len(head):-len(tail)] for e, _ in judged_pairs if e.get("table") == 1
                      and str(e.get("split", "")).startswith(head) and str(e["split"]).endswith(tail)})

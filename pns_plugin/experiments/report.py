@@ -26,8 +26,8 @@ from pns_plugin.experiments.runner import EffectValue, PaperTable, Row, Status, 
 
 __all__ = ["Report", "Group", "card_line", "baseline_block", "baseline_rows", "insert_baseline_block",
            "render_results", "EffectsConfig", "collect_effects", "write_effects", "render_readme_snippet",
-           "readme_block", "update_readme", "effect_key", "lookup", "evaluation_id", "canonical_data",
-           "BASELINES_BEGIN", "BASELINES_END", "BASELINES_FILE"]
+           "readme_block", "update_readme", "carry_build_stamps", "effect_key", "lookup", "evaluation_id",
+           "canonical_data", "BASELINES_BEGIN", "BASELINES_END", "BASELINES_FILE"]
 
 BASELINES_FILE = "baselines.json"
 #: Where a results folder keeps the PnS arms' ``pns interventions`` files, ``<run id>.json``.
@@ -753,6 +753,17 @@ def _strata_lines(strata: dict[str, Any] | None) -> list[str]:
                          f"{wo['ci95'][1]:+.1f}] ({wo['num_targets']}) | {d['mean']:+.1f} [{d['ci95'][0]:+.1f}, "
                          f"{d['ci95'][1]:+.1f}] pp: {d['verdict']} |")
     return lines
+
+
+def carry_build_stamps(payload: dict[str, Any], committed: Path) -> dict[str, Any]:
+    """``payload`` (a fresh :func:`collect_effects`) with the ``built_at`` stamps of the effects.json at
+    ``committed`` on the sections both have: a section's stamp names the tree that built it, which every later commit
+    moves though no number changed (``pns reproduce effects --check`` compares the rest)."""
+    stamped = _load(committed) or {}
+    for section in ("strata", "xk_share"):
+        if payload.get(section) and "built_at" in (stamped.get(section) or {}):
+            payload[section]["built_at"] = stamped[section]["built_at"]
+    return payload
 
 
 def _built(section: dict[str, Any]) -> str:
