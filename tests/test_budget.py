@@ -170,6 +170,57 @@ def test_coverage_says_which_subsets_table1_judged_at_their_competence_budget():
             "partly judged (2 inconclusive; extended: 2 of 3 seeds).") in line
 
 
+def _arm(subset: str, metric: str, ratio: float, seeds: int, epochs: int = 40) -> tuple[dict, dict]:
+    """A Table 1 baseline arm (``report.baseline_arms``' shape) of ``subset`` and its file's data at ``epochs``."""
+    return ({"split": f"eth_ucy/{subset} (gatraj protocol)", "metric": f"{subset}:{metric}", "row":
+             f"GATraj [{subset}]", "seeds": seeds, "mean": ratio, "trivial": 1.0, "ratio": ratio},
+            _effect(subset, None, seeds, epochs)[1])
+
+
+def test_coverage_judges_competence_before_pns():
+    """With no PnS form at the budget, a published GATraj above the gate on both metrics at the seeds needed reads
+    'not competent' (its PnS rows are not needed); one metric at the gate, too few seeds, or an arm at another
+    budget leaves it 'not run'; once a form has effects there the forms decide, whatever the arm says."""
+    curves = _curves({s: (0.95, 0.85) for s in ("hotel", "zara1", "eth", "univ")})
+    arms = [_arm("hotel", "minADE_20", 1.02, 5), _arm("hotel", "minFDE_20", 0.99, 5),  # fails both: not competent
+            _arm("hotel", "minFDE_20", 0.80, 2),  # fewer seeds than the 5-seed arm: not the one read
+            _arm("eth", "minADE_20", 1.08, 3), _arm("eth", "minFDE_20", 0.90, 3),  # 0.90 passes (<= gate)
+            _arm("univ", "minADE_20", 1.2, 2), _arm("univ", "minFDE_20", 1.2, 2),  # 2 of 3 seeds
+            _arm("zara1", "minADE_20", 1.2, 5, 20), _arm("zara1", "minFDE_20", 1.2, 5, 20)]  # at 1 x, not 2 x
+    got = {e["subset"]: e for e in budget.coverage(curves, [], arms)["entries"]}
+    assert got["hotel"]["status"] == "not competent"
+    assert got["hotel"]["baseline_arm"] == {"minADE_20": {"ratio": 1.02, "seeds": 5, "row": "GATraj [hotel]"},
+                                            "minFDE_20": {"ratio": 0.99, "seeds": 5, "row": "GATraj [hotel]"}}
+    assert got["hotel"]["missing"] == ["paper: not run", "extended: not run"]
+    assert got["eth"]["status"] == "not run" and got["univ"]["status"] == "not run"
+    assert got["zara1"]["status"] == "not run" and "baseline_arm" not in got["zara1"]
+    section = budget.coverage(curves, [_effect("hotel", "paper", 5, 40)], arms)
+    assert section["entries"][0]["status"] == "partly judged"  # a form's effects there: their own gate decides
+    line = budget.coverage_line(budget.coverage(curves, [], arms))
+    assert ("hotel (2 ×) not competent (published GATraj 1.02 / 0.99 × the best trivial baseline on test, 5 seeds; "
+            "PnS rows not run); zara1 (2 ×) not run;") in line
+    assert "Competence is judged before PnS" in section["rule"]
+
+
+def test_baseline_arms_agree_with_the_effects_competence_ratio():
+    """``report.baseline_arms`` reads the baseline row of a results file and the trivial baseline of its targets
+    by the runs' own ``pns train`` commands; on the committed 2 × univ file its ratio is the one ``effects.json``
+    gates those effects on (found through ``baselines.json``'s effect items instead): two paths, one number."""
+    from pns_plugin.experiments.report import baseline_arms
+
+    results = REPO / "reproductions" / "results"
+    data = json.loads((results / "table1_univ_2x.json").read_text())
+    arms = {a["metric"]: a for a in baseline_arms(data, json.loads((results / "baselines.json").read_text()))}
+    assert set(arms) == {"univ:minADE_20", "univ:minFDE_20"}  # the subsets not run have no arm
+    effects = json.loads((results / "effects.json").read_text())["effects"]
+    for metric, arm in arms.items():
+        gated = [e["competence_ratio"] for e in effects
+                 if e["split"] == "eth_ucy/univ (gatraj protocol)" and e["metric"] == metric
+                 and e["comparison"].endswith("(40 epochs)")]
+        assert gated == [pytest.approx(arm["ratio"], rel=1e-12)] * 2  # the paper and the extended form
+        assert arm["seeds"] == 3 and arm["row"] == "GATraj [univ]"
+
+
 def test_the_first_screen_quotes_where_table1_stands_at_the_competence_budget():
     """The README says of every subset what ``effects.json``'s ``competence_budget`` says, in
     :func:`budget.coverage_line`'s words (whitespace aside), and the section covers every curve of ``budget.json``."""

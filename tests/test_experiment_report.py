@@ -165,7 +165,7 @@ def test_collect_effects_reads_the_learning_curves_or_names_a_broken_file(tmp_pa
     (tmp_path / "budget" / "budget.json").write_text(json.dumps(_curves({"hotel": (0.95, 0.85)})))
     got = collect_effects(tmp_path, head="a" * 40)
     assert [(e["subset"], e["status"]) for e in got["competence_budget"]["entries"]] == [("hotel", "not run")]
-    assert "| hotel | met | 6,000 | 0.85 / 0.85 | - | not run: paper: not run; extended: not run |" in \
+    assert "| hotel | met | 6,000 | 0.85 / 0.85 | - | - | not run: paper: not run; extended: not run |" in \
         render_readme_snippet(got)
     (tmp_path / "budget" / "budget.json").write_text('{"subsets":\n  {')
     with pytest.raises(ConfigError, match=r"budget\.json: line 2: not JSON"):

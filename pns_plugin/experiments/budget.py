@@ -219,23 +219,35 @@ def _file_steps(data: dict[str, Any]) -> int | None:
     return int(b["epochs"]) * int(b["max_steps_per_epoch"])
 
 
-def coverage(payload: dict[str, Any], judged_pairs: list[tuple[dict[str, Any], dict[str, Any]]]) -> dict[str, Any]:
+def coverage(payload: dict[str, Any], judged_pairs: list[tuple[dict[str, Any], dict[str, Any]]],
+             arms: list[tuple[dict[str, Any], dict[str, Any]]] = ()) -> dict[str, Any]:
     """``effects.json``'s ``competence_budget``: for every subset of the learning curves, the budget where the
-    validation gate passes (:func:`needed`) and which of Table 1's effects were measured at that budget.
+    validation gate passes (:func:`needed`), how its published GATraj fares on test there, and which of Table 1's
+    effects were measured at that budget.
+
+    Competence is judged before PnS: where no PnS form has effects at the budget yet and the published GATraj
+    there, over the seeds needed, is above the gate (ratio > :data:`~pns_plugin.experiments.stats.COMPETENCE_FACTOR`)
+    on every metric, every PnS effect there would read ``not competent``, so the subset reads ``not competent`` and
+    its PnS rows are not needed.
 
     Args:
         payload: ``budget.json``.
         judged_pairs: ``[(judged effect, its results file's data)]``, every effect of ``effects.json``; those of
             Table 1 whose ``split`` names the subset and whose file's budget (:func:`_file_steps`) is the gate's
             count.
+        arms: ``[(baseline arm, its results file's data)]``
+            (:func:`~pns_plugin.experiments.report.baseline_arms` of every current results file, ``--baseline-only``
+            ones included); per subset and metric, the one at the budget with the most seeds.
 
     Returns:
         ``{"rule", "entries": [{"subset", "gate", "budget_steps", "multiplier", "test_ratio_at_budget",
-        "seeds_needed", "forms": {form: {"seeds", "verdicts"}}, "status", "missing"}]}``; ``status``:
-        ``judged`` (every form of :data:`FORMS` at :data:`SEEDS_NEEDED` seeds or more), ``partly judged``, ``not
-        run`` (no effect at that budget) or ``not reached`` (no measured budget passes; ``projection`` instead).
-        A Table 1 subset without a curve (zara2: competent at the recipe) is read at the recipe (``gate``:
-        ``"recipe"``), where its effects' own competence gate judges it.
+        "seeds_needed", "baseline_arm": {metric: {"ratio", "seeds", "row"}}, "forms": {form: {"seeds",
+        "verdicts"}}, "status", "missing"}]}``; ``status``: ``judged`` (every form of :data:`FORMS` at
+        :data:`SEEDS_NEEDED` seeds or more), ``partly judged``, ``not competent`` (no form yet, and the baseline arm
+        at the seeds needed fails the test gate on every metric), ``not run`` (no effect at that budget) or ``not
+        reached`` (no measured budget passes; ``projection`` instead). A Table 1 subset without a curve (zara2:
+        competent at the recipe) is read at the recipe (``gate``: ``"recipe"``), where its effects' own competence
+        gate judges it.
     """
     entries = []
     recipe_steps = recipe_steps_of(next(iter(payload["subsets"].values())))
@@ -265,16 +277,31 @@ def coverage(payload: dict[str, Any], judged_pairs: list[tuple[dict[str, Any], d
             f = forms.setdefault(e["pns_form"], {"seeds": None, "verdicts": {}})
             f["seeds"] = len(e["seeds"]) if f["seeds"] is None else min(f["seeds"], len(e["seeds"]))
             f["verdicts"][e["metric"]] = e["verdict"]
+        base: dict[str, dict[str, Any]] = {}
+        for a, data in arms:
+            m = a["metric"].rsplit(":", 1)[-1]  # Table 1 names its metrics "hotel:minADE_20"
+            if (a["split"] == SPLIT.format(subset=subset) and _file_steps(data) == n["steps"]
+                    and a["seeds"] > base.get(m, {}).get("seeds", 0)):
+                base[m] = {"ratio": a["ratio"], "seeds": a["seeds"], "row": a["row"]}
+        if base:
+            entry["baseline_arm"] = {m: base[m] for m in METRICS if m in base}
         missing = [f"{form}: not run" if form not in forms else
                    f"{form}: {forms[form]['seeds']} of {entry['seeds_needed']} seeds"
                    for form in FORMS if form not in forms or forms[form]["seeds"] < entry["seeds_needed"]]
-        entry.update(forms=dict(sorted(forms.items())),
-                     status="judged" if not missing else ("partly judged" if forms else "not run"), missing=missing)
+        failed = all(m in base and base[m]["seeds"] >= entry["seeds_needed"] and base[m]["ratio"] > COMPETENCE_FACTOR
+                     for m in METRICS)
+        status = ("judged" if not missing else "partly judged" if forms else "not competent" if failed
+                  else "not run")
+        entry.update(forms=dict(sorted(forms.items())), status=status, missing=missing)
         entries.append(entry)
     return {"rule": "Table 1 counts as judged on a subset at the budget where its published GATraj passes the "
                     "validation gate (budget.json's learning curves), once every PnS form has its effects there at "
                     "the seeds needed (" + ", ".join(f"{k} {v}" for k, v in SEEDS_NEEDED.items()) + "); the effects' "
-                    "own competence gate (the test ratio) still decides each verdict",
+                    "own competence gate (the test ratio) still decides each verdict. Competence is judged before "
+                    "PnS: where no form has effects there yet and the published GATraj, over the seeds needed, is "
+                    f"above {COMPETENCE_FACTOR} x the best trivial baseline on test on every metric, every PnS effect "
+                    "there would read 'not competent', so the subset reads 'not competent' and its PnS rows are not "
+                    "needed",
             "curves_commit": payload["provenance"]["commit"], "entries": entries}
 
 
@@ -289,11 +316,23 @@ def coverage_line(section: dict[str, Any]) -> str:
             continue
         verdicts = [v for f in e.get("forms", {}).values() for v in f["verdicts"].values()]
         counts = ", ".join(f"{verdicts.count(v)} {v}" for v in sorted(set(verdicts)))
-        state = {"judged": f"judged ({counts})", "not run": "not run"}.get(
+        state = {"judged": f"judged ({counts})", "not run": "not run",
+                 "not competent": f"not competent ({_arm_text(e)}; PnS rows not run)"}.get(
             e["status"], f"{e['status']} ({counts}; {', '.join(e['missing'])})")
         parts.append(f"{e['subset']} ({e['multiplier']:g} ×) {state}")
     return ("Table 1 at the competence budget (`effects.json`'s `competence_budget`): "
             + "; ".join(parts) + ".")
+
+
+def _arm_text(entry: dict[str, Any]) -> str:
+    """``published GATraj 1.02 / 0.99 × the best trivial baseline on test, 5 seeds``: a coverage entry's baseline
+    arm at its budget (``baseline_arm``), metrics in :data:`METRICS` order."""
+    arm = entry.get("baseline_arm") or {}
+    seeds = sorted({a["seeds"] for a in arm.values()})
+    if not arm:
+        return "no baseline arm"
+    ratios = " / ".join(f"{arm[m]['ratio']:.2f}" for m in METRICS if m in arm)
+    return f"published GATraj {ratios} × the best trivial baseline on test, {'-'.join(map(str, seeds))} seeds"
 
 
 def _test_cell(cell: dict[str, Any]) -> str:

@@ -24,7 +24,7 @@ from pns_plugin.experiments.evaluation_ids import canonical_data, evaluation_id,
 from pns_plugin.experiments.provenance import newest_commit, results_stamp, tree_state
 from pns_plugin.experiments.runner import EffectValue, PaperTable, Row, Status, fmt
 
-__all__ = ["Report", "Group", "card_line", "baseline_block", "baseline_rows", "insert_baseline_block",
+__all__ = ["Report", "Group", "card_line", "baseline_block", "baseline_rows", "baseline_arms", "insert_baseline_block",
            "render_results", "EffectsConfig", "collect_effects", "write_effects", "render_readme_snippet",
            "readme_block", "update_readme", "carry_build_stamps", "effect_key", "lookup", "evaluation_id",
            "canonical_data", "BASELINES_BEGIN", "BASELINES_END", "BASELINES_FILE"]
@@ -447,6 +447,33 @@ def baseline_rows(data: dict[str, Any], baselines: dict[str, Any] | None,
     return out, missing
 
 
+def baseline_arms(data: dict[str, Any], baselines: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """The baseline arm of every effect a results file declares, measured or not (a ``--baseline-only`` file runs
+    no treatment), beside the best trivial baseline on its targets (:func:`baseline_rows`).
+
+    Returns:
+        ``[{"split", "metric", "row", "seeds", "mean", "trivial", "ratio"}]``, one per (split, metric, baseline
+        row) whose row is measured and has a trivial baseline; ``ratio = mean / trivial`` (the competence gate's
+        ratio, :func:`~pns_plugin.experiments.stats.competence`; ``seeds``: how many per-seed numbers the mean is of).
+    """
+    trivial = {(name, b["metric"]): b["value"] for b in baseline_rows(data, baselines)[0] for name in b["rows"]}
+    rows = {r["row"]: r for r in data.get("rows", [])}
+    out, seen = [], set()
+    for e in data.get("effects") or []:
+        row, key = rows.get(e.get("base")), (e.get("split"), e.get("metric"), e.get("base"))
+        if key in seen or row is None or Status.parse(row.get("status", "")) is not Status.MEASURED:
+            continue
+        cell = (row.get("metrics") or {}).get(e["metric"]) or {}
+        mean, value = cell.get("measured"), trivial.get((row["row"], e["metric"]))
+        if mean is None or not value:
+            continue
+        seen.add(key)
+        out.append({"split": e["split"], "metric": e["metric"], "row": row["row"],
+                    "seeds": len(cell.get("per_seed") or [mean]), "mean": mean, "trivial": value,
+                    "ratio": mean / value})
+    return out
+
+
 def baseline_block(data: dict[str, Any], baselines: dict[str, Any] | None,
                    columns: dict[str, str] | None = None) -> str:
     """The Markdown block (markers included) of the best trivial baseline beside ``data``'s rows."""
@@ -607,7 +634,7 @@ def collect_effects(results: str | Path, head: str | None = None, config: Effect
         chosen = newest_commit(commits) or max(set(commits), key=commits.count)
     else:
         chosen = head
-    effects, excluded, dirty = [], [], []
+    effects, excluded, dirty, accepted = [], [], [], []
     stale: dict[str, dict[str, Any]] = {}
     for path, stamp, entries in found:
         if stamp.get("commit") != chosen:
@@ -631,6 +658,7 @@ def collect_effects(results: str | Path, head: str | None = None, config: Effect
                                         f"{missing[0]}): its numbers cannot be checked against their records"})
                 continue
         effects += [(e, path.name) for e in entries]
+        accepted.append(path)
     baselines = _load(results / BASELINES_FILE) or {}
 
     def judged(e, file):
@@ -667,7 +695,8 @@ def collect_effects(results: str | Path, head: str | None = None, config: Effect
             raise ConfigError(f"{curves_path}: line {exc.lineno}: not JSON ({exc.msg}); expected the learning "
                               "curves `pns reproduce budget` writes") from None
     if curves and curves.get("subsets"):  # once learning curves name a competence budget
-        payload["competence_budget"] = budget_curves.coverage(curves, judged_pairs)
+        arms = [(a, data_of[p]) for p in accepted for a in baseline_arms(data_of[p], baselines)]
+        payload["competence_budget"] = budget_curves.coverage(curves, judged_pairs, arms)
     if stale:
         payload["stale"] = [{**group, "why": stats.STALE_WHY, "effects": [judged(e, f) for e, f in group["effects"]]}
                             for _, group in sorted(stale.items())]
@@ -798,16 +827,18 @@ def _coverage_lines(section: dict[str, Any] | None) -> list[str]:
         return []
     lines = ["", f"**Table 1 at the competence budget** ({section['rule']}; curves at "
              f"`{section['curves_commit'][:7]}`):", "",
-             "| subset | gate | budget (steps) | test ratio there | PnS forms measured (seeds) | status |",
-             "|---|---|---|---|---|---|"]
+             "| subset | gate | budget (steps) | test ratio there (curve) | published GATraj there (seeds) | "
+             "PnS forms measured (seeds) | status |",
+             "|---|---|---|---|---|---|---|"]
     for e in section["entries"]:
-        test = e.get("test_ratio_at_budget")
+        test, arm = e.get("test_ratio_at_budget"), e.get("baseline_arm") or {}
         forms = ", ".join(f"{k} ({v['seeds']})" for k, v in e.get("forms", {}).items()) or "-"
         steps = "-" if e["budget_steps"] is None else f"{e['budget_steps']:,.0f}"
+        arm_cell = " / ".join(f"{a['ratio']:.2f} ({a['seeds']})" for a in arm.values()) or "-"
         lines.append(f"| {e['subset']} | {e['gate']} | {steps} | "
                      + (" / ".join(f"{t:.2f}" for t in test.values()) if test and None not in test.values() else "-")
-                     + f" | {forms} | {e['status']}" + (f": {'; '.join(e['missing'])}" if e["missing"] else "")
-                     + " |")
+                     + f" | {arm_cell} | {forms} | {e['status']}"
+                     + (f": {'; '.join(e['missing'])}" if e["missing"] else "") + " |")
     return lines
 
 
