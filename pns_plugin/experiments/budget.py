@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from pns_plugin.core.errors import ConfigError
-from pns_plugin.experiments.stats import COMPETENCE_FACTOR
+from pns_plugin.experiments.stats import COMPETENCE_FACTOR, competence
 
 __all__ = ["SUBSETS", "MULTIPLIERS", "METRICS", "OUT", "SEEDS_NEEDED", "FORMS", "plan", "projection", "curve",
            "markdown", "figure", "needed", "readme_line", "coverage", "coverage_line", "main"]
@@ -277,19 +277,20 @@ def coverage(payload: dict[str, Any], judged_pairs: list[tuple[dict[str, Any], d
             f = forms.setdefault(e["pns_form"], {"seeds": None, "verdicts": {}})
             f["seeds"] = len(e["seeds"]) if f["seeds"] is None else min(f["seeds"], len(e["seeds"]))
             f["verdicts"][e["metric"]] = e["verdict"]
-        base: dict[str, dict[str, Any]] = {}
+        base: dict[str, dict[str, Any]] = {}  # metric -> the arm at the budget with the most seeds
         for a, data in arms:
             m = a["metric"].rsplit(":", 1)[-1]  # Table 1 names its metrics "hotel:minADE_20"
             if (a["split"] == SPLIT.format(subset=subset) and _file_steps(data) == n["steps"]
                     and a["seeds"] > base.get(m, {}).get("seeds", 0)):
-                base[m] = {"ratio": a["ratio"], "seeds": a["seeds"], "row": a["row"]}
+                base[m] = a
         if base:
-            entry["baseline_arm"] = {m: base[m] for m in METRICS if m in base}
+            entry["baseline_arm"] = {m: {k: base[m][k] for k in ("ratio", "seeds", "row")} for m in METRICS
+                                     if m in base}
         missing = [f"{form}: not run" if form not in forms else
                    f"{form}: {forms[form]['seeds']} of {entry['seeds_needed']} seeds"
                    for form in FORMS if form not in forms or forms[form]["seeds"] < entry["seeds_needed"]]
-        failed = all(m in base and base[m]["seeds"] >= entry["seeds_needed"] and base[m]["ratio"] > COMPETENCE_FACTOR
-                     for m in METRICS)
+        failed = all(m in base and base[m]["seeds"] >= entry["seeds_needed"]
+                     and not competence(base[m]["mean"], base[m]["trivial"]) for m in METRICS)  # the effects' gate
         status = ("judged" if not missing else "partly judged" if forms else "not competent" if failed
                   else "not run")
         entry.update(forms=dict(sorted(forms.items())), status=status, missing=missing)
@@ -328,9 +329,9 @@ def _arm_text(entry: dict[str, Any]) -> str:
     """``published GATraj 1.02 / 0.99 × the best trivial baseline on test, 5 seeds``: a coverage entry's baseline
     arm at its budget (``baseline_arm``), metrics in :data:`METRICS` order."""
     arm = entry.get("baseline_arm") or {}
-    seeds = sorted({a["seeds"] for a in arm.values()})
     if not arm:
         return "no baseline arm"
+    seeds = sorted({a["seeds"] for a in arm.values()})
     ratios = " / ".join(f"{arm[m]['ratio']:.2f}" for m in METRICS if m in arm)
     return f"published GATraj {ratios} × the best trivial baseline on test, {'-'.join(map(str, seeds))} seeds"
 
